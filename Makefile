@@ -1,0 +1,36 @@
+# Two entry points for users: `make demo` and `make test`. Both create .venv with the pinned stack
+# when it is missing (or when pyproject.toml / constraints.txt changed).
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+OUT ?= outputs/demo
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test lint format venv clean urdf bench
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml constraints.txt
+	bash scripts/bootstrap.sh "$(PYTHON)" "$(VENV)"
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/poppy-ctrl demo --out $(OUT)
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+format: $(STAMP)
+	$(VENV)/bin/ruff format .
+	$(VENV)/bin/ruff check --fix .
+
+test: lint
+	$(PY) -m poppy_ctrl.model.urdf_gen --check
+	$(PY) -m pytest
+
+urdf: $(STAMP)
+	$(PY) -m poppy_ctrl.model.urdf_gen
+
+clean:
+	rm -rf $(VENV) outputs .pytest_cache .ruff_cache

@@ -1,0 +1,5 @@
+import sys
+
+from poppy_ctrl.cli import main
+
+sys.exit(main())

@@ -1,0 +1,47 @@
+"""Arguments and helpers shared by the sub-commands."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import numpy as np
+
+from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.kinematics.robot import DEFAULT_BASE, DEFAULT_TIP, Chain, RobotModel
+
+UNITS = ("rad", "deg")
+
+
+def add_chain_args(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("robot description")
+    g.add_argument("--urdf", metavar="PATH", help="URDF file (default: the project's generated lower-body model)")
+    g.add_argument("--base", metavar="FRAME", default=DEFAULT_BASE, help=f"base frame (default: {DEFAULT_BASE})")
+    g.add_argument("--tip", metavar="FRAME", default=DEFAULT_TIP, help=f"tip frame (default: {DEFAULT_TIP})")
+
+
+def chain_from_args(args: argparse.Namespace) -> Chain:
+    robot = RobotModel.default() if args.urdf is None else RobotModel.from_urdf(args.urdf)
+    return robot.chain(args.base, args.tip)
+
+
+def parse_vector(text: str, name: str, n: int | None = None) -> np.ndarray:
+    """``"1,2,3"`` -> array; :class:`InvalidInput` naming ``name`` on a bad or non-finite entry."""
+    parts = [p.strip() for p in str(text).split(",")]
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        raise InvalidInput(f'{name} "{text}" must be comma-separated numbers') from None
+    if not all(math.isfinite(v) for v in vals):
+        raise InvalidInput(f'{name} "{text}" contains NaN or inf')
+    if n is not None and len(vals) != n:
+        raise InvalidInput(f'{name} "{text}" has {len(vals)} values; expected {n}')
+    return np.array(vals)
+
+
+def to_rad(values: np.ndarray, units: str) -> np.ndarray:
+    return np.radians(values) if units == "deg" else np.asarray(values, dtype=float)
+
+
+def from_rad(values: np.ndarray, units: str) -> np.ndarray:
+    return np.degrees(values) if units == "deg" else np.asarray(values, dtype=float)

@@ -1,0 +1,52 @@
+"""One exception root for the project; subclasses carry the bad value and the valid choices.
+
+Every error a user can cause is a :class:`PoppyCtrlError`, so the CLI maps all of them to exit
+code 2 with a one-line message and no traceback.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+
+class PoppyCtrlError(Exception):
+    """Root of every error the project raises on purpose."""
+
+
+class InvalidInput(PoppyCtrlError, ValueError):
+    """A value given by the user is malformed (NaN, wrong shape, negative weight, ...)."""
+
+
+class UnknownName(InvalidInput, KeyError):
+    """A name (frame, joint, solver, backend, ...) is not one of the valid choices."""
+
+    def __init__(self, kind: str, name: object, choices: Iterable[str]):
+        self.kind = kind
+        self.name = name
+        self.choices = sorted(str(c) for c in choices)
+        shown = self.choices if len(self.choices) <= 30 else self.choices[:30] + ["..."]
+        super().__init__(f'{kind} "{name}" is not one of {shown}')
+
+    def __str__(self) -> str:  # KeyError would otherwise quote the message
+        return str(self.args[0])
+
+
+class FrameNotFound(UnknownName):
+    def __init__(self, name: object, choices: Iterable[str]):
+        super().__init__("frame", name, choices)
+
+
+class ModelLoadError(PoppyCtrlError):
+    """A robot description could not be read or is not usable (file missing, bad XML, bad chain)."""
+
+
+class SolverFailed(PoppyCtrlError):
+    """A numerical solver reported a failure; ``status`` keeps what it said."""
+
+    def __init__(self, message: str, status: object = None):
+        self.status = status
+        super().__init__(message)
+
+
+class JointLimitViolation(PoppyCtrlError):
+    """Raised before a configuration outside the joint limits could be returned or written."""

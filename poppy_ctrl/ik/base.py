@@ -1,0 +1,155 @@
+"""The one interface and result type of every IK method (the paper's baselines and the QP solvers).
+
+A solver is built on a :class:`~poppy_ctrl.kinematics.robot.Chain` and solves for a tip *position*
+target in the chain's base frame (metres). Every configuration a solver returns or passes through is
+inside the chain's joint limits; ``IKResult.q_path`` keeps them all so tests can check it.
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from poppy_ctrl.exceptions import InvalidInput, JointLimitViolation
+from poppy_ctrl.kinematics.robot import Chain
+
+LIMIT_TOL = 1e-9  # [rad] numerical slack allowed when checking joint limits
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """Outcome of one IK solve.
+
+    Attributes:
+        q: final configuration, shape (n,), radians, in chain order (``joint_names``).
+        converged: whether ``error_m <= tol`` was reached.
+        iterations: number of updates applied (0 if the start already met the tolerance).
+        error_m: final tip-to-target distance [m].
+        tip_path: tip position [m, base frame] at the start and after each iteration,
+            shape (iterations + 1, 3).
+        q_path: configuration at the start and after each iteration, shape (iterations + 1, n).
+        time_s: wall time of the solve [s].
+        solver: the solver's registry name.
+        joint_names: chain joint names.
+        target: the target [m, base frame], shape (3,).
+        restarts: number of restarts from other seeds used (0 for methods without restarts).
+        status: short reason the solve stopped (``"converged"``, ``"max_iter"``, ``"stalled"``, ...).
+    """
+
+    q: np.ndarray
+    converged: bool
+    iterations: int
+    error_m: float
+    tip_path: np.ndarray
+    q_path: np.ndarray
+    time_s: float
+    solver: str
+    joint_names: tuple[str, ...]
+    target: np.ndarray
+    restarts: int = 0
+    status: str = ""
+    extra: dict = field(default_factory=dict)
+
+
+def check_target(target) -> np.ndarray:
+    """A finite 3-vector [m], or :class:`InvalidInput` naming the bad value."""
+    arr = np.asarray(target, dtype=float) if not isinstance(target, str) else None
+    if arr is None or arr.shape != (3,):
+        raise InvalidInput(f"target {target!r} must be a 3-vector (x, y, z) in metres")
+    if not np.all(np.isfinite(arr)):
+        raise InvalidInput(f"target {arr.tolist()} contains NaN or inf; give finite metres")
+    return arr
+
+
+def check_positive(name: str, value, integer: bool = False) -> float | int:
+    """``value`` as a positive finite number, or :class:`InvalidInput` naming it."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InvalidInput(f"{name} = {value!r} is not a number; it must be > 0") from None
+    if not np.isfinite(v) or v <= 0 or (integer and v != int(v)):
+        kind = "a positive integer" if integer else "a positive finite number"
+        raise InvalidInput(f"{name} = {value!r} is not allowed; it must be {kind}")
+    return int(v) if integer else v
+
+
+class PathRecorder:
+    """Collects (q, tip) after each iteration and enforces the joint-limit safety property."""
+
+    def __init__(self, chain: Chain, q0: np.ndarray, tip0: np.ndarray):
+        self.chain = chain
+        self.qs = [q0.copy()]
+        self.tips = [tip0.copy()]
+
+    def add(self, q: np.ndarray, tip: np.ndarray) -> None:
+        if not self.chain.within_limits(q, LIMIT_TOL):
+            raise JointLimitViolation(
+                f"internal error: iterate {q.tolist()} leaves the limits "
+                f"[{self.chain.lower.tolist()}, {self.chain.upper.tolist()}]"
+            )
+        self.qs.append(q.copy())
+        self.tips.append(tip.copy())
+
+    @property
+    def iterations(self) -> int:
+        return len(self.qs) - 1
+
+
+class IKSolver(ABC):
+    """Base class of every IK method.
+
+    Subclasses implement :meth:`_solve`; :meth:`solve` validates inputs, times the call and
+    assembles the :class:`IKResult`.
+    """
+
+    name: str = "abstract"
+    default_tol: float = 1e-5  # [m]
+    default_max_iter: int = 1000
+
+    def __init__(self, chain: Chain, *, tol: float | None = None, max_iter: int | None = None):
+        self.chain = chain
+        self.tol = check_positive("tol", self.default_tol if tol is None else tol)
+        self.max_iter = check_positive("max_iter", self.default_max_iter if max_iter is None else max_iter, True)
+
+    def solve(self, target, q0=None) -> IKResult:
+        """Solve for the tip position ``target`` [m, base frame] from ``q0`` (default: zero pose)."""
+        target = check_target(target)
+        q0 = self.chain.neutral() if q0 is None else self.chain.check_q(q0)
+        if not self.chain.within_limits(q0, LIMIT_TOL):
+            raise InvalidInput(
+                f"start configuration {q0.tolist()} is outside the joint limits "
+                f"[{self.chain.lower.tolist()}, {self.chain.upper.tolist()}]"
+            )
+        q0 = self.chain.clamp(q0)
+        t0 = time.perf_counter()
+        rec = PathRecorder(self.chain, q0, self.chain.fk(q0))
+        status, restarts, extra = self._solve(target, q0, rec)
+        elapsed = time.perf_counter() - t0
+        q = rec.qs[-1]
+        err = float(np.linalg.norm(rec.tips[-1] - target))
+        return IKResult(
+            q=q,
+            converged=err <= self.tol,
+            iterations=rec.iterations,
+            error_m=err,
+            tip_path=np.array(rec.tips),
+            q_path=np.array(rec.qs),
+            time_s=elapsed,
+            solver=self.name,
+            joint_names=tuple(self.chain.joint_names),
+            target=target,
+            restarts=restarts,
+            status=status,
+            extra=extra,
+        )
+
+    @abstractmethod
+    def _solve(self, target: np.ndarray, q0: np.ndarray, rec: PathRecorder) -> tuple[str, int, dict]:
+        """Iterate from ``q0``, calling ``rec.add(q, tip)`` after every update.
+
+        Returns (status, restarts, extra). The final configuration is the last one recorded; a solver
+        that restarts must record its best configuration last.
+        """

@@ -1,0 +1,248 @@
+"""Robot descriptions loaded into Pinocchio, and serial chains (base frame -> tip frame) inside them.
+
+:class:`RobotModel` owns a Pinocchio model and answers frame queries on full configurations.
+:class:`Chain` is what every IK method works on: the revolute/prismatic joints on the path from a base
+frame to a tip frame, their limits, and the tip position/Jacobian expressed in the base frame. Joints
+outside the chain stay at the chain's reference configuration.
+
+Only kinematics is loaded: visual/collision meshes are never read, so a description whose mesh files
+are absent still loads.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from poppy_ctrl.exceptions import FrameNotFound, InvalidInput, ModelLoadError
+
+DEFAULT_BASE = "pelvis"
+DEFAULT_TIP = "l_ankle"
+
+
+@lru_cache(maxsize=4)
+def _default_model(variant: str) -> pin.Model:
+    from poppy_ctrl.model.urdf_gen import build_urdf
+
+    return pin.buildModelFromXML(build_urdf(variant))
+
+
+class RobotModel:
+    """A fixed-base kinematic model (Pinocchio) with named frames.
+
+    Attributes:
+        model: the Pinocchio model (shared, do not modify).
+        data: Pinocchio data owned by this object.
+        source: where the description came from (path or ``"poppy_ctrl:<variant>"``).
+    """
+
+    def __init__(self, model: pin.Model, source: str, urdf_text: str | None = None):
+        self.model = model
+        self.data = model.createData()
+        self.source = source
+        self.urdf_text = urdf_text  # the XML it was built from (Placo needs it)
+
+    @classmethod
+    def default(cls, variant: str = "legs") -> RobotModel:
+        """The project's generated model (``"legs"`` or ``"lumped"``), identical to ``urdf/``."""
+        from poppy_ctrl.model.urdf_gen import VARIANTS
+
+        if variant not in VARIANTS:
+            raise InvalidInput(f'model variant "{variant}" is not one of {list(VARIANTS)}')
+        from poppy_ctrl.model.urdf_gen import build_urdf
+
+        return cls(_default_model(variant), f"poppy_ctrl:{variant}", build_urdf(variant))
+
+    @classmethod
+    def from_urdf(cls, path: str | Path) -> RobotModel:
+        """Load a URDF file (kinematics and inertias only; meshes are not opened)."""
+        path = Path(path)
+        if not path.is_file():
+            raise ModelLoadError(f'URDF file "{path}" does not exist')
+        try:
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as e:
+            raise ModelLoadError(f'URDF file "{path}" cannot be read: {e}') from e
+        return cls.from_string(text, source=str(path))
+
+    @classmethod
+    def from_string(cls, text: str, source: str = "<string>") -> RobotModel:
+        try:
+            model = pin.buildModelFromXML(text)
+        except Exception as e:  # Pinocchio raises ValueError/RuntimeError with multi-line texts
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise ModelLoadError(f'"{source}" is not a valid URDF: {first}') from e
+        if model.nq == 0:
+            raise ModelLoadError(f'"{source}" has no movable joint')
+        return cls(model, source, text)
+
+    @property
+    def frame_names(self) -> list[str]:
+        return [f.name for f in self.model.frames if f.name != "universe"] + ["universe"]
+
+    @property
+    def joint_names(self) -> list[str]:
+        return list(self.model.names)[1:]
+
+    def frame_id(self, name: str) -> int:
+        if not isinstance(name, str) or not self.model.existFrame(name):
+            raise FrameNotFound(name, self.frame_names)
+        return self.model.getFrameId(name)
+
+    def neutral(self) -> np.ndarray:
+        """Zero angles, clipped into the limits (shape (nq,))."""
+        q = pin.neutral(self.model)
+        lo, hi = self.model.lowerPositionLimit, self.model.upperPositionLimit
+        finite = np.isfinite(lo) & np.isfinite(hi)
+        q[finite] = np.clip(q[finite], lo[finite], hi[finite])
+        return q
+
+    def frame_placement(self, q: np.ndarray, frame: str) -> pin.SE3:
+        """Placement of ``frame`` in the root frame for the full configuration ``q``."""
+        fid = self.frame_id(frame)
+        pin.forwardKinematics(self.model, self.data, q)
+        return pin.updateFramePlacement(self.model, self.data, fid).copy()
+
+    def chain(self, base: str = DEFAULT_BASE, tip: str = DEFAULT_TIP, q_ref: np.ndarray | None = None) -> Chain:
+        return Chain(self, base, tip, q_ref)
+
+
+class Chain:
+    """The joints from ``base`` to ``tip``; configurations ``q`` are in chain order, shape (n,).
+
+    Positions are in metres in the base frame, angles in radians.
+    """
+
+    def __init__(self, robot: RobotModel, base: str, tip: str, q_ref: np.ndarray | None = None):
+        self.robot = robot
+        self.model = robot.model
+        self.data = robot.model.createData()
+        self.base, self.tip = base, tip
+        self.base_id = robot.frame_id(base)
+        self.tip_id = robot.frame_id(tip)
+        base_joint = self.model.frames[self.base_id].parentJoint
+        tip_joint = self.model.frames[self.tip_id].parentJoint
+        support = list(self.model.supports[tip_joint])  # root (0) ... tip_joint
+        if base_joint not in support:
+            raise ModelLoadError(f'frame "{base}" is not an ancestor of frame "{tip}": no serial chain joins them')
+        joint_ids = support[support.index(base_joint) + 1 :]
+        if not joint_ids:
+            raise ModelLoadError(f'no joint moves frame "{tip}" relative to frame "{base}"')
+        for j in joint_ids:
+            jm = self.model.joints[j]
+            if jm.nq != 1 or jm.nv != 1:
+                raise ModelLoadError(
+                    f'joint "{self.model.names[j]}" ({jm.shortname()}) is not a 1-DOF revolute/prismatic joint; '
+                    "only those are supported in a chain"
+                )
+        self.joint_ids = joint_ids
+        self.joint_names = [self.model.names[j] for j in joint_ids]
+        self.q_idx = np.array([self.model.joints[j].idx_q for j in joint_ids])
+        self.v_idx = np.array([self.model.joints[j].idx_v for j in joint_ids])
+        self.lower = self.model.lowerPositionLimit[self.q_idx].copy()
+        self.upper = self.model.upperPositionLimit[self.q_idx].copy()
+        if not (np.all(np.isfinite(self.lower)) and np.all(np.isfinite(self.upper))):
+            raise ModelLoadError(f"chain {base} -> {tip} has joints without finite position limits")
+        if np.any(self.lower > self.upper):
+            raise ModelLoadError(f"chain {base} -> {tip} has a joint whose lower limit exceeds its upper limit")
+        self.velocity_limit = self.model.velocityLimit[self.v_idx].copy()  # [rad/s] (0 = not given)
+        self.effort_limit = self.model.effortLimit[self.v_idx].copy()  # [N m]
+        self.q_ref = robot.neutral() if q_ref is None else np.asarray(q_ref, dtype=float).copy()
+        self._q_full = self.q_ref.copy()
+
+    # ----------------------------------------------------------------- configuration helpers
+    @property
+    def n(self) -> int:
+        return len(self.joint_ids)
+
+    def neutral(self) -> np.ndarray:
+        """Zero angles clipped into the limits."""
+        return np.clip(np.zeros(self.n), self.lower, self.upper)
+
+    def check_q(self, q) -> np.ndarray:
+        """``q`` as a float array of shape (n,), or :class:`InvalidInput` naming what is wrong."""
+        arr = np.asarray(q, dtype=float)
+        if arr.shape != (self.n,):
+            raise InvalidInput(
+                f"configuration has shape {arr.shape}, expected ({self.n},) for joints {self.joint_names}"
+            )
+        if not np.all(np.isfinite(arr)):
+            raise InvalidInput(f"configuration {arr.tolist()} contains NaN or inf")
+        return arr
+
+    def clamp(self, q: np.ndarray) -> np.ndarray:
+        return np.clip(q, self.lower, self.upper)
+
+    def within_limits(self, q: np.ndarray, tol: float = 0.0) -> bool:
+        return bool(np.all(q >= self.lower - tol) and np.all(q <= self.upper + tol))
+
+    def random_q(self, rng: np.random.Generator, size: int | None = None) -> np.ndarray:
+        """Uniformly random in-limit configurations, shape (n,) or (size, n)."""
+        shape = (self.n,) if size is None else (size, self.n)
+        return rng.uniform(self.lower, self.upper, size=shape)
+
+    def full_q(self, q: np.ndarray) -> np.ndarray:
+        """The full model configuration with the chain joints set to ``q``.
+
+        Returns an internal buffer: copy it to keep it.
+        """
+        self._q_full[self.q_idx] = q
+        return self._q_full
+
+    # ----------------------------------------------------------------- kinematics
+    def _forward(self, q: np.ndarray) -> tuple[pin.SE3, pin.SE3]:
+        pin.forwardKinematics(self.model, self.data, self.full_q(q))
+        oMb = pin.updateFramePlacement(self.model, self.data, self.base_id)
+        oMt = pin.updateFramePlacement(self.model, self.data, self.tip_id)
+        return oMb, oMt
+
+    def placement(self, q: np.ndarray) -> pin.SE3:
+        """Placement of the tip in the base frame (``bMt``)."""
+        oMb, oMt = self._forward(q)
+        return oMb.actInv(oMt)
+
+    def fk(self, q: np.ndarray) -> np.ndarray:
+        """Tip position [m] in the base frame, shape (3,)."""
+        oMb, oMt = self._forward(q)
+        return oMb.rotation.T @ (oMt.translation - oMb.translation)
+
+    def jacobian6(self, q: np.ndarray) -> np.ndarray:
+        """Tip Jacobian, shape (6, n): rows (linear, angular) velocity of the tip, in base-frame axes.
+
+        The linear part is the velocity of the tip frame's origin.
+        """
+        full = self.full_q(q)
+        pin.computeJointJacobians(self.model, self.data, full)
+        pin.updateFramePlacements(self.model, self.data)
+        J = pin.getFrameJacobian(self.model, self.data, self.tip_id, pin.LOCAL_WORLD_ALIGNED)[:, self.v_idx]
+        R = self.data.oMf[self.base_id].rotation
+        return np.vstack((R.T @ J[:3], R.T @ J[3:]))
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """d(tip position in base)/dq, shape (3, n)."""
+        return self.jacobian6(q)[:3]
+
+    def joint_axes(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per chain joint, in the base frame: origin positions (n, 3), unit axes (n, 3), is_revolute (n,)."""
+        full = self.full_q(q)
+        pin.computeJointJacobians(self.model, self.data, full)
+        pin.updateFramePlacement(self.model, self.data, self.base_id)
+        oMb = self.data.oMf[self.base_id]
+        Rt = oMb.rotation.T
+        origins = np.empty((self.n, 3))
+        axes = np.empty((self.n, 3))
+        revolute = np.empty(self.n, dtype=bool)
+        for k, (j, iv) in enumerate(zip(self.joint_ids, self.v_idx)):
+            origins[k] = Rt @ (self.data.oMi[j].translation - oMb.translation)
+            col = self.data.J[:, iv]  # spatial motion of joint k in the world frame
+            ang = col[3:]
+            if np.linalg.norm(ang) > 1e-12:
+                axes[k] = Rt @ (ang / np.linalg.norm(ang))
+                revolute[k] = True
+            else:
+                axes[k] = Rt @ (col[:3] / np.linalg.norm(col[:3]))
+                revolute[k] = False
+        return origins, axes, revolute

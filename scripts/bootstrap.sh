@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Create the virtual environment with the pinned stack. Usage: bootstrap.sh PYTHON VENV
+set -euo pipefail
+PYTHON=${1:-python3}
+VENV=${2:-.venv}
+
+if ! command -v "$PYTHON" >/dev/null; then
+  echo "bootstrap: $PYTHON not found; install Python 3.11 (Debian: apt-get install python3 python3-venv)" >&2
+  exit 1
+fi
+ver=$("$PYTHON" -c 'import sys; print("%d.%d" % sys.version_info[:2])')
+if [ "$ver" != "3.11" ]; then
+  echo "bootstrap: $PYTHON is Python $ver; poppy_ctrl's pinned stack needs Python 3.11" >&2
+  exit 1
+fi
+# Debian's python3 ships venv without ensurepip unless python3-venv is installed.
+if ! "$PYTHON" -c 'import ensurepip, venv' >/dev/null 2>&1; then
+  if command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
+    apt-get update -q && apt-get install -y -q python3-venv
+  else
+    echo "bootstrap: the venv module is missing; run: sudo apt-get install python3-venv" >&2
+    exit 1
+  fi
+fi
+"$PYTHON" -m venv "$VENV"
+"$VENV/bin/python" -m pip install -q --upgrade pip
+"$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[qp,bench,dev]"
