@@ -24,7 +24,7 @@ class UnknownName(InvalidInput, KeyError):
         self.kind = kind
         self.name = name
         self.choices = sorted(str(c) for c in choices)
-        shown = self.choices if len(self.choices) <= 30 else self.choices[:30] + ["..."]
+        shown = self.choices if len(self.choices) <= 30 else [*self.choices[:30], "..."]
         super().__init__(f'{kind} "{name}" is not one of {shown}')
 
     def __str__(self) -> str:  # KeyError would otherwise quote the message

@@ -22,7 +22,7 @@ COMMANDS = ("fk",)
 class OneLineParser(argparse.ArgumentParser):
     """argparse with a one-line error message (exit 2) instead of usage + message."""
 
-    def error(self, message: str):  # noqa: D401 - argparse API
+    def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
