@@ -23,15 +23,23 @@ DEFAULT_BASE = "pelvis"
 DEFAULT_TIP = "l_ankle"
 
 
-@lru_cache(maxsize=4)
-def _default_model(variant: str) -> pin.Model:
+def _build(text: str, floating: bool) -> pin.Model:
+    if floating:
+        return pin.buildModelFromXML(text, pin.JointModelFreeFlyer())
+    return pin.buildModelFromXML(text)
+
+
+@lru_cache(maxsize=8)
+def _default_model(variant: str, floating: bool) -> pin.Model:
     from poppy_ctrl.model.urdf_gen import build_urdf
 
-    return pin.buildModelFromXML(build_urdf(variant))
+    return _build(build_urdf(variant), floating)
 
 
 class RobotModel:
-    """A fixed-base kinematic model (Pinocchio) with named frames.
+    """A kinematic model (Pinocchio) with named frames; fixed base unless built with ``floating=True``.
+
+    A floating model's configuration starts with the root's free-flyer ``[x, y, z, qx, qy, qz, qw]``.
 
     Attributes:
         model: the Pinocchio model (shared, do not modify).
@@ -39,14 +47,15 @@ class RobotModel:
         source: where the description came from (path or ``"poppy_ctrl:<variant>"``).
     """
 
-    def __init__(self, model: pin.Model, source: str, urdf_text: str | None = None):
+    def __init__(self, model: pin.Model, source: str, urdf_text: str | None = None, floating: bool = False):
+        self.floating = floating
         self.model = model
         self.data = model.createData()
         self.source = source
         self.urdf_text = urdf_text  # the XML it was built from (Placo needs it)
 
     @classmethod
-    def default(cls, variant: str = "legs") -> RobotModel:
+    def default(cls, variant: str = "legs", floating: bool = False) -> RobotModel:
         """The project's generated model (``"legs"`` or ``"lumped"``), identical to ``urdf/``."""
         from poppy_ctrl.model.urdf_gen import VARIANTS
 
@@ -54,10 +63,10 @@ class RobotModel:
             raise InvalidInput(f'model variant "{variant}" is not one of {list(VARIANTS)}')
         from poppy_ctrl.model.urdf_gen import build_urdf
 
-        return cls(_default_model(variant), f"poppy_ctrl:{variant}", build_urdf(variant))
+        return cls(_default_model(variant, floating), f"poppy_ctrl:{variant}", build_urdf(variant), floating)
 
     @classmethod
-    def from_urdf(cls, path: str | Path) -> RobotModel:
+    def from_urdf(cls, path: str | Path, floating: bool = False) -> RobotModel:
         """Load a URDF file (kinematics and inertias only; meshes are not opened)."""
         path = Path(path)
         if not path.is_file():
@@ -66,18 +75,18 @@ class RobotModel:
             text = path.read_text()
         except (OSError, UnicodeDecodeError) as e:
             raise ModelLoadError(f'URDF file "{path}" cannot be read: {e}') from e
-        return cls.from_string(text, source=str(path))
+        return cls.from_string(text, source=str(path), floating=floating)
 
     @classmethod
-    def from_string(cls, text: str, source: str = "<string>") -> RobotModel:
+    def from_string(cls, text: str, source: str = "<string>", floating: bool = False) -> RobotModel:
         try:
-            model = pin.buildModelFromXML(text)
+            model = _build(text, floating)
         except Exception as e:  # Pinocchio raises ValueError/RuntimeError with multi-line texts
             first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise ModelLoadError(f'"{source}" is not a valid URDF: {first}') from e
         if model.nq == 0:
             raise ModelLoadError(f'"{source}" has no movable joint')
-        return cls(model, source, text)
+        return cls(model, source, text, floating)
 
     @property
     def frame_names(self) -> list[str]:
@@ -93,7 +102,7 @@ class RobotModel:
         return self.model.getFrameId(name)
 
     def neutral(self) -> np.ndarray:
-        """Zero angles, clipped into the limits (shape (nq,))."""
+        """Zero angles, clipped into the limits (shape (nq,)); a floating root at the origin."""
         q = pin.neutral(self.model)
         lo, hi = self.model.lowerPositionLimit, self.model.upperPositionLimit
         finite = np.isfinite(lo) & np.isfinite(hi)
