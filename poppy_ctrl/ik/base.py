@@ -56,7 +56,10 @@ class IKResult:
 
 def check_target(target) -> np.ndarray:
     """A finite 3-vector [m], or :class:`InvalidInput` naming the bad value."""
-    arr = np.asarray(target, dtype=float) if not isinstance(target, str) else None
+    try:
+        arr = None if isinstance(target, str) else np.asarray(target, dtype=float)
+    except (TypeError, ValueError):
+        arr = None
     if arr is None or arr.shape != (3,):
         raise InvalidInput(f"target {target!r} must be a 3-vector (x, y, z) in metres")
     if not np.all(np.isfinite(arr)):

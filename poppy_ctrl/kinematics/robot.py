@@ -173,7 +173,10 @@ class Chain:
 
     def check_q(self, q) -> np.ndarray:
         """``q`` as a float array of shape (n,), or :class:`InvalidInput` naming what is wrong."""
-        arr = np.asarray(q, dtype=float)
+        try:
+            arr = np.asarray(q, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidInput(f"configuration {q!r} is not numeric; expected {self.n} angles") from None
         if arr.shape != (self.n,):
             raise InvalidInput(
                 f"configuration has shape {arr.shape}, expected ({self.n},) for joints {self.joint_names}"
