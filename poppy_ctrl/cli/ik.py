@@ -1,0 +1,126 @@
+"""``poppy-ctrl ik``: batch inverse kinematics, one CSV row of targets in -> one CSV row of joint angles out.
+
+Input: a CSV with a header containing ``x,y,z`` (tip targets [m] in the chain's base frame). Output: one
+row per target with ``x,y,z``, one column per chain joint (named by the joint, radians), ``converged``
+(0/1), ``error_m`` (final tip-to-target distance [m]), ``iterations`` and ``time_s``. Every input is
+validated before any solving, and the output is written atomically at the end, so a bad input or a
+failure never leaves an output file behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+from pathlib import Path
+
+import numpy as np
+
+from poppy_ctrl.cli.common import add_chain_args, chain_from_args, parse_vector
+from poppy_ctrl.exceptions import InvalidInput, JointLimitViolation
+from poppy_ctrl.io import read_csv_columns, write_csv
+
+# The solver used without --solver. "jacobian" is the paper's baseline (paper setting: pinv, gamma = 0.005,
+# stop at 10,000 iterations or 1 cm); switch this to the QP solver's registry name once it is the reference.
+DEFAULT_SOLVER = "jacobian"
+TARGET_COLUMNS = ("x", "y", "z")
+
+
+def add_parser(sub) -> None:
+    from poppy_ctrl.ik import SOLVERS  # read at run time: every registered solver is a choice
+
+    p = sub.add_parser(
+        "ik",
+        help="batch inverse kinematics: tip targets (CSV x,y,z) -> joint angles (CSV)",
+        description="Solve IK for every row of --targets (header x,y,z; metres, base frame) and write one row "
+        "per target to --out: x,y,z, one column per chain joint [rad], converged (0/1), error_m, iterations, "
+        "time_s. Without --tol/--max-iter each solver uses its own default (the baselines: the paper's rule, "
+        "1 cm or 10,000 iterations).",
+    )
+    p.add_argument("--targets", required=True, metavar="IN.csv", help="CSV with a header x,y,z [m, base frame]")
+    p.add_argument("--out", required=True, metavar="OUT.csv", help="output CSV (written atomically)")
+    p.add_argument(
+        "--solver",
+        default=DEFAULT_SOLVER,
+        choices=sorted(SOLVERS),
+        help=f"IK method from the solver registry (default: {DEFAULT_SOLVER})",
+    )
+    add_chain_args(p)
+    p.add_argument("--tol", type=float, metavar="M", help="stop when the tip is within M metres of the target")
+    p.add_argument("--max-iter", type=int, metavar="N", help="maximum number of iterations per target")
+    p.add_argument("--backend", metavar="NAME", help="backend of the solver (only for solvers that have backends)")
+    p.add_argument("--q0", metavar="Q1,Q2,...", help="start configuration [rad] in chain order (default: zero pose)")
+    p.add_argument("--summary", action="store_true", help="print one summary line (targets, converged, median time)")
+    p.set_defaults(func=run)
+
+
+def _solver_class(name: str):
+    from poppy_ctrl.ik import solver_class
+
+    try:
+        return solver_class(name)
+    except ImportError as e:  # a registered solver whose optional dependency is missing
+        raise InvalidInput(f'solver "{name}" is not available here: {e}') from None
+
+
+def _accepts(cls, param: str) -> bool:
+    params = inspect.signature(cls.__init__).parameters.values()
+    return any(p.name == param or p.kind is inspect.Parameter.VAR_KEYWORD for p in params)
+
+
+def _check_out(out: str, targets: str) -> None:
+    path = Path(out)
+    if path.is_dir():
+        raise InvalidInput(f'--out "{out}" is a directory; give a file name')
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise InvalidInput(f'--out "{out}": folder "{parent}" does not exist')
+    if Path(targets).exists() and path.exists() and path.resolve() == Path(targets).resolve():
+        raise InvalidInput(f'--out "{out}" is the --targets file; give another output file')
+
+
+def run(args: argparse.Namespace) -> int:
+    # Validate everything before solving anything.
+    _check_out(args.out, args.targets)
+    targets = read_csv_columns(args.targets, TARGET_COLUMNS)
+    chain = chain_from_args(args)
+    cls = _solver_class(args.solver)
+    options: dict[str, object] = {}
+    if args.tol is not None:
+        options["tol"] = args.tol
+    if args.max_iter is not None:
+        options["max_iter"] = args.max_iter
+    if args.backend is not None:
+        if not _accepts(cls, "backend"):
+            raise InvalidInput(
+                f'--backend "{args.backend}" applies only to solvers that have backends; '
+                f'solver "{args.solver}" has none'
+            )
+        options["backend"] = args.backend
+    solver = cls(chain, **options)
+    q0 = None
+    if args.q0 is not None:
+        q0 = parse_vector(args.q0, "--q0", chain.n)
+        if not chain.within_limits(q0, 1e-9):
+            raise InvalidInput(
+                f'--q0 "{args.q0}" is outside the joint limits [{np.round(chain.lower, 6).tolist()}, '
+                f"{np.round(chain.upper, 6).tolist()}] rad of {chain.joint_names}"
+            )
+
+    rows, times, n_conv = [], [], 0
+    for target in targets:
+        res = solver.solve(target, q0)
+        if not chain.within_limits(res.q, 1e-9):  # defence in depth: never write an out-of-limit row
+            raise JointLimitViolation(
+                f"internal error: solver {args.solver} returned {res.q.tolist()} outside the limits"
+            )
+        rows.append([*target.tolist(), *res.q.tolist(), int(res.converged), res.error_m, res.iterations, res.time_s])
+        times.append(res.time_s)
+        n_conv += int(res.converged)
+    header = [*TARGET_COLUMNS, *chain.joint_names, "converged", "error_m", "iterations", "time_s"]
+    write_csv(args.out, header, rows)
+    if args.summary:
+        print(
+            f"ik ({args.solver}): {len(rows)} targets, {n_conv} converged, "
+            f"median time {1e3 * float(np.median(times)):.3f} ms -> {args.out}"
+        )
+    return 0
