@@ -50,3 +50,16 @@ class SolverFailed(PoppyCtrlError):
 
 class JointLimitViolation(PoppyCtrlError):
     """Raised before a configuration outside the joint limits could be returned or written."""
+
+
+class TrajectoryInfeasible(SolverFailed):
+    """A trajectory optimisation found no solution meeting every requirement (nothing is returned).
+
+    ``status`` keeps the solver's return status, ``requirement`` names what could not be met
+    (e.g. ``"clearance"``), and ``violations`` maps each requirement to its worst violation.
+    """
+
+    def __init__(self, message: str, status: object = None, requirement: str = "", violations: dict | None = None):
+        self.requirement = requirement
+        self.violations = dict(violations or {})
+        super().__init__(message, status)
