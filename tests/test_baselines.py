@@ -245,3 +245,53 @@ def test_bad_targets_and_starts(left_leg, name):
             s.solve(bad)
     with pytest.raises(InvalidInput, match="outside the joint limits"):
         s.solve([0.0, 0.07, -0.3], left_leg.upper + 0.1)
+
+
+def _load_table4():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "table4.py"
+    spec = importlib.util.spec_from_file_location("table4_experiment", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_table4_smoke_outputs_are_consistent(tmp_path, left_leg):
+    import csv
+
+    out = tmp_path / "t4"
+    assert _load_table4().main(["--smoke", "--out", str(out)]) == 0
+    for name in ("table4.csv", "figure2_paths.csv", "table4.md", "figure2.png"):
+        assert (out / name).is_file(), f"table4.py must write {name}"
+    assert (out / "figure2.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", "figure2.png is a PNG"
+    rows = list(csv.DictReader((out / "table4.csv").open()))
+    table = [r for r in rows if r["kind"] == "table"]
+    assert len(table) == 2 * 2 * 3, "starts x targets x runs of tasks/paper_targets.toml"
+    assert any(r["kind"] == "sweep" for r in rows), "the gamma sweep is in the CSV"
+    md = (out / "table4.md").read_text()
+    joints = left_leg.joint_names
+    for r in rows:
+        err_cm, it = float(r["error_cm"]), int(r["iterations"])
+        assert (r["converged"] == "1") == (err_cm <= 1.0), "converged iff within the paper's 1 cm"
+        assert 0 <= it <= 10_000
+        q = np.radians([float(r[f"{j}_deg"]) for j in joints])
+        assert left_leg.within_limits(q, 1e-9), "written configurations stay inside the limits"
+        target = paper_to_pelvis((float(r["X_cm"]), float(r["Y_cm"]), float(r["Z_cm"])))
+        assert abs(np.linalg.norm(left_leg.fk(q) - target) * 100 - err_cm) < 1e-6, "error_cm = |fk(q) - target|"
+    for r in table:
+        assert f"| {r['label']} | " in md, "every CSV row appears in the Markdown table"
+    assert "| 560 |" in md, "the paper's numbers are shown side by side"
+    # Recompute one row from scratch: the CSV holds the solver's actual output.
+    r = next(r for r in table if (r["start"], r["target"], r["run"]) == ("knee1", "T2", "jacobian_paper"))
+    res = make_solver("jacobian", left_leg).solve(paper_to_pelvis(T2_CM), KNEE1)
+    assert int(r["iterations"]) == res.iterations and abs(float(r["error_cm"]) - 100 * res.error_m) < 1e-9
+    # Figure data: one point per iterate of the T1 runs it shows.
+    paths = list(csv.DictReader((out / "figure2_paths.csv").open()))
+    for r in table:
+        if r["target"] == "T1" and r["run"] in ("ccd", "jacobian_paper"):
+            pts = [p for p in paths if (p["start"], p["run"]) == (r["start"], r["run"])]
+            assert len(pts) == int(r["iterations"]) + 1, "figure path = start + one point per iteration"
+            last = np.array([float(pts[-1][k]) for k in ("X_cm", "Y_cm", "Z_cm")])
+            assert abs(np.linalg.norm(last - np.array(T1_CM)) - float(r["error_cm"])) < 1e-6
