@@ -1,7 +1,7 @@
 """One control tick of the floating-base lower body: Placo's QP step against ours, on a small squat.
 
-    .venv/bin/python experiments/step_benchmark.py --out outputs/step_benchmark           # ~10 s
-    .venv/bin/python experiments/step_benchmark.py --out /tmp/step_bench --smoke          # ~1 s
+    .venv/bin/python experiments/step_benchmark.py --out outputs/step_benchmark           # ~1 s
+    .venv/bin/python experiments/step_benchmark.py --out /tmp/step_bench --smoke          # < 1 s
 
 Scenario (both steppers, closed loop ``q <- step(q, targets)``): the robot stands on flat soles
 (hip_y = -0.3, knee_y = 0.6, ankle_y = -0.3 rad), soles held where they are, pelvis upright; the CoM

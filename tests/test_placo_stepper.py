@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from poppy_ctrl.control.api import StepTargets, StepWeights
 from poppy_ctrl.control.placo_stepper import PlacoStepper
-from poppy_ctrl.exceptions import FrameNotFound, InvalidInput, SolverFailed
+from poppy_ctrl.exceptions import FrameNotFound, InvalidInput, ModelLoadError, SolverFailed
 from poppy_ctrl.kinematics.robot import RobotModel
 
 TOL = 1e-9  # [rad] limit slack of the project's safety property
@@ -284,6 +284,10 @@ def test_bad_construction_raises_typed_errors(robot):
     )
     with pytest.raises(FrameNotFound, match="l_sole"):
         PlacoStepper(DT, arm)
+    text = RobotModel.default("legs").urdf_text
+    no_speed = RobotModel.from_string(text.replace('velocity="5.75958653158"', 'velocity="0"'), floating=True)
+    with pytest.raises(ModelLoadError, match="velocity limits"):
+        PlacoStepper(DT, no_speed)
 
 
 def test_step_benchmark_smoke_writes_data_then_report(tmp_path, capsys):

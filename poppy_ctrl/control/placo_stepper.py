@@ -20,7 +20,7 @@ import numpy as np
 import placo
 
 from poppy_ctrl.control.api import LowerBodyStepper, StepResult, StepTargets, StepWeights
-from poppy_ctrl.exceptions import InvalidInput, SolverFailed
+from poppy_ctrl.exceptions import InvalidInput, ModelLoadError, SolverFailed
 from poppy_ctrl.ik.base import LIMIT_TOL
 from poppy_ctrl.ik.placo_ik import CLIP_TOL, load_placo_robot
 from poppy_ctrl.kinematics.robot import RobotModel
@@ -108,9 +108,9 @@ class PlacoStepper(LowerBodyStepper):
         self.upper = model.upperPositionLimit[self.map.pin_q].copy()
         self.velocity_limit = model.velocityLimit[self.map.pin_v].copy()  # [rad/s]
         if not (np.isfinite(self.lower).all() and np.isfinite(self.upper).all()):
-            raise InvalidInput(f'robot "{self.robot.source}" has joints without finite position limits')
+            raise ModelLoadError(f'robot "{self.robot.source}" has joints without finite position limits')
         if not (np.isfinite(self.velocity_limit).all() and (self.velocity_limit > 0).all()):
-            raise InvalidInput(
+            raise ModelLoadError(
                 f'robot "{self.robot.source}" lacks positive velocity limits {self.velocity_limit.tolist()}: '
                 "the stepper enforces them"
             )
