@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from poppy_ctrl.exceptions import InvalidInput, UnknownName
 from poppy_ctrl.ik import make_solver
-from poppy_ctrl.ik.ccd import PAPER_MAX_ITER, PAPER_TOL, CCDSolver
+from poppy_ctrl.ik.ccd import PAPER_MAX_ITER, PAPER_TOL, CCDSolver, joint_lines
 from poppy_ctrl.ik.jacobian import PAPER_GAMMA, TUNED_GAMMA, JacobianSolver
 from poppy_ctrl.kinematics.frames import paper_to_pelvis
 from poppy_ctrl.kinematics.robot import RobotModel
@@ -88,6 +88,21 @@ def test_works_on_other_chains_with_prismatic_joint(name, opts, rng):
         _check_result(chain, res, res.target, 1e-4, 500)
     rate = np.mean([r.converged for r in results])
     assert rate >= 0.95, f"{name} reached only {rate:.0%} of FK targets on a 3-DOF RPR arm"
+
+
+@pytest.mark.parametrize("which", ["leg", "rpr"])
+def test_joint_lines_match_chain_joint_axes(robot, rng, which):
+    """CCD reads the joint axes from one tip Jacobian; they must be the lines of Chain.joint_axes."""
+    chain = (
+        robot.chain("pelvis", "l_ankle") if which == "leg" else RobotModel.from_string(RPR_URDF).chain("base", "tip")
+    )
+    for q in chain.random_q(rng, 50):
+        points, axes, revolute = (np.array(x) for x in joint_lines(chain, q, chain.fk(q)))
+        origins, axes_ref, revolute_ref = chain.joint_axes(q)
+        np.testing.assert_array_equal(revolute, revolute_ref, err_msg="same joint kinds")
+        np.testing.assert_allclose(axes, axes_ref, atol=1e-12, err_msg="same unit axes (signed)")
+        off_line = np.cross(points - origins, axes_ref)[revolute_ref]
+        np.testing.assert_allclose(off_line, 0.0, atol=1e-12, err_msg="the points lie on the joint axes")
 
 
 def test_right_leg_mirrors_left_leg(robot):

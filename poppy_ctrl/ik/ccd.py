@@ -2,10 +2,16 @@
 
 One iteration is one sweep over the chain from the last joint to the first. For each joint the paper
 rotates it by the angle between the lines (joint -> tip) and (joint -> target). For a joint with a
-fixed axis that angle is taken between the two vectors projected on the plane normal to the axis
-(the rotation the joint can actually make), signed about the axis. A prismatic joint moves along its
-axis by the projection of the tip error. Every per-joint update is clamped into the joint's range, so
-no intermediate configuration leaves the limits.
+fixed axis that angle is taken between the two vectors projected on the plane normal to the axis (the
+rotation the joint can actually make), signed about the axis, the shorter way round; a joint whose
+projection is degenerate (it does not move the tip, like the ankle for the ankle point) is skipped.
+A prismatic joint moves along its axis by the projection of the tip error. Every per-joint update is
+clamped into the joint's range, so no intermediate configuration leaves the limits. Each update turns
+its joint towards that joint's best angle (along which the distance only falls), so the distance to
+the target never grows.
+
+The joint axes are those of :meth:`Chain.joint_axes`, read from one tip Jacobian per sweep
+(:func:`joint_lines`, 4x cheaper); they stay exact through the sweep because it runs backwards.
 
 The stop rule defaults to the paper's: at most 10,000 sweeps, or tip-to-target distance < 1 cm.
 """
@@ -61,6 +67,35 @@ def _signed_angle(p, t, o, a):
     return math.atan2(sin, cos)
 
 
+def joint_lines(chain: Chain, q: np.ndarray, tip: np.ndarray) -> tuple[list, list, list]:
+    """Per chain joint, in the base frame: a point on its axis, the unit axis, is_revolute (lists of n).
+
+    The same lines as :meth:`Chain.joint_axes` (whose points are the joint frames' origins; any point of
+    the axis serves CCD), read from one tip Jacobian at about a quarter of the cost: for a revolute joint
+    the column is (v, w) with w along the axis and v = w x r, r = tip - (a point on the axis), so
+    (v / |w|) x a is the part of r normal to the axis, and tip minus that part lies on the axis. A prismatic
+    joint's column is (axis, 0). ``tip`` is ``chain.fk(q)``. Plain floats: n is small, numpy calls cost more.
+    """
+    J = chain.jacobian6(q).T.tolist()  # n rows (vx, vy, vz, wx, wy, wz)
+    px, py, pz = tip.tolist()
+    points, axes, revolute = [], [], []
+    for vx, vy, vz, wx, wy, wz in J:
+        w = math.sqrt(wx * wx + wy * wy + wz * wz)
+        if w > 1e-12:
+            ax, ay, az = wx / w, wy / w, wz / w
+            vx, vy, vz = vx / w, vy / w, vz / w
+            # r_normal = v x a
+            points.append((px - (vy * az - vz * ay), py - (vz * ax - vx * az), pz - (vx * ay - vy * ax)))
+            axes.append((ax, ay, az))
+            revolute.append(True)
+        else:
+            v = math.sqrt(vx * vx + vy * vy + vz * vz)
+            points.append((px, py, pz))
+            axes.append((vx / v, vy / v, vz / v))
+            revolute.append(False)
+    return points, axes, revolute
+
+
 class CCDSolver(IKSolver):
     """The paper's CCD on any revolute/prismatic :class:`Chain`.
 
@@ -96,12 +131,11 @@ class CCDSolver(IKSolver):
 
     def _sweep(self, q: list[float], tip: np.ndarray, target: tuple) -> list[float]:
         """One sweep, last joint to first, from ``q`` whose tip is ``tip``; updates ``q`` in place (clamped)."""
-        origins, axes, revolute = self.chain.joint_axes(np.asarray(q))
+        origins, axes, revolute = joint_lines(self.chain, np.asarray(q), tip)
         # Joint k's placement depends only on the joints before it, so the placements computed at the start
         # of the sweep stay exact while the sweep works backwards; only the tip moves, and it is moved
         # analytically by each joint's actual (clamped) motion.
         p = tuple(tip.tolist())
-        origins, axes, revolute = origins.tolist(), axes.tolist(), revolute.tolist()
         lo, hi = self._lower, self._upper
         for k in range(len(q) - 1, -1, -1):
             o, a = origins[k], axes[k]
