@@ -70,7 +70,10 @@ def optimized_bounds(ws: Workspace, starts: int = 4) -> Bounds:
     lo, hi = ws.bounds[0].copy(), ws.bounds[1].copy()
     for axis in range(3):
         for sign, vals, qs in ((1.0, hi, hi_q), (-1.0, lo, lo_q)):
-            order = np.argsort(-sign * ws.points[:, axis])[:starts]
+            key = -sign * ws.points[:, axis]
+            k = min(starts, len(key))
+            top = np.argpartition(key, k - 1)[:k]  # O(N), not a full sort of N samples
+            order = top[np.argsort(key[top])]
             best_q, best = ws.configurations[order[0]], ws.points[order[0], axis]
             for i in order:
 

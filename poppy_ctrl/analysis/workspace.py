@@ -189,6 +189,13 @@ class Workspace:
             self._cache["hull"] = float(ConvexHull(self.points).volume)
         return self._cache["hull"]
 
+    def with_voxels(self, voxel_size: float, margin_voxels: int | None = None) -> Workspace:
+        """The same samples with another voxel size [m] (and margin): a new occupancy model and estimate."""
+        k = self.margin_voxels if margin_voxels is None else margin_voxels
+        ws = _build(self.chain, self.configurations, self.points, voxel_size, k, self.seed, self.limit_fraction)
+        ws._cache.update(self._cache)  # KD-tree and hull depend on the points only
+        return ws
+
     def to_paper(self, side: str | None = None) -> PaperView:
         """The points and bounds in the paper's frame [cm] (``side`` None: "right" for an ``r_`` tip, else "left")."""
         if side is None:
@@ -213,27 +220,36 @@ def sample_workspace(
     ``margin_voxels`` >= 0 of dilation for :meth:`Workspace.contains`. ~1 us per sample.
     """
     chain = _check_chain(chain)
-    h = check_voxel_size(voxel_size)
+    check_voxel_size(voxel_size)
+    _check_margin(margin_voxels)
+    q = sample_configurations(chain, n, seed, limit_fraction)
+    return _build(chain, q, batch_fk(chain, q), voxel_size, margin_voxels, seed, float(limit_fraction))
+
+
+def _check_margin(margin_voxels) -> int:
     if isinstance(margin_voxels, bool) or not isinstance(margin_voxels, Integral) or margin_voxels < 0:
         raise InvalidInput(f"margin_voxels = {margin_voxels!r} is not allowed; it must be an integer >= 0")
-    q = sample_configurations(chain, n, seed, limit_fraction)
-    pts = batch_fk(chain, q)
-    grid = build_grid(pts, h, pad=int(margin_voxels) + 1)
+    return int(margin_voxels)
+
+
+def _build(chain, q, pts, voxel_size, margin_voxels, seed, limit_fraction) -> Workspace:
+    h = check_voxel_size(voxel_size)
+    k = _check_margin(margin_voxels)
+    grid = build_grid(pts, h, pad=k + 1)
     quarter = max(1, len(pts) // 4)
-    check = volume_of(build_grid(pts[:quarter], h), quarter)
     return Workspace(
         chain=chain,
         points=pts,
         configurations=q,
         voxel_size=h,
-        margin_voxels=int(margin_voxels),
+        margin_voxels=k,
         volume=volume_of(grid, len(pts)),
-        volume_check=check,
+        volume_check=volume_of(build_grid(pts[:quarter], h), quarter),
         bounds=np.vstack((pts.min(axis=0), pts.max(axis=0))),
         seed=seed,
-        limit_fraction=float(limit_fraction),
+        limit_fraction=limit_fraction,
         grid=grid,
-        _inside=dilate(grid.occupied, int(margin_voxels)),
+        _inside=dilate(grid.occupied, k),
     )
 
 
