@@ -283,9 +283,11 @@ class PlacoSolver(IKSolver):
         state, idx = self.robot.state, self._chain_idx
         lo_l, hi_l = self.chain.lower.tolist(), self.chain.upper.tolist()
         tip_of, add = self._tip, rec.add
-        for attempt, seed in enumerate((q0, *self.seeds)):
+        seeds = self.seeds
+        for attempt in range(len(seeds) + 1):
             if best_err <= tol or k >= budget:
                 break
+            seed = q0 if attempt == 0 else seeds[attempt - 1]
             attempts += 1
             self._set_chain(seed)
             err = best_err
