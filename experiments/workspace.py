@@ -50,6 +50,7 @@ VOXELS = (0.04, 0.028, 0.02, 0.014, 0.01)  # [m], steps of sqrt(2)
 SMOKE_VOXELS = (0.04, 0.028, 0.02)
 COUNT_DIVISORS = (16, 4, 1)  # sample counts N/16, N/4, N
 MARGIN_VOXELS = 1
+FRESH_N = 200_000  # unseen reachable points per draw for the classifier check
 CALIBRATION_CENTRE = np.array([0.0123, 0.0456, -0.0789])  # [m] off the voxel lattice on purpose
 
 # Paper frame [cm]. The two legible Table 4 targets, then points that cannot be reached.
@@ -230,6 +231,15 @@ def _classify(ws) -> list[list]:
     return rows
 
 
+def _fresh_check(ws, n: int, seed: int) -> list[list]:
+    """Reachable points the model has not seen (another seed): the share it classifies inside."""
+    rows = []
+    for f in (0.0, 0.3):
+        q = sample_configurations(ws.chain, n, seed=seed, limit_fraction=f)
+        rows.append([f, seed, n, float(ws.contains(batch_fk(ws.chain, q)).mean())])
+    return rows
+
+
 def _bounds(ws) -> list[list]:
     """Per paper axis: sample min/max, optimised min/max [cm], witness angles [deg] of both."""
     ob = optimized_bounds(ws)
@@ -278,7 +288,9 @@ def run(args: argparse.Namespace, command: str) -> int:
 
     t = time.perf_counter()
     cls_rows = _classify(ws)
-    timings["classification + witnesses"] = time.perf_counter() - t
+    fresh_rows = _fresh_check(ws, min(n, FRESH_N), seed + 1000)
+    timings["classification + witnesses + fresh check"] = time.perf_counter() - t
+    write_csv(out / "fresh_check.csv", ["limit_fraction", "seed", "n_points", "inside_fraction"], fresh_rows)
     cls_header = ["name", "X_cm", "Y_cm", "Z_cm", "inside", "nearest_sample_cm", "witness_found", "witness_error_cm"]
     write_csv(out / "classification.csv", cls_header + [f"witness_{j}_deg" for j in chain.joint_names], cls_rows)
 
@@ -297,7 +309,7 @@ def run(args: argparse.Namespace, command: str) -> int:
     _plots(out, pts_cm, marks, np.array(inside), pelvis_to_paper(np.array([0.0, HIP_YAW_LATERAL, 0.0])))
     timings["plots"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t_start
-    report = _report(args, command, voxels, study, hull, cls_rows, bound_rows, chain.joint_names, timings)
+    report = _report(args, command, voxels, study, hull, cls_rows, fresh_rows, bound_rows, chain.joint_names, timings)
     with atomic_write(out / "workspace.md") as f:
         f.write(report)
 
@@ -310,7 +322,7 @@ def run(args: argparse.Namespace, command: str) -> int:
     return 0
 
 
-def _report(args, command, voxels, s, hull, cls_rows, bound_rows, joint_names, timings) -> str:
+def _report(args, command, voxels, s, hull, cls_rows, fresh_rows, bound_rows, joint_names, timings) -> str:
     counts, by, h_star = s["counts"], s["by"], s["h_star"]
     n = counts[-1]
     best = by[h_star, n]
@@ -377,6 +389,13 @@ def _report(args, command, voxels, s, hull, cls_rows, bound_rows, joint_names, t
         f"point farther than {(MARGIN_VOXELS + 1) * h_star * math.sqrt(3) * 100:.2f} cm from every sample is. "
         "Witness: an in-limit configuration reaching the target within 1e-4 cm, searched by bounded least "
         "squares from the 8 nearest samples (found = proof of reachability; not found = evidence only).",
+        "",
+        "Check on reachable points the model has not seen (fresh_check.csv): "
+        + "; ".join(
+            f"{int(r[2])} FK points of seed {int(r[1])} drawn with limit_fraction {r[0]:g}: {r[3]:.4%} inside"
+            for r in fresh_rows
+        )
+        + ".",
         "",
         f"| point | X, Y, Z [cm] | inside | nearest sample [cm] | witness | witness angles [deg] "
         f"({', '.join(joint_names)}) |",

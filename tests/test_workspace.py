@@ -276,3 +276,18 @@ def test_bad_convergence_and_fk_arguments_raise(ws, leg):
         reach_witness(ws, [0.1, 0.1, 0.1], starts=0)
     with pytest.raises(InvalidInput):
         optimized_bounds(ws, starts=0)
+
+
+def test_with_voxels_equals_sampling_at_that_voxel_size(leg):
+    coarse = sample_workspace(leg, n=50_000, seed=5, voxel_size=0.04)
+    direct = sample_workspace(leg, n=50_000, seed=5, voxel_size=0.02, margin_voxels=2)
+    rebinned = coarse.with_voxels(0.02, margin_voxels=2)
+    assert rebinned.volume == direct.volume and rebinned.volume_check == direct.volume_check
+    probe = sample_configurations(leg, 2000, seed=6, limit_fraction=0.0)
+    near = batch_fk(leg, probe)
+    far = near * 1.6  # mostly outside: the probe must see both answers
+    probe_pts = np.vstack((near, far))
+    assert np.array_equal(rebinned.contains(probe_pts), direct.contains(probe_pts))
+    assert direct.contains(near).all() and not direct.contains(far).all(), "the probe must hit both answers"
+    with pytest.raises(InvalidInput):
+        coarse.with_voxels(-1.0)
