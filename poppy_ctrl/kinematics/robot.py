@@ -189,7 +189,7 @@ class Chain:
         return np.clip(q, self.lower, self.upper)
 
     def within_limits(self, q: np.ndarray, tol: float = 0.0) -> bool:
-        return bool(np.all(q >= self.lower - tol) and np.all(q <= self.upper + tol))
+        return bool((q >= self.lower - tol).all() and (q <= self.upper + tol).all())
 
     def random_q(self, rng: np.random.Generator, size: int | None = None) -> np.ndarray:
         """Uniformly random in-limit configurations, shape (n,) or (size, n)."""
