@@ -164,7 +164,7 @@ def _plots(out: Path, pts_cm: np.ndarray, marks_cm: np.ndarray, inside: np.ndarr
     ax.set_zlabel(names[2])
     ax.set_box_aspect(np.ptp(sub, axis=0))
     ax.view_init(elev=18, azim=-60)
-    ax.set_title(f"Left-leg ankle workspace (paper frame), {len(sub)} uniform samples; stars: targets inside")
+    ax.set_title(f"Left-leg ankle workspace, paper frame\n{len(sub)} uniform samples; stars: targets inside")
     with atomic_write(out / "workspace_3d.png", "wb") as f:
         fig.savefig(f, format="png", dpi=110)
     plt.close(fig)
