@@ -16,6 +16,7 @@ from poppy_ctrl.kinematics.robot import Chain
 SOLVERS: dict[str, str] = {
     "ccd": "poppy_ctrl.ik.ccd:CCDSolver",
     "jacobian": "poppy_ctrl.ik.jacobian:JacobianSolver",
+    "qp": "poppy_ctrl.ik.qp:QPSolver",
     "placo": "poppy_ctrl.ik.placo_ik:PlacoSolver",
 }
 

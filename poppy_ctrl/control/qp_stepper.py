@@ -1,0 +1,183 @@
+"""Our floating-base stepping controller: one differential-IK QP per control tick.
+
+Soft tasks (weights from :class:`~poppy_ctrl.control.api.StepWeights`, each multiplying a squared
+residual): both soles' pose (:class:`~poppy_ctrl.ik.tasks.FramePoseTask`, position and orientation
+weighted separately), the centre of mass (:class:`~poppy_ctrl.ik.tasks.ComTask`), the pelvis
+orientation (:class:`~poppy_ctrl.ik.tasks.OrientationTask` on ``pelvis``) and a joint posture
+(:class:`~poppy_ctrl.ik.tasks.PostureTask`; without a posture target it pulls towards the current
+joints, i.e. it penalises joint motion). Hard constraints: joint position limits and the motors' velocity
+limits from the URDF over one tick (``|dq| <= v_max dt``). The feet are soft on purpose: with 5-DOF
+legs (no ankle roll) two 6-D foot tasks are rank-deficient and would make a hard QP infeasible whenever a
+target cannot be met exactly; as soft tasks the QP is always feasible (``dq = 0`` satisfies the limits).
+
+Configurations follow :mod:`poppy_ctrl.control.api` (Pinocchio free-flyer ``q`` (17,), ``v`` (16,)).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from poppy_ctrl.control.api import LowerBodyStepper, StepResult, StepTargets, StepWeights
+from poppy_ctrl.exceptions import InvalidInput, ModelLoadError, SolverFailed
+from poppy_ctrl.ik.base import LIMIT_TOL
+from poppy_ctrl.ik.limits import ConfigurationLimit, VelocityLimit, check_dt
+from poppy_ctrl.ik.qp import IKProblemBuilder
+from poppy_ctrl.ik.tasks import ComTask, FloatingState, FramePoseTask, OrientationTask, PostureTask
+from poppy_ctrl.ik.tasks.task import check_weight
+from poppy_ctrl.kinematics.robot import RobotModel
+from poppy_ctrl.qp import make_backend
+
+FEET = ("l_sole", "r_sole")
+PELVIS = "pelvis"
+QUATERNION_TOL = 1e-6  # max |norm(q) - 1| accepted for the pelvis quaternion
+STEP_TOL = 1e-9  # [rad] slack on the velocity-limit check (backend tolerance 1e-9)
+
+
+class QPStepper(LowerBodyStepper):
+    """One QP step per call for the floating-base lower body (registry-free; see the module docstring).
+
+    Args:
+        dt: control period [s] (> 0).
+        robot: a floating-base model with frames ``l_sole``, ``r_sole``, ``pelvis`` and positive velocity
+            limits (default ``RobotModel.default("legs", floating=True)``).
+        backend: QP backend name (``poppy_ctrl.qp.available_backends()``; default ``"proxsuite"``).
+        backend_settings: options forwarded to the backend.
+        damping: Tikhonov weight on ``|dq|^2`` (>= 0), mostly for the free-flyer coordinates.
+    """
+
+    name = "qp"
+
+    def __init__(
+        self,
+        dt: float,
+        robot: RobotModel | None = None,
+        *,
+        backend: str = "proxsuite",
+        backend_settings: dict | None = None,
+        damping: float = 1e-6,
+    ):
+        dt = check_dt(dt)
+        if dt is None:
+            raise InvalidInput("dt = None is not allowed; the stepper needs a control period in seconds")
+        super().__init__(dt)
+        self.robot = RobotModel.default("legs", floating=True) if robot is None else robot
+        if not isinstance(self.robot, RobotModel) or not self.robot.floating:
+            raise InvalidInput(f"robot {self.robot!r} must be a RobotModel built with floating=True")
+        for frame in (*FEET, PELVIS):
+            self.robot.frame_id(frame)  # FrameNotFound names the valid frames
+        self.state = FloatingState(self.robot)
+        st = self.state
+        self.joint_names = st.joint_names
+        self.lower, self.upper = st.joint_lower.copy(), st.joint_upper.copy()
+        self.velocity_limit = st.joint_velocity_limit.copy()
+        if not (np.isfinite(self.lower).all() and np.isfinite(self.upper).all()):
+            raise ModelLoadError(f'robot "{self.robot.source}" has joints without finite position limits')
+        if not np.isfinite(self.velocity_limit).all():
+            raise ModelLoadError(
+                f'robot "{self.robot.source}" lacks velocity limits for some joints {self.velocity_limit.tolist()}: '
+                "the stepper enforces them"
+            )
+        try:
+            damping = float(damping)
+        except (TypeError, ValueError):
+            raise InvalidInput(f"damping = {damping!r} is not a number; it must be finite and >= 0") from None
+        if not math.isfinite(damping) or damping < 0:
+            raise InvalidInput(f"damping = {damping!r} is not allowed; it must be finite and >= 0")
+        self.damping = damping
+        if backend_settings is not None and not isinstance(backend_settings, dict):
+            raise InvalidInput(f"backend_settings = {backend_settings!r} must be a dict of backend options")
+        self.backend = make_backend(backend, **(backend_settings or {}))
+        eye4 = np.eye(4)
+        self.feet = [FramePoseTask(f, eye4) for f in FEET]
+        self.com = ComTask(np.zeros(3))
+        self.pelvis = OrientationTask(PELVIS, np.eye(3))
+        self.posture = PostureTask(np.zeros(len(self.joint_names)))
+        self.tasks = [*self.feet, self.com, self.pelvis, self.posture]
+        self.builder = IKProblemBuilder(st.nv, [ConfigurationLimit(), VelocityLimit()])
+        self._weights: StepWeights | None = None
+        self._q_idx = st.joint_q_idx
+
+    # ----------------------------------------------------------------- input checks
+    def _check_q(self, q) -> np.ndarray:
+        try:
+            q = np.array(q, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidInput(f"q = {q!r} is not numeric; expected shape ({self.robot.model.nq},)") from None
+        if q.shape != (self.robot.model.nq,):
+            raise InvalidInput(f"q has shape {q.shape}, expected ({self.robot.model.nq},): [x y z qx qy qz qw, joints]")
+        if not np.isfinite(q).all():
+            raise InvalidInput(f"q = {q.tolist()} contains NaN or inf")
+        norm = float(np.linalg.norm(q[3:7]))
+        if abs(norm - 1.0) > QUATERNION_TOL:
+            raise InvalidInput(f"pelvis quaternion {q[3:7].tolist()} has norm {norm}; it must be a unit quaternion")
+        joints = q[self._q_idx]
+        excess = float(np.maximum(self.lower - joints, joints - self.upper).max())
+        if excess > LIMIT_TOL:
+            raise InvalidInput(
+                f"configuration joints {joints.tolist()} are outside the limits "
+                f"[{self.lower.tolist()}, {self.upper.tolist()}] by {excess:.3g} rad"
+            )
+        q[self._q_idx] = np.clip(joints, self.lower, self.upper)  # round-off of the caller's integration
+        return q
+
+    def _set_weights(self, w: StepWeights) -> None:
+        if w == self._weights:
+            return  # unchanged since the last tick
+        for name in ("feet_position", "feet_orientation", "com", "pelvis_orientation", "posture"):
+            v = getattr(w, name)
+            if isinstance(v, bool):
+                raise InvalidInput(f"weight {name} = {v!r} is not allowed; it must be a finite number >= 0")
+            check_weight(f"weight {name}", v, 1)
+        for task in self.feet:
+            task.set_weight(np.concatenate((np.full(3, float(w.feet_position)), np.full(3, float(w.feet_orientation)))))
+        self.com.set_weight(w.com)
+        self.pelvis.set_weight(w.pelvis_orientation)
+        self.posture.set_weight(w.posture)
+        self._weights = w
+
+    def _set_targets(self, q: np.ndarray, targets: StepTargets) -> None:
+        if not isinstance(targets, StepTargets):
+            raise InvalidInput(f"targets must be a StepTargets, got {type(targets).__name__}")
+        if not isinstance(targets.weights, StepWeights):
+            raise InvalidInput(f"targets.weights must be a StepWeights, got {type(targets.weights).__name__}")
+        self.feet[0].set_target(targets.left_sole)
+        self.feet[1].set_target(targets.right_sole)
+        self.com.set_target(targets.com)
+        self.pelvis.set_target(targets.pelvis_rotation)
+        self.posture.set_target(q[self._q_idx] if targets.posture is None else targets.posture)
+        self._set_weights(targets.weights)
+
+    # ----------------------------------------------------------------- stepping
+    def step(self, q: np.ndarray, targets: StepTargets) -> StepResult:
+        """Next configuration (17,) and velocity (16,) after one QP step of ``dt`` from ``q``.
+
+        Raises InvalidInput for a bad ``q``/targets and SolverFailed if the backend fails.
+        """
+        t0 = time.perf_counter()
+        q = self._check_q(q)
+        self._set_targets(q, targets)
+        st = self.state
+        st.update(q)
+        H, g, _, _ = self.builder.linearise(st, self.tasks)
+        problem = self.builder.fill(st, H, g, self.damping, self.dt)
+        sol = self.backend.solve(problem)
+        dq = sol.x
+        q_next = st.integrate(q, dq)
+        joints = np.clip(q_next[self._q_idx], self.lower, self.upper)  # removes the backend's box noise
+        q_next[self._q_idx] = joints
+        step = joints - q[self._q_idx]  # revolute joints integrate additively
+        over = float((np.abs(step) - self.velocity_limit * self.dt).max())
+        if over > STEP_TOL:
+            raise SolverFailed(
+                f"QP step {step.tolist()} exceeds the velocity limits x dt by {over:.3g} rad",
+                status="velocity_violation",
+            )
+        v = dq / self.dt
+        v[st.joint_v_idx] = step / self.dt
+        return StepResult(q=q_next, v=v, time_s=time.perf_counter() - t0, status=sol.status)
+
+
+__all__ = ["QPStepper"]

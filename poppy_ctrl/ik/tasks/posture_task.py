@@ -1,0 +1,47 @@
+"""Pull the actuated joints towards a reference posture (regularises redundant directions)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.ik.tasks.state import KinematicState
+from poppy_ctrl.ik.tasks.task import Task, check_vector
+
+
+class PostureTask(Task):
+    """Residual ``joint_q(q) - target`` [rad or m], one component per actuated joint of the state.
+
+    Args:
+        target: shape (n_joints,), in the state's joint order (``state.joint_names``).
+        weight: scalar or (n_joints,) [cost / rad^2], >= 0.
+    """
+
+    def __init__(self, target, weight=1.0):
+        target = np.asarray(target, dtype=float) if not isinstance(target, str) else target
+        n = np.size(target)
+        super().__init__(weight, n)
+        self.set_target(target)
+        self._jac_cache: tuple | None = None
+
+    def set_target(self, target) -> None:
+        self.target = check_vector("PostureTask target", target, self.dim)
+
+    def _check(self, state: KinematicState) -> None:
+        if len(state.joint_names) != self.dim:
+            raise InvalidInput(
+                f"PostureTask target has {self.dim} joints; the state has {len(state.joint_names)}: {state.joint_names}"
+            )
+
+    def error(self, state: KinematicState) -> np.ndarray:
+        self._check(state)
+        return state.joint_q() - self.target
+
+    def jacobian(self, state: KinematicState) -> np.ndarray:
+        self._check(state)
+        key = (id(state.model), state.nv)
+        if self._jac_cache is None or self._jac_cache[0] != key:
+            J = np.zeros((self.dim, state.nv))
+            J[np.arange(self.dim), state.joint_v_idx] = 1.0
+            self._jac_cache = (key, J)
+        return self._jac_cache[1]

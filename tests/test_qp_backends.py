@@ -1,0 +1,162 @@
+"""QP layer: the solver-agnostic problem, every available backend on the same problems, typed failures."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from poppy_ctrl.exceptions import InvalidInput, SolverFailed, UnknownName
+from poppy_ctrl.ik.qp import build_ik
+from poppy_ctrl.ik.tasks import ChainState, OrientationTask, PositionTask
+from poppy_ctrl.qp import QPProblem, available_backends, make_backend
+from poppy_ctrl.qp.backends import ProxSuiteBackend
+
+BACKENDS = available_backends()
+
+
+def random_problem(rng, n=5, m_in=0, m_eq=0, box=0.2) -> QPProblem:
+    M = rng.normal(size=(n, n))
+    P = M @ M.T + 1e-2 * np.eye(n)
+    G = rng.normal(size=(m_in, n)) if m_in else None
+    h = rng.uniform(0.05, 0.2, m_in) if m_in else None
+    A = rng.normal(size=(m_eq, n)) if m_eq else None
+    b = rng.uniform(-0.05, 0.05, m_eq) if m_eq else None
+    return QPProblem(P, rng.normal(size=n), G, h, A, b, lb=np.full(n, -box), ub=np.full(n, box))
+
+
+def kkt_residual(p: QPProblem, x: np.ndarray) -> float:
+    """Optimality check independent of any solver: projected-gradient fixed point on the box-only QP."""
+    grad = p.P @ x + p.q
+    projected = np.clip(x - grad, p.lb, p.ub)
+    return float(np.max(np.abs(projected - x)))
+
+
+def test_expected_backends_available():
+    assert BACKENDS[0] == "proxsuite", "ProxSuite (a core dependency) is the first, default backend"
+    for name in ("proxsuite", "daqp", "quadprog", "proxqp", "osqp"):
+        assert name in BACKENDS, f"backend {name} should be available in the project venv, got {BACKENDS}"
+
+
+def test_unknown_backend_names_choices():
+    with pytest.raises(UnknownName) as e:
+        make_backend("cplex")
+    msg = str(e.value)
+    assert "cplex" in msg and "proxsuite" in msg and "daqp" in msg, f"message must name value and choices: {msg}"
+
+
+def test_bad_proxsuite_setting_is_typed():
+    with pytest.raises(UnknownName, match="eps_abz"):
+        make_backend("proxsuite", eps_abz=1e-9)
+    with pytest.raises(UnknownName, match="initial_guess"):
+        make_backend("proxsuite", initial_guess="GUESS")
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"P": np.ones((2, 3)), "q": np.zeros(2)}, "square"),
+        ({"P": np.eye(2), "q": np.zeros(3)}, "q"),
+        ({"P": np.eye(2), "q": [np.nan, 0.0]}, "q"),
+        ({"P": np.eye(2), "q": np.zeros(2), "G": np.eye(2)}, "together"),
+        ({"P": np.eye(2), "q": np.zeros(2), "lb": [1.0, 0.0], "ub": [0.0, 1.0]}, "empty"),
+        ({"P": np.eye(2), "q": np.zeros(2), "lb": [np.inf, 0.0]}, "lb"),
+    ],
+)
+def test_problem_validation(kwargs, match):
+    with pytest.raises(InvalidInput, match=match):
+        QPProblem(**kwargs)
+
+
+@pytest.mark.parametrize("m_in, m_eq", [(0, 0), (2, 0), (0, 1), (2, 1)])
+def test_backends_agree_on_the_same_problem(m_in, m_eq):
+    """One problem built once, solved by every backend: same minimiser, feasible to 1e-9."""
+    rng = np.random.default_rng(7 + 10 * m_in + m_eq)
+    for trial in range(5):
+        p = random_problem(rng, m_in=m_in, m_eq=m_eq)
+        xs = {}
+        for name in BACKENDS:
+            sol = make_backend(name).solve(p)
+            assert sol.status == "solved", f"{name} status {sol.status}"
+            assert sol.primal_violation <= 1e-8, f"{name} violates constraints by {sol.primal_violation}"
+            xs[name] = sol.x.copy()
+        ref = xs["daqp"]  # an active-set solver: exact on these small problems
+        for name, x in xs.items():
+            assert np.allclose(x, ref, atol=1e-6), f"trial {trial}: {name} {x} != daqp {ref}"
+            assert abs(p.objective(x) - p.objective(ref)) <= 1e-8, f"{name} objective differs"
+
+
+def test_backends_agree_on_an_ik_qp(left_leg):
+    """The IK QP at a configuration near the limits, built once (as the IK builds it), every backend."""
+    state = ChainState(left_leg)
+    q = left_leg.lower + 0.02  # a few limits close: the box is active
+    state.update(q)
+    target = left_leg.fk(q) + np.array([-0.05, 0.04, 0.03])
+    tasks = [PositionTask(left_leg.tip, target), OrientationTask("l_sole", np.eye(3), [0.1, 0.1, 0.0])]
+    p = build_ik(state, tasks, damping=1e-4)
+    assert np.allclose(p.lb, left_leg.lower - q) and np.allclose(p.ub, left_leg.upper - q), "box = limits - q"
+    sols = {name: make_backend(name).solve(p).x.copy() for name in BACKENDS}
+    x_ref = sols["daqp"]
+    active = np.isclose(x_ref, p.lb, atol=1e-9, rtol=0) | np.isclose(x_ref, p.ub, atol=1e-9, rtol=0)
+    assert active.any(), f"this problem is built to have an active bound; got x = {x_ref}, box {p.lb}, {p.ub}"
+    for name, x in sols.items():
+        assert kkt_residual(p, x) < 1e-6, f"{name} solution is not optimal (KKT residual {kkt_residual(p, x)})"
+        assert np.all(x >= p.lb - 1e-9) and np.all(x <= p.ub + 1e-9), f"{name} leaves the box"
+        assert np.allclose(x, sols["daqp"], atol=1e-6), f"{name} {x} differs from daqp {sols['daqp']}"
+
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_infeasible_raises_solver_failed_with_status(name):
+    rng = np.random.default_rng(3)
+    p = random_problem(rng)
+    bad = QPProblem(p.P, p.q, A=np.ones((1, 5)), b=np.array([10.0]), lb=p.lb, ub=p.ub)  # sum x = 10, |x| <= 0.2
+    with pytest.raises(SolverFailed) as e:
+        make_backend(name).solve(bad)
+    assert e.value.status is not None, f"{name}: SolverFailed must carry the vendor status"
+
+
+def test_proxsuite_box_tolerance_is_tight():
+    """ProxSuite's default eps_abs 1e-5 exceeds boxes by ~1e-5; ours must stay within 1e-9."""
+    rng = np.random.default_rng(11)
+    backend = make_backend("proxsuite")
+    for _ in range(20):
+        p = random_problem(rng, box=0.05)  # most bounds active
+        x = backend.solve(p).x
+        assert p.primal_violation(x) <= 1e-9, f"box exceeded by {p.primal_violation(x)}"
+
+
+def test_proxsuite_workspace_is_reused_and_rebuilt():
+    rng = np.random.default_rng(2)
+    backend = ProxSuiteBackend()
+    p1, p2 = random_problem(rng), random_problem(rng)
+    backend.solve(p1)
+    qp = backend._qp
+    x2 = backend.solve(p2).x.copy()
+    assert backend._qp is qp, "same dimensions: the dense QP object is updated, not re-allocated"
+    assert np.allclose(x2, make_backend("daqp").solve(p2).x, atol=1e-7), "an updated workspace solves the new QP"
+    backend.solve(random_problem(rng, n=4))
+    assert backend._qp is not qp, "new dimensions need a new workspace"
+
+
+@pytest.mark.parametrize("guess", ["WARM_START_WITH_PREVIOUS_RESULT", "WARM_START", "NO_INITIAL_GUESS"])
+def test_proxsuite_initial_guess_modes(guess):
+    rng = np.random.default_rng(4)
+    backend = make_backend("proxsuite", initial_guess=guess)
+    ref = make_backend("daqp")
+    for _ in range(4):
+        p = random_problem(rng)
+        assert np.allclose(backend.solve(p, x0=np.zeros(5)).x, ref.solve(p).x, atol=1e-7), guess
+
+
+@given(st.integers(0, 10_000))
+def test_zero_is_feasible_for_ik_boxes(seed):
+    """lower - q <= 0 <= upper - q whenever q is in limits: the IK QP is always feasible."""
+    rng = np.random.default_rng(seed)
+    n = 5
+    lower, upper = -rng.uniform(0.1, 2, n), rng.uniform(0.1, 2, n)
+    q = rng.uniform(lower, upper)
+    M = rng.normal(size=(3, n))
+    p = QPProblem(M.T @ M + 1e-9 * np.eye(n), rng.normal(size=n), lb=lower - q, ub=upper - q)
+    x = make_backend("proxsuite").solve(p).x
+    assert np.all(q + x >= lower - 1e-9) and np.all(q + x <= upper + 1e-9), "the step must land inside the limits"

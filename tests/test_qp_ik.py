@@ -1,0 +1,290 @@
+"""The QP IK (registry "qp"): limits on every iterate, convergence, monotone decrease, restarts, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from poppy_ctrl.exceptions import FrameNotFound, InvalidInput, UnknownName
+from poppy_ctrl.ik import make_solver
+from poppy_ctrl.ik.base import LIMIT_TOL
+from poppy_ctrl.ik.qp import QPSolver, build_ik
+from poppy_ctrl.ik.tasks import (
+    ChainState,
+    ComTask,
+    FramePoseTask,
+    OrientationTask,
+    PositionTask,
+    PostureTask,
+)
+from poppy_ctrl.kinematics.frames import paper_to_pelvis
+from poppy_ctrl.qp import available_backends
+
+TOL = 1e-5  # [m]
+
+
+@pytest.fixture(scope="module")
+def leg():
+    from poppy_ctrl.kinematics.robot import RobotModel
+
+    return RobotModel.default("legs").chain("pelvis", "l_ankle")
+
+
+@pytest.fixture(scope="module")
+def solver(leg):
+    return make_solver("qp", leg)
+
+
+def assert_path_in_limits(chain, result, what=""):
+    qp = result.q_path
+    below = chain.lower - LIMIT_TOL - qp
+    above = qp - chain.upper - LIMIT_TOL
+    assert np.all(below <= 0) and np.all(above <= 0), (
+        f"{what}: an iterate leaves the joint limits by {max(below.max(), above.max()):.3g} rad"
+    )
+    assert chain.within_limits(result.q, LIMIT_TOL), f"{what}: the returned q leaves the limits"
+
+
+def fk_targets(chain, n, seed):
+    qs = chain.random_q(np.random.default_rng(seed), n)
+    return np.array([chain.fk(q) for q in qs])
+
+
+# ----------------------------------------------------------------- convergence and safety
+def test_converges_on_fk_targets(leg, solver):
+    targets = fk_targets(leg, 200, seed=1)
+    failures = []
+    for t in targets:
+        r = solver.solve(t)
+        assert_path_in_limits(leg, r, f"target {t}")
+        if not (r.converged and r.error_m <= TOL):
+            failures.append((t, r.error_m, r.status))
+        assert np.allclose(leg.fk(r.q), r.tip_path[-1], atol=1e-12), "tip_path must end at FK of the result"
+    assert not failures, f"{len(failures)} reachable targets not solved to 1e-5 m: {failures[:3]}"
+
+
+@given(
+    st.tuples(
+        st.floats(-0.6, 0.6, allow_nan=False),
+        st.floats(-0.6, 0.6, allow_nan=False),
+        st.floats(-0.8, 0.4, allow_nan=False),
+    )
+)
+def test_limits_on_every_iterate_reachable_or_not(leg, solver, target):
+    """Arbitrary targets in a box around the leg (many unreachable): never an exception, never a violation."""
+    r = solver.solve(np.array(target))
+    assert_path_in_limits(leg, r, f"target {target}")
+    dist = np.linalg.norm(leg.fk(r.q) - np.array(target))
+    assert abs(dist - r.error_m) < 1e-12, "error_m is the distance of the returned configuration"
+    assert r.converged == (r.error_m <= TOL), "converged means within tol"
+
+
+@given(st.integers(0, 2**31 - 1))
+def test_limits_with_velocity_limits(leg, seed):
+    """With a control period dt every iterate moves each joint at most v_max * dt (no restarts: a restart
+    jumps to a seed, which is not a motion)."""
+    dt = 0.01
+    s = make_solver("qp", leg, dt=dt, max_iter=300, max_restarts=0)
+    target = fk_targets(leg, 1, seed)[0]
+    r = s.solve(target)
+    assert_path_in_limits(leg, r, "dt run")
+    assert r.iterations > 0, "the zero pose is not at a random target"
+    steps = np.abs(np.diff(r.q_path, axis=0))
+    assert np.all(steps <= leg.velocity_limit * dt + 1e-9), f"step {steps.max(axis=0)} exceeds v_max * dt"
+
+
+def test_unreachable_returns_best_in_limits(leg, solver):
+    far = leg.fk(leg.neutral()) + np.array([0.0, 0.0, -1.0])  # 1 m below the stretched leg
+    r = solver.solve(far)
+    assert not r.converged and r.status != "converged"
+    reach = np.linalg.norm(leg.fk(leg.neutral()) - np.zeros(3)) + 0.1
+    assert r.error_m > 1.0 - reach, "an unreachable target cannot be approached closer than its distance"
+    dists = np.linalg.norm(r.tip_path - far, axis=1)
+    assert r.error_m <= dists.min() + 1e-12, "the result is the best configuration visited"
+    assert_path_in_limits(leg, r, "unreachable")
+    # Straight down from the hip: the best is the stretched leg pointing at the target.
+    assert r.error_m == pytest.approx(1.0, abs=0.02), f"expected ~1 m from the stretched leg, got {r.error_m}"
+
+
+@given(st.integers(0, 2**31 - 1))
+def test_monotone_error_decrease_single_task(leg, seed):
+    """One position task, no restarts: the tip error strictly decreases until converged (or stalled)."""
+    s = make_solver("qp", leg, max_restarts=0)
+    target = fk_targets(leg, 1, seed)[0]
+    r = s.solve(target)
+    errors = np.linalg.norm(r.tip_path - target, axis=1)
+    assert np.all(np.diff(errors) < 0), f"error not strictly decreasing: {errors}"
+
+
+def test_zero_step_when_task_met(leg, solver):
+    q0 = np.array([0.1, -0.2, -0.4, 0.8, 0.2])
+    r = solver.solve(leg.fk(q0), q0=q0)
+    assert r.iterations == 0 and r.converged and np.array_equal(r.q, q0), "a met task needs no step"
+    state = ChainState(leg)
+    state.update(q0)
+    p = build_ik(state, [PositionTask(leg.tip, leg.fk(q0))], damping=1e-6)
+    assert np.allclose(p.q, 0.0, atol=1e-15), "the QP gradient vanishes when the task is met"
+    from poppy_ctrl.qp import make_backend
+
+    for name in available_backends():
+        assert np.allclose(make_backend(name).solve(p).x, 0.0, atol=1e-9), f"{name}: dq must be 0"
+
+
+def test_paper_targets(leg, solver):
+    for cm in [(17, -14, -27), (13, -11, -25)]:
+        r = solver.solve(paper_to_pelvis(cm))
+        assert r.converged and r.error_m <= TOL, f"paper target {cm} cm must be reached, got {r.error_m} m"
+
+
+def test_restarts_escape_the_knee_stall(leg):
+    """From the stretched zero pose the knee can stall at its hyperextension limit; restarts escape it."""
+    targets = fk_targets(leg, 60, seed=0)
+    no_restart = make_solver("qp", leg, max_restarts=0)
+    stalled = [t for t in targets if not no_restart.solve(t).converged]
+    assert stalled, "this seed has targets where a single local solve stalls"
+    with_restarts = make_solver("qp", leg)
+    for t in stalled:
+        r = with_restarts.solve(t)
+        assert r.converged and r.restarts > 0, f"target {t}: restarts should solve it ({r.status})"
+
+
+def test_deterministic(leg):
+    t = fk_targets(leg, 5, seed=9)
+    a = [make_solver("qp", leg).solve(x) for x in t]
+    b = [make_solver("qp", leg).solve(x) for x in t]
+    for ra, rb in zip(a, b):
+        assert np.array_equal(ra.q_path, rb.q_path), "same target, same options: same iterates"
+
+
+@pytest.mark.parametrize("backend", available_backends())
+def test_every_backend_converges(leg, backend):
+    s = make_solver("qp", leg, backend=backend)
+    for t in fk_targets(leg, 8, seed=3):
+        r = s.solve(t)
+        assert r.converged, f"{backend}: {r.status} at {r.error_m} m"
+        assert_path_in_limits(leg, r, backend)
+
+
+def test_secondary_orientation_task_keeps_sole_flat(leg):
+    """A soft flat-sole task (roll, pitch; yaw free) chooses among position solutions; the position still
+    converges to 1e-5 m. Targets: FK of stepping-like leg configurations (the foot below the hip)."""
+    flat = OrientationTask("l_sole", np.eye(3), weight=[1e-2, 1e-2, 0.0])
+    s_flat = make_solver("qp", leg, tasks=[flat])
+    s_plain = make_solver("qp", leg)
+    state = ChainState(leg)
+    sole = leg.robot.frame_id("l_sole")
+    rng = np.random.default_rng(4)
+    lo, hi = np.array([-0.15, -0.3, -0.9, 0.2, -0.3]), np.array([0.3, 0.3, 0.2, 1.2, 0.3])  # [rad]
+    tilts_flat, tilts_plain = [], []
+    for q in rng.uniform(lo, hi, (20, 5)):
+        for s, tilts in ((s_flat, tilts_flat), (s_plain, tilts_plain)):
+            r = s.solve(leg.fk(q))
+            assert r.converged, f"position must converge with a secondary task ({r.status})"
+            state.update(r.q)
+            R, _ = state.placement(sole)
+            tilts.append(np.arccos(np.clip(R[2, 2], -1.0, 1.0)))  # angle of the sole normal from vertical
+    assert np.median(tilts_flat) < 0.5 * np.median(tilts_plain), (
+        f"the flat-sole task should reduce the sole tilt: {np.median(tilts_flat)} vs {np.median(tilts_plain)} rad"
+    )
+
+
+# ----------------------------------------------------------------- task Jacobians (finite differences)
+def _fd_check(task, state, q, eps=1e-7):
+    state.update(q)
+    e0, J = task.compute(state)
+    Jn = np.empty_like(J)
+    for i in range(state.nv):
+        dq = np.zeros(state.nv)
+        dq[i] = eps
+        state.update(state.integrate(q, dq))
+        Jn[:, i] = (task.error(state) - e0) / eps
+    state.update(q)
+    return np.max(np.abs(J - Jn))
+
+
+@given(st.integers(0, 2**31 - 1))
+def test_task_jacobians_match_finite_differences(leg, seed):
+    rng = np.random.default_rng(seed)
+    state = ChainState(leg)
+    q = leg.random_q(rng)
+    R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    R *= np.linalg.det(R)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, rng.normal(size=3) * 0.1
+    tasks = [
+        PositionTask("l_ankle", rng.normal(size=3) * 0.1),
+        OrientationTask("l_sole", R, [1.0, 2.0, 0.5]),
+        FramePoseTask("l_sole", T),
+        ComTask(np.zeros(3)),
+        PostureTask(np.zeros(leg.n)),
+    ]
+    for task in tasks:
+        err = _fd_check(task, state, q)
+        assert err < 1e-5, f"{type(task).__name__}: Jacobian differs from finite differences by {err}"
+
+
+# ----------------------------------------------------------------- bad input
+@pytest.mark.parametrize(
+    "target", [[np.nan, 0, 0], [0, np.inf, 0], [0.1, 0.2], np.zeros((3, 1)), "abc", [0.1, "x", 0.2]]
+)
+def test_bad_targets_are_typed(solver, target):
+    with pytest.raises(InvalidInput):
+        solver.solve(target)
+
+
+def test_bad_start_configurations(leg, solver):
+    with pytest.raises(InvalidInput, match="shape"):
+        solver.solve([0.0, 0.0, -0.3], q0=np.zeros(4))
+    with pytest.raises(InvalidInput, match="outside"):
+        solver.solve([0.0, 0.0, -0.3], q0=leg.upper + 0.1)
+
+
+def test_unknown_names_list_the_choices(leg):
+    with pytest.raises(UnknownName, match="qq"):
+        make_solver("qq", leg)
+    with pytest.raises(UnknownName) as e:
+        make_solver("qp", leg, backend="mosek")
+    assert "mosek" in str(e.value) and "proxsuite" in str(e.value), str(e.value)
+    with pytest.raises(FrameNotFound) as e:
+        make_solver("qp", leg, tasks=[OrientationTask("l_heel", np.eye(3))])
+    assert "l_heel" in str(e.value) and "l_sole" in str(e.value), str(e.value)
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: PositionTask("l_ankle", np.zeros(3), weight=-1.0),
+        lambda: OrientationTask("l_sole", np.eye(3), weight=[1.0, -0.1, 0.0]),
+        lambda: FramePoseTask("l_sole", np.eye(4), position_weight=np.nan),
+        lambda: ComTask(np.zeros(3), weight=[1.0, 1.0]),
+        lambda: PostureTask(np.zeros(5), weight=-1e-3),
+        lambda: OrientationTask("l_sole", 2 * np.eye(3)),
+        lambda: FramePoseTask("l_sole", np.ones((4, 4))),
+        lambda: PositionTask("l_ankle", [0.0, np.nan, 0.0]),
+    ],
+)
+def test_bad_task_inputs_are_typed(make):
+    with pytest.raises(InvalidInput):
+        make()
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"weight": -1.0},
+        {"damping": -1e-3},
+        {"lm_damping": np.inf},
+        {"dt": 0.0},
+        {"max_restarts": -1},
+        {"max_restarts": 1.5},
+        {"tasks": ["not a task"]},
+        {"tol": -1.0},
+        {"max_iter": 0},
+        {"backend_settings": 3},
+    ],
+)
+def test_bad_solver_options_are_typed(leg, options):
+    with pytest.raises(InvalidInput):
+        QPSolver(leg, **options)

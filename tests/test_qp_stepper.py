@@ -1,0 +1,170 @@
+"""Our floating-base stepper (QPStepper): one QP per tick, hard limits, convergence to consistent targets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from poppy_ctrl.control.api import LowerBodyStepper, StepTargets, StepWeights
+from poppy_ctrl.control.qp_stepper import QPStepper
+from poppy_ctrl.exceptions import FrameNotFound, InvalidInput, UnknownName
+from poppy_ctrl.kinematics.robot import RobotModel
+from poppy_ctrl.qp import available_backends
+
+DT = 0.02  # [s] pypot's 50 Hz
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return RobotModel.default("legs", floating=True)
+
+
+@pytest.fixture(scope="module")
+def stepper(robot):
+    return QPStepper(DT, robot)
+
+
+def stance(robot, hip_y, knee_y, ankle_y, base=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """Symmetric stance: both legs' pitch joints set, the pelvis at ``base`` with roll/pitch/yaw ``rpy``."""
+    m = robot.model
+    q = robot.neutral()
+    q[:3] = base
+    q[3:7] = pin.Quaternion(pin.rpy.rpyToMatrix(*rpy)).coeffs()
+    for side in "lr":
+        for name, v in (("hip_y", hip_y), ("knee_y", knee_y), ("ankle_y", ankle_y)):
+            q[m.joints[m.getJointId(f"{side}_{name}")].idx_q] = v
+    return q
+
+
+def targets_of(robot, q, weights: StepWeights | None = None) -> StepTargets:
+    """Targets that configuration ``q`` meets exactly (so they are reachable)."""
+    m, d = robot.model, robot.model.createData()
+    pin.framesForwardKinematics(m, d, q)
+    com = pin.centerOfMass(m, d, q)
+    pose = lambda f: d.oMf[m.getFrameId(f)].homogeneous.copy()  # noqa: E731
+    return StepTargets(
+        left_sole=pose("l_sole"),
+        right_sole=pose("r_sole"),
+        com=com,
+        pelvis_rotation=d.oMf[m.getFrameId("pelvis")].rotation.copy(),
+        weights=StepWeights() if weights is None else weights,
+    )
+
+
+def task_errors(robot, q, targets: StepTargets) -> dict[str, float]:
+    m, d = robot.model, robot.model.createData()
+    pin.framesForwardKinematics(m, d, q)
+    out = {"com": float(np.linalg.norm(pin.centerOfMass(m, d, q) - targets.com))}
+    for f, T in (("l_sole", targets.left_sole), ("r_sole", targets.right_sole)):
+        M = d.oMf[m.getFrameId(f)]
+        out[f] = float(np.linalg.norm(M.translation - T[:3, 3]))
+        out[f + "_rot"] = float(np.linalg.norm(pin.log3(T[:3, :3].T @ M.rotation)))
+    return out
+
+
+def test_is_a_lower_body_stepper(stepper):
+    assert isinstance(stepper, LowerBodyStepper) and stepper.name == "qp" and stepper.dt == DT
+
+
+@given(
+    st.floats(-0.9, 0.2),
+    st.floats(0.0, 1.6),
+    st.floats(-0.5, 0.4),
+    st.floats(-0.05, 0.05),
+    st.floats(-0.2, 0.2),
+)
+def test_one_step_keeps_limits_and_velocity_limits(robot, stepper, hip, knee, ankle, dx, roll):
+    """One tick from a standing pose towards an arbitrary (maybe unreachable) stance."""
+    q0 = stance(robot, -0.3, 0.6, -0.3)
+    goal = stance(robot, hip, knee, ankle, base=(dx, 0.0, -0.05), rpy=(roll, 0.0, 0.0))
+    tg = targets_of(robot, goal)
+    tg = StepTargets(tg.left_sole, tg.right_sole, tg.com + np.array([0.03, 0.02, 0.0]), tg.pelvis_rotation)
+    r = stepper.step(q0, tg)
+    m = robot.model
+    joints, joints0 = r.q[7:], q0[7:]
+    assert np.all(joints >= m.lowerPositionLimit[7:] - 1e-9) and np.all(joints <= m.upperPositionLimit[7:] + 1e-9)
+    vmax = m.velocityLimit[6:]
+    assert np.all(np.abs(joints - joints0) <= vmax * DT + 1e-9), "a tick moves a joint at most v_max * dt"
+    assert np.all(np.abs(r.v[6:]) <= vmax + 1e-7), "reported joint velocities respect the limits"
+    assert np.allclose(pin.integrate(m, q0, r.v * DT), r.q, atol=1e-9), "q_next = integrate(q, v dt)"
+    assert abs(np.linalg.norm(r.q[3:7]) - 1.0) < 1e-12, "the pelvis quaternion stays unit"
+    assert r.status == "solved" and r.time_s > 0
+
+
+@pytest.mark.parametrize("backend", ["proxsuite", "daqp"])
+def test_repeated_steps_converge_to_reachable_targets(robot, backend):
+    q = stance(robot, -0.3, 0.6, -0.3)
+    goal = stance(robot, -0.55, 0.95, -0.4, base=(0.01, -0.005, -0.02), rpy=(0.0, 0.05, 0.0))
+    tg = targets_of(robot, goal)
+    s = QPStepper(DT, robot, backend=backend)
+    errors = []
+    for _ in range(60):
+        q = s.step(q, tg).q
+        errors.append(task_errors(robot, q, tg))
+    final = errors[-1]
+    assert all(v < 1e-6 for v in final.values()), f"{backend}: tasks not met after 60 ticks: {final}"
+    assert errors[0]["com"] > 1e-4, "the goal is not met after one tick (velocity limits act)"
+
+
+def test_posture_target_is_followed_when_tasks_allow(robot, stepper):
+    """With only a posture task weighted, the joints go to the posture (limited by v_max dt per tick)."""
+    q = stance(robot, -0.3, 0.6, -0.3)
+    posture = q[7:].copy()
+    posture[3] = 1.0  # left knee
+    w = StepWeights(feet_position=0.0, feet_orientation=0.0, com=0.0, pelvis_orientation=0.0, posture=1.0)
+    tg = targets_of(robot, q, w)
+    tg = StepTargets(tg.left_sole, tg.right_sole, tg.com, tg.pelvis_rotation, posture=posture, weights=w)
+    for _ in range(30):
+        q = stepper.step(q, tg).q
+    assert abs(q[7 + 3] - 1.0) < 1e-6, f"the left knee should reach the posture, got {q[10]}"
+
+
+def test_bad_inputs_are_typed(robot, stepper):
+    q = stance(robot, -0.3, 0.6, -0.3)
+    tg = targets_of(robot, q)
+    with pytest.raises(InvalidInput, match="shape"):
+        stepper.step(q[:16], tg)
+    bad = q.copy()
+    bad[0] = np.nan
+    with pytest.raises(InvalidInput, match="NaN"):
+        stepper.step(bad, tg)
+    bad = q.copy()
+    bad[3:7] = [0.0, 0.0, 0.0, 2.0]
+    with pytest.raises(InvalidInput, match="quaternion"):
+        stepper.step(bad, tg)
+    bad = q.copy()
+    bad[10] = 3.0  # left knee beyond 112 deg
+    with pytest.raises(InvalidInput, match="limits"):
+        stepper.step(bad, tg)
+    with pytest.raises(InvalidInput, match="rotation"):
+        stepper.step(q, StepTargets(tg.left_sole, tg.right_sole, tg.com, 2 * np.eye(3)))
+    with pytest.raises(InvalidInput):
+        stepper.step(q, StepTargets(tg.left_sole, tg.right_sole, [0.0, np.inf, 0.0], tg.pelvis_rotation))
+    with pytest.raises(InvalidInput):
+        stepper.step(q, StepTargets(np.eye(3), tg.right_sole, tg.com, tg.pelvis_rotation))
+    with pytest.raises(InvalidInput, match=r"(?i)posture"):
+        stepper.step(q, StepTargets(tg.left_sole, tg.right_sole, tg.com, tg.pelvis_rotation, posture=np.zeros(5)))
+    with pytest.raises(InvalidInput, match="com"):
+        stepper.step(
+            q, StepTargets(tg.left_sole, tg.right_sole, tg.com, tg.pelvis_rotation, weights=StepWeights(com=-1))
+        )
+    with pytest.raises(InvalidInput):
+        stepper.step(q, "targets")
+
+
+def test_bad_construction_is_typed(robot):
+    with pytest.raises(InvalidInput):
+        QPStepper(0.0, robot)
+    with pytest.raises(InvalidInput):
+        QPStepper(None, robot)
+    with pytest.raises(InvalidInput, match="floating"):
+        QPStepper(DT, RobotModel.default("legs"))
+    with pytest.raises(UnknownName) as e:
+        QPStepper(DT, robot, backend="gurobi")
+    assert all(b in str(e.value) for b in available_backends()), str(e.value)
+    arm = RobotModel.from_urdf("tests/data/arm7_mixed.urdf", floating=True)
+    with pytest.raises(FrameNotFound, match="l_sole"):
+        QPStepper(DT, arm)
