@@ -1,10 +1,12 @@
 """Declarative IK scenario files (``tasks/*.toml``): targets, start configurations, stop rule, solver runs.
 
-A scenario file is TOML with ``schema = 1``; :func:`load_task_file` reads and validates it into a
+Every file in ``tasks/`` names its ``kind`` (which loader reads it, :data:`KINDS`). This module reads the
+``"ik_targets"`` kind. A scenario file is TOML with ``schema = 1``; :func:`load_task_file` reads and validates it into a
 :class:`TaskFile`, raising :class:`TaskFileError` (an :class:`~poppy_ctrl.exceptions.InvalidInput`)
 that names the file, the key and what is allowed. Unknown keys are errors, so a typo never passes
 silently. Schema 1::
 
+    kind = "ik_targets"
     schema = 1
     name = "..."                    # required
     description = "..."             # optional
@@ -33,6 +35,12 @@ from poppy_ctrl.exceptions import InvalidInput
 from poppy_ctrl.kinematics.frames import M_PER_CM, paper_to_pelvis
 
 SCHEMA = 1
+KIND = "ik_targets"
+# Every kind of file in tasks/ and the function that loads it ("module:function").
+KINDS = {
+    "ik_targets": "poppy_ctrl.tasks_file:load_task_file",
+    "swing_grid": "poppy_ctrl.trajopt.grid:load_grid",
+}
 FRAMES = ("paper", "base")
 UNITS = {"cm": M_PER_CM, "m": 1.0}
 SIDES = ("left", "right")
@@ -196,6 +204,8 @@ class _Ctx:
 def parse_task(data: dict, source: str = "<task>") -> TaskFile:
     """Validate a parsed TOML document (a dict) against schema 1."""
     cx = _Ctx(source)
+    if data.get("kind") != KIND:
+        cx.fail("kind", f"{data.get('kind')!r} is not {KIND!r}; files of kind {sorted(KINDS)} have their own loaders")
     if "schema" not in data:
         cx.fail("schema", f"missing; add schema = {SCHEMA} at the top")
     if data["schema"] != SCHEMA or isinstance(data["schema"], bool):
@@ -203,7 +213,7 @@ def parse_task(data: dict, source: str = "<task>") -> TaskFile:
     cx.keys(
         data,
         "top level",
-        ("schema", "name", "chain", "frame", "stop", "starts", "targets", "runs"),
+        ("kind", "schema", "name", "chain", "frame", "stop", "starts", "targets", "runs"),
         ("description", "sweeps"),
     )
     name = cx.string(data["name"], "name")
@@ -330,3 +340,24 @@ def load_task_file(path: str | Path) -> TaskFile:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise TaskFileError(f'task file "{path}" is not valid TOML: {e}') from None
     return parse_task(data, str(path))
+
+
+def file_kind(path: str | Path) -> str:
+    """The ``kind`` of a task file (one of :data:`KINDS`), or :class:`TaskFileError`."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise TaskFileError(f'task file "{path}" cannot be read as TOML: {e}') from None
+    kind = data.get("kind")
+    if kind not in KINDS:
+        raise TaskFileError(f'task file "{path}": kind {kind!r} is not one of {sorted(KINDS)}')
+    return kind
+
+
+def load_any(path: str | Path):
+    """Load a task file of any kind with its kind's loader."""
+    import importlib
+
+    module, func = KINDS[file_kind(path)].split(":")
+    return getattr(importlib.import_module(module), func)(path)

@@ -12,7 +12,7 @@ import pytest
 from poppy_ctrl.exceptions import InvalidInput
 from poppy_ctrl.ik import SOLVERS, make_solver
 from poppy_ctrl.kinematics.frames import paper_to_pelvis
-from poppy_ctrl.tasks_file import TaskFileError, load_task_file, parse_task
+from poppy_ctrl.tasks_file import TaskFileError, file_kind, load_any, load_task_file, parse_task
 
 TASKS = Path(__file__).resolve().parents[1] / "tasks"
 PAPER = TASKS / "paper_targets.toml"
@@ -22,6 +22,8 @@ def test_every_shipped_task_file_loads_and_builds_its_solvers(robot):
     files = sorted(TASKS.glob("*.toml"))
     assert PAPER in files
     for path in files:
+        if file_kind(path) != "ik_targets":
+            continue
         task = load_task_file(path)
         chain = robot.chain(task.base, task.tip)
         for run in task.runs:
@@ -120,3 +122,19 @@ def test_start_with_unknown_joint(doc):
         task.start("zero").q(["l_hip_x", "l_knee_y"])
     with pytest.raises(TaskFileError, match="T9"):
         task.target("T9")
+
+
+def test_every_task_file_has_a_kind_and_loads_with_its_loader():
+    files = sorted(TASKS.glob("*.toml"))
+    assert len(files) >= 2
+    for path in files:
+        assert load_any(path) is not None, f"{path.name} loads with its kind's loader"
+
+
+def test_a_file_of_another_kind_is_refused_by_name(tmp_path):
+    with pytest.raises(TaskFileError, match="swing_grid"):
+        load_task_file(TASKS / "swing_grid.toml")
+    bad = tmp_path / "x.toml"
+    bad.write_text('kind = "dance"\nschema = 1\n')
+    with pytest.raises(TaskFileError, match="'dance' is not one of"):
+        file_kind(bad)

@@ -7,8 +7,9 @@ the solver that needs it.
 from __future__ import annotations
 
 import importlib
+import inspect
 
-from poppy_ctrl.exceptions import UnknownName
+from poppy_ctrl.exceptions import InvalidInput, UnknownName
 from poppy_ctrl.ik.base import IKResult, IKSolver
 from poppy_ctrl.kinematics.robot import Chain
 
@@ -29,8 +30,17 @@ def solver_class(name: str) -> type[IKSolver]:
 
 
 def make_solver(name: str, chain: Chain, **options) -> IKSolver:
-    """Build the solver registered as ``name`` on ``chain`` (options: ``tol``, ``max_iter``, ...)."""
-    return solver_class(name)(chain, **options)
+    """Build the solver registered as ``name`` on ``chain`` (options: ``tol``, ``max_iter``, ...).
+
+    An option the solver does not take raises :class:`InvalidInput` listing the ones it does.
+    """
+    cls = solver_class(name)
+    params = inspect.signature(cls.__init__).parameters
+    allowed = [p for p, v in params.items() if v.kind is inspect.Parameter.KEYWORD_ONLY]
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise InvalidInput(f'solver "{name}" has no option(s) {unknown}; its options are {sorted(allowed)}')
+    return cls(chain, **options)
 
 
 __all__ = ["SOLVERS", "IKResult", "IKSolver", "make_solver", "solver_class"]
