@@ -22,6 +22,7 @@ budget; an unreachable target returns the best in-limit configuration found with
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -57,6 +58,9 @@ def check_tasks(tasks) -> list[Task]:
     return out
 
 
+AGREE_TOL = 1e-6  # [m] local solves ending this close to the best distance "agree" on it
+MU_MAX = 1e12  # relative LM damping beyond which no descent step exists (a stall)
+MU_STALL = 1e6  # above this, a backend failure is taken as a stall (steps are ~1e-6 of Gauss-Newton's)
 MU_MIN = 1e-10  # floor of the relative LM damping: keeps the QP Hessian well conditioned for every backend
 
 
@@ -145,6 +149,8 @@ class QPSolver(IKSolver):
         damping: constant Tikhonov damping (default 1e-9); lm_damping: initial relative LM damping.
         dt: period [s] turning on velocity limits (each iteration then moves at most ``v_max dt``).
         max_restarts: restarts from seeds after stalls (default 20); seed: seeds' RNG seed (default 0).
+        agree: stop restarting once this many local solves ended at the best distance (within 1e-6 m):
+            the target is then taken as unreachable and the best configuration returned (default 3).
         local_max_iter: QP solves per local attempt before restarting (default 60).
         time_budget_s: optional wall-time budget per solve [s] (default none: deterministic).
     """
@@ -166,6 +172,7 @@ class QPSolver(IKSolver):
         lm_damping: float = 1e-3,
         dt: float | None = None,
         max_restarts: int = 20,
+        agree: int = 3,
         seed: int = 0,
         local_max_iter: int = 60,
         time_budget_s: float | None = None,
@@ -181,6 +188,7 @@ class QPSolver(IKSolver):
         if isinstance(max_restarts, bool) or not isinstance(max_restarts, int | np.integer) or max_restarts < 0:
             raise InvalidInput(f"max_restarts = {max_restarts!r} must be an integer >= 0")
         self.max_restarts = int(max_restarts)
+        self.agree = check_positive("agree", agree, integer=True)
         self.local_max_iter = check_positive("local_max_iter", local_max_iter, integer=True)
         self.time_budget_s = None if time_budget_s is None else check_positive("time_budget_s", time_budget_s)
         self.state = ChainState(chain)
@@ -194,7 +202,9 @@ class QPSolver(IKSolver):
 
     # ----------------------------------------------------------------- one local solve
     def _local(self, q: np.ndarray, rec: PathRecorder, budget: list[int], deadline: float | None, best: list):
-        """LM iterations from ``q`` until converged, stalled or out of budget; returns a status.
+        """LM iterations from ``q`` until converged, stalled or out of budget.
+
+        Returns (status, final squared tip error [m^2]).
 
         ``budget`` = [QP solves left] and ``best`` = [squared error, q, tip] are updated in place.
         """
@@ -211,11 +221,11 @@ class QPSolver(IKSolver):
         failures = local = 0
         while True:
             if p_err2 <= tol2:
-                return "converged"
+                return "converged", p_err2
             if budget[0] <= 0 or (deadline is not None and time.perf_counter() > deadline):
-                return "budget"
+                return "budget", p_err2
             if local >= local_max:
-                return "stalled"
+                return "stalled", p_err2
             # Marquardt-style: the LM damping is relative to the largest curvature of the task model.
             problem = builder.fill(st, H, g, damping + mu_rel * max(H.diagonal().max(), 1e-12), dt)
             budget[0] -= 1
@@ -223,6 +233,10 @@ class QPSolver(IKSolver):
             try:
                 dq = backend.solve(problem).x
             except SolverFailed:
+                if mu_rel > MU_STALL:
+                    # Heavily damped after rejected steps: the steps are ~0 and some backends (quadprog)
+                    # fail on such badly scaled QPs. No descent is left here: a stall, not an error.
+                    return "stalled", p_err2
                 failures += 1
                 if failures >= 5:
                     raise
@@ -254,13 +268,13 @@ class QPSolver(IKSolver):
                         H, g, cost, res = builder.linearise(st, tasks, scales)
                         local = 0
                         continue
-                    return "stalled"
+                    return "stalled", p_err2
             else:
                 st.update(q)  # back to the accepted configuration (the box is built from it)
                 mu_rel *= nu
                 nu *= 2.0
-                if mu_rel > 1e12:
-                    return "stalled"
+                if mu_rel > MU_MAX:
+                    return "stalled", p_err2
 
     def _solve(self, target: np.ndarray, q0: np.ndarray, rec: PathRecorder):
         self.position_task.target = target  # validated by IKSolver.solve
@@ -268,11 +282,16 @@ class QPSolver(IKSolver):
         budget = [self.max_iter]
         tip0 = rec.tips[0]
         best = [float((tip0 - target) @ (tip0 - target)), q0, tip0]
-        status = self._local(q0, rec, budget, deadline, best)
+        status, end = self._local(q0, rec, budget, deadline, best)
+        ends = [math.sqrt(end)]  # where each local solve ended [m]
         restarts = 0
         while status == "stalled" and restarts < self.max_restarts and budget[0] > 0:
             if deadline is not None and time.perf_counter() > deadline:
                 status = "budget"
+                break
+            best_m = math.sqrt(best[0])
+            if sum(abs(e - best_m) <= AGREE_TOL for e in ends) >= self.agree:
+                status = "best_confirmed"  # several seeds end at the same distance: likely the closest point
                 break
             seed = self.seeds[restarts]
             restarts += 1
@@ -280,10 +299,11 @@ class QPSolver(IKSolver):
             rec.add(seed, tip)  # a jump between in-limit configurations
             if float((tip - target) @ (tip - target)) < best[0]:
                 best[:] = [float((tip - target) @ (tip - target)), seed, tip]
-            status = self._local(seed.copy(), rec, budget, deadline, best)
+            status, end = self._local(seed.copy(), rec, budget, deadline, best)
+            ends.append(math.sqrt(end))
         if status != "converged" and not np.array_equal(rec.qs[-1], best[1]):
             rec.add(best[1], best[2])  # the result is the best configuration found
         if status == "stalled" and restarts >= self.max_restarts:
             status = "restarts_exhausted"
-        extra = {"qp_solves": self.max_iter - budget[0], "backend": self.backend_name}
+        extra = {"qp_solves": self.max_iter - budget[0], "backend": self.backend_name, "local_ends_m": ends}
         return status, restarts, extra

@@ -1,0 +1,577 @@
+"""IK benchmark on the paper's leg (pelvis -> l_ankle): our QP IK per backend against the paper's baselines,
+Placo and the external peers Pink and ikpy, on the same seeded target sets, from the same start.
+
+    .venv/bin/python experiments/ik_benchmark.py --out outputs/ik_benchmark            # default, ~10 min
+    .venv/bin/python experiments/ik_benchmark.py --out /tmp/ik_bench --smoke           # ~20 s
+
+Target sets (left leg, metres in the pelvis frame):
+- ``reachable``: FK of ``--n`` uniformly random in-limit configurations (seed ``--seed``).
+- ``unreachable``: ``--m`` points 0.45-0.65 m from the pelvis origin in uniformly random directions. The
+  ankle is at most 19 + 52 + 181 + 177 mm = 0.429 m from it (triangle inequality along the chain), so
+  none is reachable, whatever the joint limits.
+- ``paper``: the two legible targets of the paper's Table 4 (tasks/paper_targets.toml).
+
+Every method starts from the zero pose and stops at the same tolerance (``--tol``, default 1e-5 m) or its
+iteration budget; the baselines get the paper's 10,000 iterations. Success is counted at 1e-5 m and at the
+paper's 1 cm (final distance). Limit violations count iterates outside the joint limits by more than
+1e-9 rad (every iterate for our solvers, Placo and Pink; the returned configuration for ikpy, which does
+not expose its iterates). Slow methods run on the first ``--slow-n`` / ``--slow-m`` targets of a set
+(the table says what each ran on). Wall time per solve is measured around the call (perf_counter); the
+ratio column divides each median by the fastest method's median on the same set in the same run.
+
+Also measured: one control tick of the floating-base steppers (ours: ``QPStepper``; Placo's if present)
+on a small squat, median step time.
+
+Writes ``solves.csv`` (one row per solve), then ``summary.csv`` (one row per method x set, derived from
+solves.csv), ``steps.csv`` (stepper tick times), then ``ik_benchmark.md`` (tables from the CSVs, CPU and
+package versions).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+import platform
+import sys
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+from poppy_ctrl.exceptions import PoppyCtrlError
+from poppy_ctrl.ik import SOLVERS, make_solver
+from poppy_ctrl.ik.base import LIMIT_TOL
+from poppy_ctrl.io import atomic_write, write_csv
+from poppy_ctrl.kinematics.frames import paper_to_pelvis
+from poppy_ctrl.kinematics.robot import Chain, RobotModel
+from poppy_ctrl.qp import available_backends
+
+ROOT = Path(__file__).resolve().parent.parent
+URDF = ROOT / "urdf" / "poppy_legs.urdf"
+PAPER_TASK = ROOT / "tasks" / "paper_targets.toml"
+PAPER_TOL = 0.01  # [m] the paper's stop distance (1 cm)
+BASELINE_MAX_ITER = 10_000  # the paper's budget
+PEER_MAX_ITER = 200  # Pink's iterations (it has no restarts)
+MAX_REACH = 0.019 + 0.052 + 0.181 + 0.177  # [m] bound on |ankle| from the pelvis origin
+SOLVE_COLUMNS = (
+    "method",
+    "set",
+    "index",
+    "x",
+    "y",
+    "z",
+    "converged",
+    "error_m",
+    "iterations",
+    "time_s",
+    "violations",
+    "iterates",
+    "status",
+)
+SUMMARY_COLUMNS = (
+    "method",
+    "label",
+    "set",
+    "ran_on",
+    "set_size",
+    "success_tol",
+    "success_1cm",
+    "violations",
+    "iterations_median",
+    "iterations_p95",
+    "time_median_ms",
+    "time_p95_ms",
+    "ratio_to_fastest",
+    "error_median_m",
+    "gap_to_best_median_m",
+    "notes",
+)
+
+
+# ----------------------------------------------------------------- environment
+def environment() -> list[tuple[str, str]]:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    rows = [("CPU", f"{cpu} ({os.cpu_count()} logical cores)"), ("platform", platform.platform())]
+    rows.append(("python", sys.version.split()[0]))
+    for pkg in ("poppy_ctrl", "numpy", "scipy", "pin", "proxsuite", "qpsolvers", "daqp", "quadprog", "osqp"):
+        rows.append((pkg, _version(pkg)))
+    for pkg in ("placo", "pin-pink", "ikpy"):
+        rows.append((pkg, _version(pkg)))
+    return rows
+
+
+def _version(pkg: str) -> str:
+    try:
+        return metadata.version(pkg)
+    except metadata.PackageNotFoundError:
+        return "not installed"
+
+
+# ----------------------------------------------------------------- target sets
+def target_sets(chain: Chain, n: int, m: int, seed: int) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    reach = np.array([chain.fk(q) for q in chain.random_q(rng, n)])
+    d = rng.normal(size=(m, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    unreach = d * rng.uniform(0.45, 0.65, size=(m, 1))
+    if not (
+        np.linalg.norm(unreach, axis=1) > MAX_REACH
+    ).all():  # by construction; a guard against editing the numbers above
+        raise RuntimeError("an 'unreachable' target is within the leg's maximal reach")
+    return {"reachable": reach, "unreachable": unreach, "paper": paper_targets()}
+
+
+def paper_targets() -> np.ndarray:
+    try:
+        from poppy_ctrl.tasks_file import load_task_file
+
+        task = load_task_file(PAPER_TASK)
+        return np.array([t.position_m for t in task.targets])
+    except (ImportError, PoppyCtrlError):
+        return paper_to_pelvis(np.array([(17.0, -14.0, -27.0), (13.0, -11.0, -25.0)]))
+
+
+# ----------------------------------------------------------------- methods
+@dataclass
+class Outcome:
+    q: np.ndarray
+    iterations: float  # NaN when the method does not say
+    q_path: np.ndarray  # the configurations whose limits we can check, shape (k, n)
+    status: str = ""
+
+
+@dataclass
+class Method:
+    name: str
+    label: str
+    build: Callable[[Chain], Callable[[np.ndarray], Outcome]]
+    slow: bool = False  # runs on the capped sets
+    notes: str = ""
+    error: str = ""  # why it could not be built (reported, not hidden)
+    solve: Callable | None = field(default=None, repr=False)
+
+
+def _registry(name: str, **options) -> Callable[[Chain], Callable[[np.ndarray], Outcome]]:
+    def build(chain: Chain):
+        solver = make_solver(name, chain, **options)
+
+        def solve(target):
+            r = solver.solve(target)
+            return Outcome(r.q, float(r.iterations), r.q_path, r.status)
+
+        return solve
+
+    return build
+
+
+def _pink(chain: Chain, tol: float):
+    """Pink on the same Pinocchio model reduced to the chain (5 DOF), position-only frame task."""
+    import pink
+    import pinocchio as pin
+    from pink.limits import ConfigurationLimit
+    from pink.tasks import FrameTask
+
+    model = chain.model
+    keep = set(chain.joint_ids)
+    lock = [j for j in range(1, model.njoints) if j not in keep]
+    reduced = pin.buildReducedModel(model, lock, chain.q_ref)
+    data = reduced.createData()
+    task = FrameTask(chain.tip, position_cost=1.0, orientation_cost=0.0, lm_damping=1e-3)
+    limit = ConfigurationLimit(reduced, config_limit_gain=0.5)
+    base = chain.robot.frame_placement(chain.q_ref, chain.base)  # world -> base (identity for the pelvis)
+    tip_id = reduced.getFrameId(chain.tip)
+    order = [reduced.joints[reduced.getJointId(n)].idx_q for n in chain.joint_names]
+    dt = 1.0  # [s] IK iterations are not time steps: a unit step integrates the QP's displacement
+
+    def solve(target):
+        target_world = base.act(np.asarray(target, dtype=float))
+        task.set_target(pin.SE3(np.eye(3), target_world))
+        q = np.zeros(reduced.nq)
+        q[order] = chain.neutral()
+        conf = pink.Configuration(reduced, data, q)
+        path = [q[order].copy()]
+        status = "max_iter"
+        for _ in range(PEER_MAX_ITER):
+            p = conf.data.oMf[tip_id].translation
+            if np.linalg.norm(p - target_world) <= tol:
+                status = "converged"
+                break
+            v = pink.solve_ik(conf, [task], dt, solver="daqp", damping=1e-9, limits=[limit], safety_break=False)
+            conf.integrate_inplace(v, dt)
+            path.append(conf.q[order].copy())
+        else:
+            p = conf.data.oMf[tip_id].translation
+            if np.linalg.norm(p - target_world) <= tol:
+                status = "converged"
+        return Outcome(conf.q[order].copy(), float(len(path) - 1), np.array(path), status)
+
+    return solve
+
+
+def _ikpy(chain: Chain, tol: float):
+    """ikpy's chain built from urdf/poppy_legs.urdf; its FK is checked against ours before use."""
+    import ikpy.chain
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # ikpy warns about the fixed links it reads
+        ik_chain = ikpy.chain.Chain.from_urdf_file(
+            str(URDF), base_elements=[chain.base], active_links_mask=[False, *[True] * chain.n, False]
+        )
+    names = [link.name for link in ik_chain.links[1 : 1 + chain.n]]
+    if names != chain.joint_names:
+        raise RuntimeError(f"ikpy chain joints {names} != {chain.joint_names}")
+    rng = np.random.default_rng(0)
+    for q in chain.random_q(rng, 20):
+        p = ik_chain.forward_kinematics([0.0, *q, 0.0])[:3, 3]
+        if np.linalg.norm(p - chain.fk(q)) > 1e-9:
+            raise RuntimeError(f"ikpy FK differs from Pinocchio's by {np.linalg.norm(p - chain.fk(q)):.3g} m")
+
+    def solve(target):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            full = ik_chain.inverse_kinematics(np.asarray(target), initial_position=np.zeros(chain.n + 2), tol=1e-12)
+        q = np.asarray(full[1 : 1 + chain.n], dtype=float)
+        return Outcome(q, math.nan, q[None, :], "returned")
+
+    return solve
+
+
+def methods(tol: float) -> list[Method]:
+    out = [
+        Method(
+            "ccd",
+            "CCD (paper), 10,000 iterations",
+            _registry("ccd", tol=tol, max_iter=BASELINE_MAX_ITER),
+            slow=True,
+        ),
+        Method(
+            "jacobian_paper",
+            "Jacobian (paper: pinv, gamma 0.005), 10,000 it.",
+            _registry("jacobian", tol=tol, max_iter=BASELINE_MAX_ITER, gamma=0.005, inverse="pinv"),
+            slow=True,
+        ),
+        Method(
+            "jacobian_tuned",
+            "Jacobian (tuned: pinv, gamma 1), 10,000 it.",
+            _registry("jacobian", tol=tol, max_iter=BASELINE_MAX_ITER, gamma=1.0, inverse="pinv"),
+            slow=True,
+        ),
+    ]
+    for b in available_backends():
+        out.append(Method(f"qp[{b}]", f"ours: QP IK, backend {b}", _registry("qp", tol=tol, backend=b)))
+    if "placo" in SOLVERS:
+        out.append(Method("placo", "Placo KinematicsSolver (registry placo)", _registry("placo", tol=tol)))
+    else:
+        out.append(Method("placo", "Placo", None, error='no "placo" solver in the registry'))
+    out.append(
+        Method(
+            "pink",
+            f"Pink (daqp, FrameTask position, {PEER_MAX_ITER} it.)",
+            lambda chain: _pink(chain, tol),
+            slow=True,
+            notes="config_limit_gain 0.5, lm_damping 1e-3, damping 1e-9, no restarts",
+        )
+    )
+    out.append(
+        Method(
+            "ikpy",
+            "ikpy (scipy least_squares)",
+            lambda chain: _ikpy(chain, tol),
+            slow=True,
+            notes="returned configuration checked only; iterations not exposed",
+        )
+    )
+    return out
+
+
+# ----------------------------------------------------------------- running
+def violations(chain: Chain, q_path: np.ndarray) -> int:
+    excess = np.maximum(chain.lower - q_path, q_path - chain.upper).max(axis=1)
+    return int(np.count_nonzero(excess > LIMIT_TOL))
+
+
+def run_method(method: Method, chain: Chain, sets: dict, caps: dict, tol: float) -> list[list]:
+    rows = []
+    solve = method.solve
+    solve(sets["reachable"][0])  # untimed warm-up: first calls pay one-off allocations
+    for set_name, targets in sets.items():
+        k = min(len(targets), caps[set_name]) if method.slow else len(targets)
+        for i, t in enumerate(targets[:k]):
+            t0 = time.perf_counter()
+            try:
+                o = solve(t)
+                elapsed = time.perf_counter() - t0
+            except Exception as e:  # a failing solve is a result to report, not a reason to stop
+                elapsed = time.perf_counter() - t0
+                rows.append(
+                    [method.name, set_name, i, *t.tolist(), 0, math.nan, math.nan, elapsed, 0, 0, f"error: {e}"]
+                )
+                continue
+            err = float(np.linalg.norm(chain.fk(o.q) - t))
+            checked = o.q_path if np.array_equal(o.q_path[-1], o.q) else np.vstack((o.q_path, o.q))
+            viol = violations(chain, checked)
+            row = [method.name, set_name, i, *t.tolist(), int(err <= tol), err, o.iterations, elapsed, viol]
+            rows.append([*row, len(checked), o.status])
+    return rows
+
+
+def summarise(solves: list[dict], meth: list[Method], sets: dict, tol: float) -> list[list]:
+    labels = {m.name: m for m in meth}
+    rows = []
+    medians: dict[tuple[str, str], float] = {}
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in solves:
+        groups.setdefault((r["method"], r["set"]), []).append(r)
+    for key, rs in groups.items():
+        medians[key] = float(np.median([float(r["time_s"]) for r in rs]))
+    # Per target, the smallest final distance any method reached: a fair reference where methods ran on
+    # different subsets (and the only one for unreachable targets, whose true closest distance is unknown).
+    best: dict[tuple[str, str], float] = {}
+    for r in solves:
+        e = float(r["error_m"])
+        if math.isfinite(e):
+            key = (r["set"], r["index"])
+            best[key] = min(best.get(key, math.inf), e)
+    for (name, set_name), rs in groups.items():
+        fastest = min(v for (n, s), v in medians.items() if s == set_name)
+        errors = np.array([float(r["error_m"]) for r in rs])
+        its = np.array([float(r["iterations"]) for r in rs])
+        times = np.array([float(r["time_s"]) for r in rs])
+        ok = np.isfinite(errors)
+        m = labels[name]
+        rows.append(
+            [
+                name,
+                m.label,
+                set_name,
+                len(rs),
+                len(sets[set_name]),
+                float(np.mean(ok & (errors <= tol))),
+                float(np.mean(ok & (errors <= PAPER_TOL))),
+                int(sum(int(r["violations"]) for r in rs)),
+                float(np.nanmedian(its)) if np.isfinite(its).any() else math.nan,
+                float(np.nanpercentile(its, 95)) if np.isfinite(its).any() else math.nan,
+                float(np.median(times) * 1e3),
+                float(np.percentile(times, 95) * 1e3),
+                medians[(name, set_name)] / fastest,
+                float(np.nanmedian(errors)) if ok.any() else math.nan,
+                float(np.median([float(r["error_m"]) - best[(r["set"], r["index"])] for r in rs]))
+                if ok.all()
+                else math.nan,
+                "; ".join(x for x in (m.notes, _errors(rs)) if x),
+            ]
+        )
+    order = {m.name: i for i, m in enumerate(meth)}
+    set_order = {s: i for i, s in enumerate(sets)}
+    rows.sort(key=lambda r: (set_order[r[2]], order[r[0]]))
+    return rows
+
+
+def _errors(rs: list[dict]) -> str:
+    failed = [r["status"] for r in rs if str(r["status"]).startswith("error")]
+    return f"{len(failed)} solves raised ({failed[0][:80]})" if failed else ""
+
+
+# ----------------------------------------------------------------- steppers
+def stepper_ticks(smoke: bool) -> tuple[list[list], list[str]]:
+    """Median step time of our QPStepper (and Placo's, if importable) on a squat: rows (stepper, tick, us)."""
+    import pinocchio as pin
+
+    from poppy_ctrl.control.api import StepTargets
+    from poppy_ctrl.control.qp_stepper import QPStepper
+
+    robot = RobotModel.default("legs", floating=True)
+    m = robot.model
+
+    def stance(hip, knee, ankle, dz=0.0):
+        q = robot.neutral()
+        q[2] = dz
+        for side in "lr":
+            for name, v in (("hip_y", hip), ("knee_y", knee), ("ankle_y", ankle)):
+                q[m.joints[m.getJointId(f"{side}_{name}")].idx_q] = v
+        return q
+
+    q0, goal = stance(-0.3, 0.6, -0.3), stance(-0.5, 0.9, -0.4, dz=-0.03)
+    d = m.createData()
+    pin.framesForwardKinematics(m, d, goal)
+    tg = StepTargets(
+        left_sole=d.oMf[m.getFrameId("l_sole")].homogeneous.copy(),
+        right_sole=d.oMf[m.getFrameId("r_sole")].homogeneous.copy(),
+        com=pin.centerOfMass(m, d, goal),
+        pelvis_rotation=np.eye(3),
+    )
+    steppers, notes = [("qp", QPStepper(0.02, robot))], []
+    try:
+        from poppy_ctrl.control.placo_stepper import PlacoStepper
+
+        steppers.append(("placo", PlacoStepper(0.02, robot)))
+    except Exception as e:  # report it: our row is still worth having
+        notes.append(f"Placo stepper unavailable: {type(e).__name__}: {e}")
+    rows = []
+    ticks, reps = (20, 2) if smoke else (50, 20)
+    for name, s in steppers:
+        s.step(q0, tg)  # warm-up
+        for rep in range(reps):
+            q = q0.copy()
+            for k in range(ticks):
+                t0 = time.perf_counter()
+                q = s.step(q, tg).q
+                rows.append([name, rep, k, (time.perf_counter() - t0) * 1e6])
+    return rows, notes
+
+
+# ----------------------------------------------------------------- reports
+def _read_csv(path: Path) -> list[dict]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _fmt(v: str, digits: int = 3) -> str:
+    try:
+        x = float(v)
+    except ValueError:
+        return v
+    if math.isnan(x):
+        return "n/a"
+    if x != 0 and (abs(x) < 1e-3 or abs(x) >= 1e5):
+        return f"{x:.2e}"
+    return f"{x:.{digits}g}"
+
+
+def write_markdown(out: Path, summary: list[dict], steps: list[dict], env, notes: list[str], args) -> None:
+    lines = [
+        "# IK benchmark: left leg pelvis -> l_ankle",
+        "",
+        f"Command: `.venv/bin/python experiments/ik_benchmark.py {' '.join(args.argv)}`",
+        "",
+        f"Same seeded targets (seed {args.seed}), same start (zero pose), same tolerance {args.tol:g} m for every "
+        "method. Success = final tip distance <= tolerance / <= the paper's 1 cm. Violations = iterates outside "
+        "the joint limits by > 1e-9 rad (ikpy: the returned configuration only). Time = wall time per solve "
+        "around the call; ratio = median / fastest median on the same set in this run. "
+        "`ran on` = targets solved out of the set (slow methods run on the first ones). Gap to best = final "
+        "distance minus the smallest final distance any method reached on the same target (unreachable "
+        "targets: how far from the best-known closest point a method stops).",
+        "",
+        "| method | set | ran on | success 1e-5 m | success 1 cm | limit violations | iterations median / p95 "
+        "| time median / p95 [ms] | ratio to fastest | median error [m] | median gap to best [m] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in summary:
+        lines.append(
+            f"| {r['method']} | {r['set']} | {r['ran_on']} of {r['set_size']} | {float(r['success_tol']):.1%} "
+            f"| {float(r['success_1cm']):.1%} | {r['violations']} | {_fmt(r['iterations_median'])} / "
+            f"{_fmt(r['iterations_p95'])} | {_fmt(r['time_median_ms'])} / {_fmt(r['time_p95_ms'])} "
+            f"| {_fmt(r['ratio_to_fastest'])} | {_fmt(r['error_median_m'])} | {_fmt(r['gap_to_best_median_m'])} |"
+        )
+    lines += ["", "Methods:", ""]
+    seen = set()
+    for r in summary:
+        if r["method"] not in seen:
+            seen.add(r["method"])
+            extra = f" ({r['notes']})" if r["notes"] else ""
+            lines.append(f"- `{r['method']}`: {r['label']}{extra}")
+    lines += ["", "## Floating-base stepping: one control tick (dt = 0.02 s, squat)", ""]
+    lines += ["| stepper | ticks | median step [us] | p95 step [us] |", "|---|---|---|---|"]
+    for name in dict.fromkeys(s["stepper"] for s in steps):
+        us = np.array([float(s["step_us"]) for s in steps if s["stepper"] == name])
+        lines.append(f"| {name} | {len(us)} | {np.median(us):.1f} | {np.percentile(us, 95):.1f} |")
+    if notes:
+        lines += ["", *[f"- {n}" for n in notes]]
+    lines += ["", "## Environment", "", "| item | value |", "|---|---|"]
+    lines += [f"| {k} | {v} |" for k, v in env]
+    with atomic_write(out / "ik_benchmark.md") as f:
+        f.write("\n".join(lines) + "\n")
+
+
+# ----------------------------------------------------------------- entry point
+def get_argument_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    p.add_argument("--smoke", action="store_true", help="tiny sizes (for tests and make demo)")
+    p.add_argument("--n", type=int, default=None, metavar="N", help="reachable targets (default 2000; smoke 50)")
+    p.add_argument("--m", type=int, default=None, metavar="M", help="unreachable targets (default 200; smoke 10)")
+    p.add_argument("--slow-n", type=int, default=None, help="reachable targets for slow methods (default 300)")
+    p.add_argument("--slow-m", type=int, default=None, help="unreachable targets for slow methods (default 20)")
+    p.add_argument("--seed", type=int, default=20261213)
+    p.add_argument("--tol", type=float, default=1e-5, metavar="M", help="tolerance of every method [m]")
+    p.add_argument("--methods", default=None, help="comma-separated subset of method names (default: all)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = get_argument_parser().parse_args(argv)
+    args.argv = argv
+    n = args.n if args.n is not None else (50 if args.smoke else 2000)
+    m = args.m if args.m is not None else (10 if args.smoke else 200)
+    caps = {
+        "reachable": args.slow_n if args.slow_n is not None else (10 if args.smoke else 300),
+        "unreachable": args.slow_m if args.slow_m is not None else (3 if args.smoke else 20),
+        "paper": 2,
+    }
+    for name, v in (("--n", n), ("--m", m), ("--slow-n", caps["reachable"]), ("--slow-m", caps["unreachable"])):
+        if v < 1:
+            print(f"ik_benchmark: error: {name} = {v} must be >= 1", file=sys.stderr)
+            return 2
+    if not (math.isfinite(args.tol) and args.tol > 0):
+        print(f"ik_benchmark: error: --tol = {args.tol} must be a positive length in metres", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    chain = RobotModel.default("legs").chain("pelvis", "l_ankle")
+    sets = target_sets(chain, n, m, args.seed)
+    meth = methods(args.tol)
+    if args.methods:
+        wanted = [w.strip() for w in args.methods.split(",")]
+        unknown = sorted(set(wanted) - {x.name for x in meth})
+        if unknown:
+            print(
+                f"ik_benchmark: error: unknown method(s) {unknown}; choose from {[x.name for x in meth]}",
+                file=sys.stderr,
+            )
+            return 2
+        meth = [x for x in meth if x.name in wanted]
+    notes = []
+    rows: list[list] = []
+    for method in meth:
+        if method.build is not None:
+            try:
+                method.solve = method.build(chain)
+            except Exception as e:  # report an unavailable peer, run the others
+                method.error = f"{type(e).__name__}: {e}"
+        if method.solve is None:
+            notes.append(f"`{method.name}` not run: {method.error}")
+            print(f"ik_benchmark: {method.name} not run: {method.error}", file=sys.stderr)
+            continue
+        t0 = time.perf_counter()
+        rows += run_method(method, chain, sets, caps, args.tol)
+        print(f"ik_benchmark: {method.name} done in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    meth = [x for x in meth if x.solve is not None]
+    write_csv(out / "solves.csv", SOLVE_COLUMNS, rows)
+    solves = _read_csv(out / "solves.csv")  # the summary and the report derive from the written data
+    write_csv(out / "summary.csv", SUMMARY_COLUMNS, summarise(solves, meth, sets, args.tol))
+    step_rows, step_notes = stepper_ticks(args.smoke)
+    write_csv(out / "steps.csv", ("stepper", "rep", "tick", "step_us"), step_rows)
+    write_markdown(
+        out, _read_csv(out / "summary.csv"), _read_csv(out / "steps.csv"), environment(), notes + step_notes, args
+    )
+    print(f"ik_benchmark: {len(rows)} solves in {time.perf_counter() - t_start:.0f} s -> {out}/ik_benchmark.md")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
