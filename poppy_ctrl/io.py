@@ -19,6 +19,12 @@ import numpy as np
 from poppy_ctrl.exceptions import InvalidInput
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_write(path: str | Path, mode: str = "w", newline: str | None = "") -> Iterator:
     """Open a temporary file next to ``path``; on success rename it to ``path``, on error delete it."""
@@ -29,6 +35,7 @@ def atomic_write(path: str | Path, mode: str = "w", newline: str | None = "") ->
     if not parent.is_dir():
         raise InvalidInput(f'output folder "{parent}" does not exist')
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
+    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the permissions open() would
     try:
         kwargs = {"newline": newline} if "b" not in mode else {}
         with os.fdopen(fd, mode, **kwargs) as f:
