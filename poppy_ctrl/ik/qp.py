@@ -59,6 +59,9 @@ def check_tasks(tasks) -> list[Task]:
 
 
 AGREE_TOL = 1e-6  # [m] local solves ending this close to the best distance "agree" on it
+# [m] agreement only ends the search farther than this from the target: closer, a limit stall next to a
+# reachable target (seen at 0.26 mm and 1.8 cm, three seeds agreeing) is likelier than an unreachable one.
+AGREE_MIN_DIST = 0.02
 MU_MAX = 1e12  # relative LM damping beyond which no descent step exists (a stall)
 MU_STALL = 1e6  # above this, a backend failure is taken as a stall (steps are ~1e-6 of Gauss-Newton's)
 MU_MIN = 1e-10  # floor of the relative LM damping: keeps the QP Hessian well conditioned for every backend
@@ -149,8 +152,9 @@ class QPSolver(IKSolver):
         damping: constant Tikhonov damping (default 1e-9); lm_damping: initial relative LM damping.
         dt: period [s] turning on velocity limits (each iteration then moves at most ``v_max dt``).
         max_restarts: restarts from seeds after stalls (default 20); seed: seeds' RNG seed (default 0).
-        agree: stop restarting once this many local solves ended at the best distance (within 1e-6 m):
-            the target is then taken as unreachable and the best configuration returned (default 3).
+        agree: stop restarting once this many local solves ended at the best distance (within 1e-6 m)
+            and that distance exceeds 2 cm: the target is then taken as unreachable and the best
+            configuration returned (default 4).
         local_max_iter: QP solves per local attempt before restarting (default 60).
         time_budget_s: optional wall-time budget per solve [s] (default none: deterministic).
     """
@@ -172,7 +176,7 @@ class QPSolver(IKSolver):
         lm_damping: float = 1e-3,
         dt: float | None = None,
         max_restarts: int = 20,
-        agree: int = 3,
+        agree: int = 4,
         seed: int = 0,
         local_max_iter: int = 60,
         time_budget_s: float | None = None,
@@ -290,7 +294,7 @@ class QPSolver(IKSolver):
                 status = "budget"
                 break
             best_m = math.sqrt(best[0])
-            if sum(abs(e - best_m) <= AGREE_TOL for e in ends) >= self.agree:
+            if best_m > AGREE_MIN_DIST and sum(abs(e - best_m) <= AGREE_TOL for e in ends) >= self.agree:
                 status = "best_confirmed"  # several seeds end at the same distance: likely the closest point
                 break
             seed = self.seeds[restarts]
