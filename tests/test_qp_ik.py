@@ -288,3 +288,69 @@ def test_bad_task_inputs_are_typed(make):
 def test_bad_solver_options_are_typed(leg, options):
     with pytest.raises(InvalidInput):
         QPSolver(leg, **options)
+
+
+# ----------------------------------------------------------------- CLI
+def _cli(argv, capsys):
+    from poppy_ctrl.cli import main
+
+    try:
+        rc = main(argv)
+    except SystemExit as e:  # argparse errors
+        rc = e.code
+    return rc, *capsys.readouterr()
+
+
+def _write_targets(path, points):
+    path.write_text("x,y,z\n" + "".join(",".join(repr(float(v)) for v in p) + "\n" for p in points))
+    return path
+
+
+def test_cli_ik_qp_with_backend(leg, tmp_path, capsys):
+    import csv
+
+    pts = fk_targets(leg, 6, seed=21)
+    far = [0.0, 0.0, -1.2]  # unreachable: a row with converged = 0, not an error
+    src = _write_targets(tmp_path / "in.csv", [*pts, far])
+    out = tmp_path / "out.csv"
+    argv = ["ik", "--targets", str(src), "--out", str(out), "--solver", "qp", "--backend", "daqp"]
+    rc, _, err = _cli([*argv, "--tol", "1e-6", "--max-iter", "500"], capsys)
+    assert rc == 0, err
+    with out.open(newline="") as f:
+        reader = csv.DictReader(f)
+        header, rows = reader.fieldnames, list(reader)
+    expected = ["x", "y", "z", *leg.joint_names, "converged", "error_m", "iterations", "time_s"]
+    assert header == expected, f"output columns {header} != documented {expected}"
+    assert len(rows) == 7
+    for row, p in zip(rows[:6], pts):
+        q = np.array([float(row[j]) for j in leg.joint_names])
+        assert row["converged"] == "1" and float(row["error_m"]) <= 1e-6, row
+        assert np.linalg.norm(leg.fk(q) - p) <= 1e-6, "the written joints reach the target"
+        assert leg.within_limits(q, LIMIT_TOL)
+    assert rows[6]["converged"] == "0" and float(rows[6]["error_m"]) > 0.5
+
+
+def test_cli_ik_qp_on_another_urdf(tmp_path, capsys):
+    from pathlib import Path
+
+    from poppy_ctrl.kinematics.robot import RobotModel
+
+    urdf = Path(__file__).parent / "data" / "arm7_mixed.urdf"
+    chain = RobotModel.from_urdf(urdf).chain("base_link", "tool")
+    src = _write_targets(tmp_path / "in.csv", fk_targets(chain, 4, seed=5))
+    out = tmp_path / "out.csv"
+    argv = ["ik", "--targets", str(src), "--out", str(out), "--solver", "qp", "--backend", "proxsuite"]
+    rc, _, err = _cli([*argv, "--urdf", str(urdf), "--base", "base_link", "--tip", "tool"], capsys)
+    assert rc == 0, err
+    lines = out.read_text().splitlines()
+    assert lines[0].split(",")[3:10] == chain.joint_names and len(lines) == 5
+    assert all(line.split(",")[10] == "1" for line in lines[1:]), "every FK target converges"
+
+
+def test_cli_ik_unknown_backend_exits_2(leg, tmp_path, capsys):
+    src = _write_targets(tmp_path / "in.csv", fk_targets(leg, 2, seed=1))
+    out = tmp_path / "out.csv"
+    rc, _, err = _cli(["ik", "--targets", str(src), "--out", str(out), "--solver", "qp", "--backend", "nope"], capsys)
+    assert rc == 2 and "nope" in err and "proxsuite" in err, err
+    assert len(err.strip().splitlines()) == 1, "one line, no traceback"
+    assert not out.exists(), "no output file on error"
