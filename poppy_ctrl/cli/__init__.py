@@ -16,7 +16,7 @@ from poppy_ctrl.exceptions import PoppyCtrlError
 
 PROG = "poppy-ctrl"
 # Sub-command modules, in the order --help lists them.
-COMMANDS = ("fk", "ik", "demo")
+COMMANDS = ("fk", "ik", "demo", "swing")
 
 
 class OneLineParser(argparse.ArgumentParser):

@@ -1,0 +1,137 @@
+"""``poppy-ctrl swing``: an optimised swing-foot trajectory for one leg, written as CSV (and pypot Move).
+
+Positions are sole positions (the l_sole/r_sole frame, the sole centre) in metres in the pelvis frame
+(x forward, y left, z up); the pelvis is fixed; the ground is the plane of the start sole. Defaults: a
+10 cm step of the left leg through the default stance (under the hip, 0.365 m below the pelvis, knees
+bent about 46 deg), 0.5 s, 3 cm clearance. The CSV has the columns t, foot_x, foot_y, foot_z, then one
+per leg joint (named by the joint) in --units. Nothing is written unless the swing was found and passed
+the independent validation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+
+from poppy_ctrl.cli.common import UNITS, parse_vector
+from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.model.params import SIDES
+from poppy_ctrl.trajopt.request import DEFAULT_TILT_TOL, Obstacle, SwingRequest, default_stance_sole
+from poppy_ctrl.trajopt.swing import SwingOptions, SwingPlanner
+from poppy_ctrl.trajopt.transcription import SOLVERS
+
+DEFAULT_STEP = 0.10  # [m] default step length through the stance
+DEFAULT_DURATION = 0.5  # [s]
+DEFAULT_CLEARANCE = 0.03  # [m]
+DEFAULT_RATE = 100.0  # [Hz]
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "swing",
+        help="optimised swing-foot trajectory of one leg (CSV, optional pypot Move)",
+        description=__doc__.split("\n\n")[1].replace("\n", " "),
+    )
+    # Let "--from -0.05,0.071,-0.365" read as a value: argparse takes a leading "-" for an option unless
+    # the whole string looks like one negative number (this sub-command has no option starting "-<digit>").
+    p._negative_number_matcher = re.compile(r"^-\.?\d")
+    p.add_argument("--side", choices=SIDES, default="left", help="swing leg (default: left)")
+    p.add_argument("--from", dest="start", metavar="X,Y,Z", help="start sole position [m] (default: stance - 5 cm x)")
+    p.add_argument("--to", dest="end", metavar="X,Y,Z", help="end sole position [m] (default: stance + 5 cm x)")
+    p.add_argument("--duration", type=float, default=DEFAULT_DURATION, metavar="S", help="swing time [s] (0.5)")
+    p.add_argument(
+        "--clearance", type=float, default=DEFAULT_CLEARANCE, metavar="M", help="mid-swing clearance [m] (0.03)"
+    )
+    p.add_argument("--rate", type=float, default=DEFAULT_RATE, metavar="HZ", help="CSV sample rate [Hz] (100)")
+    p.add_argument("--units", choices=UNITS, default="rad", help="joint angle units of the CSV (default: rad)")
+    p.add_argument("--out", required=True, metavar="SWING.csv", help="output CSV")
+    p.add_argument("--pypot", metavar="MOVE.json", help="also write a pypot Move file (50 Hz, degrees)")
+    p.add_argument("--from-yaw", type=float, metavar="DEG", help="start sole yaw [deg] (default: free)")
+    p.add_argument("--to-yaw", type=float, metavar="DEG", help="end sole yaw [deg] (default: free)")
+    p.add_argument(
+        "--obstacle",
+        action="append",
+        default=[],
+        metavar="X0,X1,H",
+        help="a bar across the path: x from X0 to X1 [m, pelvis frame], top H [m] above the start ground "
+        "(X1 may be inf); repeatable",
+    )
+    p.add_argument("--step-edge", type=float, metavar="X", help="x [m] of the edge when start and end heights differ")
+    p.add_argument(
+        "--tilt-tol",
+        type=float,
+        default=math.degrees(DEFAULT_TILT_TOL),
+        metavar="DEG",
+        help="flatness: max angle between the sole normal and the pelvis z axis [deg] (2)",
+    )
+    p.add_argument("--solver", choices=SOLVERS, default=SwingOptions.solver, help="NLP solver (fatrop)")
+    p.set_defaults(func=run)
+
+
+def _finite(name: str, value) -> float | None:
+    if value is None:
+        return None
+    if not math.isfinite(value):
+        raise InvalidInput(f"{name} = {value!r} is not finite")
+    return float(value)
+
+
+def request_from_args(args: argparse.Namespace) -> SwingRequest:
+    stance = default_stance_sole(args.side)
+    half = np.array([DEFAULT_STEP / 2, 0.0, 0.0])
+    start = stance - half if args.start is None else parse_vector(args.start, "--from", 3)
+    end = stance + half if args.end is None else parse_vector(args.end, "--to", 3)
+    tilt = _finite("--tilt-tol", args.tilt_tol)
+    from_yaw, to_yaw = _finite("--from-yaw", args.from_yaw), _finite("--to-yaw", args.to_yaw)
+    return SwingRequest(
+        args.side,
+        start,
+        end,
+        args.duration,
+        args.clearance,
+        start_yaw=None if from_yaw is None else math.radians(from_yaw),
+        end_yaw=None if to_yaw is None else math.radians(to_yaw),
+        obstacles=tuple(Obstacle.parse(o) for o in args.obstacle),
+        step_edge=_finite("--step-edge", args.step_edge),
+        tilt_tol=math.radians(tilt),
+    )
+
+
+def _check_output(path: str, option: str) -> None:
+    """Fail before any work (and before any file is written) when an output path cannot be written."""
+    p = Path(path)
+    if p.is_dir():
+        raise InvalidInput(f'{option} "{path}" is a directory; give a file name')
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise InvalidInput(f'{option} "{path}": folder "{parent}" does not exist')
+
+
+def run(args: argparse.Namespace) -> int:
+    from poppy_ctrl.trajopt.trajectory import check_rate
+
+    rate = check_rate(args.rate)
+    _check_output(args.out, "--out")
+    if args.pypot:
+        _check_output(args.pypot, "--pypot")
+    request = request_from_args(args)
+    planner = SwingPlanner(options=SwingOptions(solver=args.solver))
+    plan = planner.plan(request)
+    plan.trajectory.to_csv(args.out, rate, args.units)
+    if args.pypot:
+        from poppy_ctrl.trajopt.pypot_move import write_pypot_move
+
+        write_pypot_move(args.pypot, plan.trajectory)
+    r = plan.report
+    print(
+        f"{request.side} swing {np.round(request.start, 4).tolist()} -> {np.round(request.end, 4).tolist()} m, "
+        f"{request.duration} s: solved by {plan.solver} in {plan.timings['total'] * 1e3:.0f} ms; "
+        f"mid-swing {r.mid_height * 1000:.1f} mm above the ground, max tilt {math.degrees(r.max_tilt):.2f} deg, "
+        f"peak speed {100 * r.peak_speed_ratio:.0f} % of the motor limit; wrote {args.out}"
+        + (f" and {args.pypot}" if args.pypot else "")
+    )
+    return 0
