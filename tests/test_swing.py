@@ -118,7 +118,7 @@ def test_swing_is_smoother_than_the_baseline_curve_tracked_by_ik(planner, step):
     assert np.abs(opt.jerk).max() < np.abs(base.jerk).max(), "optimised peak jerk is not below the baseline's"
 
 
-@settings(max_examples=12)
+@settings(max_examples=30)
 @given(
     length=st.floats(0.0, 0.15),
     lateral=st.floats(-0.01, 0.01),
@@ -324,3 +324,21 @@ def test_benchmark_grid_file_loads_and_rejects_typos(tmp_path):
     )
     with pytest.raises(GridFileError, match=r"unknown key\(s\) \['durations'\]"):
         load_grid(bad)
+
+
+def test_benchmark_smoke_writes_csv_then_markdown(tmp_path):
+    import csv
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "swing_benchmark.py"
+    spec = importlib.util.spec_from_file_location("swing_benchmark", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    assert bench.main(["--smoke", "--out", str(tmp_path)]) == 0
+    rows = list(csv.DictReader((tmp_path / "swing_benchmark.csv").open()))
+    assert [r["status"] for r in rows] == ["solved"] * len(rows), f"smoke steps not all solved: {rows}"
+    assert all(r["opt_failed_checks"] == "" for r in rows), "an optimised swing failed a check"
+    assert any(r["warm_ms"] for r in rows), "no warm solve was measured"
+    md = (tmp_path / "swing_benchmark.md").read_text()
+    assert "| steps | invalid input" in md and "CPU:" in md and "casadi" in md, "report misses tables/versions"

@@ -129,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
     r = plan.report
     print(
         f"{request.side} swing {np.round(request.start, 4).tolist()} -> {np.round(request.end, 4).tolist()} m, "
-        f"{request.duration} s: solved by {plan.solver} in {plan.timings['total'] * 1e3:.0f} ms; "
+        f"{request.duration} s: solved by {plan.solver} (NLP {plan.timings['nlp'] * 1e3:.0f} ms); "
         f"mid-swing {r.mid_height * 1000:.1f} mm above the ground, max tilt {math.degrees(r.max_tilt):.2f} deg, "
         f"peak speed {100 * r.peak_speed_ratio:.0f} % of the motor limit; wrote {args.out}"
         + (f" and {args.pypot}" if args.pypot else "")

@@ -171,8 +171,8 @@ class SwingRequest:
                     )
         if self.q_start is not None:
             q = np.asarray(self.q_start, dtype=float)
-            if q.shape != (5,) or not np.all(np.isfinite(q)):
-                raise InvalidInput(f"q_start {self.q_start!r} must be 5 finite joint angles in radians")
+            if q.ndim != 1 or not np.all(np.isfinite(q)):
+                raise InvalidInput(f"q_start {self.q_start!r} must be finite joint angles in radians (chain order)")
             object.__setattr__(self, "q_start", q)
 
     # ------------------------------------------------------------------ terrain
@@ -201,14 +201,15 @@ class SwingRequest:
         dz = self.rise
         lift = float(self.start[2]) - self.ground_z  # start plane above the lower plane (step down)
         if dz != 0.0:
-            edge = self._edge()
+            edge = self.edge_x()
             out.append(Obstacle(edge, math.inf, dz) if dz > 0 else Obstacle(-math.inf, edge, -dz))
         for o in self.obstacles:
             out.append(Obstacle(o.x0, o.x1, o.height + lift))
         return tuple(out)
 
-    def _edge(self) -> float:
-        """The step edge x [m]: given, or midway in the gap the sole and the obstacle margins leave."""
+    def edge_x(self) -> float:
+        """The step edge x [m] (start and end heights must differ): given, or midway in the gap the
+        soles and the obstacle margins leave; :class:`InvalidInput` if the soles leave no room for it."""
         reach = SOLE_HALF_LENGTH + OBSTACLE_MARGIN + OBSTACLE_RAMP
         lo = float(self.start[0]) + reach  # the start toe (+ margins) must stay before the edge
         hi = float(self.end[0]) - SOLE_HALF_LENGTH  # the end heel must be on the top

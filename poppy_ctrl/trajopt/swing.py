@@ -236,6 +236,10 @@ class SwingPlanner:
         chain = self.chain(request.side)
         if request.q_start is not None:
             q0 = request.q_start
+            if q0.shape != (chain.n,):
+                raise InvalidInput(
+                    f"q_start has {q0.size} angles; the {request.side} leg has joints {chain.joint_names}"
+                )
             if not chain.within_limits(q0, 1e-9):
                 raise InvalidInput(
                     f"q_start {np.round(q0, 6).tolist()} rad is outside the joint limits of {chain.joint_names}"

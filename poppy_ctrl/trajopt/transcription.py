@@ -25,12 +25,20 @@ Constraints (row blocks are named, so a failed solve can say which requirement i
   ``T * velocity_limit``;
 - at each interior knot and at ``checkpoints`` points inside each interval (the sole pose from the
   symbolic FK): ``tilt`` (sole normal z component >= cos(tilt_tol)), ``ground`` (sole centre at or above
-  the ground), ``sole corners`` (the 4 corners at or above the ground minus an allowance), and
-  ``obstacle i`` (the centre and corners above the i-th bar's smoothed profile);
+  the ground plus a safety margin), ``sole corners`` (the 4 corners at or above the ground minus the
+  endpoints' own corner depth, plus the margin); and at each knot and ``bar_checkpoints`` points per
+  interval, ``obstacle i`` (centre and corners above the i-th bar's profile: its height on
+  ``[x0 - 3 mm, x1 + 3 mm]``, smoothly (C2) down to 0 over 7 mm more on each side). These hold at the
+  sampled instants only; the planner validates the result at 1 kHz and re-solves with larger margins if a
+  requirement is missed in between;
 - ``clearance``: the sole centre at the mid-swing knot at or above the clearance height.
 
 Variables are ordered stage by stage ``[x_0, j_0, x_1, j_1, ..., x_N]`` and each stage's constraints
 follow its dynamics rows, so fatrop can use the OCP structure (``structure_detection="manual"``).
+Solvers: fatrop (structure-exploiting interior point) and IPOPT (MUMPS), both with the exact Hessian.
+Neither uses the multipliers of a previous solve: casadi's fatrop interface initialises the duals
+itself, and IPOPT's warm-start mode (``warm_start_init_point``) was measured 3-4x slower on
+neighbouring steps than a plain primal start, so a warm start is the previous primal solution.
 """
 
 from __future__ import annotations

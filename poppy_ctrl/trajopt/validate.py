@@ -90,7 +90,7 @@ def _ground_at(x: np.ndarray, request: SwingRequest) -> np.ndarray:
     dz = request.rise
     if dz == 0.0:
         return np.full_like(x, z0)
-    edge = request._edge()
+    edge = request.edge_x()
     return np.where(x < edge, z0, z0 + dz)
 
 
