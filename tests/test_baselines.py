@@ -69,9 +69,11 @@ def test_every_iterate_within_limits_reachable_and_unreachable(robot, name, opts
     chain = robot.chain("pelvis", "l_ankle")
     q_goal = chain.lower + np.array(u) * (chain.upper - chain.lower)
     target = chain.fk(q_goal)
-    if far:  # 1 m away in some direction: out of the leg's reach (legs are 0.36 m long)
+    if far:
+        # 1 m from the pelvis centre in some direction: every ankle point lies within 0.019 + 0.362 m of it
+        # (hip roll offset + the leg from the roll axis), so the target is >= 0.6 m out of reach.
         v = np.array(d) - 0.5
-        target = target + (v / np.linalg.norm(v) if np.linalg.norm(v) > 1e-3 else np.array([1.0, 0, 0]))
+        target = v / np.linalg.norm(v) if np.linalg.norm(v) > 1e-3 else np.array([1.0, 0, 0])
     solver = make_solver(name, chain, max_iter=60, **opts)
     res = solver.solve(target)
     _check_result(chain, res, target, solver.tol, 60)
