@@ -9,7 +9,12 @@ from hypothesis import HealthCheck, settings
 from poppy_ctrl.kinematics.robot import RobotModel
 
 settings.register_profile(
-    "poppy", derandomize=True, deadline=None, max_examples=50, suppress_health_check=[HealthCheck.too_slow]
+    "poppy",
+    derandomize=True,
+    database=None,
+    deadline=None,
+    max_examples=50,
+    suppress_health_check=[HealthCheck.too_slow],
 )
 settings.load_profile("poppy")
 
