@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 OUT ?= outputs/demo
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint format venv clean urdf bench
+.PHONY: demo test lint format venv clean urdf lab clean-notebooks
 
 venv: $(STAMP)
 
@@ -31,6 +31,15 @@ test: lint
 
 urdf: $(STAMP)
 	$(PY) -m poppy_ctrl.model.urdf_gen
+
+# JupyterLab on the experiment notebooks (installs the `notebooks` extra on first use).
+lab: $(STAMP)
+	$(PY) -m pip install -q -c constraints.txt -e ".[notebooks]"
+	$(PY) -m jupyter lab notebooks/
+
+# Notebooks are committed without outputs (tests/test_notebooks.py checks it).
+clean-notebooks: $(STAMP)
+	$(PY) scripts/clear_notebooks.py notebooks/*.ipynb
 
 clean:
 	rm -rf $(VENV) outputs .pytest_cache .ruff_cache
