@@ -61,6 +61,7 @@ COLUMNS = [
     "cold_ms",
     "cold_nlp_ms",
     "cold_iterations",
+    "attempts",
     "warm_ms",
     "warm_nlp_ms",
     "warm_iterations",
@@ -195,6 +196,7 @@ def run(args) -> list[dict]:
             cold_ms=1e3 * float(np.median([p.timings["total"] for p in runs])),
             cold_nlp_ms=1e3 * float(np.median([p.timings["nlp"] for p in runs])),
             cold_iterations=sum(a.iterations for a in plan.attempts),
+            attempts=" ".join(f"{a.solver}:{a.start}:{'ok' if a.success else 'fail'}" for a in plan.attempts),
             validation_ms=1e3 * plan.timings["validation"],
             opt_failed_checks=";".join(c.name for c in r.failed),
             opt_peak_speed_ratio=r.peak_speed_ratio,
@@ -288,6 +290,13 @@ def report(rows: list[dict], args, build_s: float) -> str:
         "|---|---|---|---|---|---|",
         f"| {len(rows)} | {len(invalid)} | {attempted} | {len(solved)} | {len(failed)} | "
         f"{100.0 * len(solved) / max(attempted, 1):.1f} % |",
+        "",
+    ]
+    repaired = [r for r in solved if "repair" in r["attempts"]]
+    fell_back = [r for r in solved if ":fail" in r["attempts"]]
+    lines += [
+        f"Cold plans needing a fallback solve after a failed one: {len(fell_back)}; needing a re-solve with larger "
+        f"margins after a validation failure between checkpoints: {len(repaired)}.",
         "",
     ]
     if failed or invalid:

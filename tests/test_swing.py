@@ -342,3 +342,17 @@ def test_benchmark_smoke_writes_csv_then_markdown(tmp_path):
     assert any(r["warm_ms"] for r in rows), "no warm solve was measured"
     md = (tmp_path / "swing_benchmark.md").read_text()
     assert "| steps | invalid input" in md and "CPU:" in md and "casadi" in md, "report misses tables/versions"
+
+
+def test_a_finer_transcription_is_tried_when_the_coarse_one_fails(stance):
+    from poppy_ctrl.trajopt import SwingOptions
+
+    # 4 intervals leave one jerk per joint free after the rest conditions: too few for a 6 cm clearance.
+    coarse = SwingPlanner(options=SwingOptions(intervals=4, refine_intervals=12, fallback=None))
+    req = SwingRequest("left", stance + np.array([-0.05, 0, 0]), stance + np.array([0.05, 0, 0]), 0.5, 0.06)
+    plan = coarse.plan(req)
+    first, last = plan.attempts[0], plan.attempts[-1]
+    assert first.intervals == 4 and not first.success, f"the 4-interval solve should fail: {plan.attempts}"
+    assert last.intervals == 12 and last.success, f"the refined solve should succeed: {plan.attempts}"
+    assert plan.trajectory.N == 12
+    assert_swing_ok(plan)

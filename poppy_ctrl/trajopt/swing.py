@@ -76,6 +76,8 @@ class SwingOptions:
         fallback: solver tried when the first fails (``None``: none).
         tracker: baseline IK (``"qp"``: the project's QP IK; ``"flat"``: the flat-foot IK).
         validate_rate: validation sampling rate [Hz].
+        refine_intervals: intervals of a second, finer transcription tried when every solve at
+            ``intervals`` fails (``None``: no second try).
         tilt_weight: weight of the flatness regulariser added to the jerk cost (normalised units, see
             :mod:`transcription`): keeps the sole as flat as the endpoints allow instead of riding the
             edge of the tilt cone.
@@ -88,6 +90,7 @@ class SwingOptions:
     tracker: str = "qp"
     validate_rate: float = DEFAULT_RATE
     tilt_weight: float = 5e4
+    refine_intervals: int | None = 20
 
     def __post_init__(self) -> None:
         if self.solver not in SOLVERS:
@@ -96,8 +99,12 @@ class SwingOptions:
             raise UnknownName("fallback NLP solver", self.fallback, SOLVERS)
         if self.tracker not in TRACKERS:
             raise UnknownName("baseline tracker", self.tracker, TRACKERS)
-        if not isinstance(self.intervals, int) or self.intervals < 4 or self.intervals % 2:
-            raise InvalidInput(f"intervals = {self.intervals!r} must be an even integer >= 4")
+        for name in ("intervals", "refine_intervals"):
+            v = getattr(self, name)
+            if v is None and name == "refine_intervals":
+                continue
+            if isinstance(v, bool) or not isinstance(v, int) or v < 4 or v % 2:
+                raise InvalidInput(f"{name} = {v!r} must be an even integer >= 4")
         if not isinstance(self.checkpoints, int) or self.checkpoints < 0:
             raise InvalidInput(f"checkpoints = {self.checkpoints!r} must be an integer >= 0")
 
@@ -131,6 +138,7 @@ class Attempt:
     status: str
     iterations: int
     time_s: float
+    intervals: int = 0
 
 
 @dataclass(frozen=True)
@@ -193,12 +201,14 @@ class SwingPlanner:
             self._trackers[side] = Tracker(self.chain(side), self.options.tracker)
         return self._trackers[side]
 
-    def nlp(self, side: str, n_bars: int, solver: str) -> SwingNLP:
-        key = (side, n_bars, solver)
+    def nlp(self, side: str, n_bars: int, solver: str, intervals: int | None = None) -> SwingNLP:
+        """The prebuilt NLP for this structure (built on first use, ~0.1-0.2 s)."""
+        o = self.options
+        intervals = o.intervals if intervals is None else intervals
+        key = (side, n_bars, solver, intervals)
         if key not in self._nlps:
-            o = self.options
             self._nlps[key] = SwingNLP(
-                self.chain(side), intervals=o.intervals, n_bars=n_bars, checkpoints=o.checkpoints, solver=solver
+                self.chain(side), intervals=intervals, n_bars=n_bars, checkpoints=o.checkpoints, solver=solver
             )
         return self._nlps[key]
 
@@ -302,7 +312,16 @@ class SwingPlanner:
             (chain.placement(q_start).rotation[:2, 2], chain.placement(q_end).rotation[:2, 2]),
         )
 
-    def _solve(self, request, q_start, q_end, margins: Margins, warm_from: SwingPlan | None, attempts: list):
+    def _solve(
+        self,
+        request,
+        q_start,
+        q_end,
+        margins: Margins,
+        warm_from: SwingPlan | None,
+        attempts: list,
+        intervals: int | None = None,
+    ):
         """Try (warm, then cold) x (solver, then fallback) until one succeeds.
 
         Returns (nlp, solution, baseline time [s]); raises :class:`TrajectoryInfeasible` if all fail.
@@ -315,7 +334,7 @@ class SwingPlanner:
         w_cold = None
         res = None
         for solver in order:
-            nlp = self.nlp(request.side, n_bars, solver)
+            nlp = self.nlp(request.side, n_bars, solver, intervals)
             p = self._parameters(nlp, request, q_start, q_end, margins)
             warm_ok = warm_from is not None and warm_from.nlp_key == (request.side, n_bars, nlp.N)
             for start in ("warm", "cold") if warm_ok else ("cold",):
@@ -328,7 +347,7 @@ class SwingPlanner:
                         w_cold = self.initial_guess(request, nlp, q_start, q_end)
                         t_baseline += time.perf_counter() - tb
                     res = nlp.solve(p, request.duration, w_cold)
-                attempts.append(Attempt(solver, start, res.success, res.status, res.iterations, res.time_s))
+                attempts.append(Attempt(solver, start, res.success, res.status, res.iterations, res.time_s, nlp.N))
                 if res.success:
                     return nlp, res, t_baseline
         raise self._infeasible(request, attempts, res)
@@ -348,7 +367,14 @@ class SwingPlanner:
         t_end = time.perf_counter()
         attempts: list[Attempt] = []
         margins = Margins()
-        nlp, res, t_baseline = self._solve(request, q_start, q_end, margins, warm_from, attempts)
+        try:
+            nlp, res, t_baseline = self._solve(request, q_start, q_end, margins, warm_from, attempts)
+        except TrajectoryInfeasible:
+            refine = self.options.refine_intervals
+            if refine is None or refine == self.options.intervals:
+                raise
+            # A request at the edge of feasibility may need a finer transcription: one more try.
+            nlp, res, t_baseline = self._solve(request, q_start, q_end, margins, None, attempts, refine)
         chain = self.chain(request.side)
         t_val = 0.0
         for repair in range(MAX_REPAIRS + 1):
@@ -369,7 +395,9 @@ class SwingPlanner:
             margins = margins.enlarged(failed)
             p = self._parameters(nlp, request, q_start, q_end, margins)
             res = nlp.solve(p, request.duration, res.w, res.lam_g, res.lam_x)
-            attempts.append(Attempt(nlp.solver_name, "repair", res.success, res.status, res.iterations, res.time_s))
+            attempts.append(
+                Attempt(nlp.solver_name, "repair", res.success, res.status, res.iterations, res.time_s, nlp.N)
+            )
             if not res.success:
                 raise self._infeasible(request, attempts, res)
         timings = {
@@ -393,7 +421,7 @@ class SwingPlanner:
         else:
             name = max(viol, key=viol.get) if viol else "convergence"
         req = f"clearing {name} of the terrain" if name.startswith("obstacle") else REQUIREMENTS.get(name, name)
-        tried = ", ".join(f"{a.solver} ({a.start}): {a.status}" for a in attempts)
+        tried = ", ".join(f"{a.solver} N={a.intervals} ({a.start}): {a.status}" for a in attempts)
         return TrajectoryInfeasible(
             f"no {request.side} swing from {np.round(request.start, 4).tolist()} "
             f"to {np.round(request.end, 4).tolist()} m in {request.duration} s with {request.clearance} m "
