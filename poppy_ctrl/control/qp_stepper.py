@@ -98,19 +98,26 @@ class QPStepper(LowerBodyStepper):
         self.tasks = [*self.feet, self.com, self.pelvis, self.posture]
         self.builder = IKProblemBuilder(st.nv, [ConfigurationLimit(), VelocityLimit()])
         self._weights: StepWeights | None = None
-        self._q_idx = st.joint_q_idx
+        idx = st.joint_q_idx  # a slice when contiguous (the free-flyer first): views, no gather
+        contiguous = bool(np.all(np.diff(idx) == 1))
+        self._q_idx = slice(int(idx[0]), int(idx[-1]) + 1) if contiguous else idx
 
     # ----------------------------------------------------------------- input checks
     def _check_q(self, q) -> np.ndarray:
-        try:
-            q = np.array(q, dtype=float)
-        except (TypeError, ValueError):
-            raise InvalidInput(f"q = {q!r} is not numeric; expected shape ({self.robot.model.nq},)") from None
-        if q.shape != (self.robot.model.nq,):
-            raise InvalidInput(f"q has shape {q.shape}, expected ({self.robot.model.nq},): [x y z qx qy qz qw, joints]")
+        nq = self.robot.model.nq
+        if type(q) is np.ndarray and q.dtype == np.float64 and q.shape == (nq,):
+            q = q.copy()  # the common case, kept cheap: this runs every control tick
+        else:
+            try:
+                q = np.array(q, dtype=float)
+            except (TypeError, ValueError):
+                raise InvalidInput(f"q = {q!r} is not numeric; expected shape ({nq},)") from None
+            if q.shape != (nq,):
+                raise InvalidInput(f"q has shape {q.shape}, expected ({nq},): [x y z qx qy qz qw, joints]")
         if not np.isfinite(q).all():
             raise InvalidInput(f"q = {q.tolist()} contains NaN or inf")
-        norm = float(np.linalg.norm(q[3:7]))
+        x, y, z, w = q[3:7].tolist()
+        norm = math.sqrt(x * x + y * y + z * z + w * w)
         if abs(norm - 1.0) > QUATERNION_TOL:
             raise InvalidInput(f"pelvis quaternion {q[3:7].tolist()} has norm {norm}; it must be a unit quaternion")
         joints = q[self._q_idx]
@@ -120,7 +127,8 @@ class QPStepper(LowerBodyStepper):
                 f"configuration joints {joints.tolist()} are outside the limits "
                 f"[{self.lower.tolist()}, {self.upper.tolist()}] by {excess:.3g} rad"
             )
-        q[self._q_idx] = np.clip(joints, self.lower, self.upper)  # round-off of the caller's integration
+        if excess > 0.0:  # round-off of the caller's integration: start from inside
+            q[self._q_idx] = np.clip(joints, self.lower, self.upper)
         return q
 
     def _set_weights(self, w: StepWeights) -> None:

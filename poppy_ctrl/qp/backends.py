@@ -19,6 +19,7 @@ constraints be exceeded by ~1e-5 rad, which the joint-limit safety property cann
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import sys
 import time
@@ -78,18 +79,24 @@ class QPBackend(ABC):
                 f"(status {vendor_status})",
                 vendor_status,
             )
-        if not np.isfinite(x).all():
-            raise SolverFailed(
-                f"QP backend {self.name} returned a non-finite solution (status {vendor_status})", vendor_status
-            )
-        violation = problem.primal_violation(x)
-        if violation > self.feasibility_tol:
+        if problem.G is None and problem.A is None and problem.lb is not None and problem.ub is not None:
+            # Box only (every IK iteration): NaN or inf in x propagate to NaN/inf here and fail below.
+            violation = float(np.maximum(problem.lb - x, x - problem.ub).max())
+        elif np.isfinite(x).all():
+            violation = problem.primal_violation(x)
+        else:
+            violation = math.nan
+        if not violation <= self.feasibility_tol:
+            if not np.isfinite(x).all():
+                raise SolverFailed(
+                    f"QP backend {self.name} returned a non-finite solution (status {vendor_status})", vendor_status
+                )
             raise SolverFailed(
                 f"QP backend {self.name} returned a solution violating the constraints by {violation:.3g} "
                 f"(> {self.feasibility_tol:.1g}; status {vendor_status})",
                 vendor_status,
             )
-        return QPSolution(x, "solved", vendor_status, iterations, elapsed, violation)
+        return QPSolution(x, "solved", vendor_status, iterations, elapsed, max(violation, 0.0))
 
 
 # --------------------------------------------------------------------------------------------- ProxSuite

@@ -2,28 +2,25 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from poppy_ctrl.exceptions import InvalidInput
 from poppy_ctrl.ik.tasks.state import KinematicState, jlog3, log3
-from poppy_ctrl.ik.tasks.task import FrameTaskMixin, Task, check_rotation, check_vector, check_weight
+from poppy_ctrl.ik.tasks.task import FrameTaskMixin, Task, check_weight, float_array, is_rotation
 
 
 def check_pose(name: str, value) -> np.ndarray:
-    """A homogeneous transform (4, 4): a rotation block, finite translation, last row (0, 0, 0, 1)."""
-    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (4, 4):
-        T = value
-    else:
-        try:
-            T = np.array(value, dtype=float)
-        except (TypeError, ValueError):
-            raise InvalidInput(f"{name} = {value!r} is not a 4x4 homogeneous transform") from None
-        if T.shape != (4, 4):
-            raise InvalidInput(f"{name} has shape {T.shape}; expected a (4, 4) homogeneous transform")
-    if T[3].tolist() != [0.0, 0.0, 0.0, 1.0]:
-        raise InvalidInput(f"{name} last row {T[3].tolist()} must be [0, 0, 0, 1]")
-    check_vector(f"{name} translation", T[:3, 3], 3)
-    check_rotation(f"{name} rotation", T[:3, :3])
+    """A homogeneous transform (4, 4) (a copy): a rotation block, finite translation, last row (0, 0, 0, 1)."""
+    T = float_array(name, value, (4, 4), "a 4x4 homogeneous transform")
+    r0, r1, r2, last = T.tolist()  # plain floats: this runs for every sole target of every control tick
+    if last != [0.0, 0.0, 0.0, 1.0]:
+        raise InvalidInput(f"{name} last row {last} must be [0, 0, 0, 1]")
+    if not all(math.isfinite(v) for v in (r0[3], r1[3], r2[3])):
+        raise InvalidInput(f"{name} translation {[r0[3], r1[3], r2[3]]} contains NaN or inf")
+    if not is_rotation((r0[:3], r1[:3], r2[:3])):
+        raise InvalidInput(f"{name} rotation {T[:3, :3].tolist()} is not a rotation matrix (orthonormal, det +1)")
     return T
 
 
@@ -52,8 +49,8 @@ class FramePoseTask(FrameTaskMixin, Task):
 
     def set_target(self, target) -> None:
         T = check_pose(f"FramePoseTask({self.frame}) target", target)
-        self.target_rotation = T[:3, :3].copy()
-        self.target_position = T[:3, 3].copy()
+        self.target_rotation = T[:3, :3]  # views of check_pose's copy
+        self.target_position = T[:3, 3]
 
     def compute(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
         fid = self.frame_index(state)

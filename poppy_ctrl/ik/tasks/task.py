@@ -31,7 +31,7 @@ def check_weight(name: str, value, dim: int) -> np.ndarray:
     return arr
 
 
-def _float_array(name: str, value, shape: tuple[int, ...], what: str) -> np.ndarray:
+def float_array(name: str, value, shape: tuple[int, ...], what: str) -> np.ndarray:
     """A float64 copy of ``value`` with ``shape`` (cheap for the common float64 ndarray input)."""
     if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == shape:
         return value.copy()  # the common case, kept cheap: controllers set targets every tick
@@ -46,16 +46,15 @@ def _float_array(name: str, value, shape: tuple[int, ...], what: str) -> np.ndar
 
 def check_vector(name: str, value, dim: int) -> np.ndarray:
     """A finite vector of shape (dim,) (a copy), or :class:`InvalidInput` naming the bad value."""
-    arr = _float_array(name, value, (dim,), f"a vector of {dim} numbers")
+    arr = float_array(name, value, (dim,), f"a vector of {dim} numbers")
     if not np.isfinite(arr).all():
         raise InvalidInput(f"{name} = {arr.tolist()} contains NaN or inf")
     return arr
 
 
-def check_rotation(name: str, value) -> np.ndarray:
-    """A rotation matrix (3, 3) (orthonormal, det +1 within 1e-6; NaN fails), a copy, or InvalidInput."""
-    R = _float_array(name, value, (3, 3), "a 3x3 rotation matrix")
-    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = R.tolist()  # plain floats: much cheaper than numpy here
+def is_rotation(rows) -> bool:
+    """Whether 3 rows of 3 plain floats form a rotation (orthonormal, det +1, within 1e-6; NaN fails)."""
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = rows  # plain floats: much cheaper than numpy here
     errors = (
         a0 * a0 + a1 * a1 + a2 * a2 - 1.0,
         b0 * b0 + b1 * b1 + b2 * b2 - 1.0,
@@ -65,7 +64,13 @@ def check_rotation(name: str, value) -> np.ndarray:
         b0 * c0 + b1 * c1 + b2 * c2,
         a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0) - 1.0,
     )
-    if not all(abs(e) <= 1e-6 for e in errors):
+    return all(abs(e) <= 1e-6 for e in errors)
+
+
+def check_rotation(name: str, value) -> np.ndarray:
+    """A rotation matrix (3, 3) (orthonormal, det +1 within 1e-6; NaN fails), a copy, or InvalidInput."""
+    R = float_array(name, value, (3, 3), "a 3x3 rotation matrix")
+    if not is_rotation(R.tolist()):
         raise InvalidInput(f"{name} = {R.tolist()} is not a rotation matrix (orthonormal, det +1)")
     return R
 
