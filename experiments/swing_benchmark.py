@@ -103,6 +103,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
     p.add_argument("--tracker", default=SwingOptions.tracker, choices=("qp", "flat"), help="cold-start tracker")
     p.add_argument("--repeats", type=int, default=3, help="timing repeats per step (median)")
     p.add_argument("--baseline-rate", type=float, default=500.0, help="baseline tracking rate [Hz]")
+    p.add_argument("--report-only", action="store_true", help="rewrite the Markdown from --out's existing CSV")
     return p
 
 
@@ -280,9 +281,13 @@ def report(rows: list[dict], args, build_s: float) -> str:
         "Definitions. **cold** = a fresh plan from the baseline initial guess (endpoint flat-foot IK + baseline "
         "curve tracked at the knots + NLP on the prebuilt parametric solver); **warm** = the same step re-planned "
         "from the plan of its grid neighbour (5 cm shorter step, same duration/clearance/lateral; the shortest "
-        "uses the next): endpoint IK and NLP started from the neighbour's endpoints, solution and multipliers. "
+        "uses the next): endpoint IK and NLP started from the neighbour's endpoints and NLP solution (both solvers "
+        "use the primal only: fatrop's CasADi interface initialises the duals itself, and IPOPT's warm-start mode "
+        "was slower). "
         "Times exclude the 1 kHz independent validation. One-off NLP build (CasADi + solver setup) for one "
-        f"structure: {build_s * 1e3:.0f} ms.",
+        f"structure: {build_s * 1e3:.0f} ms."
+        if math.isfinite(build_s)
+        else "Times exclude the validation.",
         "",
         "## Solve rate",
         "",
@@ -309,9 +314,13 @@ def report(rows: list[dict], args, build_s: float) -> str:
         "| subset | steps | cold median | cold p95 | warm median | warm p95 | cold NLP median | warm NLP median |",
         "|---|---|---|---|---|---|---|---|",
     ]
+    grid_rows = [r for r in solved if r["length_m"] not in ("", "nan")]
+    named = [r for r in solved if r["length_m"] in ("", "nan")]
     subsets = [("all solved", solved)]
-    for T in sorted({float(r["duration_s"]) for r in solved}):
-        subsets.append((f"T = {T:g} s", [r for r in solved if float(r["duration_s"]) == T]))
+    for T in sorted({float(r["duration_s"]) for r in grid_rows}):
+        subsets.append((f"grid, T = {T:g} s", [r for r in grid_rows if float(r["duration_s"]) == T]))
+    if named:
+        subsets.append(("named cases (" + ", ".join(r["step"] for r in named) + ")", named))
     for name, sub in subsets:
         c, w = _f(sub, "cold_ms"), _f(sub, "warm_ms")
         cn, wn = _f(sub, "cold_nlp_ms"), _f(sub, "warm_nlp_ms")
@@ -319,7 +328,7 @@ def report(rows: list[dict], args, build_s: float) -> str:
             f"| {name} | {len(sub)} | {_stat(c, 50)} | {_stat(c, 95)} | {_stat(w, 50)} | {_stat(w, 95)} | "
             f"{_stat(cn, 50)} | {_stat(wn, 50)} |"
         )
-    t05 = [r for r in solved if float(r["duration_s"]) == TARGET_DURATION]
+    t05 = [r for r in grid_rows if float(r["duration_s"]) == TARGET_DURATION]
     c05, w05 = _f(t05, "cold_ms"), _f(t05, "warm_ms")
     if c05.size:
         lines += [
@@ -380,6 +389,17 @@ def main(argv: list[str] | None = None) -> int:
     args = get_argument_parser().parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.report_only:
+        csv_path = out / "swing_benchmark.csv"
+        if not csv_path.is_file():
+            print(f"{csv_path} does not exist: run the benchmark first", file=sys.stderr)
+            return 2
+        with open(csv_path, newline="") as f:
+            text = report(list(csv.DictReader(f)), args, math.nan)
+        with atomic_write(out / "swing_benchmark.md") as f:
+            f.write(text)
+        print(text)
+        return 0
     # One-off build time of one NLP structure (what a fresh planner pays once).
     tb = time.perf_counter()
     from poppy_ctrl.kinematics.robot import RobotModel
