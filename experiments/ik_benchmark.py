@@ -1,8 +1,8 @@
 """IK benchmark on the paper's leg (pelvis -> l_ankle): our QP IK per backend against the paper's baselines,
 Placo and the external peers Pink and ikpy, on the same seeded target sets, from the same start.
 
-    .venv/bin/python experiments/ik_benchmark.py --out outputs/ik_benchmark            # default, ~10 min
-    .venv/bin/python experiments/ik_benchmark.py --out /tmp/ik_bench --smoke           # ~20 s
+    .venv/bin/python experiments/ik_benchmark.py --out outputs/ik_benchmark            # default, ~6 min
+    .venv/bin/python experiments/ik_benchmark.py --out /tmp/ik_bench --smoke           # ~15 s
 
 Target sets (left leg, metres in the pelvis frame):
 - ``reachable``: FK of ``--n`` uniformly random in-limit configurations (seed ``--seed``).
@@ -68,6 +68,7 @@ SOLVE_COLUMNS = (
     "z",
     "converged",
     "error_m",
+    "min_error_m",
     "iterations",
     "time_s",
     "violations",
@@ -82,6 +83,7 @@ SUMMARY_COLUMNS = (
     "set_size",
     "success_tol",
     "success_1cm",
+    "reached_1cm",
     "violations",
     "iterations_median",
     "iterations_p95",
@@ -151,6 +153,7 @@ class Outcome:
     iterations: float  # NaN when the method does not say
     q_path: np.ndarray  # the configurations whose limits we can check, shape (k, n)
     status: str = ""
+    min_error: float = math.nan  # [m] closest approach over the iterates (NaN: only the result is known)
 
 
 @dataclass
@@ -170,7 +173,8 @@ def _registry(name: str, **options) -> Callable[[Chain], Callable[[np.ndarray], 
 
         def solve(target):
             r = solver.solve(target)
-            return Outcome(r.q, float(r.iterations), r.q_path, r.status)
+            closest = float(np.min(np.linalg.norm(r.tip_path - target, axis=1)))
+            return Outcome(r.q, float(r.iterations), r.q_path, r.status, closest)
 
         return solve
 
@@ -216,7 +220,9 @@ def _pink(chain: Chain, tol: float):
             p = conf.data.oMf[tip_id].translation
             if np.linalg.norm(p - target_world) <= tol:
                 status = "converged"
-        return Outcome(conf.q[order].copy(), float(len(path) - 1), np.array(path), status)
+        path = np.array(path)
+        closest = min(float(np.linalg.norm(chain.fk(q) - target)) for q in path)
+        return Outcome(conf.q[order].copy(), float(len(path) - 1), path, status, closest)
 
     return solve
 
@@ -316,14 +322,14 @@ def run_method(method: Method, chain: Chain, sets: dict, caps: dict, tol: float)
                 elapsed = time.perf_counter() - t0
             except Exception as e:  # a failing solve is a result to report, not a reason to stop
                 elapsed = time.perf_counter() - t0
-                rows.append(
-                    [method.name, set_name, i, *t.tolist(), 0, math.nan, math.nan, elapsed, 0, 0, f"error: {e}"]
-                )
+                row = [method.name, set_name, i, *t.tolist(), 0, math.nan, math.nan, math.nan, elapsed, 0, 0]
+                rows.append([*row, f"error: {e}"])
                 continue
             err = float(np.linalg.norm(chain.fk(o.q) - t))
             checked = o.q_path if np.array_equal(o.q_path[-1], o.q) else np.vstack((o.q_path, o.q))
             viol = violations(chain, checked)
-            row = [method.name, set_name, i, *t.tolist(), int(err <= tol), err, o.iterations, elapsed, viol]
+            closest = err if math.isnan(o.min_error) else min(err, o.min_error)
+            row = [method.name, set_name, i, *t.tolist(), int(err <= tol), err, closest, o.iterations, elapsed, viol]
             rows.append([*row, len(checked), o.status])
     return rows
 
@@ -361,6 +367,7 @@ def summarise(solves: list[dict], meth: list[Method], sets: dict, tol: float) ->
                 len(sets[set_name]),
                 float(np.mean(ok & (errors <= tol))),
                 float(np.mean(ok & (errors <= PAPER_TOL))),
+                float(np.mean([float(r["min_error_m"]) <= PAPER_TOL for r in rs])),
                 int(sum(int(r["violations"]) for r in rs)),
                 float(np.nanmedian(its)) if np.isfinite(its).any() else math.nan,
                 float(np.nanpercentile(its, 95)) if np.isfinite(its).any() else math.nan,
@@ -458,21 +465,24 @@ def write_markdown(out: Path, summary: list[dict], steps: list[dict], env, notes
         f"Command: `.venv/bin/python experiments/ik_benchmark.py {' '.join(args.argv)}`",
         "",
         f"Same seeded targets (seed {args.seed}), same start (zero pose), same tolerance {args.tol:g} m for every "
-        "method. Success = final tip distance <= tolerance / <= the paper's 1 cm. Violations = iterates outside "
+        "method. Success = final tip distance <= tolerance / <= the paper's 1 cm; reached 1 cm = some iterate came "
+        "within 1 cm (where the paper's stop rule would have stopped; ikpy: final only). Violations = iterates outside "
         "the joint limits by > 1e-9 rad (ikpy: the returned configuration only). Time = wall time per solve "
         "around the call; ratio = median / fastest median on the same set in this run. "
         "`ran on` = targets solved out of the set (slow methods run on the first ones). Gap to best = final "
         "distance minus the smallest final distance any method reached on the same target (unreachable "
         "targets: how far from the best-known closest point a method stops).",
         "",
-        "| method | set | ran on | success 1e-5 m | success 1 cm | limit violations | iterations median / p95 "
-        "| time median / p95 [ms] | ratio to fastest | median error [m] | median gap to best [m] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| method | set | ran on | success 1e-5 m | success 1 cm | reached 1 cm | limit violations "
+        "| iterations median / p95 | time median / p95 [ms] | ratio to fastest | median error [m] "
+        "| median gap to best [m] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in summary:
         lines.append(
             f"| {r['method']} | {r['set']} | {r['ran_on']} of {r['set_size']} | {float(r['success_tol']):.1%} "
-            f"| {float(r['success_1cm']):.1%} | {r['violations']} | {_fmt(r['iterations_median'])} / "
+            f"| {float(r['success_1cm']):.1%} | {float(r['reached_1cm']):.1%} | {r['violations']} "
+            f"| {_fmt(r['iterations_median'])} / "
             f"{_fmt(r['iterations_p95'])} | {_fmt(r['time_median_ms'])} / {_fmt(r['time_p95_ms'])} "
             f"| {_fmt(r['ratio_to_fastest'])} | {_fmt(r['error_median_m'])} | {_fmt(r['gap_to_best_median_m'])} |"
         )
@@ -503,8 +513,8 @@ def get_argument_parser() -> argparse.ArgumentParser:
     p.add_argument("--smoke", action="store_true", help="tiny sizes (for tests and make demo)")
     p.add_argument("--n", type=int, default=None, metavar="N", help="reachable targets (default 2000; smoke 50)")
     p.add_argument("--m", type=int, default=None, metavar="M", help="unreachable targets (default 200; smoke 10)")
-    p.add_argument("--slow-n", type=int, default=None, help="reachable targets for slow methods (default 300)")
-    p.add_argument("--slow-m", type=int, default=None, help="unreachable targets for slow methods (default 20)")
+    p.add_argument("--slow-n", type=int, default=None, help="reachable targets for slow methods (default 1000)")
+    p.add_argument("--slow-m", type=int, default=None, help="unreachable targets for slow methods (default 50)")
     p.add_argument("--seed", type=int, default=20261213)
     p.add_argument("--tol", type=float, default=1e-5, metavar="M", help="tolerance of every method [m]")
     p.add_argument("--methods", default=None, help="comma-separated subset of method names (default: all)")
@@ -518,8 +528,8 @@ def main(argv: list[str] | None = None) -> int:
     n = args.n if args.n is not None else (50 if args.smoke else 2000)
     m = args.m if args.m is not None else (10 if args.smoke else 200)
     caps = {
-        "reachable": args.slow_n if args.slow_n is not None else (10 if args.smoke else 300),
-        "unreachable": args.slow_m if args.slow_m is not None else (3 if args.smoke else 20),
+        "reachable": args.slow_n if args.slow_n is not None else (10 if args.smoke else 1000),
+        "unreachable": args.slow_m if args.slow_m is not None else (3 if args.smoke else 50),
         "paper": 2,
     }
     for name, v in (("--n", n), ("--m", m), ("--slow-n", caps["reachable"]), ("--slow-m", caps["unreachable"])):

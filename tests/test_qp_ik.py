@@ -354,3 +354,39 @@ def test_cli_ik_unknown_backend_exits_2(leg, tmp_path, capsys):
     assert rc == 2 and "nope" in err and "proxsuite" in err, err
     assert len(err.strip().splitlines()) == 1, "one line, no traceback"
     assert not out.exists(), "no output file on error"
+
+
+# ----------------------------------------------------------------- benchmark smoke
+def test_ik_benchmark_smoke(tmp_path):
+    """experiments/ik_benchmark.py: CSV first, then the summary and the Markdown derived from it."""
+    import csv
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "experiments" / "ik_benchmark.py"
+    spec = importlib.util.spec_from_file_location("ik_benchmark_experiment", path)
+    bench = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = bench  # its dataclasses resolve their module through sys.modules
+    try:
+        spec.loader.exec_module(bench)
+    finally:
+        sys.modules.pop(spec.name, None)
+    argv = ["--out", str(tmp_path), "--smoke", "--n", "6", "--m", "2", "--slow-n", "2", "--slow-m", "1"]
+    assert bench.main(argv) == 0
+    for name in ("solves.csv", "summary.csv", "steps.csv", "ik_benchmark.md"):
+        assert (tmp_path / name).is_file(), f"{name} missing"
+    with (tmp_path / "summary.csv").open(newline="") as f:
+        summary = list(csv.DictReader(f))
+    methods = {r["method"] for r in summary}
+    assert {"ccd", "jacobian_paper", "jacobian_tuned", "placo", "pink", "ikpy"} <= methods, methods
+    assert {f"qp[{b}]" for b in available_backends()} <= methods, methods
+    for r in summary:
+        assert int(r["violations"]) == 0, f"{r['method']} on {r['set']}: joint-limit violations"
+        if r["method"].startswith("qp[") and r["set"] in ("reachable", "paper"):
+            assert float(r["success_tol"]) == 1.0, f"{r['method']} {r['set']} success {r['success_tol']}"
+        if r["set"] == "unreachable":
+            assert float(r["success_1cm"]) == 0.0, "unreachable targets cannot be met"
+    md = (tmp_path / "ik_benchmark.md").read_text()
+    assert "| qp[proxsuite] | reachable | 6 of 6 |" in md and "| ccd | reachable | 2 of 6 |" in md
+    assert "median step [us]" in md and "| qp |" in md and "CPU" in md
