@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 
 from poppy_ctrl import __version__
@@ -20,7 +21,15 @@ COMMANDS = ("fk", "ik", "demo", "swing")
 
 
 class OneLineParser(argparse.ArgumentParser):
-    """argparse with a one-line error message (exit 2) instead of usage + message."""
+    """argparse with a one-line error message (exit 2) instead of usage + message.
+
+    Values that start with a minus and a digit (``--q -0.1,0,0.5,0,0``) are read as values, not options:
+    argparse would only do so for a single negative number. No option of ours starts with ``-<digit>``.
+    """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-\.?\d")
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message}\n")

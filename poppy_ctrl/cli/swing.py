@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import re
 from pathlib import Path
 
 import numpy as np
@@ -36,9 +35,6 @@ def add_parser(sub) -> None:
         help="optimised swing-foot trajectory of one leg (CSV, optional pypot Move)",
         description=__doc__.split("\n\n")[1].replace("\n", " "),
     )
-    # Let "--from -0.05,0.071,-0.365" read as a value: argparse takes a leading "-" for an option unless
-    # the whole string looks like one negative number (this sub-command has no option starting "-<digit>").
-    p._negative_number_matcher = re.compile(r"^-\.?\d")
     p.add_argument("--side", choices=SIDES, default="left", help="swing leg (default: left)")
     p.add_argument("--from", dest="start", metavar="X,Y,Z", help="start sole position [m] (default: stance - 5 cm x)")
     p.add_argument("--to", dest="end", metavar="X,Y,Z", help="end sole position [m] (default: stance + 5 cm x)")
