@@ -55,6 +55,8 @@ class DemoStep:
 DEMO_STEPS: tuple[DemoStep, ...] = (
     DemoStep("table4", "table4.py"),  # the paper's Table 4 + Figure 2 with the gamma sweep (~25 s)
     DemoStep("workspace", "workspace.py", ("--n", "1000000")),  # Figure 3, 1e6 samples (~10 s; full: 4e6)
+    DemoStep("step_benchmark", "step_benchmark.py"),  # one control tick, Placo vs ours (~2 s)
+    DemoStep("swing_benchmark", "swing_benchmark.py", ("--smoke",)),  # swing optimiser (~3 s; full grid ~2 min)
 )
 
 
