@@ -19,9 +19,9 @@ from poppy_ctrl.cli.common import add_chain_args, chain_from_args, parse_vector
 from poppy_ctrl.exceptions import InvalidInput, JointLimitViolation
 from poppy_ctrl.io import read_csv_columns, write_csv
 
-# The solver used without --solver. "jacobian" is the paper's baseline (paper setting: pinv, gamma = 0.005,
-# stop at 10,000 iterations or 1 cm); switch this to the QP solver's registry name once it is the reference.
-DEFAULT_SOLVER = "jacobian"
+# The solver used without --solver: our QP IK (hard joint limits, restarts, 1e-5 m). The paper's baselines
+# stay available as --solver ccd|jacobian (their defaults: the paper's rule, 1 cm or 10,000 iterations).
+DEFAULT_SOLVER = "qp"
 TARGET_COLUMNS = ("x", "y", "z")
 
 
