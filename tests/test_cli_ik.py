@@ -101,7 +101,8 @@ def test_q0_changes_the_start(tmp_path, capsys):
     res = {}
     for name, extra in (("zero", []), ("knee1", ["--q0", "0,0,0,0.0175,0"])):
         out = tmp_path / f"{name}.csv"
-        rc, _, _ = run_cli(["ik", "--targets", str(inp), "--out", str(out), "--max-iter", "2000", *extra], capsys)
+        args = ["ik", "--targets", str(inp), "--out", str(out), "--solver", "jacobian", "--max-iter", "2000", *extra]
+        rc, _, _ = run_cli(args, capsys)
         assert rc == 0
         res[name] = read_rows(out)[1][0]
     assert res["knee1"]["converged"] == 1 and res["zero"]["converged"] == 0, res
@@ -214,7 +215,8 @@ def test_failure_mid_batch_leaves_no_file_and_keeps_old_one(monkeypatch, fk_targ
         return real(self, target, q0)
 
     monkeypatch.setattr(JacobianSolver, "solve", flaky)
-    rc, _, err = run_cli(["ik", "--targets", str(inp), "--out", str(out), "--max-iter", "20"], capsys)
+    args = ["ik", "--targets", str(inp), "--out", str(out), "--solver", "jacobian", "--max-iter", "20"]
+    rc, _, err = run_cli(args, capsys)
     assert rc == 2 and "third target" in err
     assert out.read_text() == "previous results\n", "a failed run must not touch an existing output"
 
