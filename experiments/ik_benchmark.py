@@ -1,7 +1,7 @@
 """IK benchmark on the paper's leg (pelvis -> l_ankle): our QP IK per backend against the paper's baselines,
 Placo and the external peers Pink and ikpy, on the same seeded target sets, from the same start.
 
-    .venv/bin/python experiments/ik_benchmark.py --out outputs/ik_benchmark            # default, ~6 min
+    .venv/bin/python experiments/ik_benchmark.py --out outputs/ik_benchmark            # default, ~7 min
     .venv/bin/python experiments/ik_benchmark.py --out /tmp/ik_bench --smoke           # ~15 s
 
 Target sets (left leg, metres in the pelvis frame):
