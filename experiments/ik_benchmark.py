@@ -32,8 +32,6 @@ from __future__ import annotations
 import argparse
 import csv
 import math
-import os
-import platform
 import sys
 import time
 import warnings
@@ -44,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from poppy_ctrl.environment import environment as machine_environment
 from poppy_ctrl.exceptions import PoppyCtrlError
 from poppy_ctrl.ik import SOLVERS, make_solver
 from poppy_ctrl.ik.base import LIMIT_TOL
@@ -98,21 +97,8 @@ SUMMARY_COLUMNS = (
 
 # ----------------------------------------------------------------- environment
 def environment() -> list[tuple[str, str]]:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    rows = [("CPU", f"{cpu} ({os.cpu_count()} logical cores)"), ("platform", platform.platform())]
-    rows.append(("python", sys.version.split()[0]))
-    for pkg in ("poppy_ctrl", "numpy", "scipy", "pin", "proxsuite", "qpsolvers", "daqp", "quadprog", "osqp"):
-        rows.append((pkg, _version(pkg)))
-    for pkg in ("placo", "pin-pink", "ikpy"):
-        rows.append((pkg, _version(pkg)))
-    return rows
+    pkgs = ("poppy_ctrl", "numpy", "scipy", "pin", "proxsuite", "qpsolvers", "daqp", "quadprog", "osqp")
+    return machine_environment((*pkgs, "placo", "pin-pink", "ikpy"))
 
 
 def _version(pkg: str) -> str:

@@ -21,17 +21,15 @@ from __future__ import annotations
 import argparse
 import csv
 import math
-import os
-import platform
 import sys
 import time
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 
 from poppy_ctrl.control.api import LowerBodyStepper, StepTargets
 from poppy_ctrl.control.placo_stepper import PlacoStepper
+from poppy_ctrl.environment import environment as machine_environment
 from poppy_ctrl.io import atomic_write, write_csv
 from poppy_ctrl.kinematics.robot import RobotModel
 
@@ -75,22 +73,7 @@ SUMMARY_COLUMNS = (
 
 
 def _environment() -> list[tuple[str, str]]:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    rows = [("CPU", f"{cpu} ({os.cpu_count()} logical cores)"), ("platform", platform.platform())]
-    rows.append(("python", sys.version.split()[0]))
-    for pkg in ("poppy_ctrl", "placo", "pin", "numpy", "proxsuite", "qpsolvers"):
-        try:
-            rows.append((pkg, metadata.version(pkg)))
-        except metadata.PackageNotFoundError:
-            rows.append((pkg, "not installed"))
-    return rows
+    return machine_environment(("poppy_ctrl", "placo", "pin", "numpy", "proxsuite", "qpsolvers"))
 
 
 # ----------------------------------------------------------------- scenario

@@ -25,10 +25,8 @@ from __future__ import annotations
 import argparse
 import csv
 import math
-import platform
 import sys
 import time
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +35,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:  # runnable as a script from a checkout
     sys.path.insert(0, str(REPO))
 
+from poppy_ctrl.environment import environment as machine_environment  # noqa: E402
 from poppy_ctrl.exceptions import InvalidInput, PoppyCtrlError  # noqa: E402
 from poppy_ctrl.io import atomic_write, write_csv  # noqa: E402
 from poppy_ctrl.trajopt.baseline import SwingCurve, Tracker, track, yaw_of  # noqa: E402
@@ -235,23 +234,8 @@ def run(args) -> list[dict]:
 
 # ------------------------------------------------------------------------------------------- report
 def _versions() -> str:
-    pk = []
-    for name in ("casadi", "pin", "numpy", "proxsuite", "qpsolvers"):
-        try:
-            pk.append(f"{name} {metadata.version(name)}")
-        except metadata.PackageNotFoundError:
-            pk.append(f"{name} (not installed)")
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import os
-
-    return f"CPU: {cpu} ({os.cpu_count()} logical cores); Python {platform.python_version()}; " + ", ".join(pk)
+    cpu, _platform, python, *pkgs = machine_environment(("casadi", "pin", "numpy", "proxsuite", "qpsolvers"))
+    return f"CPU: {cpu[1]}; Python {python[1]}; " + ", ".join(f"{k} {v}" for k, v in pkgs)
 
 
 def _f(rows, key) -> np.ndarray:

@@ -16,10 +16,8 @@ import argparse
 import csv
 import json
 import math
-import platform
 import sys
 import time
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +26,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:  # runnable as a script from a checkout
     sys.path.insert(0, str(REPO))
 
+from poppy_ctrl.environment import environment as machine_environment  # noqa: E402
 from poppy_ctrl.exceptions import PoppyCtrlError  # noqa: E402
 from poppy_ctrl.ik import make_solver  # noqa: E402
 from poppy_ctrl.ik.jacobian import PAPER_GAMMA  # noqa: E402
@@ -137,21 +136,8 @@ def _read_csv(path: Path) -> list[dict[str, str]]:
 
 
 def _environment() -> dict[str, str]:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    env = {"cpu": cpu, "python": platform.python_version(), "platform": platform.platform()}
-    for pkg in ("numpy", "pin", "matplotlib"):
-        try:
-            env[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            env[pkg] = "not installed"
-    return env
+    rows = dict(machine_environment(("numpy", "pin", "matplotlib")))
+    return {"cpu": rows.pop("CPU"), **rows}
 
 
 def _fmt_paper(r: dict[str, str]) -> str:

@@ -19,11 +19,8 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
-import platform
 import sys
 import time
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +35,7 @@ from poppy_ctrl.analysis import (
     volume_convergence,
 )
 from poppy_ctrl.analysis.workspace import CONVERGED_CHANGE, DEFAULT_LIMIT_FRACTION
+from poppy_ctrl.environment import environment as machine_environment
 from poppy_ctrl.exceptions import InvalidInput, PoppyCtrlError
 from poppy_ctrl.io import atomic_write, read_csv_columns, write_csv
 from poppy_ctrl.kinematics.frames import paper_rotation, paper_to_pelvis, pelvis_to_paper
@@ -65,22 +63,7 @@ TARGETS_CM = {
 
 
 def _environment() -> list[tuple[str, str]]:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    rows = [("CPU", f"{cpu} ({os.cpu_count()} logical cores)"), ("platform", platform.platform())]
-    rows.append(("python", sys.version.split()[0]))
-    for pkg in ("poppy_ctrl", "numpy", "scipy", "pin", "matplotlib"):
-        try:
-            rows.append((pkg, metadata.version(pkg)))
-        except metadata.PackageNotFoundError:
-            rows.append((pkg, "not installed"))
-    return rows
+    return machine_environment(("poppy_ctrl", "numpy", "scipy", "pin", "matplotlib"))
 
 
 def _ball(n: int, radius: float, seed: int) -> np.ndarray:
