@@ -13,6 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.ik.base import LIMIT_TOL
+
 
 @dataclass(frozen=True)
 class StepWeights:
@@ -69,3 +72,40 @@ class LowerBodyStepper(ABC):
 
     @abstractmethod
     def step(self, q: np.ndarray, targets: StepTargets) -> StepResult: ...
+
+
+QUATERNION_TOL = 1e-6  # max |norm(quaternion) - 1| accepted for the pelvis orientation
+
+
+def check_floating_q(q, nq: int, joint_idx, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """A validated float copy of a floating-base configuration, shape (nq,).
+
+    Raises :class:`~poppy_ctrl.exceptions.InvalidInput` for a non-numeric, wrongly shaped or non-finite
+    ``q``, a non-unit pelvis quaternion, or joints (``q[joint_idx]``) outside ``[lower, upper]`` by more
+    than :data:`~poppy_ctrl.ik.base.LIMIT_TOL`; joints outside by less (the caller's round-off) are clipped.
+    """
+    if type(q) is np.ndarray and q.dtype == np.float64 and q.shape == (nq,):
+        q = q.copy()  # the common case, kept cheap: this runs every control tick
+    else:
+        try:
+            q = np.array(q, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidInput(f"q = {q!r} is not numeric; expected shape ({nq},)") from None
+        if q.shape != (nq,):
+            raise InvalidInput(f"q has shape {q.shape}, expected ({nq},): [x y z qx qy qz qw, joints]")
+    if not np.isfinite(q).all():
+        raise InvalidInput(f"q = {q.tolist()} contains NaN or inf")
+    x, y, z, w = q[3:7].tolist()
+    norm = (x * x + y * y + z * z + w * w) ** 0.5
+    if abs(norm - 1.0) > QUATERNION_TOL:
+        raise InvalidInput(f"pelvis quaternion {q[3:7].tolist()} has norm {norm}; it must be a unit quaternion")
+    joints = q[joint_idx]
+    excess = float(np.maximum(lower - joints, joints - upper).max())
+    if excess > LIMIT_TOL:
+        raise InvalidInput(
+            f"configuration joints {joints.tolist()} are outside the limits "
+            f"[{lower.tolist()}, {upper.tolist()}] by {excess:.3g} rad"
+        )
+    if excess > 0.0:  # round-off of the caller's integration: start from inside
+        q[joint_idx] = np.clip(joints, lower, upper)
+    return q

@@ -19,16 +19,14 @@ import time
 import numpy as np
 import placo
 
-from poppy_ctrl.control.api import LowerBodyStepper, StepResult, StepTargets, StepWeights
+from poppy_ctrl.control.api import LowerBodyStepper, StepResult, StepTargets, StepWeights, check_floating_q
 from poppy_ctrl.exceptions import InvalidInput, ModelLoadError, SolverFailed
-from poppy_ctrl.ik.base import LIMIT_TOL
 from poppy_ctrl.ik.placo_ik import CLIP_TOL, load_placo_robot
 from poppy_ctrl.kinematics.robot import RobotModel
 
 FEET = ("l_sole", "r_sole")
 PELVIS = "pelvis"
 ROTATION_TOL = 1e-6  # max |R^T R - I| and |det R - 1| accepted for a target rotation
-QUATERNION_TOL = 1e-6  # max |norm(q) - 1| accepted for the pelvis quaternion
 
 
 def _array(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
@@ -157,22 +155,7 @@ class PlacoStepper(LowerBodyStepper):
         self._config = (w, has_posture)
 
     def _check_q(self, q) -> np.ndarray:
-        q = _finite("q", _array("q", q, (self.nq,)))
-        x, y, z, w = q[3:7].tolist()
-        norm = math.sqrt(x * x + y * y + z * z + w * w)
-        if abs(norm - 1.0) > QUATERNION_TOL:
-            raise InvalidInput(f"pelvis quaternion {q[3:7].tolist()} has norm {norm}; it must be a unit quaternion")
-        joints = q[self.map.pin_q]
-        excess = float(np.maximum(self.lower - joints, joints - self.upper).max())
-        if excess > LIMIT_TOL:
-            raise InvalidInput(
-                f"configuration joints {joints.tolist()} are outside the limits "
-                f"[{self.lower.tolist()}, {self.upper.tolist()}] by {excess:.3g} rad"
-            )
-        if excess > 0.0:  # round-off of the caller's integration: start from inside
-            q = q.copy()
-            q[self.map.pin_q] = np.clip(joints, self.lower, self.upper)
-        return q
+        return check_floating_q(q, self.nq, self.map.pin_q, self.lower, self.upper)
 
     def _set_targets(self, targets: StepTargets) -> None:
         if not isinstance(targets, StepTargets):

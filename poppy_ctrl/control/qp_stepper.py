@@ -20,9 +20,8 @@ import time
 
 import numpy as np
 
-from poppy_ctrl.control.api import LowerBodyStepper, StepResult, StepTargets, StepWeights
+from poppy_ctrl.control.api import LowerBodyStepper, StepResult, StepTargets, StepWeights, check_floating_q
 from poppy_ctrl.exceptions import InvalidInput, ModelLoadError, SolverFailed
-from poppy_ctrl.ik.base import LIMIT_TOL
 from poppy_ctrl.ik.limits import ConfigurationLimit, VelocityLimit, check_dt
 from poppy_ctrl.ik.qp import IKProblemBuilder
 from poppy_ctrl.ik.tasks import ComTask, FloatingState, FramePoseTask, OrientationTask, PostureTask
@@ -32,7 +31,6 @@ from poppy_ctrl.qp import make_backend
 
 FEET = ("l_sole", "r_sole")
 PELVIS = "pelvis"
-QUATERNION_TOL = 1e-6  # max |norm(q) - 1| accepted for the pelvis quaternion
 STEP_TOL = 1e-9  # [rad] slack on the velocity-limit check (backend tolerance 1e-9)
 
 
@@ -104,32 +102,7 @@ class QPStepper(LowerBodyStepper):
 
     # ----------------------------------------------------------------- input checks
     def _check_q(self, q) -> np.ndarray:
-        nq = self.robot.model.nq
-        if type(q) is np.ndarray and q.dtype == np.float64 and q.shape == (nq,):
-            q = q.copy()  # the common case, kept cheap: this runs every control tick
-        else:
-            try:
-                q = np.array(q, dtype=float)
-            except (TypeError, ValueError):
-                raise InvalidInput(f"q = {q!r} is not numeric; expected shape ({nq},)") from None
-            if q.shape != (nq,):
-                raise InvalidInput(f"q has shape {q.shape}, expected ({nq},): [x y z qx qy qz qw, joints]")
-        if not np.isfinite(q).all():
-            raise InvalidInput(f"q = {q.tolist()} contains NaN or inf")
-        x, y, z, w = q[3:7].tolist()
-        norm = math.sqrt(x * x + y * y + z * z + w * w)
-        if abs(norm - 1.0) > QUATERNION_TOL:
-            raise InvalidInput(f"pelvis quaternion {q[3:7].tolist()} has norm {norm}; it must be a unit quaternion")
-        joints = q[self._q_idx]
-        excess = float(np.maximum(self.lower - joints, joints - self.upper).max())
-        if excess > LIMIT_TOL:
-            raise InvalidInput(
-                f"configuration joints {joints.tolist()} are outside the limits "
-                f"[{self.lower.tolist()}, {self.upper.tolist()}] by {excess:.3g} rad"
-            )
-        if excess > 0.0:  # round-off of the caller's integration: start from inside
-            q[self._q_idx] = np.clip(joints, self.lower, self.upper)
-        return q
+        return check_floating_q(q, self.robot.model.nq, self._q_idx, self.lower, self.upper)
 
     def _set_weights(self, w: StepWeights) -> None:
         if w == self._weights:
