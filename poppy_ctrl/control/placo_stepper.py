@@ -22,11 +22,11 @@ import placo
 from poppy_ctrl.control.api import LowerBodyStepper, StepResult, StepTargets, StepWeights, check_floating_q
 from poppy_ctrl.exceptions import InvalidInput, ModelLoadError, SolverFailed
 from poppy_ctrl.ik.placo_ik import CLIP_TOL, load_placo_robot
+from poppy_ctrl.ik.tasks.task import is_rotation
 from poppy_ctrl.kinematics.robot import RobotModel
 
 FEET = ("l_sole", "r_sole")
 PELVIS = "pelvis"
-ROTATION_TOL = 1e-6  # max |R^T R - I| and |det R - 1| accepted for a target rotation
 
 
 def _array(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
@@ -50,17 +50,7 @@ def _finite(name: str, arr: np.ndarray) -> np.ndarray:
 
 def _rotation(name: str, R: np.ndarray) -> np.ndarray:
     """``R`` (3, 3) if it is a rotation matrix (orthonormal rows, det +1; NaN fails), else InvalidInput."""
-    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = R.tolist()  # plain floats: ~10x cheaper than numpy here
-    errors = (
-        a0 * a0 + a1 * a1 + a2 * a2 - 1.0,
-        b0 * b0 + b1 * b1 + b2 * b2 - 1.0,
-        c0 * c0 + c1 * c1 + c2 * c2 - 1.0,
-        a0 * b0 + a1 * b1 + a2 * b2,
-        a0 * c0 + a1 * c1 + a2 * c2,
-        b0 * c0 + b1 * c1 + b2 * c2,
-        a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0) - 1.0,
-    )
-    if not all(abs(e) <= ROTATION_TOL for e in errors):
+    if not is_rotation(R.tolist()):
         raise InvalidInput(f"{name} {R.tolist()} is not a rotation matrix (orthonormal, det +1)")
     return R
 
