@@ -55,6 +55,7 @@ class DemoStep:
 DEMO_STEPS: tuple[DemoStep, ...] = (
     DemoStep("table4", "table4.py"),  # the paper's Table 4 + Figure 2 with the gamma sweep (~25 s)
     DemoStep("workspace", "workspace.py", ("--n", "1000000")),  # Figure 3, 1e6 samples (~10 s; full: 4e6)
+    DemoStep("ik_benchmark", "ik_benchmark.py", ("--smoke",)),  # every IK method, same targets (~15 s; full ~7 min)
     DemoStep("step_benchmark", "step_benchmark.py"),  # one control tick, Placo vs ours (~2 s)
     DemoStep("swing_benchmark", "swing_benchmark.py", ("--smoke",)),  # swing optimiser (~3 s; full grid ~2 min)
 )
