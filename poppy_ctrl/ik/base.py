@@ -56,6 +56,10 @@ class IKResult:
 
 def check_target(target) -> np.ndarray:
     """A finite 3-vector [m], or :class:`InvalidInput` naming the bad value."""
+    if type(target) is np.ndarray and target.dtype == np.float64 and target.shape == (3,):
+        if not np.isfinite(target).all():
+            raise InvalidInput(f"target {target.tolist()} contains NaN or inf; give finite metres")
+        return target.copy()  # the common case, kept cheap: IK is called in loops
     try:
         arr = None if isinstance(target, str) else np.asarray(target, dtype=float)
     except (TypeError, ValueError):
@@ -79,20 +83,35 @@ def check_positive(name: str, value, integer: bool = False) -> float | int:
     return int(v) if integer else v
 
 
-class PathRecorder:
-    """Collects (q, tip) after each iteration and enforces the joint-limit safety property."""
+def limit_bounds(chain: Chain) -> tuple[list[float], list[float]]:
+    """The chain's joint limits widened by :data:`LIMIT_TOL`, as plain float lists (lower, upper)."""
+    return (chain.lower - LIMIT_TOL).tolist(), (chain.upper + LIMIT_TOL).tolist()
 
-    def __init__(self, chain: Chain, q0: np.ndarray, tip0: np.ndarray):
+
+class PathRecorder:
+    """Collects (q, tip) after each iteration and enforces the joint-limit safety property.
+
+    ``bounds``: the chain's limits widened by :data:`LIMIT_TOL`, as two lists of floats (what
+    :func:`limit_bounds` returns); solvers pass them precomputed since this check runs every iteration.
+    """
+
+    __slots__ = ("_hi", "_lo", "chain", "qs", "tips")
+
+    def __init__(self, chain: Chain, q0: np.ndarray, tip0: np.ndarray, bounds: tuple[list, list] | None = None):
         self.chain = chain
+        self._lo, self._hi = limit_bounds(chain) if bounds is None else bounds
         self.qs = [q0.copy()]
         self.tips = [tip0.copy()]
 
     def add(self, q: np.ndarray, tip: np.ndarray) -> None:
-        if not self.chain.within_limits(q, LIMIT_TOL):
-            raise JointLimitViolation(
-                f"internal error: iterate {q.tolist()} leaves the limits "
-                f"[{self.chain.lower.tolist()}, {self.chain.upper.tolist()}]"
-            )
+        # Plain floats: on a handful of joints this is several times cheaper than numpy reductions,
+        # and a NaN fails the comparison as it should.
+        for lo, v, hi in zip(self._lo, q.tolist(), self._hi):
+            if not lo <= v <= hi:
+                raise JointLimitViolation(
+                    f"internal error: iterate {q.tolist()} leaves the limits "
+                    f"[{self.chain.lower.tolist()}, {self.chain.upper.tolist()}]"
+                )
         self.qs.append(q.copy())
         self.tips.append(tip.copy())
 
@@ -116,19 +135,25 @@ class IKSolver(ABC):
         self.chain = chain
         self.tol = check_positive("tol", self.default_tol if tol is None else tol)
         self.max_iter = check_positive("max_iter", self.default_max_iter if max_iter is None else max_iter, True)
+        self._bounds = limit_bounds(chain)
+        self._neutral = chain.neutral()
+        self._neutral.flags.writeable = False  # the default start is shared by every solve: never mutated
 
     def solve(self, target, q0=None) -> IKResult:
         """Solve for the tip position ``target`` [m, base frame] from ``q0`` (default: zero pose)."""
         target = check_target(target)
-        q0 = self.chain.neutral() if q0 is None else self.chain.check_q(q0)
-        if not self.chain.within_limits(q0, LIMIT_TOL):
-            raise InvalidInput(
-                f"start configuration {q0.tolist()} is outside the joint limits "
-                f"[{self.chain.lower.tolist()}, {self.chain.upper.tolist()}]"
-            )
-        q0 = self.chain.clamp(q0)
+        if q0 is None:
+            q0 = self._neutral
+        else:
+            q0 = self.chain.check_q(q0)
+            if not self.chain.within_limits(q0, LIMIT_TOL):
+                raise InvalidInput(
+                    f"start configuration {q0.tolist()} is outside the joint limits "
+                    f"[{self.chain.lower.tolist()}, {self.chain.upper.tolist()}]"
+                )
+            q0 = self.chain.clamp(q0)
         t0 = time.perf_counter()
-        rec = PathRecorder(self.chain, q0, self.chain.fk(q0))
+        rec = PathRecorder(self.chain, q0, self.chain.fk(q0), self._bounds)
         status, restarts, extra = self._solve(target, q0, rec)
         elapsed = time.perf_counter() - t0
         q = rec.qs[-1]
