@@ -17,6 +17,8 @@ def test_single_configuration_with_negative_angles_and_paper_frame(capsys):
     assert out[0].endswith(f"x={p[0]:.6f} y={p[1]:.6f} z={p[2]:.6f}")
     assert main(["fk", "--q", "0,0,0,0,0", "--paper"]) == 0
     assert "X=7.1000 Y=0.0000 Z=-35.8000" in capsys.readouterr().out, "zero-pose ankle in the paper's frame"
+    assert main(["fk", "--q", "0,0,0,0,0", "--paper", "--tip", "r_ankle"]) == 0
+    assert "X=7.1000 Y=0.0000 Z=-35.8000" in capsys.readouterr().out, "the right leg's paper frame is mirrored"
 
 
 def test_batch_degrees_to_csv(tmp_path, rng):

@@ -25,7 +25,11 @@ def add_parser(sub) -> None:
     src.add_argument("--in", dest="inp", metavar="Q.csv", help="CSV with one column per chain joint")
     p.add_argument("--out", metavar="OUT.csv", help="with --in: write x,y,z per row here (default: stdout)")
     p.add_argument("--units", choices=UNITS, default="rad", help="angle units of the input (default: rad)")
-    p.add_argument("--paper", action="store_true", help="also print the paper's frame (cm, X lateral, Y back, Z up)")
+    p.add_argument(
+        "--paper",
+        action="store_true",
+        help="also print the paper's frame (cm, X lateral to the tip's side, Y back, Z up; base pelvis)",
+    )
     p.set_defaults(func=run)
 
 
@@ -45,7 +49,9 @@ def run(args: argparse.Namespace) -> int:
         p = chain.fk(q)
         print(f"{chain.tip} in {chain.base} [m]: x={p[0]:.6f} y={p[1]:.6f} z={p[2]:.6f}")
         if args.paper:
-            c = pelvis_to_paper(p)
+            if chain.base != "pelvis":
+                raise InvalidInput(f'--paper needs the base frame "pelvis" (the paper\'s base), not "{chain.base}"')
+            c = pelvis_to_paper(p, side="right" if chain.tip.startswith("r_") else "left")
             print(f"paper frame [cm]: X={c[0]:.4f} Y={c[1]:.4f} Z={c[2]:.4f}")
         return 0
     qs = to_rad(read_csv_columns(args.inp, chain.joint_names), args.units)
