@@ -19,6 +19,20 @@ import numpy as np
 from poppy_ctrl.exceptions import InvalidInput
 
 
+def check_output_path(path: str | Path, label: str = "output path") -> Path:
+    """``path`` as a Path if a file can be written there, else :class:`InvalidInput` naming it.
+
+    The CLI calls this before any work, so a bad ``--out`` fails at once; :func:`atomic_write` calls it too.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise InvalidInput(f'{label} "{path}" is a directory; give a file name')
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise InvalidInput(f'{label} "{path}": folder "{parent}" does not exist')
+    return path
+
+
 def _umask() -> int:
     mask = os.umask(0o022)
     os.umask(mask)
@@ -28,13 +42,8 @@ def _umask() -> int:
 @contextlib.contextmanager
 def atomic_write(path: str | Path, mode: str = "w", newline: str | None = "") -> Iterator:
     """Open a temporary file next to ``path``; on success rename it to ``path``, on error delete it."""
-    path = Path(path)
-    if path.exists() and path.is_dir():
-        raise InvalidInput(f'output path "{path}" is a directory; give a file name')
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise InvalidInput(f'output folder "{parent}" does not exist')
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
+    path = check_output_path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the permissions open() would
     try:
         kwargs = {"newline": newline} if "b" not in mode else {}

@@ -17,7 +17,7 @@ import numpy as np
 
 from poppy_ctrl.cli.common import add_chain_args, chain_from_args, parse_vector
 from poppy_ctrl.exceptions import InvalidInput, JointLimitViolation
-from poppy_ctrl.io import read_csv_columns, write_csv
+from poppy_ctrl.io import check_output_path, read_csv_columns, write_csv
 
 # The solver used without --solver: our QP IK (hard joint limits, restarts, 1e-5 m). The paper's baselines
 # stay available as --solver ccd|jacobian (their defaults: the paper's rule, 1 cm or 10,000 iterations).
@@ -68,12 +68,7 @@ def _accepts(cls, param: str) -> bool:
 
 
 def _check_out(out: str, targets: str) -> None:
-    path = Path(out)
-    if path.is_dir():
-        raise InvalidInput(f'--out "{out}" is a directory; give a file name')
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise InvalidInput(f'--out "{out}": folder "{parent}" does not exist')
+    path = check_output_path(out, "--out")
     if Path(targets).exists() and path.exists() and path.resolve() == Path(targets).resolve():
         raise InvalidInput(f'--out "{out}" is the --targets file; give another output file')
 

@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import argparse
 import math
-from pathlib import Path
 
 import numpy as np
 
 from poppy_ctrl.cli.common import UNITS, parse_vector
 from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.io import check_output_path
 from poppy_ctrl.model.params import SIDES
 from poppy_ctrl.trajopt.request import DEFAULT_TILT_TOL, Obstacle, SwingRequest, default_stance_sole
 from poppy_ctrl.trajopt.swing import SwingOptions, SwingPlanner
@@ -97,23 +97,13 @@ def request_from_args(args: argparse.Namespace) -> SwingRequest:
     )
 
 
-def _check_output(path: str, option: str) -> None:
-    """Fail before any work (and before any file is written) when an output path cannot be written."""
-    p = Path(path)
-    if p.is_dir():
-        raise InvalidInput(f'{option} "{path}" is a directory; give a file name')
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise InvalidInput(f'{option} "{path}": folder "{parent}" does not exist')
-
-
 def run(args: argparse.Namespace) -> int:
     from poppy_ctrl.trajopt.trajectory import check_rate
 
     rate = check_rate(args.rate)
-    _check_output(args.out, "--out")
+    check_output_path(args.out, "--out")
     if args.pypot:
-        _check_output(args.pypot, "--pypot")
+        check_output_path(args.pypot, "--pypot")
     request = request_from_args(args)
     planner = SwingPlanner(options=SwingOptions(solver=args.solver))
     plan = planner.plan(request)
