@@ -22,7 +22,7 @@ import placo
 from poppy_ctrl.control.api import LowerBodyStepper, StepResult, StepTargets, StepWeights, check_floating_q
 from poppy_ctrl.exceptions import InvalidInput, ModelLoadError, SolverFailed
 from poppy_ctrl.ik.placo_ik import CLIP_TOL, load_placo_robot
-from poppy_ctrl.ik.tasks.task import float_array, is_rotation
+from poppy_ctrl.ik.tasks.task import is_rotation
 from poppy_ctrl.kinematics.robot import RobotModel
 
 FEET = ("l_sole", "r_sole")
@@ -31,7 +31,15 @@ PELVIS = "pelvis"
 
 def _array(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
     """``value`` as a float array of ``shape`` (finiteness is checked by the callers)."""
-    return float_array(name, value, shape, f"an array of shape {shape}")
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == shape:
+        return value  # the common case, kept cheap: this runs every control tick
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidInput(f"{name} = {value!r} is not numeric; expected an array of shape {shape}") from None
+    if arr.shape != shape:
+        raise InvalidInput(f"{name} has shape {arr.shape}, expected {shape}")
+    return arr
 
 
 def _finite(name: str, arr: np.ndarray) -> np.ndarray:
