@@ -15,13 +15,13 @@ Configurations follow :mod:`poppy_ctrl.control.api` (Pinocchio free-flyer ``q`` 
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
 
 from poppy_ctrl.control.api import LowerBodyStepper, StepResult, StepTargets, StepWeights, check_floating_q
 from poppy_ctrl.exceptions import InvalidInput, ModelLoadError, SolverFailed
+from poppy_ctrl.ik.base import check_nonnegative
 from poppy_ctrl.ik.limits import ConfigurationLimit, VelocityLimit, check_dt
 from poppy_ctrl.ik.qp import IKProblemBuilder
 from poppy_ctrl.ik.tasks import ComTask, FloatingState, FramePoseTask, OrientationTask, PostureTask
@@ -78,13 +78,7 @@ class QPStepper(LowerBodyStepper):
                 f'robot "{self.robot.source}" lacks velocity limits for some joints {self.velocity_limit.tolist()}: '
                 "the stepper enforces them"
             )
-        try:
-            damping = float(damping)
-        except (TypeError, ValueError):
-            raise InvalidInput(f"damping = {damping!r} is not a number; it must be finite and >= 0") from None
-        if not math.isfinite(damping) or damping < 0:
-            raise InvalidInput(f"damping = {damping!r} is not allowed; it must be finite and >= 0")
-        self.damping = damping
+        self.damping = check_nonnegative("damping", damping)
         if backend_settings is not None and not isinstance(backend_settings, dict):
             raise InvalidInput(f"backend_settings = {backend_settings!r} must be a dict of backend options")
         self.backend = make_backend(backend, **(backend_settings or {}))

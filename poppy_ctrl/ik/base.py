@@ -83,6 +83,17 @@ def check_positive(name: str, value, integer: bool = False) -> float | int:
     return int(v) if integer else v
 
 
+def check_nonnegative(name: str, value) -> float:
+    """``value`` as a finite number >= 0, or :class:`InvalidInput` naming it."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InvalidInput(f"{name} = {value!r} is not a number; it must be finite and >= 0") from None
+    if not np.isfinite(v) or v < 0:
+        raise InvalidInput(f"{name} = {value!r} is not allowed; it must be finite and >= 0")
+    return v
+
+
 def limit_bounds(chain: Chain) -> tuple[list[float], list[float]]:
     """The chain's joint limits widened by :data:`LIMIT_TOL`, as plain float lists (lower, upper)."""
     return (chain.lower - LIMIT_TOL).tolist(), (chain.upper + LIMIT_TOL).tolist()

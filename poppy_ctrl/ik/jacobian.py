@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from poppy_ctrl.exceptions import InvalidInput, UnknownName
-from poppy_ctrl.ik.base import IKSolver, PathRecorder, check_positive
+from poppy_ctrl.ik.base import IKSolver, PathRecorder, check_nonnegative, check_positive
 from poppy_ctrl.ik.ccd import PAPER_MAX_ITER, PAPER_TOL
 from poppy_ctrl.kinematics.robot import Chain
 
@@ -67,12 +67,7 @@ class JacobianSolver(IKSolver):
         if not isinstance(inverse, str) or inverse not in INVERSES:
             raise UnknownName("inverse", inverse, INVERSES)
         self.inverse = inverse
-        try:
-            damping = float(damping)
-        except (TypeError, ValueError):
-            raise InvalidInput(f"damping = {damping!r} is not a number; it must be >= 0 [m]") from None
-        if not np.isfinite(damping) or damping < 0:
-            raise InvalidInput(f"damping = {damping!r} is not allowed; it must be a finite number >= 0 [m]")
+        damping = check_nonnegative("damping", damping)
         if damping > 0 and inverse != "pinv":
             raise InvalidInput(f'damping = {damping!r} applies only to inverse="pinv", not "{inverse}"')
         self.damping = damping

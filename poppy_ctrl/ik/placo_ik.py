@@ -22,7 +22,7 @@ import numpy as np
 import placo
 
 from poppy_ctrl.exceptions import InvalidInput, ModelLoadError, SolverFailed
-from poppy_ctrl.ik.base import IKSolver, PathRecorder
+from poppy_ctrl.ik.base import IKSolver, PathRecorder, check_nonnegative
 from poppy_ctrl.kinematics.robot import Chain, RobotModel
 
 CLIP_TOL = 1e-12  # [rad] QP round-off clipped back into the limits; anything larger is a failure
@@ -178,12 +178,7 @@ class PlacoSolver(IKSolver):
         super().__init__(chain, tol=tol, max_iter=max_iter)
         if isinstance(restarts, bool) or not isinstance(restarts, int | np.integer) or restarts < 0:
             raise InvalidInput(f"restarts = {restarts!r} is not allowed; it must be an integer >= 0")
-        try:
-            pw = float(posture_weight)
-        except (TypeError, ValueError):
-            raise InvalidInput(f"posture_weight = {posture_weight!r} is not a number; it must be >= 0") from None
-        if not np.isfinite(pw) or pw < 0:
-            raise InvalidInput(f"posture_weight = {posture_weight!r} is not allowed; it must be finite and >= 0")
+        pw = check_nonnegative("posture_weight", posture_weight)
         self.restarts = int(restarts)
         self.posture_weight = pw
         self.posture = chain.neutral() if posture is None else chain.check_q(posture)

@@ -30,21 +30,11 @@ import time
 import numpy as np
 
 from poppy_ctrl.exceptions import InvalidInput, SolverFailed
-from poppy_ctrl.ik.base import IKSolver, PathRecorder, check_positive
+from poppy_ctrl.ik.base import IKSolver, PathRecorder, check_nonnegative, check_positive
 from poppy_ctrl.ik.limits import Limit, check_dt, default_limits, limit_box
 from poppy_ctrl.ik.tasks import ChainState, KinematicState, PositionTask, Task
 from poppy_ctrl.kinematics.robot import Chain
 from poppy_ctrl.qp import QPProblem, make_backend
-
-
-def _check_nonneg(name: str, value) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InvalidInput(f"{name} = {value!r} is not a number; it must be finite and >= 0") from None
-    if not np.isfinite(v) or v < 0:
-        raise InvalidInput(f"{name} = {value!r} is not allowed; it must be finite and >= 0")
-    return v
 
 
 def check_tasks(tasks) -> list[Task]:
@@ -133,7 +123,7 @@ def build_ik(
         dt: control period [s] or ``None``.
     """
     tasks = check_tasks(tasks)
-    damping = _check_nonneg("damping", damping)
+    damping = check_nonnegative("damping", damping)
     dt = check_dt(dt)
     builder = IKProblemBuilder(state.nv, limits)
     H, g, _, _ = builder.linearise(state, tasks)
@@ -188,8 +178,8 @@ class QPSolver(IKSolver):
             raise InvalidInput(f"backend_settings = {backend_settings!r} must be a dict of backend options")
         self.backend_name = backend
         self.backend = make_backend(backend, **(backend_settings or {}))
-        self.damping = _check_nonneg("damping", damping)
-        self.lm_damping = _check_nonneg("lm_damping", lm_damping)
+        self.damping = check_nonnegative("damping", damping)
+        self.lm_damping = check_nonnegative("lm_damping", lm_damping)
         self.dt = check_dt(dt)
         if isinstance(max_restarts, bool) or not isinstance(max_restarts, int | np.integer) or max_restarts < 0:
             raise InvalidInput(f"max_restarts = {max_restarts!r} must be an integer >= 0")
