@@ -24,4 +24,4 @@ if ! "$PYTHON" -c 'import ensurepip, venv' >/dev/null 2>&1; then
 fi
 "$PYTHON" -m venv "$VENV"
 "$VENV/bin/python" -m pip install -q --upgrade pip
-"$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[qp,bench,dev]"
+"$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[qp,bench,dev,sim]"

@@ -1,0 +1,99 @@
+"""``poppy-ctrl simulate``: replay a walk CSV open loop in MuJoCo and write what the simulated robot did.
+
+The walk's joint angles are streamed as position goals every 20 ms (pypot's loop, held in between) to
+MuJoCo position actuators modelled on the Dynamixels, physics at --timestep; the robot starts at rest in the
+walk's first pose, and the last goal is held --hold seconds after the walk. The output CSV has, per 20 ms
+tick, the walk columns (t, phase, base pose, joints, CoM, zmp_* = the CoP measured from the contact forces,
+sole positions) plus each sole's contact force and a fallen flag. The report (JSON) says whether and when
+the robot fell, sole slip per support phase, joint tracking error, actuator saturation time per joint and the
+CoM/ZMP deviation from the plan. Needs the `sim` extra (mujoco).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from poppy_ctrl.cli.common import UNITS, parse_vector
+from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.io import check_output_path
+
+MODELS = ("paper", "real")
+TIMESTEP_RANGE = (0.001, 0.002)  # [s] the physics step the issue allows
+DEFAULT_TIMESTEP = 0.002  # [s]
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "simulate",
+        help="open-loop replay of a walk CSV in MuJoCo (simulated CSV + report)",
+        description=__doc__.split("\n\n")[1].replace("\n", " "),
+    )
+    p.add_argument("walk", metavar="WALK.csv", help="walk trajectory CSV (t, phase, base_*, joints, com, zmp, soles)")
+    p.add_argument("--out", required=True, metavar="SIM.csv", help="simulated trajectory CSV")
+    p.add_argument("--model", choices=MODELS, default="paper", help="robot model variant (default: paper)")
+    p.add_argument("--units", choices=UNITS, default="rad", help="joint units of the walk CSV and of --out (rad)")
+    p.add_argument(
+        "--push",
+        action="append",
+        default=[],
+        metavar="T,FX,FY,DURATION",
+        help="a horizontal force [N, world axes] on the pelvis from T for DURATION [s]; repeatable",
+    )
+    p.add_argument("--hold", type=float, default=1.0, metavar="S", help="hold the last goal after the walk [s] (1)")
+    p.add_argument(
+        "--timestep",
+        type=float,
+        default=DEFAULT_TIMESTEP,
+        metavar="S",
+        help=f"physics timestep [s], {TIMESTEP_RANGE[0]} to {TIMESTEP_RANGE[1]} (default {DEFAULT_TIMESTEP})",
+    )
+    p.add_argument("--save-model", metavar="MODEL.xml", help="also write the generated MuJoCo model (MJCF)")
+    p.add_argument("--report", metavar="REPORT.json", help="also write the report as JSON")
+    p.set_defaults(func=run)
+
+
+def parse_push(text: str):
+    from poppy_ctrl.sim.replay import Push
+
+    t, fx, fy, dur = parse_vector(text, "--push", 4)
+    return Push(t, fx, fy, dur)
+
+
+def run(args: argparse.Namespace) -> int:
+    outputs = [(args.out, "--out"), (args.save_model, "--save-model"), (args.report, "--report")]
+    for path, label in outputs:
+        if path is not None:
+            check_output_path(path, label)
+    paths = [str(p) for p, _ in outputs if p is not None]
+    if len(set(paths)) != len(paths):
+        raise InvalidInput(f"--out, --save-model and --report must be different files, got {paths}")
+    lo, hi = TIMESTEP_RANGE
+    if not (math.isfinite(args.timestep) and lo - 1e-12 <= args.timestep <= hi + 1e-12):
+        raise InvalidInput(f"--timestep {args.timestep} s is outside [{lo}, {hi}] s")
+    if not (math.isfinite(args.hold) and args.hold >= 0):
+        raise InvalidInput(f"--hold {args.hold} s must be a finite number >= 0")
+    pushes = [parse_push(s) for s in args.push]
+
+    from poppy_ctrl.sim.model import default_model
+    from poppy_ctrl.sim.replay import replay
+    from poppy_ctrl.sim.report import build_report, write_report, write_sim_csv
+    from poppy_ctrl.sim.walk_csv import read_walk_csv
+
+    sm = default_model(args.model, timestep=args.timestep)
+    limits = {j: tuple(sm.model.jnt_range[sm.model.joint(j).id]) for j in sm.joint_names}
+    walk = read_walk_csv(args.walk, args.units, limits)
+    result = replay(sm, walk, pushes=pushes, hold=args.hold)
+    report = build_report(result, source=args.walk, model=args.model)
+    write_sim_csv(args.out, result, args.units)
+    if args.report:
+        write_report(args.report, report)
+    if args.save_model:
+        sm.save(args.save_model)
+    fell = f"FELL at {result.fall_time:.2f} s ({result.fall_cause})" if report["fell"] else "stayed up"
+    print(
+        f"{args.walk}: {report['simulated_s']:.2f} s simulated ({args.model} model, {args.timestep * 1e3:g} ms steps, "
+        f"{report['real_time_factor']:.0f}x real time): {fell}; max tracking error "
+        f"{math.degrees(report['max_tracking_error_rad']):.1f} deg; wrote {args.out}"
+    )
+    return 0

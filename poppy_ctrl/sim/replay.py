@@ -1,0 +1,261 @@
+"""Open-loop replay of a walk in MuJoCo, streamed the way pypot streams goals.
+
+The joint goals are the walk's joint angles sampled every ``goal_period`` (20 ms, pypot's 50 Hz loop;
+linear interpolation between the file's rows as pypot's Move player does) and held in between (zero-order
+hold); the physics runs at the model's timestep (1 ms). The robot starts at rest in the walk's first pose.
+After the walk the last goal is held for ``hold`` seconds. One record per goal tick.
+
+A fall is declared (and latched) at the first tick where the pelvis is more than ``FALL_HEIGHT_DROP`` below
+its planned height, or its z axis is more than ``FALL_TILT`` away from the planned pelvis z axis, or a body
+part other than a sole touches the floor.
+
+Frames: world (x forward, y left, z up, floor z = 0); SI units; quaternions in the walk CSV's order (x, y, z, w).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.sim.model import FLOOR, ROOT_JOINT, SimModel
+from poppy_ctrl.sim.walk_csv import WalkTrajectory
+
+GOAL_PERIOD = 0.02  # [s] pypot's control loop (50 Hz)
+HOLD = 1.0  # [s] the last goal is held this long after the walk
+FALL_HEIGHT_DROP = 0.10  # [m] pelvis this far below its planned height = fallen
+FALL_TILT = math.radians(30.0)  # [rad] pelvis z axis this far from the planned one = fallen
+SATURATION_TOL = 1e-9  # [N m] an actuator force this close to its limit counts as saturated
+MIN_CONTACT_FORCE = 1e-6  # [N] below this total normal force there is no CoP
+
+
+@dataclass(frozen=True)
+class Push:
+    """A horizontal force [N] on the pelvis (at its body's centre of mass), world axes, from ``t`` for ``duration``."""
+
+    t: float
+    fx: float
+    fy: float
+    duration: float
+
+    def __post_init__(self):
+        vals = (self.t, self.fx, self.fy, self.duration)
+        if not all(math.isfinite(v) for v in vals):
+            raise InvalidInput(f"push {vals} contains NaN or inf")
+        if self.t < 0 or self.duration <= 0:
+            raise InvalidInput(f"push {vals}: T must be >= 0 s and DURATION > 0 s")
+
+
+@dataclass
+class SimResult:
+    """The simulated run: M ticks. Shapes: t (M,), base (M, 7) [x, y, z, qx, qy, qz, qw], q (M, n) [rad],
+    goal (M, n) [rad] (the goal in force during the tick), com (M, 3), cop (M, 2) (NaN without contact),
+    soles (M, 2, 3) sole-centre positions, force (M, 2, 3) contact force on each sole [N, world], fallen (M,)."""
+
+    walk: WalkTrajectory
+    joint_names: list[str]
+    t: np.ndarray
+    phase: list[str]
+    base: np.ndarray
+    q: np.ndarray
+    goal: np.ndarray
+    plan_q: np.ndarray
+    plan_base: np.ndarray
+    plan_com: np.ndarray
+    plan_zmp: np.ndarray
+    com: np.ndarray
+    cop: np.ndarray
+    soles: np.ndarray
+    force: np.ndarray
+    fallen: np.ndarray
+    fall_time: float | None
+    fall_cause: str | None
+    saturation_time: dict[str, float]
+    timestep: float
+    goal_period: float
+    wall_time: float
+    pushes: list[Push] = field(default_factory=list)
+
+    @property
+    def real_time_factor(self) -> float:
+        return float(self.t[-1] / self.wall_time) if self.wall_time > 0 else math.inf
+
+
+def _interp(t_new: np.ndarray, t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Row-wise linear interpolation of y (N, k) at t_new, held at both ends."""
+    return np.stack([np.interp(t_new, t, y[:, c]) for c in range(y.shape[1])], axis=1)
+
+
+def _plan_quat(t_new: np.ndarray, t: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    """The planned pelvis quaternion at each tick: the file's row at or before the tick (no slerp needed for
+    the fall test, which compares z axes with a 30 deg threshold)."""
+    idx = np.clip(np.searchsorted(t, t_new, side="right") - 1, 0, len(t) - 1)
+    return quat[idx]
+
+
+def _z_axis_xyzw(q: np.ndarray) -> np.ndarray:
+    """Third column of the rotation matrix of unit quaternions (..., 4) in (x, y, z, w) order."""
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=-1)
+
+
+def replay(
+    sm: SimModel,
+    walk: WalkTrajectory,
+    pushes: list[Push] | tuple[Push, ...] = (),
+    hold: float = HOLD,
+    goal_period: float = GOAL_PERIOD,
+) -> SimResult:
+    """Replay ``walk`` open loop on ``sm``; see the module docstring."""
+    m = sm.model
+    missing = [j for j in sm.joint_names if j not in walk.joint_names]
+    extra = [j for j in walk.joint_names if j not in sm.joint_names]
+    if missing or extra:
+        raise InvalidInput(
+            f"the walk's joints {walk.joint_names} do not match the model's {sm.joint_names}"
+            f" (missing {missing}, unknown {extra}); was it made for another model?"
+        )
+    if not (math.isfinite(hold) and hold >= 0):
+        raise InvalidInput(f"hold {hold} s must be a finite number >= 0")
+    substeps = round(goal_period / m.opt.timestep)
+    if substeps < 1 or abs(substeps * m.opt.timestep - goal_period) > 1e-9:
+        raise InvalidInput(f"goal period {goal_period} s is not a multiple of the timestep {m.opt.timestep} s")
+    cols = [walk.joint_names.index(j) for j in sm.joint_names]
+    plan_q_file = walk.q[:, cols]
+    t0 = walk.t[0]
+    t_file = walk.t - t0
+    n_ticks = math.floor((t_file[-1] + hold) / goal_period + 1e-9) + 1
+    t = np.arange(n_ticks) * goal_period
+    plan_q = _interp(t, t_file, plan_q_file)
+    plan_base = _interp(t, t_file, walk.base[:, :3])
+    plan_quat = _plan_quat(t, t_file, walk.base[:, 3:])
+    plan_com = _interp(t, t_file, walk.com)
+    plan_zmp = _interp(t, t_file, walk.zmp)
+    phase_idx = np.clip(np.searchsorted(t_file, t + 1e-9, side="right") - 1, 0, len(t_file) - 1)
+    phase = [walk.phase[i] for i in phase_idx]
+    plan_z_axis = _z_axis_xyzw(plan_quat)
+
+    d = mujoco.MjData(m)
+    root_q = sm.qpos_index(ROOT_JOINT)
+    qadr = np.array([sm.qpos_index(j) for j in sm.joint_names])
+    bx = walk.base[0]
+    d.qpos[root_q : root_q + 7] = [*bx[:3], bx[6], bx[3], bx[4], bx[5]]
+    d.qpos[qadr] = plan_q_file[0]
+    d.ctrl[:] = plan_q_file[0]
+    mujoco.mj_forward(m, d)
+
+    floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, FLOOR)
+    sole_geoms = sm.sole_geoms
+    sole_sites = sm.sole_sites
+    root_body = sm.root_body
+    fmax = m.actuator_forcerange[:, 1].copy()
+    sat_steps = np.zeros(m.nu)
+    sat = np.zeros(m.nu, dtype=bool)
+    buf = np.zeros(m.nu)
+    actuator_force_abs = np.abs
+    fmax = fmax - SATURATION_TOL
+    xfrc = d.xfrc_applied[root_body]  # a view: writes reach MuJoCo
+    pushes = list(pushes)
+
+    nj = len(sm.joint_names)
+    base = np.zeros((n_ticks, 7))
+    q = np.zeros((n_ticks, nj))
+    goal = np.zeros((n_ticks, nj))
+    com = np.zeros((n_ticks, 3))
+    cop = np.full((n_ticks, 2), np.nan)
+    soles = np.zeros((n_ticks, 2, 3))
+    force = np.zeros((n_ticks, 2, 3))
+    fallen = np.zeros(n_ticks, dtype=bool)
+    fall_time = fall_cause = None
+    f6 = np.zeros(6)
+    wall0 = time.perf_counter()
+    for k in range(n_ticks):
+        # ---------------------------------------------------------------- record the state at t[k]
+        pos = d.qpos[root_q : root_q + 3]
+        qw, qx, qy, qz = d.qpos[root_q + 3 : root_q + 7]
+        base[k] = [*pos, qx, qy, qz, qw]
+        q[k] = d.qpos[qadr]
+        com[k] = d.subtree_com[root_body]
+        for s, site in enumerate(sole_sites):
+            soles[k, s] = d.site_xpos[site]
+        fz_sum, cop_acc, body_contact = 0.0, np.zeros(2), False
+        for i in range(d.ncon):
+            c = d.contact[i]
+            g1, g2 = c.geom[0], c.geom[1]
+            other = g2 if g1 == floor else g1 if g2 == floor else -1
+            if other < 0:
+                continue
+            if other not in sole_geoms:
+                body_contact = True
+                continue
+            mujoco.mj_contactForce(m, d, i, f6)
+            f_world = c.frame.reshape(3, 3).T @ f6[:3]  # force of geom1 on geom2
+            if other == g1:
+                f_world = -f_world
+            force[k, sole_geoms.index(other)] += f_world
+            fz_sum += f_world[2]
+            cop_acc += f_world[2] * c.pos[:2]
+        if fz_sum > MIN_CONTACT_FORCE:
+            cop[k] = cop_acc / fz_sum
+        if fall_time is None:
+            tilt = math.acos(max(-1.0, min(1.0, float(_z_axis_xyzw(base[k, 3:]) @ plan_z_axis[k]))))
+            cause = None
+            if base[k, 2] < plan_base[k, 2] - FALL_HEIGHT_DROP:
+                cause = "pelvis height"
+            elif tilt > FALL_TILT:
+                cause = "pelvis tilt"
+            elif body_contact:
+                cause = "body contact"
+            if cause is not None:
+                fall_time, fall_cause = float(t[k]), cause
+        fallen[k] = fall_time is not None
+        if k == n_ticks - 1:
+            break
+        # ---------------------------------------------------------------- hold goal k for one period
+        goal[k] = plan_q[k]
+        d.ctrl[:] = plan_q[k]
+        pushed = [p for p in pushes if p.t < t[k + 1] and p.t + p.duration > t[k]]
+        for step in range(substeps):
+            if pushed:
+                ts = t[k] + step * m.opt.timestep
+                xfrc[:] = 0.0
+                for p in pushed:
+                    if p.t <= ts < p.t + p.duration:
+                        xfrc[0] += p.fx
+                        xfrc[1] += p.fy
+            mujoco.mj_step(m, d)
+            np.greater_equal(actuator_force_abs(d.actuator_force, out=buf), fmax, out=sat)
+            sat_steps += sat
+        if pushed:
+            xfrc[:] = 0.0
+    goal[-1] = plan_q[-1]
+    wall = time.perf_counter() - wall0
+    return SimResult(
+        walk=walk,
+        joint_names=list(sm.joint_names),
+        t=t,
+        phase=phase,
+        base=base,
+        q=q,
+        goal=goal,
+        plan_q=plan_q,
+        plan_base=np.hstack([plan_base, plan_quat]),
+        plan_com=plan_com,
+        plan_zmp=plan_zmp,
+        com=com,
+        cop=cop,
+        soles=soles,
+        force=force,
+        fallen=fallen,
+        fall_time=fall_time,
+        fall_cause=fall_cause,
+        saturation_time={j: float(sat_steps[i] * m.opt.timestep) for i, j in enumerate(sm.joint_names)},
+        timestep=float(m.opt.timestep),
+        goal_period=goal_period,
+        wall_time=wall,
+        pushes=pushes,
+    )

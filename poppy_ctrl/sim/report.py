@@ -1,0 +1,132 @@
+"""What a simulated run says: the per-tick CSV and the JSON report (fall, slip, tracking, saturation, CoM/ZMP).
+
+Metrics other than the fall itself are taken over the ticks before the fall (all ticks if the robot stays up):
+after a fall they would measure the fall, not the walk.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from poppy_ctrl.io import atomic_write, write_csv
+from poppy_ctrl.sim.replay import FALL_HEIGHT_DROP, FALL_TILT, SimResult
+from poppy_ctrl.sim.walk_csv import BASE_COLUMNS, COM_COLUMNS, SOLE_COLUMNS, UNITS, ZMP_COLUMNS
+
+FORCE_COLUMNS = ("l_force_x", "l_force_y", "l_force_z", "r_force_x", "r_force_y", "r_force_z")
+SUPPORT = {"double": (0, 1), "left": (0,), "right": (1,)}
+SOLE_NAMES = ("l_sole", "r_sole")
+
+
+def sim_header(joint_names) -> list[str]:
+    """Columns of the simulation CSV: a walk CSV (zmp_* = the measured CoP) plus contact forces and ``fallen``."""
+    return [
+        "t",
+        "phase",
+        *BASE_COLUMNS,
+        *joint_names,
+        *COM_COLUMNS,
+        *ZMP_COLUMNS,
+        *SOLE_COLUMNS,
+        *FORCE_COLUMNS,
+        "fallen",
+    ]
+
+
+def write_sim_csv(path: str | Path, r: SimResult, units: str = "rad") -> None:
+    """One row per goal tick. zmp_x/zmp_y are empty when no sole touches the floor."""
+    assert units in UNITS
+    q = np.degrees(r.q) if units == "deg" else r.q
+    rows = []
+    for k in range(len(r.t)):
+        cop = ["", ""] if np.isnan(r.cop[k, 0]) else [float(r.cop[k, 0]), float(r.cop[k, 1])]
+        rows.append(
+            [
+                float(r.t[k]),
+                r.phase[k],
+                *map(float, r.base[k]),
+                *map(float, q[k]),
+                *map(float, r.com[k]),
+                *cop,
+                *map(float, r.soles[k].ravel()),
+                *map(float, r.force[k].ravel()),
+                int(r.fallen[k]),
+            ]
+        )
+    write_csv(path, sim_header(r.joint_names), rows)
+
+
+def _segments(phase: list[str], n: int) -> list[tuple[str, int, int]]:
+    """Contiguous runs of one phase over the first ``n`` ticks: (phase, first, last) tick indices."""
+    out, start = [], 0
+    for k in range(1, n + 1):
+        if k == n or phase[k] != phase[start]:
+            out.append((phase[start], start, k - 1))
+            start = k
+    return out
+
+
+def _stats(err: np.ndarray) -> dict:
+    if err.size == 0:
+        return {"max_m": None, "rms_m": None}
+    return {"max_m": float(np.max(err)), "rms_m": float(math.sqrt(np.mean(err**2)))}
+
+
+def build_report(r: SimResult, source: str = "", model: str = "") -> dict:
+    n = len(r.t) if r.fall_time is None else int(np.searchsorted(r.t, r.fall_time))
+    n = max(n, 1)
+    slip = []
+    for phase, a, b in _segments(r.phase, n):
+        entry = {"phase": phase, "t_start": float(r.t[a]), "t_end": float(r.t[b])}
+        for s, name in enumerate(SOLE_NAMES):
+            if s in SUPPORT[phase]:
+                d = np.linalg.norm(r.soles[a : b + 1, s, :2] - r.soles[a, s, :2], axis=1)
+                entry[f"{name}_slip_m"] = float(d.max())
+            else:
+                entry[f"{name}_slip_m"] = None
+        slip.append(entry)
+    slips = [v for e in slip for k, v in e.items() if k.endswith("_slip_m") and v is not None]
+    err = r.q[:n] - r.plan_q[:n]
+    tracking = {
+        j: {"max_rad": float(np.max(np.abs(err[:, i]))), "rms_rad": float(math.sqrt(np.mean(err[:, i] ** 2)))}
+        for i, j in enumerate(r.joint_names)
+    }
+    com_err = np.linalg.norm(r.com[:n] - r.plan_com[:n], axis=1)
+    com_xy = np.linalg.norm(r.com[:n, :2] - r.plan_com[:n, :2], axis=1)
+    has_cop = ~np.isnan(r.cop[:n, 0])
+    zmp_err = np.linalg.norm(r.cop[:n][has_cop] - r.plan_zmp[:n][has_cop], axis=1)
+    return {
+        "input": source,
+        "model": model,
+        "timestep_s": r.timestep,
+        "goal_period_s": r.goal_period,
+        "simulated_s": float(r.t[-1]),
+        "walk_duration_s": r.walk.duration,
+        "fell": r.fall_time is not None,
+        "fall_time_s": r.fall_time,
+        "fall_cause": r.fall_cause,
+        "fall_criteria": {
+            "pelvis_below_plan_m": FALL_HEIGHT_DROP,
+            "pelvis_tilt_from_plan_deg": math.degrees(FALL_TILT),
+            "non_sole_floor_contact": True,
+        },
+        "metrics_until_s": float(r.t[n - 1]),
+        "sole_slip": slip,
+        "max_sole_slip_m": max(slips) if slips else None,
+        "joint_tracking": tracking,
+        "max_tracking_error_rad": float(np.max(np.abs(err))),
+        "saturation_s": r.saturation_time,
+        "com_deviation": {"3d": _stats(com_err), "xy": _stats(com_xy)},
+        "zmp_deviation_xy": {**_stats(zmp_err), "ticks_with_contact": int(has_cop.sum())},
+        "pushes": [{"t_s": p.t, "fx_n": p.fx, "fy_n": p.fy, "duration_s": p.duration} for p in r.pushes],
+        "real_time_factor": r.real_time_factor,
+    }
+
+
+def write_report(path: str | Path, report: dict) -> None:
+    with atomic_write(path) as f:
+        json.dump(report, f, indent=2)
+        f.write("\n")
