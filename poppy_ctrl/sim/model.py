@@ -26,6 +26,7 @@ from poppy_ctrl.sim.servo import FIRMWARE_P_GAIN, SUPPLY_VOLTAGE, Servo, servo_f
 TIMESTEP = 0.002  # [s] physics step (the issue asks for 1-2 ms; experiments/simulate_benchmark.py compares 1 ms)
 SOLE_THICKNESS = 0.004  # [m] ASSUMED: thickness of the sole collision box (its bottom face is the sole)
 FRICTION = (0.8, 0.005, 0.0001)  # ASSUMED: sliding, torsional, rolling friction of the sole on the floor
+NOSLIP_ITERATIONS = 2
 FLOOR_SIZE = 5.0  # [m] half size of the floor plane (visual only: a plane is infinite for collisions)
 # A massless moving link (an intermediate URDF link carrying only a joint frame) gets this mass and
 # inertia so that MuJoCo accepts it; the amount added is reported (SimModel.added_mass).
@@ -152,6 +153,9 @@ def build_model(
     spec.option.timestep = timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST  # stable with the servos' damping
     spec.option.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
+    # MuJoCo's soft friction lets a loaded sole creep (~1 mm/s under the legs' splay force while standing); the
+    # noslip post-solver removes that creep so slip in the report is real sliding.
+    spec.option.noslip_iterations = NOSLIP_ITERATIONS
 
     roots = list(spec.worldbody.bodies)
     if len(roots) != 1:

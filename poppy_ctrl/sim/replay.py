@@ -2,8 +2,9 @@
 
 The joint goals are the walk's joint angles sampled every ``goal_period`` (20 ms, pypot's 50 Hz loop;
 linear interpolation between the file's rows as pypot's Move player does) and held in between (zero-order
-hold); the physics runs at the model's timestep (1 ms). The robot starts at rest in the walk's first pose.
-After the walk the last goal is held for ``hold`` seconds. One record per goal tick.
+hold); the physics runs at the model's timestep (1-2 ms). The robot is placed at rest in the walk's first
+pose and settles on its soles for ``settle`` seconds holding the first goal; that instant is t = 0. After the walk
+the last goal is held for ``hold`` seconds. One record per goal tick.
 
 A fall is declared (and latched) at the first tick where the pelvis is more than ``FALL_HEIGHT_DROP`` below
 its planned height, or its z axis is more than ``FALL_TILT`` away from the planned pelvis z axis, or a body
@@ -27,6 +28,7 @@ from poppy_ctrl.sim.walk_csv import WalkTrajectory
 
 GOAL_PERIOD = 0.02  # [s] pypot's control loop (50 Hz)
 HOLD = 1.0  # [s] the last goal is held this long after the walk
+SETTLE = 0.2  # [s] before t = 0 the robot settles on its soles holding the first goal
 FALL_HEIGHT_DROP = 0.10  # [m] pelvis this far below its planned height = fallen
 FALL_TILT = math.radians(30.0)  # [rad] pelvis z axis this far from the planned one = fallen
 SATURATION_TOL = 1e-9  # [N m] an actuator force this close to its limit counts as saturated
@@ -109,6 +111,7 @@ def replay(
     pushes: list[Push] | tuple[Push, ...] = (),
     hold: float = HOLD,
     goal_period: float = GOAL_PERIOD,
+    settle: float = SETTLE,
 ) -> SimResult:
     """Replay ``walk`` open loop on ``sm``; see the module docstring."""
     m = sm.model
@@ -147,6 +150,9 @@ def replay(
     d.qpos[qadr] = plan_q_file[0]
     d.ctrl[:] = plan_q_file[0]
     mujoco.mj_forward(m, d)
+    # Settle on the soles holding the first goal (the robot stands in the walk's first pose before it starts,
+    # as pypot's Move player sends it there first); t = 0 is the end of the settling.
+    mujoco.mj_step(m, d, nstep=round(settle / m.opt.timestep))
 
     floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, FLOOR)
     sole_geoms = sm.sole_geoms

@@ -1,0 +1,177 @@
+"""``poppy-ctrl simulate``: happy path (files loaded by their consumers), bad inputs (exit 2, one line, no file)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+import mujoco
+import numpy as np
+import pytest
+
+from poppy_ctrl.cli import main
+from poppy_ctrl.sim.model import default_model
+from poppy_ctrl.sim.scenarios import synthesize
+from poppy_ctrl.sim.walk_csv import read_walk_csv, write_walk_csv
+
+
+@pytest.fixture(scope="module")
+def walks(tmp_path_factory):
+    sm = default_model()
+    d = tmp_path_factory.mktemp("walks")
+    stand, lean = d / "stand.csv", d / "lean.csv"
+    write_walk_csv(stand, synthesize(sm, "stand", 1.0))
+    write_walk_csv(lean, synthesize(sm, "lean", 2.5))
+    write_walk_csv(d / "stand_deg.csv", synthesize(sm, "stand", 0.5), units="deg")
+    return d
+
+
+def run_cli(capsys, *argv):
+    code = main(["simulate", *argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_happy_path_writes_csv_report_and_model(capsys, tmp_path, walks):
+    out, rep, xml = tmp_path / "sim.csv", tmp_path / "rep.json", tmp_path / "model.xml"
+    code, stdout, err = run_cli(
+        capsys, str(walks / "stand.csv"), "--out", str(out), "--report", str(rep), "--save-model", str(xml)
+    )
+    assert code == 0, err
+    assert "stayed up" in stdout and str(out) in stdout, stdout
+    sm = default_model()
+    limits = {j: tuple(sm.model.jnt_range[sm.model.joint(j).id]) for j in sm.joint_names}
+    sim = read_walk_csv(out, "rad", limits)  # the simulated CSV is itself a walk CSV
+    assert sim.t[-1] == pytest.approx(2.0), "1 s walk + 1 s hold"
+    with out.open() as f:
+        rows = list(csv.DictReader(f))
+    assert {"l_force_z", "r_force_z", "fallen"} <= set(rows[0]), "force and fallen columns missing"
+    assert all(r["fallen"] == "0" for r in rows)
+    fz = float(rows[-1]["l_force_z"]) + float(rows[-1]["r_force_z"])
+    assert fz == pytest.approx(sm.total_mass * 9.81, rel=0.03), "the soles carry the robot's weight"
+    report = json.loads(rep.read_text())
+    assert report["fell"] is False and set(report["saturation_s"]) == set(sm.joint_names)
+    for key in ("sole_slip", "joint_tracking", "com_deviation", "zmp_deviation_xy", "fall_criteria"):
+        assert key in report, f"report lacks {key}"
+    m = mujoco.MjModel.from_xml_path(str(xml))
+    assert m.nu == len(sm.joint_names)
+
+
+def test_lean_is_reported_fallen(capsys, tmp_path, walks):
+    out, rep = tmp_path / "sim.csv", tmp_path / "rep.json"
+    code, stdout, err = run_cli(capsys, str(walks / "lean.csv"), "--out", str(out), "--report", str(rep))
+    assert code == 0, err
+    assert "FELL" in stdout
+    report = json.loads(rep.read_text())
+    assert report["fell"] is True and report["fall_time_s"] > 0.5
+    with out.open() as f:
+        rows = list(csv.DictReader(f))
+    assert rows[-1]["fallen"] == "1" and rows[0]["fallen"] == "0"
+
+
+def test_degree_file_with_units_deg_and_a_push(capsys, tmp_path, walks):
+    out = tmp_path / "sim.csv"
+    code, _, err = run_cli(
+        capsys, str(walks / "stand_deg.csv"), "--units", "deg", "--out", str(out), "--push", "0.2,1,0,0.05"
+    )
+    assert code == 0, err
+    sim = read_walk_csv(out, "deg")
+    assert np.all(np.abs(sim.q) < np.radians(20)), "a standing robot's joints stay near 0"
+
+
+def _corrupt(src, dst, fn):
+    rows = list(csv.reader(src.open()))
+    fn(rows)
+    with dst.open("w", newline="") as f:
+        csv.writer(f).writerows(rows)
+
+
+def _set(col, value, row=2):
+    def fn(rows):
+        rows[row][rows[0].index(col)] = value
+
+    return fn
+
+
+def _drop(col):
+    def fn(rows):
+        i = rows[0].index(col)
+        for r in rows:
+            del r[i]
+
+    return fn
+
+
+BAD_FILES = {
+    "nan": (_set("l_knee_y", "nan"), "not finite"),
+    "text": (_set("com_x", "abc"), "not a number"),
+    "phase": (_set("phase", "hopping"), "phase"),
+    "time": (_set("t", "0.0", row=3), "increase"),
+    "quat": (_set("base_qw", "0.5"), "quaternion"),
+    "limit": (_set("l_knee_y", "1.0e1"), "--units deg"),
+    "no_base": (_drop("base_qx"), "base_qx"),
+    "joint_missing": (_drop("r_ankle_y"), "r_ankle_y"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_FILES))
+def test_bad_walk_file_exits_2_with_one_line_and_no_output(capsys, tmp_path, walks, case):
+    fn, message = BAD_FILES[case]
+    bad = tmp_path / "bad.csv"
+    _corrupt(walks / "stand.csv", bad, fn)
+    out, rep = tmp_path / "sim.csv", tmp_path / "rep.json"
+    code, _, err = run_cli(capsys, str(bad), "--out", str(out), "--report", str(rep))
+    assert code == 2, f"{case}: exit {code}"
+    assert err.count("\n") == 1 and message in err, f"{case}: {err!r}"
+    assert not out.exists() and not rep.exists(), f"{case}: an output file was left"
+
+
+BAD_ARGS = {
+    "missing_file": (["nope.csv"], "does not exist"),
+    "push_format": (["--push", "1,2,3"], "--push"),
+    "push_duration": (["--push", "1,2,3,0"], "DURATION"),
+    "timestep": (["--timestep", "0.01"], "--timestep"),
+    "hold": (["--hold", "-1"], "--hold"),
+    "units": (["--units", "grad"], "invalid choice"),
+    "model": (["--model", "toy"], "invalid choice"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_ARGS))
+def test_bad_arguments_exit_2_with_one_line_and_no_output(capsys, tmp_path, walks, case):
+    extra, message = BAD_ARGS[case]
+    out = tmp_path / "sim.csv"
+    walk = [] if case == "missing_file" else [str(walks / "stand.csv")]
+    argv = [*walk, *extra, "--out", str(out)]
+    try:
+        code, _, err = run_cli(capsys, *argv)
+    except SystemExit as e:  # argparse errors
+        code, err = e.code, capsys.readouterr().err
+    assert code == 2, f"{case}: exit {code}"
+    assert err.count("\n") == 1 and message in err, f"{case}: {err!r}"
+    assert not out.exists()
+
+
+def test_output_in_a_missing_folder_is_refused_before_simulating(capsys, tmp_path, walks):
+    code, _, err = run_cli(capsys, str(walks / "stand.csv"), "--out", str(tmp_path / "no" / "sim.csv"))
+    assert code == 2 and "does not exist" in err and err.count("\n") == 1
+
+
+def test_subprocess_exit_codes_and_stderr(tmp_path, walks):
+    out = tmp_path / "sim.csv"
+    ok = subprocess.run(
+        [sys.executable, "-m", "poppy_ctrl", "simulate", str(walks / "stand.csv"), "--out", str(out)],
+        capture_output=True,
+        text=True,
+    )
+    assert ok.returncode == 0 and out.exists(), ok.stderr
+    bad = tmp_path / "bad.csv"
+    _corrupt(walks / "stand.csv", bad, _set("l_knee_y", "nan"))
+    out2 = tmp_path / "sim2.csv"
+    r = subprocess.run(
+        [sys.executable, "-m", "poppy_ctrl", "simulate", str(bad), "--out", str(out2)], capture_output=True, text=True
+    )
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
+    assert not out2.exists()
