@@ -144,8 +144,8 @@ def test_tuned_jacobian_converges_on_fk_targets(left_leg):
 def test_tuned_jacobian_on_walking_workspace(left_leg):
     """Targets reached with the hip pitch <= 50 deg and the knee flexed >= 10 deg: all but rare cases converge."""
     rng = np.random.default_rng(11)
-    lo = np.radians([-25.0, -40.0, -60.0, 10.0, -35.0])
-    hi = np.radians([45.0, 60.0, 50.0, 112.0, 30.0])
+    lo = np.radians([-25.0, -60.0, -60.0, 10.0, -35.0])  # hip_z: 60 deg toes in .. 40 out
+    hi = np.radians([45.0, 40.0, 50.0, 112.0, 30.0])
     solver = make_solver("jacobian", left_leg, gamma=TUNED_GAMMA, max_iter=300)
     res = [solver.solve(left_leg.fk(q), KNEE1) for q in rng.uniform(lo, hi, (150, 5))]
     rate = np.mean([r.converged for r in res])

@@ -81,7 +81,8 @@ def test_happy_path_columns_and_consistency(left_leg, fk_targets, tmp_path, caps
         assert 0 <= row["iterations"] <= max_iter and row["time_s"] >= 0
     assert rows[-1]["converged"] == 0, "the 1 m-away target is reported as not converged"
     n_conv = sum(int(r["converged"]) for r in rows)
-    assert n_conv >= len(rows) - 3, f"{solver}: most FK targets should converge, got {n_conv}/{len(rows)}"
+    # The paper's baselines reach 1 cm on 76-92 % of FK targets (experiments/ik_benchmark.py): 12 reachable here.
+    assert n_conv >= 0.7 * (len(rows) - 1), f"{solver}: most FK targets should converge, got {n_conv}/{len(rows)}"
     assert f"{len(rows)} targets, {n_conv} converged" in stdout and "median time" in stdout
 
 

@@ -16,33 +16,37 @@ from poppy_ctrl.kinematics.dh import dh_ankle, dh_frames
 from poppy_ctrl.kinematics.frames import paper_to_pelvis, pelvis_to_paper
 from poppy_ctrl.kinematics.robot import RobotModel
 from poppy_ctrl.model import params as P
-from poppy_ctrl.model.urdf_gen import URDF_FILENAMES, VARIANTS, build_urdf, main, urdf_dir
+from poppy_ctrl.model.urdf_gen import MODELS, URDF_FILENAMES, VARIANTS, build_urdf, main, urdf_dir
 
 LEG_JOINTS = [P.joint_name(side, s) for side in P.SIDES for s in P.JOINT_SUFFIXES]
+ALL = [(m, v) for m in MODELS for v in VARIANTS]
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
-def test_committed_urdf_is_current(variant):
-    path = urdf_dir() / URDF_FILENAMES[variant]
-    assert path.read_text() == build_urdf(variant), f"{path} is stale: run `make urdf`"
+@pytest.mark.parametrize(("model", "variant"), ALL)
+def test_committed_urdf_is_current(model, variant):
+    path = urdf_dir() / URDF_FILENAMES[(model, variant)]
+    assert path.read_text() == build_urdf(variant, model), f"{path} is stale: run `make urdf`"
 
 
 def test_generator_check_mode_flags_stale_file(tmp_path):
     assert main(["--out-dir", str(tmp_path)]) == 0
     assert main(["--check", "--out-dir", str(tmp_path)]) == 0
-    (tmp_path / URDF_FILENAMES["legs"]).write_text("<robot/>")
+    (tmp_path / URDF_FILENAMES[("real", "legs")]).write_text("<robot/>")
     assert main(["--check", "--out-dir", str(tmp_path)]) == 1, "a modified URDF must be reported stale"
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
-def test_joints_names_order_and_limits(variant):
-    robot = RobotModel.default(variant)
-    assert robot.joint_names == LEG_JOINTS, "Poppy's joint names, left leg then right, chain order"
+@pytest.mark.parametrize(("model", "variant"), ALL)
+def test_joints_names_order_and_limits(model, variant):
+    robot = RobotModel.default(variant, model=model)
+    torso = ["abs_x"] if variant == "lumped" else []
+    assert robot.joint_names == torso + LEG_JOINTS, "Poppy's joint names, left leg then right, chain order"
     for side in P.SIDES:
         for suffix in P.JOINT_SUFFIXES:
             jid = robot.model.getJointId(P.joint_name(side, suffix))
             iq = robot.model.joints[jid].idx_q
-            lo, hi = P.joint_range_deg(side, suffix)
+            lo, hi = (
+                P.joint_range_deg(side, suffix) if model == "paper" else REAL_USER_RANGE[P.joint_name(side, suffix)]
+            )
             assert math.degrees(robot.model.lowerPositionLimit[iq]) == pytest.approx(lo, abs=1e-9)
             assert math.degrees(robot.model.upperPositionLimit[iq]) == pytest.approx(hi, abs=1e-9)
             motor = P.JOINT_MOTORS[suffix]
@@ -53,7 +57,8 @@ def test_joints_names_order_and_limits(variant):
 def test_table1_ranges_and_mirroring():
     assert P.joint_range_deg("left", "hip_y") == (-60.0, 100.0)
     assert P.joint_range_deg("right", "hip_x") == (-45.0, 25.0), "roll mirrors: r = -l"
-    assert P.joint_range_deg("right", "hip_z") == (-60.0, 40.0), "yaw mirrors: r = -l"
+    assert P.joint_range_deg("left", "hip_z") == (-60.0, 40.0), "Table 1: 60 deg toes in, 40 deg toes out"
+    assert P.joint_range_deg("right", "hip_z") == (-40.0, 60.0), "yaw mirrors: r = -l"
     assert P.joint_range_deg("right", "knee_y") == P.joint_range_deg("left", "knee_y"), "pitch keeps its sign"
 
 
@@ -63,21 +68,27 @@ def test_motor_speeds_match_datasheets():
     assert P.JOINT_MOTORS["hip_y"] is P.MX64
 
 
+@pytest.mark.parametrize("model", MODELS)
 @pytest.mark.parametrize(("variant", "total"), [("legs", 1.14), ("lumped", 3.5)])
-def test_masses(variant, total):
-    robot = RobotModel.default(variant)
+def test_masses(variant, total, model):
+    robot = RobotModel.default(variant, model=model)
     masses = {robot.model.names[i]: robot.model.inertias[i].mass for i in range(robot.model.njoints)}
     assert sum(masses.values()) == pytest.approx(total, abs=1e-12)
     assert P.PELVIS_MASS == pytest.approx(0.352, abs=1e-12), "pelvis = 1.14 - 2 (thigh + shin + foot)"
-    # Link masses straight from Table 2 (the joint's body is the link it moves).
-    assert masses["l_hip_y"] == pytest.approx(P.THIGH_MASS)
+    # Table 2 segments: hip motors (MX-28AT 72 g on *_hip, MX-64AT 126 g on *_hip_motor) come out of the
+    # pelvis and the thigh, every moving body has mass (physics engines refuse massless ones).
+    assert masses["universe"] == pytest.approx(P.PELVIS_MASS - 2 * 0.072), "pelvis link without the hip_z motors"
+    assert masses["l_hip_x"] == pytest.approx(0.072) and masses["r_hip_z"] == pytest.approx(0.126)
+    assert masses["l_hip_y"] + masses["l_hip_z"] == pytest.approx(P.THIGH_MASS), "thigh + its hip_y motor"
     assert masses["l_knee_y"] == pytest.approx(P.SHIN_MASS)
     assert masses["r_ankle_y"] == pytest.approx(P.FOOT_MASS)
+    if variant == "lumped":
+        assert masses["abs_x"] == pytest.approx(P.UPPER_BODY_MASS)
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
-def test_inertias_are_physical(variant):
-    root = ET.fromstring(build_urdf(variant))
+@pytest.mark.parametrize(("model", "variant"), ALL)
+def test_inertias_are_physical(model, variant):
+    root = ET.fromstring(build_urdf(variant, model))
     n = 0
     for inertia in root.iter("inertia"):
         assert all(float(inertia.get(k)) == 0.0 for k in ("ixy", "ixz", "iyz")), "principal axes = link axes"
@@ -85,7 +96,7 @@ def test_inertias_are_physical(variant):
         assert np.all(d > 0), "positive principal inertias"
         assert d[0] + d[1] >= d[2] and d[1] + d[2] >= d[0] and d[0] + d[2] >= d[1], "triangle inequality"
         n += 1
-    assert n == (7 if variant == "legs" else 8)
+    assert n == (11 if variant == "legs" else 12)
 
 
 def test_frames_and_sole_geometry(robot):
@@ -129,8 +140,9 @@ def test_dh_matches_pinocchio(u):
     origins, axes, _ = leg.joint_axes(q)
     for k, T in enumerate(dh_frames(q)):
         np.testing.assert_allclose(pelvis_to_paper(origins[k]) / 100, T[:3, 3], atol=1e-9, err_msg=f"joint {k}")
-        # DH z_i is joint i's axis.
-        np.testing.assert_allclose(pelvis_to_paper(axes[k]) / 100, T[:3, 2], atol=1e-9, err_msg=f"axis {k}")
+        # DH z_i is joint i's axis (the yaw joint's points the other way: DH_SIGNS).
+        dh_axis = P.DH_SIGNS[k] * T[:3, 2]
+        np.testing.assert_allclose(pelvis_to_paper(axes[k]) / 100, dh_axis, atol=1e-9, err_msg=f"axis {k}")
 
 
 def test_right_leg_mirrors_left(robot, rng):
@@ -171,6 +183,75 @@ def test_bad_names_and_descriptions(robot, tmp_path):
         RobotModel.from_urdf(bad)
     with pytest.raises(InvalidInput, match="variant"):
         RobotModel.default("arms")
+    with pytest.raises(InvalidInput, match="model"):
+        RobotModel.default("legs", model="sim")
+
+
+# The real robot's reachable range per joint (user degrees), as tabulated from its configuration
+# (orientation, offset, raw angle_limit) for Poppy owners; typed here independently of params.py.
+REAL_USER_RANGE = {
+    "l_hip_x": (-30, 28.5), "r_hip_x": (-28.5, 30), "l_hip_z": (-90, 25), "r_hip_z": (-25, 90),
+    "l_hip_y": (-106, 82), "r_hip_y": (-105, 85), "l_knee_y": (-3.5, 134), "r_knee_y": (-3.5, 134),
+    "l_ankle_y": (-45, 45), "r_ankle_y": (-45, 45), "abs_x": (-45, 45),
+}  # fmt: skip
+
+
+def test_real_ranges_follow_pypots_rule():
+    for joint, rng in REAL_USER_RANGE.items():
+        assert P.real_range_deg(joint) == pytest.approx(rng), joint
+
+
+def test_real_geometry_puts_the_soles_where_the_robot_has_them():
+    robot = RobotModel.default("legs", model="real")
+    q = robot.neutral()
+    left, right = (robot.frame_placement(q, f).translation for f in ("l_sole", "r_sole"))
+    assert 0.089 <= left[1] - right[1] <= 0.0945, f"real soles {left[1] - right[1]:.4f} m apart (robot: 89-94.5 mm)"
+    assert left[2] == pytest.approx(-(0.024 + 0.182 + 0.180 + 0.035)), "hip pitch drop + thigh + shin + sole"
+    paper = RobotModel.default("legs")
+    pl = paper.frame_placement(paper.neutral(), "l_sole").translation
+    assert pl[1] * 2 == pytest.approx(0.142), "the paper's soles are 142 mm apart"
+
+
+# Direction of +10 deg on each joint from a bent pose (hip_y -20, knee 40, ankle -20 deg), as measured on
+# the real robot: (moved frame, axis of the displacement in (forward, left, up), expected sign).
+# hip_x moves the foot sideways; hip_z turns the toes (toe point moves sideways); hip_y + moves the ankle
+# backward; knee_y + flexes (ankle backward and up); ankle_y + puts the toes down; abs_x + rolls the torso right.
+DIRECTIONS = {
+    "l_hip_x": ("l_sole", 1, +1), "r_hip_x": ("r_sole", 1, +1),
+    "l_hip_z": ("l_toe", 1, +1), "r_hip_z": ("r_toe", 1, +1),
+    "l_hip_y": ("l_ankle", 0, -1), "r_hip_y": ("r_ankle", 0, -1),
+    "l_knee_y": ("l_ankle", 0, -1), "r_knee_y": ("r_ankle", 0, -1),
+    "l_ankle_y": ("l_toe", 2, -1), "r_ankle_y": ("r_toe", 2, -1),
+    "abs_x": ("upper_body_top", 1, -1),
+}  # fmt: skip
+
+
+def _point(robot, q, which: str) -> np.ndarray:
+    if which.endswith("_toe"):  # the toe tip: 7 cm ahead of the sole centre, in the foot's axes
+        M = robot.frame_placement(q, which[:2] + "sole")
+        return M.translation + M.rotation @ np.array([0.07, 0.0, 0.0])
+    if which == "upper_body_top":
+        M = robot.frame_placement(q, "upper_body")
+        return M.translation + M.rotation @ np.array([0.0, 0.0, 0.3])
+    return robot.frame_placement(q, which).translation
+
+
+@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("joint", sorted(DIRECTIONS))
+def test_joint_directions_match_the_real_robot(model, joint):
+    robot = RobotModel.default("lumped", model=model)
+    q = robot.neutral()
+    for side in "lr":
+        for name, deg in (("hip_y", -20.0), ("knee_y", 40.0), ("ankle_y", -20.0)):
+            q[robot.model.joints[robot.model.getJointId(f"{side}_{name}")].idx_q] = math.radians(deg)
+    frame, axis, sign = DIRECTIONS[joint]
+    before = _point(robot, q, frame)
+    q2 = q.copy()
+    q2[robot.model.joints[robot.model.getJointId(joint)].idx_q] += math.radians(10.0)
+    moved = _point(robot, q2, frame) - before
+    assert sign * moved[axis] > 0.005, f"+10 deg on {joint} moved {frame} by {np.round(moved, 4)} (forward, left, up)"
+    others = [abs(moved[k]) for k in range(3) if k != axis and joint.endswith(("hip_x", "hip_z"))]
+    assert all(o < abs(moved[axis]) for o in others), f"{joint}: the main displacement must be along axis {axis}"
 
 
 def test_floating_variant_has_free_flyer():

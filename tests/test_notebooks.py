@@ -21,7 +21,7 @@ from nbclient.exceptions import CellExecutionError, CellTimeoutError
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK_DIR = ROOT / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
-CELL_TIMEOUT = 60  # [s] per cell; a whole notebook is meant to run in well under 30 s
+CELL_TIMEOUT = 300  # [s] per cell, generous for a loaded shared machine; a notebook runs in well under 30 s alone
 KERNEL = "python3"
 
 

@@ -191,15 +191,18 @@ def test_secondary_orientation_task_keeps_sole_flat(leg):
 
 
 # ----------------------------------------------------------------- task Jacobians (finite differences)
-def _fd_check(task, state, q, eps=1e-7):
+def _fd_check(task, state, q, eps=1e-6):
+    """Max |J - central finite differences| (central: O(eps^2), robust near the log map's singularity)."""
     state.update(q)
-    e0, J = task.compute(state)
+    _, J = task.compute(state)
     Jn = np.empty_like(J)
     for i in range(state.nv):
         dq = np.zeros(state.nv)
         dq[i] = eps
         state.update(state.integrate(q, dq))
-        Jn[:, i] = (task.error(state) - e0) / eps
+        e_plus = task.error(state).copy()
+        state.update(state.integrate(q, -dq))
+        Jn[:, i] = (e_plus - task.error(state)) / (2 * eps)
     state.update(q)
     return np.max(np.abs(J - Jn))
 

@@ -9,20 +9,41 @@ import numpy as np
 
 from poppy_ctrl.exceptions import InvalidInput
 from poppy_ctrl.kinematics.robot import DEFAULT_BASE, DEFAULT_TIP, Chain, RobotModel
+from poppy_ctrl.model.params import MODELS
 
 UNITS = ("rad", "deg")
 
 
+def add_model_arg(parser) -> None:
+    """``--model paper|real``: which of the project's generated models (default: the paper's)."""
+    parser.add_argument(
+        "--model",
+        choices=MODELS,
+        help="the project's model: paper (the paper's geometry and Table 1 ranges, the default) or real "
+        "(the real robot's geometry and ranges)",
+    )
+
+
 def add_chain_args(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("robot description")
+    add_model_arg(g)
     g.add_argument("--urdf", metavar="PATH", help="URDF file (default: the project's generated lower-body model)")
     g.add_argument("--base", metavar="FRAME", default=DEFAULT_BASE, help=f"base frame (default: {DEFAULT_BASE})")
     g.add_argument("--tip", metavar="FRAME", default=DEFAULT_TIP, help=f"tip frame (default: {DEFAULT_TIP})")
 
 
+def robot_from_args(args: argparse.Namespace, variant: str = "legs", floating: bool = False) -> RobotModel:
+    """The model named by ``--model`` (default paper) or the file given with ``--urdf`` (not both)."""
+    urdf = getattr(args, "urdf", None)
+    if urdf is not None:
+        if args.model is not None:
+            raise InvalidInput(f'--model {args.model} and --urdf "{urdf}" both name a robot; give one of them')
+        return RobotModel.from_urdf(urdf, floating=floating)
+    return RobotModel.default(variant, floating=floating, model=args.model or "paper")
+
+
 def chain_from_args(args: argparse.Namespace) -> Chain:
-    robot = RobotModel.default() if args.urdf is None else RobotModel.from_urdf(args.urdf)
-    return robot.chain(args.base, args.tip)
+    return robot_from_args(args).chain(args.base, args.tip)
 
 
 def parse_vector(text: str, name: str, n: int | None = None) -> np.ndarray:

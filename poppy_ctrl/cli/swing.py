@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from poppy_ctrl.cli.common import UNITS, parse_vector
+from poppy_ctrl.cli.common import UNITS, add_model_arg, parse_vector, robot_from_args
 from poppy_ctrl.exceptions import InvalidInput
 from poppy_ctrl.io import check_output_path
 from poppy_ctrl.model.params import SIDES
@@ -36,6 +36,7 @@ def add_parser(sub) -> None:
         description=__doc__.split("\n\n")[1].replace("\n", " "),
     )
     p.add_argument("--side", choices=SIDES, default="left", help="swing leg (default: left)")
+    add_model_arg(p)
     p.add_argument("--from", dest="start", metavar="X,Y,Z", help="start sole position [m] (default: stance - 5 cm x)")
     p.add_argument("--to", dest="end", metavar="X,Y,Z", help="end sole position [m] (default: stance + 5 cm x)")
     p.add_argument("--duration", type=float, default=DEFAULT_DURATION, metavar="S", help="swing time [s] (0.5)")
@@ -77,7 +78,7 @@ def _finite(name: str, value) -> float | None:
 
 
 def request_from_args(args: argparse.Namespace) -> SwingRequest:
-    stance = default_stance_sole(args.side)
+    stance = default_stance_sole(args.side, args.model or "paper")
     half = np.array([DEFAULT_STEP / 2, 0.0, 0.0])
     start = stance - half if args.start is None else parse_vector(args.start, "--from", 3)
     end = stance + half if args.end is None else parse_vector(args.end, "--to", 3)
@@ -105,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
     if args.pypot:
         check_output_path(args.pypot, "--pypot")
     request = request_from_args(args)
-    planner = SwingPlanner(options=SwingOptions(solver=args.solver))
+    planner = SwingPlanner(robot_from_args(args), options=SwingOptions(solver=args.solver))
     plan = planner.plan(request)
     plan.trajectory.to_csv(args.out, rate, args.units)
     if args.pypot:

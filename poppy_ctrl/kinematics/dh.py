@@ -3,13 +3,16 @@
 T_i = Rot_x(alpha_(i-1)) Trans_x(a_(i-1)) Rot_z(theta_i + offset_i) Trans_z(d_i); the chain ends at the
 ankle (origin of frame 5). Lengths here are metres; :func:`poppy_ctrl.kinematics.frames` converts to
 the paper's centimetres.
+
+Angles are Poppy's joint angles (chain order hip_x, hip_z, hip_y, knee_y, ankle_y); the DH angles are
+``DH_SIGNS * q``: the table's yaw axis is -Z, and a positive Poppy hip_z turns the toes outward (+Z).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from poppy_ctrl.model.params import DH_ROWS, DHRow
+from poppy_ctrl.model.params import DH_ROWS, DH_SIGNS, DHRow
 
 
 def _rot_x(a: float) -> np.ndarray:
@@ -34,8 +37,10 @@ def dh_link(row: DHRow, theta: float) -> np.ndarray:
 
 
 def dh_frames(q: np.ndarray, rows: tuple[DHRow, ...] = DH_ROWS) -> list[np.ndarray]:
-    """Transforms base -> frame i (i = 1..5) in the paper's frame, metres. ``q`` shape (5,), radians."""
+    """Transforms base -> frame i (i = 1..5) in the paper's frame, metres. ``q`` shape (5,), Poppy's angles [rad]."""
     q = np.asarray(q, dtype=float)
+    if rows is DH_ROWS and q.shape == (len(rows),):
+        q = q * np.asarray(DH_SIGNS)
     if q.shape != (len(rows),):
         raise ValueError(f"q has shape {q.shape}, expected ({len(rows)},)")
     T = np.eye(4)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from poppy_ctrl.exceptions import FrameNotFound, InvalidInput, ModelLoadError
+from poppy_ctrl.exceptions import FrameNotFound, InvalidInput, ModelLoadError, UnknownName
 
 DEFAULT_BASE = "pelvis"
 DEFAULT_TIP = "l_ankle"
@@ -29,11 +29,11 @@ def _build(text: str, floating: bool) -> pin.Model:
     return pin.buildModelFromXML(text)
 
 
-@lru_cache(maxsize=8)
-def _default_model(variant: str, floating: bool) -> pin.Model:
+@lru_cache(maxsize=16)
+def _default_model(variant: str, floating: bool, model: str) -> pin.Model:
     from poppy_ctrl.model.urdf_gen import build_urdf
 
-    return _build(build_urdf(variant), floating)
+    return _build(build_urdf(variant, model), floating)
 
 
 class RobotModel:
@@ -53,17 +53,31 @@ class RobotModel:
         self.data = model.createData()
         self.source = source
         self.urdf_text = urdf_text  # the XML it was built from (Placo needs it)
+        self.model_name: str | None = None  # "paper" / "real" for the project's models, None for other URDFs
 
     @classmethod
-    def default(cls, variant: str = "legs", floating: bool = False) -> RobotModel:
-        """The project's generated model (``"legs"`` or ``"lumped"``), identical to ``urdf/``."""
-        from poppy_ctrl.model.urdf_gen import VARIANTS
+    def default(cls, variant: str = "legs", floating: bool = False, model: str = "paper") -> RobotModel:
+        """The project's generated model, identical to ``urdf/``.
+
+        Args:
+            variant: ``"legs"`` (pelvis + legs) or ``"lumped"`` (+ the upper body on the torso joint ``abs_x``).
+            floating: add a free-flyer root (the pelvis pose in the world).
+            model: ``"paper"`` (the paper's geometry and Table 1 ranges) or ``"real"`` (the real robot's).
+        """
+        from poppy_ctrl.model.urdf_gen import MODELS, VARIANTS, build_urdf
 
         if variant not in VARIANTS:
-            raise InvalidInput(f'model variant "{variant}" is not one of {list(VARIANTS)}')
-        from poppy_ctrl.model.urdf_gen import build_urdf
-
-        return cls(_default_model(variant, floating), f"poppy_ctrl:{variant}", build_urdf(variant), floating)
+            raise UnknownName("model variant", variant, VARIANTS)
+        if model not in MODELS:
+            raise UnknownName("model", model, MODELS)
+        robot = cls(
+            _default_model(variant, floating, model),
+            f"poppy_ctrl:{model}:{variant}",
+            build_urdf(variant, model),
+            floating,
+        )
+        robot.model_name = model
+        return robot
 
     @classmethod
     def from_urdf(cls, path: str | Path, floating: bool = False) -> RobotModel:

@@ -10,6 +10,11 @@ Sources
 - Robotis datasheets for the Dynamixel MX-28AT / MX-64AT at 12 V (stall torque, no-load speed).
 - The real Poppy URDF, only where the paper is silent: the ankle-to-sole height (35 mm).
 - Our own assumptions, marked ``ASSUMED``: cross-sections used only for inertias and visuals.
+
+The ``real`` model (:data:`REAL_GEOMETRY`, :data:`REAL_RAW_LIMITS`) takes the real robot's geometry from the
+official Poppy Humanoid URDF (poppy-project/poppy-humanoid, ``hardware/URDF``) and its ranges from the robot's
+configuration (``poppy_humanoid/configuration/poppy_humanoid.json``: orientation, offset, raw
+``angle_limit``), read with pypot's rule raw = s (user + offset). Both models keep the paper's masses.
 """
 
 from __future__ import annotations
@@ -55,12 +60,17 @@ SHIN_LENGTH = DH_ROWS[4].a_prev  # [m] knee axis -> ankle axis (l4)
 # The right leg mirrors roll and yaw (pypot's rule: symmetric pose l = +v, r = -v).
 LEFT_RANGES_DEG: dict[str, tuple[float, float]] = {
     "hip_x": (-25.0, 45.0),  # paper "Hip Y": roll, + = abduction (foot outward)
-    "hip_z": (-40.0, 60.0),  # paper "Hip Z": yaw, + = toes inward
+    # paper "Hip Z" -40 .. 60 on the DH axis -Z: 60 deg toes inward, 40 deg outward. pypot's (and the real
+    # robot's) + l_hip_z turns the left toes outward, so in Poppy's convention the range reads -60 .. 40.
+    "hip_z": (-60.0, 40.0),  # yaw, + = toes outward (left leg)
     "hip_y": (-60.0, 100.0),  # paper "Hip X": pitch, + = thigh backward (pypot: < 0 thigh forward)
     "knee_y": (-6.0, 112.0),  # paper "Knee X": + = flexion
     "ankle_y": (-35.0, 30.0),  # paper "Ankle X": + = toes down
 }
 MIRRORED_JOINTS = ("hip_x", "hip_z")
+
+# The DH angle of the yaw joint (its axis is -Z in the paper's frame) is minus Poppy's hip_z.
+DH_SIGNS = (1.0, -1.0, 1.0, 1.0, 1.0)
 
 # Femur tilt, paper text: "6 to 7 degrees" inward. Table 3 has no term for it (its zero-pose ankle
 # sits straight below the hip at 71 mm lateral), so the kinematic model follows Table 3 and the tilt
@@ -143,3 +153,154 @@ def joint_range(side: str, suffix: str) -> tuple[float, float]:
     """Table 1 range of a joint in radians (mirrored for the right leg's roll and yaw)."""
     lo, hi = joint_range_deg(side, suffix)
     return (math.radians(lo), math.radians(hi))
+
+
+# ============================================================================ model variants: paper / real
+MODELS = ("paper", "real")
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Leg geometry of one model variant (left leg; the right one mirrors y). Metres, radians.
+
+    Joint origins at zero angles, in pelvis axes (x forward, y left, z up): hip roll axis at
+    ``(0, hip_roll_lateral, 0)``; yaw axis at ``(hip_yaw_forward, hip_yaw_lateral, 0)``; pitch axis
+    ``hip_pitch_drop`` below it; the knee ``thigh_length`` below the pitch axis and ``femur_inset`` towards the
+    body (the femur tilt); the ankle ``shin_length`` below the knee; the sole centre ``ankle_to_sole`` below.
+    """
+
+    name: str
+    hip_roll_lateral: float
+    hip_yaw_lateral: float
+    hip_yaw_forward: float
+    hip_pitch_drop: float
+    thigh_length: float  # vertical hip pitch axis -> knee axis at zero angles
+    femur_inset: float  # lateral knee offset towards the body (femur tilt)
+    shin_length: float
+    ankle_to_sole: float
+    foot_length: float  # sole size along x
+    foot_width: float  # sole size along y
+
+    @property
+    def femur_tilt(self) -> float:
+        """[rad] inward tilt of the hip -> knee line."""
+        return math.atan2(self.femur_inset, self.thigh_length)
+
+    @property
+    def sole_lateral(self) -> float:
+        """[m] sole centre to the pelvis centre at zero angles (half the distance between the soles)."""
+        return self.hip_yaw_lateral - self.femur_inset
+
+    @property
+    def sole_depth(self) -> float:
+        """[m] pelvis centre -> sole at zero angles."""
+        return self.hip_pitch_drop + self.thigh_length + self.shin_length + self.ankle_to_sole
+
+
+# The paper: Table 3 (no femur tilt term, no yaw-pitch offset) and Table 2's 145 x 50 mm foot.
+PAPER_GEOMETRY = Geometry(
+    name="paper",
+    hip_roll_lateral=HIP_ROLL_LATERAL,
+    hip_yaw_lateral=HIP_YAW_LATERAL,
+    hip_yaw_forward=0.0,
+    hip_pitch_drop=0.0,
+    thigh_length=THIGH_LENGTH,
+    femur_inset=0.0,
+    shin_length=SHIN_LENGTH,
+    ankle_to_sole=ANKLE_TO_SOLE,
+    foot_length=FOOT_LENGTH,
+    foot_width=FOOT_WIDTH,
+)
+
+# The real robot (official Poppy Humanoid URDF joint origins): hip roll axis 22.5 mm lateral, yaw axis 44 mm
+# further out and 5 mm forward, pitch axis 24 mm below it, knee 182 mm and ankle 180 mm lower, sole 35 mm
+# below the ankle, sole 144 x 52 mm. The official URDF's joints put the knee straight under the hip, but its
+# thigh mesh is 66.6 mm lateral at the hip and 45.3 mm at the knee: the femur is tilted ~6.4 deg inward and
+# the robot's soles stand 89-94.5 mm apart at the zero pose. We follow the robot: the knee is set inward by
+# 182 mm x tan(6.4 deg) = 20.4 mm, parallel pitch axes (the sagittal chain stays planar).
+REAL_FEMUR_TILT_DEG = 6.4
+REAL_GEOMETRY = Geometry(
+    name="real",
+    hip_roll_lateral=0.0225,
+    hip_yaw_lateral=0.0665,
+    hip_yaw_forward=0.005,
+    hip_pitch_drop=0.024,
+    thigh_length=0.182,
+    femur_inset=0.182 * math.tan(math.radians(REAL_FEMUR_TILT_DEG)),
+    shin_length=0.180,
+    ankle_to_sole=0.035,
+    foot_length=0.144,
+    foot_width=0.052,
+)
+GEOMETRIES = {"paper": PAPER_GEOMETRY, "real": REAL_GEOMETRY}
+
+
+@dataclass(frozen=True)
+class MotorConfig:
+    """One motor's entry in the robot's configuration (pypot): raw = s (user + offset), s = +1 direct."""
+
+    orientation: str  # "direct" or "indirect"
+    offset: float  # [deg]
+    angle_limit: tuple[float, float]  # raw motor degrees, written to the motor at start-up
+
+    def user_range_deg(self) -> tuple[float, float]:
+        """The reachable range in pypot's user degrees."""
+        lo, hi = self.angle_limit
+        if self.orientation == "direct":
+            return (lo - self.offset, hi - self.offset)
+        return (-hi - self.offset, -lo - self.offset)
+
+
+# poppy_humanoid.json (the poppy-humanoid package's robot configuration), leg joints and the torso roll.
+REAL_MOTOR_CONFIG: dict[str, MotorConfig] = {
+    "l_hip_x": MotorConfig("direct", 0.0, (-30.0, 28.5)),
+    "l_hip_z": MotorConfig("indirect", 0.0, (-25.0, 90.0)),
+    "l_hip_y": MotorConfig("direct", 2.0, (-104.0, 84.0)),
+    "l_knee_y": MotorConfig("direct", 0.0, (-3.5, 134.0)),
+    "l_ankle_y": MotorConfig("direct", 0.0, (-45.0, 45.0)),
+    "r_hip_x": MotorConfig("direct", 0.0, (-28.5, 30.0)),
+    "r_hip_z": MotorConfig("indirect", 0.0, (-90.0, 25.0)),
+    "r_hip_y": MotorConfig("indirect", 0.0, (-85.0, 105.0)),
+    "r_knee_y": MotorConfig("indirect", 0.0, (-134.0, 3.5)),
+    "r_ankle_y": MotorConfig("indirect", 0.0, (-45.0, 45.0)),
+    "abs_x": MotorConfig("indirect", 0.0, (-45.0, 45.0)),
+}
+
+
+def real_range_deg(joint: str) -> tuple[float, float]:
+    """The real robot's reachable range of ``joint`` in user degrees (from its configuration)."""
+    return REAL_MOTOR_CONFIG[joint].user_range_deg()
+
+
+def model_range_deg(model: str, joint: str) -> tuple[float, float]:
+    """The range of ``joint`` in the ``model`` variant, degrees: Table 1 (paper) or the robot's (real)."""
+    if model == "real":
+        return real_range_deg(joint)
+    if joint == TORSO_JOINT:
+        return TORSO_RANGE_DEG
+    side = "left" if joint.startswith("l_") else "right"
+    return joint_range_deg(side, joint[2:])
+
+
+# Hip motors carried by the intermediate links (Robotis datasheets: MX-28AT 72 g, 35.6 x 50.6 x 35.5 mm;
+# MX-64AT 126 g, 40.2 x 61.1 x 41 mm). Table 2 does not say where it counts them: the hip_z motor (on *_hip)
+# is taken out of the pelvis and the hip_y motor (on *_hip_motor) out of the thigh, so every total stays the
+# paper's (and the model loads in physics engines, which refuse massless moving bodies).
+MX28_MASS, MX28_SIZE = 0.072, (0.0355, 0.0506, 0.0356)
+MX64_MASS, MX64_SIZE = 0.126, (0.041, 0.0611, 0.0402)
+PELVIS_LINK_MASS = PELVIS_MASS - 2 * MX28_MASS  # [kg] 0.208
+THIGH_LINK_MASS = THIGH_MASS - MX64_MASS  # [kg] 0.113
+
+# The torso roll joint of the lumped model (Poppy's abs_x, an MX-64AT): the upper body rolls on it, which is
+# how a 5-DOF-legged Poppy shifts its weight sideways (with both soles flat the legs cannot: the two legs and
+# the pelvis form a locked linkage). Axis and location from the official URDF (17 mm forward, 61 mm above the
+# hip roll axes); + rolls the upper body to the robot's right, as in the robot-checked URDF of
+# garrettkatz/poppy-muffin (the official URDF with the orientation rule gives the opposite, as it does for
+# hip_x, whose official axis is known to be reversed). Range: the robot's configuration (+-45 deg).
+TORSO_JOINT = "abs_x"
+TORSO_ORIGIN = (0.017, 0.0, 0.061)  # [m] in the pelvis frame
+TORSO_RANGE_DEG = (-45.0, 45.0)
+TORSO_MOTOR = MX64
+# Upper-body centre of mass above the pelvis centre: paper model, the lumped box's centre (0.2545 m);
+# real model, the official URDF's upper-body links (11 mm forward, 217 mm up).
+UPPER_BODY_COM = {"paper": (0.0, 0.0, (UPPER_BODY_BOTTOM + UPPER_BODY_TOP) / 2), "real": (0.011, 0.0, 0.217)}

@@ -29,14 +29,21 @@ OBSTACLE_MARGIN = 0.003  # [m] horizontal safety margin added on each side of an
 OBSTACLE_RAMP = 0.007  # [m] width over which the (smoothed) obstacle profile rises to full height
 
 # Default stance: knees bent (about 46 deg) so that 15 cm steps and 6 cm clearances are reachable.
-DEFAULT_STANCE_HEIGHT = 0.365  # [m] pelvis centre above the sole (zero pose: 0.393 m)
+DEFAULT_STANCE_HEIGHT = 0.365  # [m] pelvis centre above the sole (zero pose: 0.393 m), paper model
+STANCE_CROUCH = P.PAPER_GEOMETRY.sole_depth - DEFAULT_STANCE_HEIGHT  # [m] below the zero-pose sole height
 
 
-def default_stance_sole(side: str) -> np.ndarray:
-    """Sole position [m, pelvis frame] of the documented default stance: under the hip, knees bent."""
+def default_stance_sole(side: str, model: str = "paper") -> np.ndarray:
+    """Sole position [m, pelvis frame] of the documented default stance: under the hip, knees bent.
+
+    The same crouch (28 mm below the zero-pose sole) on both models: 0.365 m (paper), 0.393 m (real).
+    """
     check_side(side)
+    if model not in P.MODELS:
+        raise UnknownName("model", model, P.MODELS)
+    g = P.GEOMETRIES[model]
     s = 1.0 if side == "left" else -1.0
-    return np.array([0.0, s * P.HIP_YAW_LATERAL, -DEFAULT_STANCE_HEIGHT])
+    return np.array([g.hip_yaw_forward, s * g.sole_lateral, -(g.sole_depth - STANCE_CROUCH)])
 
 
 def check_side(side) -> str:
