@@ -134,6 +134,7 @@ BAD_ARGS = {
     "push_duration": (["--push", "1,2,3,0"], "DURATION"),
     "timestep": (["--timestep", "0.01"], "--timestep"),
     "hold": (["--hold", "-1"], "--hold"),
+    "p_gain": (["--p-gain", "0"], "--p-gain"),
     "units": (["--units", "grad"], "invalid choice"),
     "model": (["--model", "toy"], "invalid choice"),
 }

@@ -11,7 +11,6 @@ import pytest
 
 from poppy_ctrl.exceptions import ModelLoadError, UnknownName
 from poppy_ctrl.kinematics.robot import RobotModel
-from poppy_ctrl.model import urdf_gen
 from poppy_ctrl.sim.model import build_model, default_model, project_urdf
 
 REPO = Path(__file__).resolve().parents[1]
@@ -19,8 +18,7 @@ REPO = Path(__file__).resolve().parents[1]
 STALL = {"MX-28AT": 2.5, "MX-64AT": 6.0}
 MASS_TOL = 0.005  # [kg] what the massless-link bound may add to the whole robot
 POS_TOL = 1e-9  # [m] MuJoCo vs Pinocchio forward kinematics
-# The model variants this checkout's URDF generator offers (``real`` arrives with the lead's model change).
-AVAILABLE = [m for m in ("paper", "real") if m == "paper" or "model" in urdf_gen.build_urdf.__code__.co_varnames]
+AVAILABLE = ("paper", "real")
 
 
 def _urdf_efforts(text: str) -> dict[str, float]:
@@ -64,7 +62,9 @@ def test_actuator_force_ranges_equal_the_urdf_efforts_and_the_stall_torques(mode
         assert effort == STALL[servo.name], f"{name}: effort {effort} N m is not the {servo.name}'s stall torque"
         assert m.actuator_trnid[a, 0] == m.joint(name).id, f"actuator {name} drives another joint"
     names = set(efforts)
-    assert {n for n in names if n.endswith("hip_y")} == {n for n in names if sm.servos[n].name == "MX-64AT"}
+    # Poppy: MX-64AT on the hip pitch joints and the torso roll abs_x, MX-28AT everywhere else.
+    mx64 = {n for n in names if n.endswith("hip_y") or n == "abs_x"}
+    assert mx64 == {n for n in names if sm.servos[n].name == "MX-64AT"}
 
 
 def test_mx64_gain_is_the_firmware_p_loop_of_the_identified_motor():
@@ -91,10 +91,12 @@ def test_saved_mjcf_reloads_with_the_same_dynamics(tmp_path):
     assert m2.opt.timestep == m.opt.timestep
 
 
-def test_committed_urdf_file_loads_too():
-    text = (REPO / "urdf" / "poppy_lumped.urdf").read_text()
-    sm = build_model(text, (0.145, 0.05), source="urdf/poppy_lumped.urdf")
+@pytest.mark.parametrize("name", ["poppy_lumped.urdf", "poppy_real_lumped.urdf"])
+def test_committed_urdf_files_load_too(name):
+    text = (REPO / "urdf" / name).read_text()
+    sm = build_model(text, (0.145, 0.05), source=f"urdf/{name}")
     assert sm.model.nu == len(_urdf_efforts(text))
+    assert sm.massless_links == [], f"{name} has massless moving links {sm.massless_links}"
 
 
 def test_mujoco_kinematics_equal_pinocchio_on_the_same_urdf(rng):

@@ -21,6 +21,7 @@ from poppy_ctrl.io import check_output_path
 MODELS = ("paper", "real")
 TIMESTEP_RANGE = (0.001, 0.002)  # [s] the physics step the issue allows
 DEFAULT_TIMESTEP = 0.002  # [s]
+P_GAIN_MAX = 254  # the MX firmware's P gain register is one byte (0-254)
 
 
 def add_parser(sub) -> None:
@@ -48,6 +49,13 @@ def add_parser(sub) -> None:
         metavar="S",
         help=f"physics timestep [s], {TIMESTEP_RANGE[0]} to {TIMESTEP_RANGE[1]} (default {DEFAULT_TIMESTEP})",
     )
+    p.add_argument(
+        "--p-gain",
+        type=float,
+        default=32.0,
+        metavar="P",
+        help="servo firmware P register, 1 to 254 (default 32 = pypot's pid Kp 4 x 8, the firmware default)",
+    )
     p.add_argument("--save-model", metavar="MODEL.xml", help="also write the generated MuJoCo model (MJCF)")
     p.add_argument("--report", metavar="REPORT.json", help="also write the report as JSON")
     p.set_defaults(func=run)
@@ -73,6 +81,8 @@ def run(args: argparse.Namespace) -> int:
         raise InvalidInput(f"--timestep {args.timestep} s is outside [{lo}, {hi}] s")
     if not (math.isfinite(args.hold) and args.hold >= 0):
         raise InvalidInput(f"--hold {args.hold} s must be a finite number >= 0")
+    if not (math.isfinite(args.p_gain) and 1 <= args.p_gain <= P_GAIN_MAX):
+        raise InvalidInput(f"--p-gain {args.p_gain} is outside [1, {P_GAIN_MAX}] (the MX firmware's P register)")
     pushes = [parse_push(s) for s in args.push]
 
     from poppy_ctrl.sim.model import default_model
@@ -80,11 +90,11 @@ def run(args: argparse.Namespace) -> int:
     from poppy_ctrl.sim.report import build_report, write_report, write_sim_csv
     from poppy_ctrl.sim.walk_csv import read_walk_csv
 
-    sm = default_model(args.model, timestep=args.timestep)
+    sm = default_model(args.model, timestep=args.timestep, p_gain=args.p_gain)
     limits = {j: tuple(sm.model.jnt_range[sm.model.joint(j).id]) for j in sm.joint_names}
     walk = read_walk_csv(args.walk, args.units, limits)
     result = replay(sm, walk, pushes=pushes, hold=args.hold)
-    report = build_report(result, source=args.walk, model=args.model)
+    report = build_report(result, source=args.walk, model=args.model, p_gain=args.p_gain)
     write_sim_csv(args.out, result, args.units)
     if args.report:
         write_report(args.report, report)
@@ -92,7 +102,8 @@ def run(args: argparse.Namespace) -> int:
         sm.save(args.save_model)
     fell = f"FELL at {result.fall_time:.2f} s ({result.fall_cause})" if report["fell"] else "stayed up"
     print(
-        f"{args.walk}: {report['simulated_s']:.2f} s simulated ({args.model} model, {args.timestep * 1e3:g} ms steps, "
+        f"{args.walk}: {report['simulated_s']:.2f} s simulated ({args.model} model, P {args.p_gain:g}, "
+        f"{args.timestep * 1e3:g} ms steps, "
         f"{report['real_time_factor']:.0f}x real time): {fell}; max tracking error "
         f"{math.degrees(report['max_tracking_error_rad']):.1f} deg; wrote {args.out}"
     )

@@ -11,7 +11,6 @@ Frames: world x forward, y left, z up, floor at z = 0; SI units.
 
 from __future__ import annotations
 
-import inspect
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +20,7 @@ import numpy as np
 
 from poppy_ctrl.exceptions import ModelLoadError, UnknownName
 from poppy_ctrl.io import atomic_write
+from poppy_ctrl.model import params as P
 from poppy_ctrl.sim.servo import FIRMWARE_P_GAIN, SUPPLY_VOLTAGE, Servo, servo_for_effort
 
 TIMESTEP = 0.002  # [s] physics step (the issue asks for 1-2 ms; experiments/simulate_benchmark.py compares 1 ms)
@@ -37,10 +37,7 @@ FLOOR = "floor"
 # Collision bits: robot geoms collide with the floor only (contype 0, conaffinity 1; the floor contype 1).
 _FLOOR_BIT = 1
 
-# Sole size (length along x, width along y) per model variant [m]: the paper's Table 2 foot, the real Poppy
-# URDF's sole.
-_SOLE_SIZES = {"paper": (0.145, 0.050), "real": (0.144, 0.052)}
-MODELS = tuple(_SOLE_SIZES)
+MODELS = P.MODELS  # "paper", "real"
 SOLE_FRAMES = ("l_sole", "r_sole")
 
 
@@ -259,17 +256,25 @@ def build_model(
 
 def project_urdf(model: str = "paper") -> str:
     """The project's generated lumped URDF of model variant ``model`` (``paper`` or ``real``)."""
-    from poppy_ctrl.model import urdf_gen
+    from poppy_ctrl.model.urdf_gen import build_urdf
 
     if model not in MODELS:
         raise UnknownName("model", model, MODELS)
-    if "model" in inspect.signature(urdf_gen.build_urdf).parameters:
-        return urdf_gen.build_urdf("lumped", model=model)
-    if model != "paper":
-        raise UnknownName("model", model, ("paper",))
-    return urdf_gen.build_urdf("lumped")
+    return build_urdf("lumped", model=model)
 
 
-def default_model(model: str = "paper", timestep: float = TIMESTEP) -> SimModel:
-    """The MuJoCo model generated from the project's lumped URDF of ``model``."""
-    return build_model(project_urdf(model), _SOLE_SIZES[model], source=f"poppy_ctrl:lumped:{model}", timestep=timestep)
+def default_model(model: str = "paper", timestep: float = TIMESTEP, p_gain: float = FIRMWARE_P_GAIN) -> SimModel:
+    """The MuJoCo model generated from the project's lumped URDF of ``model``; ``p_gain`` = the servos' firmware
+    P register (pypot's ``motor.pid`` Kp x 8)."""
+    return build_model(
+        project_urdf(model), sole_size(model), source=f"poppy_ctrl:lumped:{model}", timestep=timestep, p_gain=p_gain
+    )
+
+
+def sole_size(model: str = "paper") -> tuple[float, float]:
+    """(length along x, width along y) [m] of the soles of ``model``: the paper's Table 2 foot (145 x 50 mm) or
+    the real Poppy URDF's sole (144 x 52 mm), from :mod:`poppy_ctrl.model.params`."""
+    if model not in MODELS:
+        raise UnknownName("model", model, MODELS)
+    g = P.GEOMETRIES[model]
+    return (g.foot_length, g.foot_width)

@@ -75,7 +75,7 @@ def _stats(err: np.ndarray) -> dict:
     return {"max_m": float(np.max(err)), "rms_m": float(math.sqrt(np.mean(err**2)))}
 
 
-def build_report(r: SimResult, source: str = "", model: str = "") -> dict:
+def build_report(r: SimResult, source: str = "", model: str = "", p_gain: float | None = None) -> dict:
     n = len(r.t) if r.fall_time is None else int(np.searchsorted(r.t, r.fall_time))
     n = max(n, 1)
     slip = []
@@ -101,6 +101,7 @@ def build_report(r: SimResult, source: str = "", model: str = "") -> dict:
     return {
         "input": source,
         "model": model,
+        "firmware_p_gain": p_gain,
         "timestep_s": r.timestep,
         "goal_period_s": r.goal_period,
         "simulated_s": float(r.t[-1]),
