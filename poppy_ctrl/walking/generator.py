@@ -1,0 +1,224 @@
+"""The walk generator: footsteps -> CoM/ZMP plan -> swing feet -> whole-body tracking at the control rate.
+
+1. the support sequence of the footsteps (:mod:`footsteps`);
+2. the CoM plan (:mod:`com_plan`): a jerk QP keeping the pendulum ZMP inside the support polygons shrunk
+   by the margin;
+3. a world-frame swing path per step (:mod:`poppy_ctrl.trajopt.world_swing`, CasADi);
+4. the whole-body tracker (:mod:`tracker`) at every control tick: stance soles fixed, swing sole on its
+   path, CoM on its plan at a constant height, pelvis level and turning with the feet;
+5. a second pass: the multibody ZMP of the first pass (the centroidal momentum rate of the tracked motion)
+   minus the pendulum's is added to the pendulum model, the CoM is re-planned and re-tracked, so the ZMP the
+   checker computes from the written trajectory is the one the plan kept inside the polygons.
+
+Units: SI; world frame x forward, y left, z up, ground z = 0.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.kinematics.robot import RobotModel
+from poppy_ctrl.model import params as P
+from poppy_ctrl.trajopt.world_swing import FootPath, WorldSwingOptimizer
+from poppy_ctrl.walking.com_plan import GRAVITY, ComPlan, plan_com
+from poppy_ctrl.walking.footsteps import Footstep, Phase, SolePose, Timing, support_sequence
+from poppy_ctrl.walking.tracker import TickTargets, TrackerWeights, WholeBodyTracker
+
+
+@dataclass(frozen=True)
+class WalkSpec:
+    """Everything a walk needs (a scenario file fills it).
+
+    Attributes:
+        left, right: start sole poses; steps: the footsteps in order.
+        timing: phase durations [s].
+        clearance: swing sole-centre height at mid-swing [m].
+        com_height: CoM height above the ground [m] (``None``: the nominal stance's).
+        knee: nominal knee flexion of the stance [rad] (the posture the tracker pulls to).
+        zmp_margin: the ZMP stays this far inside the support polygons [m].
+        zmp_inward: single-support ZMP reference moved towards the other foot [m].
+        rate: control rate [Hz] (pypot: 50).
+        model: "paper" or "real".
+        correction_passes: multibody-ZMP re-planning passes (0 = pendulum only).
+    """
+
+    left: SolePose
+    right: SolePose
+    steps: tuple[Footstep, ...]
+    timing: Timing
+    clearance: float = 0.02
+    com_height: float | None = None
+    knee: float = math.radians(20.0)
+    zmp_margin: float = 0.01
+    zmp_inward: float = 0.01
+    rate: float = 50.0
+    model: str = "paper"
+    correction_passes: int = 1
+
+
+@dataclass
+class GeneratedWalk:
+    """The generator's output: samples at the control rate (see :mod:`poppy_ctrl.walking`)."""
+
+    robot: RobotModel
+    spec: WalkSpec
+    t: np.ndarray  # (m,) [s]
+    phase: np.ndarray  # (m,) "double" / "left" / "right"
+    q: np.ndarray  # (m, nq) floating configurations
+    zmp_plan: np.ndarray  # (m, 2) [m] the planned ZMP (the corrected pendulum's)
+    com_plan: np.ndarray  # (m, 3) [m]
+    phases: list[Phase]
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def _rz(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _mean_yaw(a: float, b: float) -> float:
+    return math.atan2(math.sin(a) + math.sin(b), math.cos(a) + math.cos(b))
+
+
+def nominal_posture(robot: RobotModel, knee: float) -> np.ndarray:
+    """Joint reference [rad] in the model's joint order: knees flexed by ``knee``, soles flat, torso up."""
+    names = robot.model.names[2:]
+    out = np.zeros(len(names))
+    for i, n in enumerate(names):
+        if n.endswith("knee_y"):
+            out[i] = knee
+        elif n.endswith("hip_y") or n.endswith("ankle_y"):
+            out[i] = -knee / 2
+    return out
+
+
+def multibody_zmp(robot: RobotModel, q: np.ndarray, dt: float) -> np.ndarray:
+    """ZMP on z = 0 [m] (m, 2) from the centroidal momentum rate of sampled configurations ``q`` (m, nq).
+
+    Velocities and accelerations are central differences on the configuration manifold (rest assumed at
+    both ends). ZMP = point where the horizontal moment of the total contact wrench vanishes.
+    """
+    model, data = robot.model, robot.model.createData()
+    m = len(q)
+    v = np.zeros((m, model.nv))
+    for k in range(1, m - 1):
+        v[k] = pin.difference(model, q[k - 1], q[k + 1]) / (2 * dt)
+    a = np.zeros((m, model.nv))
+    for k in range(1, m - 1):
+        a[k] = (v[k + 1] - v[k - 1]) / (2 * dt)
+    mass = sum(i.mass for i in model.inertias)
+    out = np.empty((m, 2))
+    for k in range(m):
+        pin.computeCentroidalMomentumTimeVariation(model, data, q[k], v[k], a[k])
+        c = data.com[0]
+        dh = data.dhg  # rate of the centroidal momentum about the CoM (linear, angular)
+        f = dh.linear + mass * np.array([0.0, 0.0, GRAVITY])  # total contact force
+        n = dh.angular  # total contact moment about the CoM
+        # Moment about p = (px, py, 0): n + (c - p) x f; its x, y components vanish at the ZMP.
+        out[k, 0] = c[0] - (c[2] * f[0] + n[1]) / f[2]
+        out[k, 1] = c[1] - (c[2] * f[1] - n[0]) / f[2]
+    return out
+
+
+class WalkGenerator:
+    """Generates walks on one model; the swing optimiser and the tracker are built once and re-used."""
+
+    def __init__(self, model: str = "paper"):
+        if model not in P.MODELS:
+            raise InvalidInput(f'model "{model}" is not one of {list(P.MODELS)}')
+        self.model = model
+        self.robot = RobotModel.default("lumped", floating=True, model=model)
+        self.geometry = P.GEOMETRIES[model]
+        self.swing = WorldSwingOptimizer()
+
+    def _targets(self, t: float, phases: list[Phase], paths: dict[int, FootPath], com: np.ndarray) -> TickTargets:
+        k = next(i for i, p in enumerate(phases) if t <= p.t1 + 1e-9)
+        ph = phases[k]
+        feet = {"left": ph.left.homogeneous(), "right": ph.right.homogeneous()}
+        contact = {"left": True, "right": True}
+        yaws = {"left": ph.left.yaw, "right": ph.right.yaw}
+        if ph.kind != "double":
+            side = ph.swing_side
+            path = paths[k]
+            feet[side] = path.homogeneous(t - ph.t0)
+            yaws[side] = float(path.at(t - ph.t0)[0][0, 3])
+            contact[side] = False
+        return TickTargets(
+            feet["left"],
+            feet["right"],
+            (contact["left"], contact["right"]),
+            com,
+            _rz(_mean_yaw(yaws["left"], yaws["right"])),
+        )
+
+    def generate(self, spec: WalkSpec) -> GeneratedWalk:
+        t_start = time.perf_counter()
+        robot, g = self.robot, self.geometry
+        dt = 1.0 / spec.rate
+        phases = support_sequence(spec.left, spec.right, list(spec.steps), spec.timing)
+        posture = nominal_posture(robot, spec.knee)
+        tracker = WholeBodyTracker(robot, dt, posture, TrackerWeights())
+        # Start pose: the nominal posture, pelvis above the feet's middle, settled onto the start soles.
+        q0 = robot.neutral()
+        q0[7:] = posture
+        mid = np.array([(spec.left.x + spec.right.x) / 2, (spec.left.y + spec.right.y) / 2])
+        q0[:2] = mid
+        q0[3:7] = pin.Quaternion(_rz(_mean_yaw(spec.left.yaw, spec.right.yaw))).coeffs()
+        q0[2] = -float(robot.frame_placement(q0, "l_sole").translation[2]) + q0[2]
+        com0 = pin.centerOfMass(robot.model, robot.model.createData(), q0)
+        z = float(com0[2]) if spec.com_height is None else float(spec.com_height)
+        start_targets = self._targets(0.0, phases, {}, np.array([*mid, z]))
+        q0 = tracker.settle(q0, start_targets)
+        end = phases[-1]
+        c_end = np.array([(end.left.x + end.right.x) / 2, (end.left.y + end.right.y) / 2])
+        t_plan = time.perf_counter()
+        paths = {}
+        for k, ph in enumerate(phases):
+            if ph.kind != "double":
+                side = ph.swing_side
+                a = ph.left if side == "left" else ph.right
+                b = ph.swing_to
+                paths[k] = self.swing.plan((a.x, a.y, a.yaw), (b.x, b.y, b.yaw), ph.duration, spec.clearance)
+        t_swing = time.perf_counter()
+        n = math.floor(phases[-1].t1 * spec.rate + 1e-9) + 1
+        times = np.arange(n) * dt
+        offset = None
+        for _pass in range(spec.correction_passes + 1):
+            plan = plan_com(
+                phases, z, g.foot_length, g.foot_width, spec.zmp_margin, mid, c_end,
+                zmp_offset=offset, zmp_inward=spec.zmp_inward,
+            )  # fmt: skip
+            c, _, _ = plan.at(times)
+            qs = np.empty((n, robot.model.nq))
+            q = q0
+            for i, t in enumerate(times):
+                q = tracker.step(q, self._targets(float(t), phases, paths, np.array([*c[i], z])))
+                qs[i] = q
+            if _pass < spec.correction_passes:
+                mb = multibody_zmp(robot, qs, dt)
+                diff = mb - plan.zmp(times)
+
+                def offset(tk, diff=diff, prev=offset):
+                    base = 0.0 if prev is None else prev(tk)
+                    return base + np.column_stack([np.interp(tk, times, diff[:, i]) for i in range(2)])
+
+        zmp = plan.zmp(times) + (0.0 if offset is None else offset(times))
+        kinds = []
+        for t in times:
+            cands = [p for p in phases if p.t0 - 1e-9 <= t <= p.t1 + 1e-9]
+            single = [p for p in cands if p.kind != "double" and p.t0 + 1e-9 < t < p.t1 - 1e-9]
+            kinds.append(single[0].kind if single else "double")
+        t_end = time.perf_counter()
+        return GeneratedWalk(
+            robot, spec, times, np.array(kinds), qs, zmp, np.column_stack([c, np.full(n, z)]), phases,
+            {"setup": t_plan - t_start, "swing": t_swing - t_plan, "track": t_end - t_swing, "total": t_end - t_start},
+        )  # fmt: skip
+
+
+__all__ = ["ComPlan", "GeneratedWalk", "WalkGenerator", "WalkSpec", "multibody_zmp"]
