@@ -63,3 +63,16 @@ class TrajectoryInfeasible(SolverFailed):
         self.requirement = requirement
         self.violations = dict(violations or {})
         super().__init__(message, status)
+
+
+class WalkInfeasible(TrajectoryInfeasible):
+    """A written walk fails an independent check (balance, slip, limits, torque, ...).
+
+    ``requirement`` names the failed check, ``time`` [s] and ``where`` (a joint or a foot) say where
+    its worst value happens, ``violations`` maps every failed check to its worst value.
+    """
+
+    def __init__(self, message: str, requirement: str, time: float | None, where: str, violations: dict):
+        self.time = time
+        self.where = where
+        super().__init__(message, status="check failed", requirement=requirement, violations=violations)
