@@ -110,6 +110,12 @@ def smoothstep(s: np.ndarray) -> np.ndarray:
     return s**3 * (10 - 15 * s + 6 * s**2)
 
 
+def hump(s: np.ndarray) -> np.ndarray:
+    """0 -> 1 -> 0 with zero velocity and acceleration at both ends (two smoothsteps)."""
+    s = np.clip(s, 0.0, 1.0)
+    return smoothstep(np.minimum(2 * s, 2 - 2 * s))
+
+
 def bump(s: np.ndarray) -> np.ndarray:
     """0 -> 1 -> 0 with zero velocity at both ends ((1 - cos 2 pi s) / 2)."""
     s = np.clip(s, 0.0, 1.0)
@@ -125,7 +131,7 @@ def walk(r: RobotModel, phase, q, clearance: float | None = None) -> WalkTraject
 
 
 def standing(r: RobotModel, seconds: float = 1.0) -> WalkTrajectory:
-    n = int(round(seconds * RATE)) + 1
+    n = round(seconds * RATE) + 1
     return walk(r, ["double"] * n, np.tile(crouch(r), (n, 1)))
 
 
@@ -134,10 +140,10 @@ def sway(r: RobotModel, amplitude: float = 0.01, period: float = 2.0, cycles: in
     q = crouch(r)
     feet = [Task(f, r.frame_placement(q, f)) for f in ("l_sole", "r_sole")]
     c0 = pin.centerOfMass(r.model, r.data, q).copy()
-    t = np.arange(int(round(cycles * period * RATE)) + 1) / RATE
+    t = np.arange(round(cycles * period * RATE) + 1) / RATE
     qs = []
     for tk in t:
-        target = c0 + [amplitude * math.sin(2 * math.pi * tk / period), 0, 0]
+        target = c0 + np.array([amplitude * math.sin(2 * math.pi * tk / period), 0, 0])
         q = solve(r, q, [*feet, Task(None, target)])
         qs.append(q)
     return walk(r, ["double"] * len(t), qs)
@@ -159,21 +165,23 @@ def one_leg(
     com_sway: tuple[float, float] = (0.0, 1.0),
     swing_yaw: tuple[float, float, float] = (0.0, 0.5, 0.0),
     clearance: float | None = 0.015,
+    knee: float = math.radians(10.0),
 ) -> WalkTrajectory:
     """Single support on ``stance`` (CoM held over it) while the other sole lifts by ``lift`` and sets down,
     then ``tail_s`` of double support holding the last pose.
 
     Knobs: ``hover`` [m] (the swing sole ends above the ground), ``touchdown_pitch`` [rad] (it ends pitched,
-    its lowest corner on the ground), ``stance_drift`` [m] (the stance sole slides along x) and ``stance_yaw``
-    [rad] (it turns), ``com_offset`` = (forward, inward) [m]: CoM target from the stance sole centre (inward =
-    towards the swing foot: less hip roll torque than over the centre), ``com_height``
-    [m] (CoM height target, default the settled pose's), ``com_sway`` = (amplitude [m], period [s]) of a
-    sagittal CoM oscillation, ``swing_yaw`` = (angle [rad], duration [s], start [s]) of a swing hip_z
-    excursion added to the swing leg after the IK (a bump: out and back).
+    its lowest corner on the ground), ``stance_drift`` [m] (the stance sole slides along x), ``stance_yaw``
+    [rad] (it turns), ``com_offset`` = (forward, inward) [m] (CoM target from the stance sole centre; inward =
+    towards the swing foot, less hip roll torque than over the centre), ``com_height`` [m] (CoM height target,
+    default the settled pose's), ``com_sway`` = (amplitude [m], period [s]) of a sagittal CoM excursion
+    repeated during the single support (out and back each period, zero acceleration at the ends),
+    ``swing_yaw`` = (angle [rad], duration [s], start [s]) of a swing hip_z excursion added after the IK (a
+    bump: out and back), ``knee`` [rad] the starting crouch (thigh angle, :func:`crouch`).
     """
     swing = "r_sole" if stance == "l_sole" else "l_sole"
     kind = "left" if stance == "l_sole" else "right"
-    q = crouch(r)
+    q = crouch(r, knee)
     stance0 = r.frame_placement(q, stance)
     # Settle: CoM over the stance sole (lateral shift by pelvis roll), swing sole flat on the ground.
     inward = -1.0 if stance == "l_sole" else 1.0
@@ -191,19 +199,19 @@ def one_leg(
     height = pin.centerOfMass(r.model, r.data, q)[2] if com_height is None else com_height
     swing0 = r.frame_placement(q, swing)
     swing0 = pin.SE3(np.eye(3), swing0.translation * [1, 1, 0])
-    n_swing = int(round(swing_s * RATE))
-    n_tail = int(round(tail_s * RATE))
+    n_swing = round(swing_s * RATE)
+    n_tail = round(tail_s * RATE)
     t = np.arange(n_swing + n_tail + 1) / RATE
     s = np.minimum(t / swing_s, 1.0)
     qs = []
     half_length = 0.0725
     for k, tk in enumerate(t):
         st = pin.SE3(pin.rpy.rpyToMatrix(0, 0, stance_yaw * smoothstep(s[k])), stance0.translation)
-        st.translation = stance0.translation + [stance_drift * smoothstep(s[k]), 0, 0]
+        st.translation = stance0.translation + np.array([stance_drift * smoothstep(s[k]), 0, 0])
         pitch = touchdown_pitch * smoothstep(s[k])
         z = lift * bump(s[k]) + hover * smoothstep(s[k]) + half_length * abs(math.sin(pitch))
-        sw = pin.SE3(pin.rpy.rpyToMatrix(0, pitch, 0), swing0.translation + [0, 0, z])
-        sway_x = com_sway[0] * math.sin(2 * math.pi * tk / com_sway[1])
+        sw = pin.SE3(pin.rpy.rpyToMatrix(0, pitch, 0), swing0.translation + np.array([0, 0, z]))
+        sway_x = com_sway[0] * hump(np.array(tk / com_sway[1] % 1.0)) if tk < swing_s else 0.0
         goal = np.array([com_target[0] + sway_x, com_target[1], height])
         q = solve(r, q, [Task(stance, st), Task(swing, sw), Task(None, goal)])
         qs.append(q)

@@ -15,8 +15,8 @@ clearance           max over the phase of the swing sole's lowest corner >= requ
 touchdown_tilt      angle(sole z, world z) <= ``touchdown_tilt`` at the first sample of a contact each contact
 touchdown_height    lowest sole corner <= ``touchdown_height`` [m] at the first sample of a contact each contact
 ground              every sole corner z >= -``ground_tol`` [m]                                     every sample
-normal_force        total vertical contact force > 0 [N] (the robot is not falling faster than g)  every sample
 zmp                 signed distance of the multibody ZMP to the support polygon >= ``zmp_margin``  every sample
+                    (-inf where the vertical contact force is <= 0: the robot falls faster than g)
 friction            |tangential| / normal force of the stance sole <= ``mu`` (exact cone)        single support
 contact_split       a split of the contact wrench over both soles exists (QP, see below)         double support
 torque              |tau| / effort (stall torque at 12 V) <= ``torque_ratio_max``                every sample
@@ -27,8 +27,9 @@ Derivatives: ``v``, ``a`` by finite differences on the Lie group, both expressed
 ``a = (d+ + d-) / dt^2`` (central, exact for constant-velocity screw motions); at the two ends the
 one-sided three-point formulas (no rest assumption). For a motion component of angular frequency w the
 interior relative errors are (w dt)^2 / 6 on v and (w dt)^2 / 12 on a (2 % and 1 % for a 3 Hz
-component at 50 Hz); at the ends the error on a is first order, (w dt) relative
-(``tests/test_walk_checks.py`` measures both on an analytic motion).
+component at 50 Hz; the pelvis linear velocity, in the pelvis frame, mixes translation and rotation
+frequencies: up to twice that measured); at the ends the error on a is first order, (w dt) relative
+(``tests/test_walk_checks.py`` measures them on an analytic motion).
 
 Balance: the total contact wrench is the rate of the centroidal momentum minus gravity
 (``pin.computeCentroidalMomentumTimeVariation``); the ZMP is where its horizontal moment vanishes on the
@@ -642,14 +643,10 @@ def check_walk(
 
     # ---- balance
     stance_label = np.array(["+".join(f for f, s in zip(FEET, row) if s) for row in stance_of])
-    k = int(np.argmin(fz))
-    checks.append(Check("normal_force", bool(fz[k] > 0), float(fz[k]), 0.0, "N", ">", float(t[k]), stance_label[k]))
     k = int(np.argmin(margin))
-    checks.append(
-        Check(
-            "zmp", bool(margin[k] >= zmp_margin), float(margin[k]), zmp_margin, "m", ">=", float(t[k]), stance_label[k]
-        )
-    )
+    where = stance_label[k] if fz[k] > 0 else f"{stance_label[k]}: no contact force ({fz[k]:.3g} N)"
+    ok = bool(margin[k] >= zmp_margin)
+    checks.append(Check("zmp", ok, float(margin[k]), zmp_margin, "m", ">=", float(t[k]), where))
     ss = stance_of.sum(axis=1) == 1
     if ss.any():
         fr = np.where(ss, friction, -np.inf)

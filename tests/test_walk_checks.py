@@ -1,0 +1,352 @@
+"""The independent walk checker: valid walks pass, each broken requirement is caught by its own check,
+the physics it computes agree with analytic cases, and the walk CSV round-trips and rejects bad files."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pinocchio as pin
+import pytest
+import walk_scenarios as ws
+
+from poppy_ctrl.exceptions import InvalidInput, JointLimitViolation, WalkInfeasible
+from poppy_ctrl.walking import WalkTrajectory, check_walk, support_phases
+from poppy_ctrl.walking.checks import lie_derivatives, polygon_margin, sole_rectangle
+
+ROUND_TRIP_TOL = 1e-12  # [m, rad]
+STATIC_ZMP_TOL = 1e-9  # [m] a motionless robot's ZMP is its CoM projection
+SLIP_OK_TOL = 1e-6  # [m, rad] the synthetic walks keep the stance soles still to this
+TIME = 2.0  # [s] end of the single support in ws.one_leg
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return ws.robot()
+
+
+@pytest.fixture(scope="module")
+def standing(robot):
+    return ws.standing(robot)
+
+
+@pytest.fixture(scope="module")
+def one_leg(robot):
+    return ws.one_leg(robot)
+
+
+def failed_names(report) -> set[str]:
+    return {c.name for c in report.failed}
+
+
+# --------------------------------------------------------------------------------------------- valid walks
+@pytest.mark.parametrize("scenario", ["standing", "sway", "one_leg"])
+def test_valid_walks_pass_every_check(robot, scenario):
+    traj = {"standing": ws.standing, "sway": ws.sway, "one_leg": ws.one_leg}[scenario](robot)
+    report = check_walk(traj, robot)
+    assert report.passed, [c.message() for c in report.failed]
+    report.raise_if_failed()  # no exception
+    assert report.min_zmp_margin > 0.0
+    assert max(s.position for s in report.phase_slip) < SLIP_OK_TOL
+    assert max(s.rotation for s in report.phase_slip) < SLIP_OK_TOL
+    assert all(0.0 <= v <= 0.7 for v in report.peak_torque_ratio.values())
+    assert set(report.rms_torque_ratio) == set(traj.joint_names)
+    assert all(report.rms_torque_ratio[j] <= report.peak_torque_ratio[j] + 1e-12 for j in traj.joint_names)
+    json.dumps(report.to_dict())  # the JSON report serialises
+
+
+def test_one_leg_walk_has_the_phases_the_checks_need(one_leg):
+    phases = support_phases(one_leg.phase)
+    assert [(p.kind, p.stance) for p in phases] == [("left", ("l_sole",)), ("double", ("l_sole", "r_sole"))]
+    assert phases[0].swing == ("r_sole",)
+    assert phases[0].stop == phases[1].start
+
+
+def test_standing_torques_are_symmetric_and_carry_the_weight(robot, standing):
+    report = check_walk(standing, robot)
+    for joint in ("knee_y", "ankle_y", "hip_y"):
+        assert report.peak_torque_ratio[f"l_{joint}"] == pytest.approx(report.peak_torque_ratio[f"r_{joint}"], abs=1e-6)
+    assert report.peak_torque_ratio["l_knee_y"] > 0.05, "a crouched stance loads the knees"
+
+
+# --------------------------------------------------------------------------------------------- broken walks
+def _down(robot):
+    traj = ws.standing(robot)
+    q = traj.q.copy()
+    q[:, 2] -= 0.002  # [m] both soles 2 mm into the ground
+    return dataclasses.replace(traj, q=q), {}
+
+
+def _fall(robot):
+    traj = ws.standing(robot)
+    q = traj.q.copy()
+    q[:, 2] -= 0.5 * 1.5 * 9.81 * (traj.t - traj.t[0]) ** 2  # [m] falling at 1.5 g
+    return dataclasses.replace(traj, q=q), {}
+
+
+BROKEN = {
+    # check: (builder, where the worst value must be)
+    "slip_position": (lambda r: (ws.one_leg(r, stance_drift=1e-3), {}), "l_sole"),
+    "slip_rotation": (lambda r: (ws.one_leg(r, stance_yaw=math.radians(0.3)), {}), "l_sole"),
+    "zmp": (lambda r: (ws.one_leg(r, com_offset=(0.0, 0.035)), {}), "l_sole"),
+    "torque": (lambda r: (ws.one_leg(r, knee=math.radians(25.0)), {}), "l_knee_y"),
+    "joint_limits": (lambda r: (ws.one_leg(r, swing_yaw=(math.radians(45.0), 1.0, 0.5)), {}), "r_hip_z"),
+    "real_range": (lambda r: (ws.standing(r), {"real_range": {"l_knee_y": (0.0, math.radians(25.0))}}), "l_knee_y"),
+    "joint_speed": (lambda r: (ws.one_leg(r, swing_yaw=(-0.9, 0.45, 0.8)), {}), "r_hip_z"),
+    "clearance": (lambda r: (ws.one_leg(r, lift=0.003), {}), "r_sole"),
+    "touchdown_tilt": (lambda r: (ws.one_leg(r, touchdown_pitch=math.radians(3.0)), {}), "r_sole"),
+    "touchdown_height": (lambda r: (ws.one_leg(r, hover=0.003), {}), "r_sole"),
+    "ground": (_down, "l_sole"),
+    "friction": (lambda r: (ws.one_leg(r, com_sway=(-0.002, 0.5)), {"mu": 0.01}), "l_sole"),
+    "contact_split": (lambda r: (ws.sway(r, period=1.0), {"mu": 0.02}), "l_sole+r_sole"),
+}
+
+
+@pytest.mark.parametrize("check", sorted(BROKEN))
+def test_each_broken_requirement_is_caught_by_its_own_check(robot, check):
+    build, where = BROKEN[check]
+    traj, kwargs = build(robot)
+    report = check_walk(traj, robot, **kwargs)
+    assert failed_names(report) == {check}, [c.message() for c in report.failed]
+    with pytest.raises(WalkInfeasible) as info:
+        report.raise_if_failed()
+    err = info.value
+    assert err.requirement == check and err.where == where
+    assert err.time is not None and traj.t[0] <= err.time <= traj.t[-1]
+    assert check in str(err) and where in str(err) and f"t = {err.time:.3f} s" in str(err)
+
+
+def test_broken_touchdowns_and_swings_are_located_at_their_phase(robot):
+    tilt = check_walk(ws.one_leg(robot, touchdown_pitch=math.radians(3.0)), robot).check("touchdown_tilt")
+    assert tilt.time == pytest.approx(TIME) and tilt.worst == pytest.approx(math.radians(3.0), rel=1e-6)
+    low = check_walk(ws.one_leg(robot, lift=0.003), robot).check("clearance")
+    assert low.time == pytest.approx(TIME / 2) and low.worst == pytest.approx(0.003, abs=1e-9)
+
+
+def test_slip_is_measured_from_the_start_of_the_contact(robot):
+    report = check_walk(ws.one_leg(robot, stance_drift=1e-3), robot)
+    # the stance sole slides 1 mm during the single support and stays there in the double support
+    assert report.check("slip_position").worst == pytest.approx(1e-3, abs=1e-9)
+    assert report.phase_slip[1].position == pytest.approx(1e-3, abs=1e-9)
+
+
+def test_a_falling_robot_has_no_zmp(robot):
+    traj, _ = _fall(robot)
+    report = check_walk(traj, robot)
+    zmp = report.check("zmp")
+    assert not zmp.passed and zmp.worst == -math.inf and "no contact force" in zmp.where
+
+
+def test_an_outside_zmp_in_double_support_also_has_no_split(robot):
+    # a static lean: the CoM 3 cm in front of the toes (the pelvis moved forward with the feet fixed)
+    q = ws.crouch(robot)
+    feet = [ws.Task(f, robot.frame_placement(q, f)) for f in ("l_sole", "r_sole")]
+    toes = robot.frame_placement(q, "l_sole").translation[0] + 0.0725
+    q = ws.solve(robot, q, [*feet, ws.Task(None, np.array([toes + 0.03, 0.0, 0.0]), rows=(0,))])
+    traj = ws.walk(robot, ["double"] * 20, np.tile(q, (20, 1)))
+    report = check_walk(traj, robot)
+    assert {"zmp", "contact_split"} <= failed_names(report)
+    assert report.min_zmp_margin == pytest.approx(-0.03, abs=1e-3)
+
+
+# --------------------------------------------------------------------------------------------- physics
+def test_finite_differences_match_an_analytic_motion(robot):
+    """Lie-group central differences vs the exact velocity/acceleration of a smooth motion, 50 Hz."""
+    model = robot.model
+    w = 2 * math.pi * 1.5  # [rad/s] a 1.5 Hz motion
+    dt = 0.02
+    t = np.arange(101) * dt
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    amp_p, amp_th = np.array([0.05, 0.03, 0.02]), 0.2
+    amp_j = np.linspace(0.05, 0.2, model.nv - 6)
+    q = np.empty((len(t), model.nq))
+    v_true = np.empty((len(t), model.nv))
+    a_true = np.empty((len(t), model.nv))
+    for k, tk in enumerate(t):
+        s, c = math.sin(w * tk), math.cos(w * tk)
+        p, pd, pdd = amp_p * s, amp_p * w * c, -amp_p * w**2 * s
+        th, thd, thdd = amp_th * s, amp_th * w * c, -amp_th * w**2 * s
+        R = pin.exp3(axis * th)
+        q[k, :3] = p
+        q[k, 3:7] = pin.Quaternion(R).coeffs()
+        q[k, 7:] = amp_j * s
+        omega = axis * thd  # body angular velocity (fixed axis)
+        v_true[k, :3] = R.T @ pd
+        v_true[k, 3:6] = omega
+        v_true[k, 6:] = amp_j * w * c
+        a_true[k, :3] = R.T @ pdd - np.cross(omega, R.T @ pd)
+        a_true[k, 3:6] = axis * thdd
+        a_true[k, 6:] = -amp_j * w**2 * s
+    v, a = lie_derivatives(model, q, dt)
+    wdt2 = (w * dt) ** 2
+    v_scale = np.abs(v_true).max(axis=0)
+    a_scale = np.abs(a_true).max(axis=0)
+    v_err = (np.abs(v - v_true)[1:-1] / v_scale).max(axis=0)
+    a_err = (np.abs(a - a_true)[1:-1] / a_scale).max(axis=0)
+    # documented: (w dt)^2 / 6 on v and (w dt)^2 / 12 on a inside, for a component of frequency w (joints and
+    # the body angular velocity here); the body-frame linear velocity mixes the translation with the
+    # rotation (frequencies up to 2 w in the products), so its bound is looser
+    assert v_err[3:].max() <= 1.2 * wdt2 / 6, (v_err, wdt2 / 6)
+    assert a_err[3:].max() <= 1.2 * wdt2 / 12, (a_err, wdt2 / 12)
+    assert v_err[3:].min() >= 0.8 * wdt2 / 6, "the docstring's estimate should be tight, not just a bound"
+    assert v_err[:3].max() <= 2 * wdt2 / 6 and a_err[:3].max() <= 2 * wdt2 / 12
+    ends = [0, -1]
+    assert (np.abs(v - v_true)[ends] / v_scale).max() <= 1.2 * wdt2 / 3
+    assert (np.abs(a - a_true)[ends] / a_scale).max() <= 1.2 * w * dt
+
+
+def test_static_zmp_is_the_com_projection(robot, standing):
+    report = check_walk(standing, robot)
+    np.testing.assert_allclose(report.zmp, report.com[:, :2], atol=STATIC_ZMP_TOL)
+
+
+def test_dynamic_zmp_moves_against_the_com_acceleration(robot):
+    """Cart-table check on the sway: ZMP_x ~ c_x - c_z * cdd_x / g (small angular momentum)."""
+    amplitude, period = 0.01, 1.0
+    traj = ws.sway(robot, amplitude=amplitude, period=period)
+    report = check_walk(traj, robot, mu=0.5)
+    w = 2 * math.pi / period
+    cdd = -amplitude * w**2 * np.sin(w * traj.t)
+    cart = report.com[:, 0] - report.com[:, 2] * cdd / 9.81
+    inner = slice(1, -1)
+    dynamic = np.abs(report.com[:, 0] - cart).max()  # [m] the size of the dynamic term (~2 cm here)
+    assert dynamic > 0.015
+    # the rest is the angular momentum of the pelvis pitching and the legs (about a fifth here)
+    assert np.abs(report.zmp[inner, 0] - cart[inner]).max() < 0.25 * dynamic
+
+
+def test_zmp_agrees_with_the_root_wrench_of_inverse_dynamics(robot):
+    """Two Pinocchio paths: centroidal momentum rate (the checker) vs the RNEA root wrench (here)."""
+    traj = ws.sway(robot, amplitude=0.01, period=1.0)
+    report = check_walk(traj, robot, mu=0.5)
+    model, data = robot.model, robot.model.createData()
+    v, a = lie_derivatives(model, traj.q, traj.dt)
+    for k in range(0, len(traj), 7):
+        tau = pin.rnea(model, data, traj.q[k], v[k], a[k])
+        pin.forwardKinematics(model, data, traj.q[k])  # rnea does not fill data.oMi
+        world = data.oMi[1].act(pin.Force(tau[:6]))  # total contact wrench about the world origin
+        zmp = np.array([-world.angular[1], world.angular[0]]) / world.linear[2]
+        np.testing.assert_allclose(report.zmp[k], zmp, atol=1e-9)
+
+
+def test_polygon_margin_is_a_signed_distance():
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    assert polygon_margin(np.array([0.5, 0.5]), square) == pytest.approx(0.5)
+    assert polygon_margin(np.array([0.9, 0.5]), square) == pytest.approx(0.1)
+    assert polygon_margin(np.array([1.3, 0.5]), square) == pytest.approx(-0.3)
+    assert polygon_margin(np.array([1.3, 1.4]), square) == pytest.approx(-0.5)  # nearest: the corner
+
+
+def test_sole_rectangle_comes_from_the_foot_box(robot):
+    np.testing.assert_allclose(sole_rectangle(robot, "l_sole"), [-0.0725, 0.0725, -0.025, 0.025], atol=1e-12)
+    np.testing.assert_allclose(sole_rectangle(robot, "r_sole", (0.144, 0.052)), [-0.072, 0.072, -0.026, 0.026])
+    with pytest.raises(InvalidInput, match="sole_size"):
+        sole_rectangle(robot, "l_sole", (0.144, -1.0))
+
+
+def test_check_refuses_bad_settings_and_other_models(robot, standing):
+    with pytest.raises(InvalidInput, match="mu"):
+        check_walk(standing, robot, mu=-0.5)
+    with pytest.raises(InvalidInput, match="joints"):
+        check_walk(standing, ws.RobotModel.default("legs", floating=True))
+    with pytest.raises(InvalidInput, match="real_range"):
+        check_walk(standing, robot, real_range={"nose": (0, 1)})
+
+
+# --------------------------------------------------------------------------------------------- CSV
+@pytest.mark.parametrize("units", ["rad", "deg"])
+def test_csv_round_trip(tmp_path, robot, one_leg, units):
+    path = tmp_path / "walk.csv"
+    one_leg.to_csv(path, robot, units=units)
+    back = WalkTrajectory.read_csv(path, robot, units=units)
+    assert back.phase == one_leg.phase and back.joint_names == one_leg.joint_names
+    np.testing.assert_allclose(back.t, one_leg.t, atol=ROUND_TRIP_TOL, rtol=0)
+    np.testing.assert_allclose(back.q, one_leg.q, atol=ROUND_TRIP_TOL, rtol=0)
+    np.testing.assert_allclose(back.zmp_plan, one_leg.zmp_plan, atol=ROUND_TRIP_TOL, rtol=0)
+    with path.open() as f:
+        header = next(csv.reader(f))
+    assert header[:9] == ["t", "phase", "base_x", "base_y", "base_z", "base_qx", "base_qy", "base_qz", "base_qw"]
+    assert header[-11:] == [
+        *("com_x", "com_y", "com_z", "zmp_x", "zmp_y"),
+        *("l_sole_x", "l_sole_y", "l_sole_z", "r_sole_x", "r_sole_y", "r_sole_z"),
+    ]
+    # the checker gives the same verdict on the file as on the object
+    assert check_walk(back, robot).passed
+
+
+def _rewrite(path, edit):
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    edit(rows)
+    with path.open("w", newline="") as f:
+        csv.writer(f).writerows(rows)
+
+
+def _set(column, line, value):
+    def edit(rows):
+        rows[line - 1][rows[0].index(column)] = value
+
+    return edit
+
+
+def _drop(column):
+    def edit(rows):
+        i = rows[0].index(column)
+        for row in rows:
+            del row[i]
+
+    return edit
+
+
+def _unit_quaternion_broken(rows):
+    i = rows[0].index("base_qw")
+    rows[4][i] = repr(float(rows[4][i]) * 1.01)
+
+
+BAD_FILES = {
+    "missing column": (_drop("l_knee_y"), r"missing column.*l_knee_y"),
+    "bad phase": (_set("phase", 3, "hop"), r'line 3, column phase: "hop"'),
+    "NaN": (_set("com_x", 4, "nan"), r"line 4, column com_x.*not finite"),
+    "not a number": (_set("base_x", 6, "abc"), r'line 6, column base_x: "abc" is not a number'),
+    "non-uniform t": (_set("t", 7, "0.1234"), r"line 7, column t.*uniform"),
+    "non-unit quaternion": (_unit_quaternion_broken, r"line 5, columns base_qx..base_qw.*norm"),
+    "joint in degrees": (_set("l_knee_y", 8, "20.0"), r"line 8, column l_knee_y.*units=deg"),
+    "sole moved": (_set("l_sole_x", 9, "0.5"), r"line 9, column l_sole_x.*forward kinematics"),
+}
+
+
+@pytest.mark.parametrize("problem", sorted(BAD_FILES))
+def test_bad_csv_is_refused_naming_file_line_and_column(tmp_path, robot, one_leg, problem):
+    edit, message = BAD_FILES[problem]
+    path = tmp_path / "walk.csv"
+    one_leg.to_csv(path, robot)
+    _rewrite(path, edit)
+    with pytest.raises(InvalidInput, match=message) as info:
+        WalkTrajectory.read_csv(path, robot)
+    assert str(path) in str(info.value)
+
+
+def test_csv_of_an_out_of_limit_walk_is_not_written(tmp_path, robot):
+    traj = ws.one_leg(robot, swing_yaw=(math.radians(45.0), 1.0, 0.5))
+    path = tmp_path / "walk.csv"
+    with pytest.raises(JointLimitViolation, match="r_hip_z"):
+        traj.to_csv(path, robot)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_walk_trajectory_validates_its_samples(robot, standing):
+    with pytest.raises(InvalidInput, match="phase"):
+        dataclasses.replace(standing, phase=("double",) * (len(standing) - 1) + ("hop",))
+    q = standing.q.copy()
+    q[3, 5] = 0.5
+    with pytest.raises(InvalidInput, match="quaternion"):
+        dataclasses.replace(standing, q=q)
+    t = standing.t.copy()
+    t[5] += 1e-3
+    with pytest.raises(InvalidInput, match="uniform"):
+        dataclasses.replace(standing, t=t)
+    with pytest.raises(InvalidInput, match="units"):
+        standing.to_csv("unused.csv", robot, units="grad")
