@@ -350,3 +350,45 @@ def test_walk_trajectory_validates_its_samples(robot, standing):
         dataclasses.replace(standing, t=t)
     with pytest.raises(InvalidInput, match="units"):
         standing.to_csv("unused.csv", robot, units="grad")
+
+
+def test_double_support_split_is_a_feasible_contact_wrench(robot):
+    """On a dynamic sway: the two sole wrenches add up to the dynamics' total, each CoP lies in its sole,
+    normal forces are non-negative and friction is inside the pyramid."""
+    mu = 0.5
+    traj = ws.sway(robot, amplitude=0.01, period=1.0)
+    report = check_walk(traj, robot, mu=mu)
+    model, data = robot.model, robot.model.createData()
+    v, a = lie_derivatives(model, traj.q, traj.dt)
+    rect = sole_rectangle(robot, "l_sole")
+    for k in range(0, len(traj), 5):
+        tau = pin.rnea(model, data, traj.q[k], v[k], a[k])
+        pin.framesForwardKinematics(model, data, traj.q[k])
+        total = data.oMi[1].act(pin.Force(tau[:6]))  # about the world origin
+        force, moment = np.zeros(3), np.zeros(3)
+        for i, foot in enumerate(("l_sole", "r_sole")):
+            M = data.oMf[model.getFrameId(foot)]
+            w = report.contact_wrench[k, i]
+            force += w[:3]
+            moment += w[3:] + np.cross(M.translation, w[:3])
+            f_local, n_local = M.rotation.T @ w[:3], M.rotation.T @ w[3:]
+            assert f_local[2] >= -1e-6
+            if f_local[2] > 1e-3:
+                cop = np.array([-n_local[1], n_local[0]]) / f_local[2]
+                assert rect[0] - 1e-6 <= cop[0] <= rect[1] + 1e-6 and rect[2] - 1e-6 <= cop[1] <= rect[3] + 1e-6
+            assert abs(f_local[0]) <= mu / math.sqrt(2) * f_local[2] + 1e-6
+            assert abs(f_local[1]) <= mu / math.sqrt(2) * f_local[2] + 1e-6
+        np.testing.assert_allclose(force, total.linear, atol=1e-6)
+        np.testing.assert_allclose(moment, total.angular, atol=1e-6)
+
+
+def test_report_summarises_for_json(robot, one_leg):
+    report = check_walk(one_leg, robot)
+    d = json.loads(json.dumps(report.to_dict()))
+    assert d["passed"] is True and d["rms_advice"] == pytest.approx(0.2)
+    assert [c["name"] for c in d["checks"]] == [c.name for c in report.checks]
+    assert d["min_zmp_margin_m"] == pytest.approx(report.min_zmp_margin)
+    assert len(d["series"]["t"]) == len(one_leg) and len(d["series"]["zmp"][0]) == 2
+    assert [s["kind"] for s in d["phase_slip"]] == ["left", "double"]
+    assert d["max_pelvis_roll_deg"] == pytest.approx(math.degrees(report.max_pelvis_roll))
+    assert report.rms_within_advice == all(v <= 0.2 for v in report.rms_torque_ratio.values())

@@ -125,6 +125,8 @@ class WalkReport:
         t: (m,) [s]; zmp: (m, 2) multibody ZMP [m, world]; com: (m, 3) [m, world];
         zmp_margin: (m,) signed distance of the ZMP inside the support polygon [m] (positive inside);
         torque: (m, nj) joint torques [N m] (NaN where no double-support split exists);
+        contact_wrench: (m, 2, 6) per sole (l, r): force [N] and moment about the sole centre [N m], world
+            axes (NaN for a swing sole or where no split exists);
         peak_torque_ratio / rms_torque_ratio: per joint, |tau| / effort (peak, root mean square);
         peak_speed_ratio: per joint, max |qd| / velocity limit;
         phase_slip: per support phase, the largest stance-sole slip;
@@ -140,6 +142,7 @@ class WalkReport:
     com: np.ndarray
     zmp_margin: np.ndarray
     torque: np.ndarray
+    contact_wrench: np.ndarray
     effort: np.ndarray
     peak_torque_ratio: dict[str, float]
     rms_torque_ratio: dict[str, float]
@@ -545,6 +548,7 @@ def check_walk(
 
     # ---- contact wrenches and joint torques
     torque = np.full((m, nj), np.nan)
+    contact = np.full((m, 2, 6), np.nan)
     friction = np.zeros(m)
     split_failed = np.zeros(m, dtype=bool)
     split = None
@@ -553,6 +557,7 @@ def check_walk(
         if len(feet) == 1:
             i = feet[0]
             w = np.linalg.solve(jac[k, i, :, :6].T, tau_id[k, :6])
+            contact[k, i] = w
             torque[k] = tau_id[k, 6:] - jac[k, i, :, 6:].T @ w
             f_local = rot[k, i].T @ w[:3]
             friction[k] = math.hypot(f_local[0], f_local[1]) / f_local[2] if f_local[2] > 0 else np.inf
@@ -562,6 +567,7 @@ def check_walk(
             if w2 is None:
                 split_failed[k] = True
             else:
+                contact[k] = w2
                 torque[k] = tau_id[k, 6:] - jac[k, 0, :, 6:].T @ w2[0] - jac[k, 1, :, 6:].T @ w2[1]
 
     checks: list[Check] = []
@@ -712,6 +718,7 @@ def check_walk(
         com=com,
         zmp_margin=margin,
         torque=torque,
+        contact_wrench=contact,
         effort=effort,
         peak_torque_ratio=dict(zip(names, peak.tolist())),
         rms_torque_ratio=dict(zip(names, rms.tolist())),
