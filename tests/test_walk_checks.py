@@ -23,9 +23,9 @@ SLIP_OK_TOL = 1e-6  # [m, rad] the synthetic walks keep the stance soles still t
 TIME = 2.0  # [s] end of the single support in ws.one_leg
 
 
-@pytest.fixture(scope="module")
-def robot():
-    return ws.robot()
+@pytest.fixture(scope="module", params=ws.MODELS)
+def robot(request):
+    return ws.robot(request.param)
 
 
 @pytest.fixture(scope="module")
@@ -87,15 +87,29 @@ def _fall(robot):
     return dataclasses.replace(traj, q=q), {}
 
 
+def _beyond_hip_z(robot):
+    """The swing hip yaws 3 deg past its upper limit (slowly, the foot in the air)."""
+    return ws.one_leg(robot, swing_yaw=(ws.joint_range(robot, "r_hip_z")[1] + math.radians(3.0), 1.0, 0.5))
+
+
+def _fast_hip_z(robot):
+    """The swing hip yaws out and back within its range, peaking at 1.1 x the motor's no-load speed."""
+    lo, hi = ws.joint_range(robot, "r_hip_z")
+    angle = 0.8 * (hi if hi > -lo else lo)
+    speed = robot.model.velocityLimit[6 + list(robot.model.names[2:]).index("r_hip_z")]
+    duration = abs(angle) * math.pi / (1.1 * speed)  # peak speed of the bump: angle pi / duration
+    return ws.one_leg(robot, swing_yaw=(angle, duration, 0.8))
+
+
 BROKEN = {
     # check: (builder, where the worst value must be)
     "slip_position": (lambda r: (ws.one_leg(r, stance_drift=1e-3), {}), "l_sole"),
     "slip_rotation": (lambda r: (ws.one_leg(r, stance_yaw=math.radians(0.3)), {}), "l_sole"),
     "zmp": (lambda r: (ws.one_leg(r, com_offset=(0.0, 0.035)), {}), "l_sole"),
     "torque": (lambda r: (ws.one_leg(r, knee=math.radians(25.0)), {}), "l_knee_y"),
-    "joint_limits": (lambda r: (ws.one_leg(r, swing_yaw=(math.radians(45.0), 1.0, 0.5)), {}), "r_hip_z"),
+    "joint_limits": (lambda r: (_beyond_hip_z(r), {}), "r_hip_z"),
     "real_range": (lambda r: (ws.standing(r), {"real_range": {"l_knee_y": (0.0, math.radians(25.0))}}), "l_knee_y"),
-    "joint_speed": (lambda r: (ws.one_leg(r, swing_yaw=(-0.9, 0.45, 0.8)), {}), "r_hip_z"),
+    "joint_speed": (lambda r: (_fast_hip_z(r), {}), "r_hip_z"),
     "clearance": (lambda r: (ws.one_leg(r, lift=0.003), {}), "r_sole"),
     "touchdown_tilt": (lambda r: (ws.one_leg(r, touchdown_pitch=math.radians(3.0)), {}), "r_sole"),
     "touchdown_height": (lambda r: (ws.one_leg(r, hover=0.003), {}), "r_sole"),
@@ -240,8 +254,11 @@ def test_polygon_margin_is_a_signed_distance():
     assert polygon_margin(np.array([1.3, 1.4]), square) == pytest.approx(-0.5)  # nearest: the corner
 
 
-def test_sole_rectangle_comes_from_the_foot_box(robot):
-    np.testing.assert_allclose(sole_rectangle(robot, "l_sole"), [-0.0725, 0.0725, -0.025, 0.025], atol=1e-12)
+@pytest.mark.parametrize(("model", "size"), [("paper", (0.145, 0.05)), ("real", (0.144, 0.052))])
+def test_sole_rectangle_comes_from_the_foot_box(model, size):
+    robot = ws.robot(model)
+    half = np.array(size) / 2
+    np.testing.assert_allclose(sole_rectangle(robot, "l_sole"), [-half[0], half[0], -half[1], half[1]], atol=1e-12)
     np.testing.assert_allclose(sole_rectangle(robot, "r_sole", (0.144, 0.052)), [-0.072, 0.072, -0.026, 0.026])
     with pytest.raises(InvalidInput, match="sole_size"):
         sole_rectangle(robot, "l_sole", (0.144, -1.0))
@@ -330,7 +347,7 @@ def test_bad_csv_is_refused_naming_file_line_and_column(tmp_path, robot, one_leg
 
 
 def test_csv_of_an_out_of_limit_walk_is_not_written(tmp_path, robot):
-    traj = ws.one_leg(robot, swing_yaw=(math.radians(45.0), 1.0, 0.5))
+    traj = _beyond_hip_z(robot)
     path = tmp_path / "walk.csv"
     with pytest.raises(JointLimitViolation, match="r_hip_z"):
         traj.to_csv(path, robot)

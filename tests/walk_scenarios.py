@@ -23,35 +23,19 @@ IK_TOL = 1e-11  # residual [m, rad] the IK must reach, else the scenario is not 
 CROUCH = math.radians(15.0)  # [rad] thigh angle of the standing pose (knee = 2x)
 
 
-TORSO_JOINT = """  <joint name="abs_x" type="revolute">
-    <parent link="pelvis"/>
-    <child link="upper_body"/>
-    <origin xyz="0 0 0.102" rpy="0 0 0"/>
-    <axis xyz="1 0 0"/>
-    <limit lower="-0.785398163397" upper="0.785398163397" effort="6" velocity="6.59734457254"/>
-  </joint>"""
+MODELS = ("paper", "real")
 
 
-@lru_cache(maxsize=1)
-def robot() -> RobotModel:
-    """The floating lumped model with a torso roll joint ``abs_x`` (the default model's if it has one).
+@lru_cache(maxsize=2)
+def robot(model: str = "paper") -> RobotModel:
+    """The floating lumped model (legs + the upper body on the torso roll joint ``abs_x``)."""
+    return RobotModel.default("lumped", floating=True, model=model)
 
-    Without ``abs_x`` (today's default) the 5-DOF legs cannot move the CoM over one sole with the other
-    sole still on the ground, so the tests add the joint: the upper body box (centre 0.2545 m above the
-    pelvis) rolls about the pelvis top (0.102 m), driven like the real robot's abs_x by an MX-64AT.
-    """
-    r = RobotModel.default("lumped", floating=True)
-    if "abs_x" in r.model.names:
-        return r
-    text = r.urdf_text
-    start = text.index('<joint name="upper_body_fixed"')
-    end = text.index("</joint>", start) + len("</joint>")
-    text = text[:start] + TORSO_JOINT.strip() + text[end:]
-    link = text.index('<link name="upper_body">')
-    stop = text.index("</link>", link)
-    body = text[link:stop].replace('<origin xyz="0 0 0" rpy="0 0 0"/>', '<origin xyz="0 0 0.1525" rpy="0 0 0"/>')
-    text = text[:link] + body + text[stop:]
-    return RobotModel.from_string(text, source="tests:lumped+abs_x", floating=True)
+
+def joint_range(r: RobotModel, joint: str) -> tuple[float, float]:
+    """(lower, upper) [rad] of a joint of the model."""
+    j = 7 + list(r.model.names[2:]).index(joint)
+    return float(r.model.lowerPositionLimit[j]), float(r.model.upperPositionLimit[j])
 
 
 def crouch(r: RobotModel, angle: float = CROUCH) -> np.ndarray:
