@@ -17,6 +17,7 @@ the constraints allow. Units: metres, seconds. The QP is solved with the project
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,20 +56,20 @@ def _reference(phase: Phase, inward: float) -> np.ndarray:
 class ComPlan:
     """The planned CoM (and pendulum ZMP) on the knot grid; evaluate anywhere with :meth:`at`."""
 
-    h: float  # [s] knot spacing
+    knots: np.ndarray  # (N + 1,) [s] knot times (every phase boundary is a knot)
     z: float  # [m] CoM height above the ground
     states: np.ndarray  # (N + 1, 2, 3): knot, axis (x, y), (c, c', c'')
     jerks: np.ndarray  # (N, 2)
 
     @property
     def duration(self) -> float:
-        return self.h * len(self.jerks)
+        return float(self.knots[-1])
 
     def at(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(c, c', c'') of the horizontal CoM at times ``t`` (m,), each (m, 2)."""
         t = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, self.duration)
-        k = np.minimum((t / self.h).astype(int), len(self.jerks) - 1)
-        s = (t - k * self.h)[:, None]
+        k = np.clip(np.searchsorted(self.knots, t, side="right") - 1, 0, len(self.jerks) - 1)
+        s = (t - self.knots[k])[:, None]
         x = self.states[k]
         j = self.jerks[k]
         c = x[..., 0] + s * x[..., 1] + s**2 / 2 * x[..., 2] + s**3 / 6 * j
@@ -82,18 +83,27 @@ class ComPlan:
         return c - self.z / GRAVITY * a
 
 
-def _integration(h: float, N: int) -> tuple[np.ndarray, np.ndarray]:
-    """Matrices Sx (N+1, 3, 3), Su (N+1, 3, N): state_k = Sx[k] s0 + Su[k] u for one axis."""
-    A = np.array([[1.0, h, h * h / 2], [0.0, 1.0, h], [0.0, 0.0, 1.0]])
-    B = np.array([h**3 / 6, h * h / 2, h])
+def _step(h: float) -> tuple[np.ndarray, np.ndarray]:
+    return np.array([[1.0, h, h * h / 2], [0.0, 1.0, h], [0.0, 0.0, 1.0]]), np.array([h**3 / 6, h * h / 2, h])
+
+
+def _integration(hs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """For one axis, knot states ``Sx[k] s0 + Su[k] u`` (Sx (N+1, 3, 3), Su (N+1, 3, N)) and the states at the
+    middle of each interval (Mx (N, 3, 3), Mu (N, 3, N)), for interval durations ``hs`` (N,)."""
+    N = len(hs)
     Sx = np.empty((N + 1, 3, 3))
     Su = np.zeros((N + 1, 3, N))
+    Mx = np.empty((N, 3, 3))
+    Mu = np.zeros((N, 3, N))
     Sx[0] = np.eye(3)
-    for k in range(N):
-        Sx[k + 1] = A @ Sx[k]
-        Su[k + 1] = A @ Su[k]
+    for k, h in enumerate(hs):
+        A, B = _step(h)
+        Ah, Bh = _step(h / 2)
+        Sx[k + 1], Su[k + 1] = A @ Sx[k], A @ Su[k]
         Su[k + 1, :, k] = B
-    return Sx, Su
+        Mx[k], Mu[k] = Ah @ Sx[k], Ah @ Su[k]
+        Mu[k, :, k] = Bh
+    return Sx, Su, Mx, Mu
 
 
 def plan_com(
@@ -115,43 +125,50 @@ def plan_com(
     ``zmp_offset``: a callable t -> (m, 2) offset added to the pendulum ZMP in the constraints and the cost.
     Raises :class:`TrajectoryInfeasible` (requirement ``"zmp"``) when no CoM motion keeps the ZMP inside.
     """
-    T = phases[-1].t1
-    N = max(round(T / h), 2)
-    h = T / N
-    Sx, Su = _integration(h, N)
-    tk = np.arange(N + 1) * h
-    # Which phase each knot belongs to (a knot on a boundary takes the phase with the smaller polygon, so
-    # the ZMP is already inside the next stance sole at lift-off and still inside the last one at touchdown).
-    A_rows, refs = [], []
+    # Knots: every phase boundary, each phase cut into equal intervals of at most h.
+    knots = [0.0]
+    for ph in phases:
+        n_k = max(1, math.ceil(ph.duration / h - 1e-9))
+        knots.extend(ph.t0 + ph.duration * np.arange(1, n_k + 1) / n_k)
+    tk = np.array(knots)
+    hs = np.diff(tk)
+    N = len(hs)
+    Sx, Su, Mx, Mu = _integration(hs)
+    tm = tk[:-1] + hs / 2
+    # The polygon of each constrained instant (knots and interval middles). A knot on a boundary takes the
+    # single-support polygon, so the ZMP is already inside the stance sole at lift-off and still at touchdown.
     polygons = {id(p): support_polygon(p, foot_length, foot_width, margin) for p in phases}
-    for k, t in enumerate(tk):
+
+    def phase_at(t: float) -> Phase:
         cands = [p for p in phases if p.t0 - 1e-9 <= t <= p.t1 + 1e-9]
         single = [p for p in cands if p.kind != "double"]
-        ph = single[0] if single else cands[0]
-        A, b = polygons[id(ph)]
-        A_rows.append((k, A, b))
-        refs.append(_reference(ph, zmp_inward))
-    refs = np.array(refs)
+        return single[0] if single else cands[0]
+
+    refs = np.array([_reference(phase_at(t), zmp_inward) for t in tk])
     # Smooth the reference (a moving average over ~0.2 s) so the cost does not ask for ZMP jumps.
     width = max(1, round(0.1 / h))
     kernel = np.ones(2 * width + 1) / (2 * width + 1)
     padded = np.pad(refs, ((width, width), (0, 0)), mode="edge")
     refs = np.column_stack([np.convolve(padded[:, i], kernel, mode="valid") for i in range(2)])
-    off = np.zeros((N + 1, 2)) if zmp_offset is None else np.asarray(zmp_offset(tk), dtype=float)
+    t_all = np.concatenate([tk, tm])
+    Sx_all, Su_all = np.concatenate([Sx, Mx]), np.concatenate([Su, Mu])
+    A_rows = [(k, *polygons[id(phase_at(t))]) for k, t in enumerate(t_all)]
+    off = np.zeros((len(t_all), 2)) if zmp_offset is None else np.asarray(zmp_offset(t_all), dtype=float)
 
     s0 = [np.array([c_start[i], 0.0, 0.0]) for i in range(2)]
     # ZMP per knot and axis: p = Zx s0 + Zu u  (Zu (N+1, N)).
     zrow = np.array([1.0, 0.0, -z / GRAVITY])
-    Zu = np.einsum("j,kjn->kn", zrow, Su)
-    Zx = [np.einsum("j,kjm,m->k", zrow, Sx, s0[i]) for i in range(2)]
+    Zu = np.einsum("j,kjn->kn", zrow, Su_all)
+    Zx = [np.einsum("j,kjm,m->k", zrow, Sx_all, s0[i]) for i in range(2)]
+    nk = N + 1  # the cost uses the knots only
     n = 2 * N  # u = [u_x (N), u_y (N)]
     P = w_jerk * np.eye(n)
     q = np.zeros(n)
     for i in range(2):
         sl = slice(i * N, (i + 1) * N)
-        r = Zx[i] + off[:, i] - refs[:, i]
-        P[sl, sl] += w_zmp * Zu.T @ Zu
-        q[sl] += w_zmp * Zu.T @ r
+        r = Zx[i][:nk] + off[:nk, i] - refs[:, i]
+        P[sl, sl] += w_zmp * Zu[:nk].T @ Zu[:nk]
+        q[sl] += w_zmp * Zu[:nk].T @ r
     G, hv = [], []
     for k, A, b in A_rows:
         row = np.zeros((len(b), n))
@@ -180,4 +197,4 @@ def plan_com(
     states = np.empty((N + 1, 2, 3))
     for i in range(2):
         states[:, i, :] = Sx @ s0[i] + Su @ u[:, i]
-    return ComPlan(h, z, states, u)
+    return ComPlan(tk, z, states, u)

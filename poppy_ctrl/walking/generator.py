@@ -30,6 +30,8 @@ from poppy_ctrl.walking.com_plan import GRAVITY, ComPlan, plan_com
 from poppy_ctrl.walking.footsteps import Footstep, Phase, SolePose, Timing, support_sequence
 from poppy_ctrl.walking.tracker import TickTargets, TrackerWeights, WholeBodyTracker
 
+CLEARANCE_MARGIN = 1e-3  # [m] the swing path clears the requested height by this much (tracking error)
+
 
 @dataclass(frozen=True)
 class WalkSpec:
@@ -184,7 +186,9 @@ class WalkGenerator:
                 side = ph.swing_side
                 a = ph.left if side == "left" else ph.right
                 b = ph.swing_to
-                paths[k] = self.swing.plan((a.x, a.y, a.yaw), (b.x, b.y, b.yaw), ph.duration, spec.clearance)
+                paths[k] = self.swing.plan(
+                    (a.x, a.y, a.yaw), (b.x, b.y, b.yaw), ph.duration, spec.clearance + CLEARANCE_MARGIN
+                )
         t_swing = time.perf_counter()
         n = math.floor(phases[-1].t1 * spec.rate + 1e-9) + 1
         times = np.arange(n) * dt

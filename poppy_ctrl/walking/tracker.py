@@ -36,8 +36,8 @@ class TrackerWeights:
     """Soft-task weights ([cost] / [residual unit]^2)."""
 
     contact: float = 1e6  # sole in contact, position and orientation
-    swing_position: float = 1e4
-    swing_orientation: float = 1e3
+    swing_position: float = 1e6
+    swing_orientation: float = 1e6
     com_xy: float = 1e3
     com_z: float = 1e2
     pelvis: tuple[float, float, float] = (1e-2, 1.0, 1.0)  # roll, pitch, yaw (pelvis axes)
