@@ -1,4 +1,6 @@
-"""``poppy-ctrl simulate``: happy path (files loaded by their consumers), bad inputs (exit 2, one line, no file)."""
+"""``poppy-ctrl simulate``: happy path, bad inputs (exit 2, one line, no file).
+
+Walk files are written and read with the project's walk CSV (poppy_ctrl.walking.trajectory)."""
 
 from __future__ import annotations
 
@@ -8,13 +10,12 @@ import subprocess
 import sys
 
 import mujoco
-import numpy as np
 import pytest
 
 from poppy_ctrl.cli import main
 from poppy_ctrl.sim.model import default_model
 from poppy_ctrl.sim.scenarios import synthesize
-from poppy_ctrl.sim.walk_csv import read_walk_csv, write_walk_csv
+from poppy_ctrl.sim.walk_csv import write_walk
 
 
 @pytest.fixture(scope="module")
@@ -22,9 +23,9 @@ def walks(tmp_path_factory):
     sm = default_model()
     d = tmp_path_factory.mktemp("walks")
     stand, lean = d / "stand.csv", d / "lean.csv"
-    write_walk_csv(stand, synthesize(sm, "stand", 1.0))
-    write_walk_csv(lean, synthesize(sm, "lean", 2.5))
-    write_walk_csv(d / "stand_deg.csv", synthesize(sm, "stand", 0.5), units="deg")
+    write_walk(stand, synthesize(sm, "stand", 1.0))
+    write_walk(lean, synthesize(sm, "lean", 2.5))
+    write_walk(d / "stand_deg.csv", synthesize(sm, "stand", 0.5), units="deg")
     return d
 
 
@@ -42,11 +43,13 @@ def test_happy_path_writes_csv_report_and_model(capsys, tmp_path, walks):
     assert code == 0, err
     assert "stayed up" in stdout and str(out) in stdout, stdout
     sm = default_model()
-    limits = {j: tuple(sm.model.jnt_range[sm.model.joint(j).id]) for j in sm.joint_names}
-    sim = read_walk_csv(out, "rad", limits)  # the simulated CSV is itself a walk CSV
-    assert sim.t[-1] == pytest.approx(2.0), "1 s walk + 1 s hold"
     with out.open() as f:
         rows = list(csv.DictReader(f))
+    assert float(rows[-1]["t"]) == pytest.approx(2.0), "1 s walk + 1 s hold"
+    assert len(rows) == 101, "one row per 20 ms tick"
+    for name in sm.joint_names:
+        lo, hi = sm.model.jnt_range[sm.model.joint(name).id]
+        assert all(lo - 1e-9 <= float(r[name]) <= hi + 1e-9 for r in rows), f"{name} left its limits"
     assert {"l_force_z", "r_force_z", "fallen"} <= set(rows[0]), "force and fallen columns missing"
     assert all(r["fallen"] == "0" for r in rows)
     fz = float(rows[-1]["l_force_z"]) + float(rows[-1]["r_force_z"])
@@ -77,8 +80,10 @@ def test_degree_file_with_units_deg_and_a_push(capsys, tmp_path, walks):
         capsys, str(walks / "stand_deg.csv"), "--units", "deg", "--out", str(out), "--push", "0.2,1,0,0.05"
     )
     assert code == 0, err
-    sim = read_walk_csv(out, "deg")
-    assert np.all(np.abs(sim.q) < np.radians(20)), "a standing robot's joints stay near 0"
+    with out.open() as f:
+        rows = list(csv.DictReader(f))
+    sm = default_model()
+    assert all(abs(float(r[j])) < 20 for r in rows for j in sm.joint_names), "joints stay near 0 (in degrees)"
 
 
 def _corrupt(src, dst, fn):
@@ -108,9 +113,10 @@ BAD_FILES = {
     "nan": (_set("l_knee_y", "nan"), "not finite"),
     "text": (_set("com_x", "abc"), "not a number"),
     "phase": (_set("phase", "hopping"), "phase"),
-    "time": (_set("t", "0.0", row=3), "increase"),
+    "time": (_set("t", "0.0", row=3), "uniform increasing"),
+    "fk": (_set("com_x", "0.05"), "forward kinematics"),
     "quat": (_set("base_qw", "0.5"), "quaternion"),
-    "limit": (_set("l_knee_y", "1.0e1"), "--units deg"),
+    "limit": (_set("l_knee_y", "1.0e1"), "is the file in deg"),
     "no_base": (_drop("base_qx"), "base_qx"),
     "joint_missing": (_drop("r_ankle_y"), "r_ankle_y"),
 }

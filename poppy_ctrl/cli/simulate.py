@@ -88,11 +88,10 @@ def run(args: argparse.Namespace) -> int:
     from poppy_ctrl.sim.model import default_model
     from poppy_ctrl.sim.replay import replay
     from poppy_ctrl.sim.report import build_report, write_report, write_sim_csv
-    from poppy_ctrl.sim.walk_csv import read_walk_csv
+    from poppy_ctrl.sim.walk_csv import read_walk
 
     sm = default_model(args.model, timestep=args.timestep, p_gain=args.p_gain)
-    limits = {j: tuple(sm.model.jnt_range[sm.model.joint(j).id]) for j in sm.joint_names}
-    walk = read_walk_csv(args.walk, args.units, limits)
+    walk = read_walk(args.walk, args.model, args.units)
     result = replay(sm, walk, pushes=pushes, hold=args.hold)
     report = build_report(result, source=args.walk, model=args.model, p_gain=args.p_gain)
     write_sim_csv(args.out, result, args.units)

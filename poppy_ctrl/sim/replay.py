@@ -24,7 +24,7 @@ import numpy as np
 
 from poppy_ctrl.exceptions import InvalidInput
 from poppy_ctrl.sim.model import FLOOR, ROOT_JOINT, SimModel
-from poppy_ctrl.sim.walk_csv import WalkTrajectory
+from poppy_ctrl.sim.walk_csv import PlannedWalk
 
 GOAL_PERIOD = 0.02  # [s] pypot's control loop (50 Hz)
 HOLD = 1.0  # [s] the last goal is held this long after the walk
@@ -58,7 +58,7 @@ class SimResult:
     goal (M, n) [rad] (the goal in force during the tick), com (M, 3), cop (M, 2) (NaN without contact),
     soles (M, 2, 3) sole-centre positions, force (M, 2, 3) contact force on each sole [N, world], fallen (M,)."""
 
-    walk: WalkTrajectory
+    walk: PlannedWalk
     joint_names: list[str]
     t: np.ndarray
     phase: list[str]
@@ -107,7 +107,7 @@ def _z_axis_xyzw(q: np.ndarray) -> np.ndarray:
 
 def replay(
     sm: SimModel,
-    walk: WalkTrajectory,
+    walk: PlannedWalk,
     pushes: list[Push] | tuple[Push, ...] = (),
     hold: float = HOLD,
     goal_period: float = GOAL_PERIOD,

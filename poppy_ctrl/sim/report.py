@@ -14,7 +14,7 @@ import numpy as np
 
 from poppy_ctrl.io import atomic_write, write_csv
 from poppy_ctrl.sim.replay import FALL_HEIGHT_DROP, FALL_TILT, SimResult
-from poppy_ctrl.sim.walk_csv import BASE_COLUMNS, COM_COLUMNS, SOLE_COLUMNS, UNITS, ZMP_COLUMNS
+from poppy_ctrl.walking.trajectory import BASE_COLUMNS, COM_COLUMNS, SOLE_COLUMNS, UNITS, ZMP_COLUMNS
 
 FORCE_COLUMNS = ("l_force_x", "l_force_y", "l_force_z", "r_force_x", "r_force_y", "r_force_z")
 SUPPORT = {"double": (0, 1), "left": (0,), "right": (1,)}

@@ -25,7 +25,7 @@ import numpy as np
 
 from poppy_ctrl.exceptions import UnknownName
 from poppy_ctrl.sim.model import ROOT_JOINT, SOLE_FRAMES, SimModel
-from poppy_ctrl.sim.walk_csv import WalkTrajectory
+from poppy_ctrl.sim.walk_csv import PlannedWalk
 
 SCENARIOS = ("stand", "squat", "lean")
 RATE = 50.0  # [Hz] pypot's control loop: one row every 20 ms
@@ -56,7 +56,7 @@ def _profiles(name: str, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     raise UnknownName("scenario", name, SCENARIOS)
 
 
-def synthesize(sm: SimModel, name: str, duration: float = 5.0, rate: float = RATE) -> WalkTrajectory:
+def synthesize(sm: SimModel, name: str, duration: float = 5.0, rate: float = RATE) -> PlannedWalk:
     """The walk-format trajectory of scenario ``name`` for model ``sm``, ``duration`` [s] at ``rate`` [Hz]."""
     if name not in SCENARIOS:
         raise UnknownName("scenario", name, SCENARIOS)
@@ -96,7 +96,7 @@ def synthesize(sm: SimModel, name: str, duration: float = 5.0, rate: float = RAT
         mujoco.mj_comPos(m, d)
         com[k] = d.subtree_com[sm.root_body]
         soles[k] = [d.site_xpos[s] for s in sites]
-    return WalkTrajectory(
+    return PlannedWalk(
         t=t,
         phase=["double"] * n,
         base=base,
