@@ -15,7 +15,7 @@ import walk_scenarios as ws
 
 from poppy_ctrl.exceptions import InvalidInput, JointLimitViolation, WalkInfeasible
 from poppy_ctrl.walking import WalkTrajectory, check_walk, support_phases
-from poppy_ctrl.walking.checks import lie_derivatives, polygon_margin, sole_rectangle
+from poppy_ctrl.walking.checks import hull_margin, lie_derivatives, sole_rectangle
 
 ROUND_TRIP_TOL = 1e-12  # [m, rad]
 STATIC_ZMP_TOL = 1e-9  # [m] a motionless robot's ZMP is its CoM projection
@@ -246,12 +246,12 @@ def test_zmp_agrees_with_the_root_wrench_of_inverse_dynamics(robot):
         np.testing.assert_allclose(report.zmp[k], zmp, atol=1e-9)
 
 
-def test_polygon_margin_is_a_signed_distance():
-    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
-    assert polygon_margin(np.array([0.5, 0.5]), square) == pytest.approx(0.5)
-    assert polygon_margin(np.array([0.9, 0.5]), square) == pytest.approx(0.1)
-    assert polygon_margin(np.array([1.3, 0.5]), square) == pytest.approx(-0.3)
-    assert polygon_margin(np.array([1.3, 1.4]), square) == pytest.approx(-0.5)  # nearest: the corner
+def test_hull_margin_is_a_signed_distance():
+    # a unit square given with an interior point and a point on an edge, in no particular order
+    pts = np.array([[1.0, 1.0], [0.0, 0.0], [0.5, 0.5], [1.0, 0.0], [0.5, 0.0], [0.0, 1.0]])
+    p = np.array([[0.5, 0.5], [0.9, 0.5], [1.3, 0.5], [1.3, 1.4], [0.5, -0.2]])
+    margin = hull_margin(np.repeat(pts[None], len(p), axis=0), p)
+    np.testing.assert_allclose(margin, [0.5, 0.1, -0.3, -0.5, -0.2], atol=1e-12)  # -0.5: nearest is the corner
 
 
 @pytest.mark.parametrize(("model", "size"), [("paper", (0.145, 0.05)), ("real", (0.144, 0.052))])
@@ -409,3 +409,17 @@ def test_report_summarises_for_json(robot, one_leg):
     assert [s["kind"] for s in d["phase_slip"]] == ["left", "double"]
     assert d["max_pelvis_roll_deg"] == pytest.approx(math.degrees(report.max_pelvis_roll))
     assert report.rms_within_advice == all(v <= 0.2 for v in report.rms_torque_ratio.values())
+
+
+def test_csv_needs_a_planned_zmp_and_the_walks_model(tmp_path, robot, standing):
+    with pytest.raises(InvalidInput, match="zmp_plan"):
+        dataclasses.replace(standing, zmp_plan=None).to_csv(tmp_path / "walk.csv", robot)
+    assert list(tmp_path.iterdir()) == []
+    paper, real = ws.robot("paper"), ws.robot("real")
+    path = tmp_path / "paper.csv"
+    ws.standing(paper).to_csv(path, paper)
+    with pytest.raises(InvalidInput, match=r"another model|outside the joint limits"):
+        WalkTrajectory.read_csv(path, real)
+    _rewrite(path, lambda rows: [row.append("1.0") for row in rows])  # an extra, unnamed column
+    with pytest.raises(InvalidInput, match="unknown column"):
+        WalkTrajectory.read_csv(path, paper)

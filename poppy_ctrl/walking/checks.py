@@ -318,38 +318,27 @@ def sole_rectangle(robot: RobotModel, foot: str, sole_size: tuple[float, float] 
     return np.array([cx - size[0] / 2, cx + size[0] / 2, cy - size[1] / 2, cy + size[1] / 2])
 
 
-def _hull(points: np.ndarray) -> np.ndarray:
-    """Convex hull (counter-clockwise, no repeated point) of 2-D points (n, 2) by the monotone chain."""
-    pts = sorted(map(tuple, points))
+def hull_margin(points: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Signed distance [m] of 2-D points ``p`` (m, 2) to the convex hull of ``points`` (m, n, 2): > 0 inside.
 
-    def half(seq):
-        out: list = []
-        for p in seq:
-            while (
-                len(out) >= 2
-                and ((out[-1][0] - out[-2][0]) * (p[1] - out[-2][1]) - (out[-1][1] - out[-2][1]) * (p[0] - out[-2][0]))
-                <= 0
-            ):
-                out.pop()
-            out.append(p)
-        return out
-
-    lower, upper = half(pts), half(reversed(pts))
-    return np.array(lower[:-1] + upper[:-1])
-
-
-def polygon_margin(point: np.ndarray, polygon: np.ndarray) -> float:
-    """Signed distance [m] of a 2-D point to a convex counter-clockwise polygon (k, 2): > 0 inside."""
-    a = polygon
-    b = np.roll(polygon, -1, axis=0)
-    edge = b - a
-    length = np.linalg.norm(edge, axis=1)
-    rel = point - a
-    inside = (edge[:, 0] * rel[:, 1] - edge[:, 1] * rel[:, 0]) / length  # distance to each edge's line
-    if np.all(inside >= 0.0):
-        return float(inside.min())
-    s = np.clip(np.einsum("ij,ij->i", rel, edge) / length**2, 0.0, 1.0)
-    return -float(np.min(np.linalg.norm(rel - s[:, None] * edge, axis=1)))
+    Vectorised over the m samples: the hull's edges are the point pairs with every point on one side.
+    """
+    n = points.shape[1]
+    i, j = np.triu_indices(n, 1)
+    a, e = points[:, i], points[:, j] - points[:, i]  # (m, E, 2) pair origins and directions
+    length = np.linalg.norm(e, axis=2)
+    ok = length > 1e-12
+    length = np.where(ok, length, 1.0)
+    rel = points[:, None, :, :] - a[:, :, None, :]  # (m, E, n, 2)
+    side = (e[:, :, None, 0] * rel[..., 1] - e[:, :, None, 1] * rel[..., 0]) / length[:, :, None]
+    left, right = (side >= -1e-12).all(axis=2), (side <= 1e-12).all(axis=2)
+    edge = ok & (left | right)
+    rp = p[:, None, :] - a
+    inside = np.where(left, 1.0, -1.0) * (e[..., 0] * rp[..., 1] - e[..., 1] * rp[..., 0]) / length
+    d_in = np.where(edge, inside, np.inf).min(axis=1)
+    s = np.clip(np.einsum("mek,mek->me", rp, e) / length**2, 0.0, 1.0)
+    d_out = np.where(edge, np.linalg.norm(rp - s[..., None] * e, axis=2), np.inf).min(axis=1)
+    return np.where(d_in >= 0.0, d_in, -d_out)
 
 
 def _rotation_angle(R: np.ndarray) -> float:
@@ -411,24 +400,33 @@ class _SplitQP:
             P=np.eye(12), q=np.zeros(12), G=np.zeros((18, 12)), h=np.zeros(18), A=np.zeros((6, 12)), b=np.zeros(6)
         )
 
-    def solve(self, tau: np.ndarray, J: np.ndarray, R: np.ndarray) -> np.ndarray | None:
-        """The wrenches (2, 6) or None if no split exists; ``tau`` = rnea (nv,), J (2, 6, nv), R (2, 3, 3)."""
-        pb = self.problem
-        B = np.hstack([J[0][:, 6:].T, J[1][:, 6:].T])  # (nj, 12): joint torque of the wrenches
-        pb.A[:] = np.hstack([J[0][:, :6].T, J[1][:, :6].T])
-        pb.b[:] = tau[:6]
-        WB = self.w2[:, None] * B
-        pb.P[:] = B.T @ WB
-        pb.P[np.diag_indices(12)] += SPLIT_REGULARISATION
-        pb.q[:] = -WB.T @ tau[6:]
+    def solve_all(self, tau: np.ndarray, J: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """Wrenches (k, 2, 6) of k samples (NaN where no split exists).
+
+        ``tau`` = rnea (k, nv), ``J`` sole Jacobians (k, 2, 6, nv), ``R`` sole rotations (k, 2, 3, 3).
+        """
+        k = len(tau)
+        JT = J.transpose(0, 3, 1, 2)  # (k, nv, 2, 6): generalised force of each sole wrench
+        A = JT[:, :6].reshape(k, 6, 12)
+        B = JT[:, 6:].reshape(k, -1, 12)  # (k, nj, 12): joint torques of the wrenches
+        WB = self.w2[None, :, None] * B
+        P = np.einsum("kji,kjl->kil", B, WB)
+        P[:, np.arange(12), np.arange(12)] += SPLIT_REGULARISATION
+        q = -np.einsum("kji,kj->ki", WB, tau[:, 6:])
+        G = np.zeros((k, 18, 12))
         for i, (Cf, Cn) in enumerate(self.C):
-            pb.G[9 * i : 9 * i + 9, 6 * i : 6 * i + 3] = Cf @ R[i].T
-            pb.G[9 * i : 9 * i + 9, 6 * i + 3 : 6 * i + 6] = Cn @ R[i].T
-        try:
-            x = self.backend.solve(pb).x
-        except SolverFailed:
-            return None
-        return x.reshape(2, 6)
+            RT = R[:, i].transpose(0, 2, 1)
+            G[:, 9 * i : 9 * i + 9, 6 * i : 6 * i + 3] = Cf @ RT
+            G[:, 9 * i : 9 * i + 9, 6 * i + 3 : 6 * i + 6] = Cn @ RT
+        out = np.full((k, 2, 6), np.nan)
+        pb = self.problem
+        for s in range(k):
+            pb.P, pb.q, pb.G, pb.A, pb.b = P[s], q[s], G[s], A[s], tau[s, :6]
+            try:
+                out[s] = self.backend.solve(pb).x.reshape(2, 6)
+            except SolverFailed:
+                pass
+        return out
 
 
 def check_walk(
@@ -541,34 +539,30 @@ def check_walk(
     for ph in phases:
         stance_of[ph.start : ph.stop] = [f in ph.stance for f in FEET]
     margin = np.full(m, -np.inf)
-    for k in range(m):
-        if fz[k] > 0:
-            pts = world_corners[k, stance_of[k], :, :2].reshape(-1, 2)
-            margin[k] = polygon_margin(zmp[k], _hull(pts))
+    for pattern in ((True, False), (False, True), (True, True)):
+        rows = np.flatnonzero((stance_of == pattern).all(axis=1) & (fz > 0))
+        if len(rows):
+            pts = world_corners[rows][:, list(pattern)][..., :2].reshape(len(rows), -1, 2)
+            margin[rows] = hull_margin(pts, zmp[rows])
 
     # ---- contact wrenches and joint torques
-    torque = np.full((m, nj), np.nan)
     contact = np.full((m, 2, 6), np.nan)
     friction = np.zeros(m)
-    split_failed = np.zeros(m, dtype=bool)
-    split = None
-    for k in range(m):
-        feet = np.flatnonzero(stance_of[k])
-        if len(feet) == 1:
-            i = feet[0]
-            w = np.linalg.solve(jac[k, i, :, :6].T, tau_id[k, :6])
-            contact[k, i] = w
-            torque[k] = tau_id[k, 6:] - jac[k, i, :, 6:].T @ w
-            f_local = rot[k, i].T @ w[:3]
-            friction[k] = math.hypot(f_local[0], f_local[1]) / f_local[2] if f_local[2] > 0 else np.inf
-        else:
-            split = split or _SplitQP(rects, effort, mu, backend)
-            w2 = split.solve(tau_id[k], jac[k], rot[k])
-            if w2 is None:
-                split_failed[k] = True
-            else:
-                contact[k] = w2
-                torque[k] = tau_id[k, 6:] - jac[k, 0, :, 6:].T @ w2[0] - jac[k, 1, :, 6:].T @ w2[1]
+    one_foot = stance_of.sum(axis=1) == 1
+    for k in np.flatnonzero(one_foot):
+        i = int(np.flatnonzero(stance_of[k])[0])
+        w = np.linalg.solve(jac[k, i, :, :6].T, tau_id[k, :6])
+        contact[k, i] = w
+        f_local = rot[k, i].T @ w[:3]
+        friction[k] = math.hypot(f_local[0], f_local[1]) / f_local[2] if f_local[2] > 0 else np.inf
+    double = np.flatnonzero(~one_foot)
+    if len(double):
+        contact[double] = _SplitQP(rects, effort, mu, backend).solve_all(tau_id[double], jac[double], rot[double])
+    split_failed = ~one_foot & np.isnan(contact).any(axis=(1, 2))
+    # tau = rnea - sum_c J_c^T w_c (a swing sole's wrench is NaN: left out)
+    applied = np.einsum("kcjv,kcj->kv", jac, np.nan_to_num(contact))
+    torque = tau_id[:, 6:] - applied[:, 6:]
+    torque[split_failed] = np.nan
 
     checks: list[Check] = []
 
