@@ -61,7 +61,6 @@ from poppy_ctrl.qp import QPProblem, make_backend
 from poppy_ctrl.qp.backends import ProxSuiteBackend
 from poppy_ctrl.walking.trajectory import FEET, WalkTrajectory, support_phases
 
-GRAVITY = np.array([0.0, 0.0, -9.81])  # [m/s^2] world frame, as Pinocchio's default model.gravity
 LIMIT_TOL = 1e-9  # [rad] slack on joint limits
 ROBOTIS_RMS_ADVICE = 0.2  # Robotis: sustained load at most 1/5 of the stall torque (reported, not enforced)
 DEFAULT_CLEARANCE = 0.01  # [m] requested swing clearance when neither the caller nor the walk gives one
@@ -493,6 +492,7 @@ def check_walk(
     corners = [np.array([[r[i], r[j], 0.0] for i, j in ((0, 2), (1, 2), (1, 3), (0, 3))]) for r in rects]
     fids = [robot.frame_id(f) for f in FEET]
     mass = sum(inertia.mass for inertia in model.inertias)
+    gravity = model.gravity.linear.copy()  # [m/s^2] world frame (Pinocchio default: -9.81 z)
 
     t, q = traj.t, traj.q
     m = len(traj)
@@ -510,7 +510,7 @@ def check_walk(
     for k in range(m):
         dhg = pin.computeCentroidalMomentumTimeVariation(model, data, q[k], v[k], a[k])
         com[k] = data.com[0]
-        wrench[k, :3] = dhg.linear - mass * GRAVITY
+        wrench[k, :3] = dhg.linear - mass * gravity
         wrench[k, 3:] = dhg.angular
         tau_id[k] = pin.rnea(model, data, q[k], v[k], a[k])
         pin.computeJointJacobians(model, data, q[k])
