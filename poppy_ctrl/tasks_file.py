@@ -40,6 +40,7 @@ KIND = "ik_targets"
 KINDS = {
     "ik_targets": "poppy_ctrl.tasks_file:load_task_file",
     "swing_grid": "poppy_ctrl.trajopt.grid:load_grid",
+    "walk": "poppy_ctrl.scenarios.walk:load_walk_scenario",
 }
 FRAMES = ("paper", "base")
 UNITS = {"cm": M_PER_CM, "m": 1.0}

@@ -58,9 +58,8 @@ DEMO_STEPS: tuple[DemoStep, ...] = (
     DemoStep("ik_benchmark", "ik_benchmark.py", ("--smoke",)),  # every IK method, same targets (~15 s; full ~7 min)
     DemoStep("step_benchmark", "step_benchmark.py"),  # one control tick, Placo vs ours (~2 s)
     DemoStep("swing_benchmark", "swing_benchmark.py", ("--smoke",)),
-    DemoStep(
-        "swing_example", "swing_example.py"
-    ),  # one swing per leg: CSV + pypot Move files (~2 s)  # swing optimiser (~3 s; full grid ~2 min)
+    DemoStep("swing_example", "swing_example.py"),  # one swing per leg: CSV + pypot Move files (~2 s)
+    DemoStep("walk_example", "walk_example.py"),  # the forward walk on both models, checked, with plots (~20 s)
 )
 
 

@@ -185,7 +185,7 @@ def plan_com(
             beq.append(target - Sx[N, j] @ s0[i])
     problem = QPProblem(P, q, G=np.vstack(G), h=np.concatenate(hv), A=np.array(Aeq), b=np.array(beq))
     try:
-        sol = solve_qp(problem, "proxsuite")
+        sol = solve_qp(problem, "daqp_direct")
     except SolverFailed as e:
         raise TrajectoryInfeasible(
             f"no CoM motion keeps the ZMP {margin * 1000:.0f} mm inside the support polygons at height {z} m "

@@ -95,9 +95,14 @@ def walk_command(
 ) -> tuple[SolePose, SolePose, list[Footstep]]:
     """Footsteps of a regular walk: start and end with the feet side by side, ``width`` apart.
 
-    Each step moves the walk's frame (the middle between the feet) by ``length`` forward, ``lateral`` to the
-    left and ``turn`` [rad] about z, and puts the swing foot beside it; the last step only brings the feet
-    together. Stepping in place: ``length = lateral = turn = 0``. Returns (left start, right start, steps).
+    Each step moves the walk's frame (the middle between the feet) by ``length`` forward and ``turn`` [rad]
+    about z, and puts the swing foot beside it; the last step only brings the feet together. Stepping in
+    place: ``length = lateral = turn = 0``.
+
+    Sideways (``lateral`` [m] per pair of steps, + = left): the soles can never stand wider apart than the
+    zero-pose width (the legs and the pelvis form a linkage at full stretch there), so each pair first
+    brings the trailing foot ``lateral`` closer, then moves the leading foot out; ``first`` is ignored and the
+    trailing foot goes first. Returns (left start, right start, steps).
     """
     if steps < 1:
         raise InvalidInput(f"steps = {steps} must be >= 1")
@@ -106,19 +111,28 @@ def walk_command(
     x = y = yaw = 0.0
     half = width / 2
 
-    def place(side: str, fx: float, fy: float, fyaw: float) -> SolePose:
+    def place(side: str, fx: float, fy: float, fyaw: float, shift: float = 0.0) -> SolePose:
         s = 1.0 if side == "left" else -1.0
-        return SolePose(fx - s * half * math.sin(fyaw), fy + s * half * math.cos(fyaw), fyaw)
+        c, sn = math.cos(fyaw), math.sin(fyaw)
+        off = s * half + shift  # along the frame's y axis
+        return SolePose(fx - sn * off, fy + c * off, fyaw)
 
     left0, right0 = place("left", x, y, yaw), place("right", x, y, yaw)
     out = []
-    side = first
+    side = first if lateral == 0.0 else ("right" if lateral > 0 else "left")
+    trailing = side
     for k in range(steps):
+        shift = 0.0
+        if lateral != 0.0:
+            if side == trailing:
+                shift = lateral  # the trailing foot closes in by |lateral|
+            else:
+                c, s = math.cos(yaw), math.sin(yaw)
+                x, y = x - s * lateral, y + c * lateral  # the leading foot opens out: the frame moves
         if k < steps - 1:
-            # Lateral steps and turns lead with the foot on their side; the frame advances every step.
             c, s = math.cos(yaw), math.sin(yaw)
-            x, y, yaw = x + c * length - s * lateral, y + s * length + c * lateral, yaw + turn
-        out.append(Footstep(side, place(side, x, y, yaw)))
+            x, y, yaw = x + c * length, y + s * length, yaw + turn
+        out.append(Footstep(side, place(side, x, y, yaw, shift)))
         side = OTHER[side]
     return left0, right0, out
 

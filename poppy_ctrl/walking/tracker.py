@@ -5,11 +5,12 @@ Each tick solves, from the previous tick's configuration ``q_prev``, the positio
     minimize  sum of weighted task residuals^2   over q
     subject to  joint limits,   |q_j - q_prev_j| <= v_max dt   (the motors' speeds over one tick)
 
-by Gauss-Newton steps (each a QP in the tangent displacement, the project's IK builder and QP backend)
-until the step is below ``step_tol``. Tasks: both soles' poses (very stiff for a foot in contact, stiff for a
-swinging one), the CoM, the pelvis orientation (yaw and pitch; roll left free so the stance hip can roll the
-pelvis), and a weak posture. The stance soles are soft only in name: their weight is 1e4 times the CoM's,
-and the targets are exactly reachable, so a converged tick leaves them where they are to ~1e-7 m; the
+by Gauss-Newton steps (each a QP in the tangent displacement, the project's IK builder and a QP backend)
+until the step is below ``step_tol``, at most ``max_iterations`` (2 by default: from the previous tick's
+configuration two steps leave the stance soles within ~5 um, as eight do). Tasks: both soles' poses (as
+stiff for a swinging sole as for a contact: a weight switch at lift-off kicks the ZMP), the CoM, the pelvis
+orientation (yaw and pitch; roll left free so the stance hip can roll the pelvis), and a weak posture. The
+targets are exactly reachable, so the stiff soles stay where they are to a few micrometres; the
 independent checker measures the slip on the written trajectory.
 
 Why the torso joint: with both soles flat the legs and the pelvis form a locked linkage (no lateral CoM
@@ -75,8 +76,8 @@ class WholeBodyTracker:
         dt: float,
         posture: np.ndarray,
         weights: TrackerWeights | None = None,
-        max_iterations: int = 8,
-        step_tol: float = 1e-9,
+        max_iterations: int = 2,
+        step_tol: float = 1e-8,
         backend: str = "daqp_direct",
     ):
         if not robot.floating:

@@ -1,0 +1,194 @@
+"""Walk scenario files (``kind = "walk"``): footsteps or a walk command, timing, motion, model, stepper.
+
+Schema 1 (every key optional unless marked; units in the key names' comments; unknown keys are errors)::
+
+    kind = "walk"                      # required
+    schema = 1                         # required
+    name = "forward"                   # required
+    description = "..."
+    model = "paper" | "real"           # default "paper"
+    stepper = "qp" | "placo"           # whole-body tracker, default "qp"
+
+    [walk]                             # a walk command (or [[footsteps]], not both)
+    steps = 6                          # number of steps, 1 .. 40
+    length = 0.04                      # [m] forward per step, -0.08 .. 0.08
+    lateral = 0.0                      # [m] leftward per step, -0.04 .. 0.04
+    turn_deg = 0.0                     # [deg] per step, -20 .. 20
+    width = 0.142                      # [m] between the soles' centres; default: the model's zero-pose width
+    first = "left" | "right"           # the first swing foot, default "left"
+
+    [[footsteps]]                      # explicit footsteps instead of [walk]; feet start side by side
+    side = "left"                      # at the model's zero-pose width
+    x = 0.04                           # [m] world
+    y = 0.071                          # [m] world
+    yaw_deg = 0.0                      # [deg]
+
+    [timing]                           # [s]
+    single = 0.6                       # single support (one swing), 0.2 .. 5
+    double = 0.3                       # double support between steps, 0.05 .. 5
+    start = 0.8                        # first stand (weight shift), 0.2 .. 10
+    end = 0.8                          # last stand, 0.2 .. 10
+
+    [motion]
+    clearance = 0.02                   # [m] swing sole height at mid-swing, 0.005 .. 0.05
+    com_height = 0.5                   # [m] CoM above the ground; default: the nominal stance's
+    knee_deg = 20.0                    # [deg] nominal knee flexion, 5 .. 60
+    zmp_margin = 0.01                  # [m] ZMP inside the support polygons, 0 .. 0.02
+    zmp_inward = 0.01                  # [m] single-support ZMP reference towards the other foot, 0 .. 0.02
+    rate = 50.0                        # [Hz] control rate, 10 .. 500
+
+Errors are :class:`~poppy_ctrl.tasks_file.TaskFileError` naming the file, the key path and what is allowed.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from poppy_ctrl.model import params as P
+from poppy_ctrl.tasks_file import TaskFileError
+from poppy_ctrl.walking.footsteps import Footstep, SolePose, Timing, walk_command
+from poppy_ctrl.walking.generator import WalkSpec
+
+KIND = "walk"
+SCHEMA = 1
+STEPPERS = ("qp", "placo")
+TOP_KEYS = {"kind", "schema", "name", "description", "model", "stepper", "walk", "footsteps", "timing", "motion"}
+WALK_KEYS = {"steps", "length", "lateral", "turn_deg", "width", "first"}
+STEP_KEYS = {"side", "x", "y", "yaw_deg"}
+# key: (default, lower, upper) in the file's units
+TIMING = {"single": (0.6, 0.2, 5.0), "double": (0.3, 0.05, 5.0), "start": (0.8, 0.2, 10.0), "end": (0.8, 0.2, 10.0)}
+MOTION = {
+    "clearance": (0.02, 0.005, 0.05),
+    "com_height": (None, 0.2, 0.7),
+    "knee_deg": (20.0, 5.0, 60.0),
+    "zmp_margin": (0.01, 0.0, 0.02),
+    "zmp_inward": (0.01, 0.0, 0.02),
+    "rate": (50.0, 10.0, 500.0),
+}
+
+
+@dataclass(frozen=True)
+class WalkScenario:
+    """A loaded walk file: its name, description, stepper and the generator's :class:`WalkSpec`."""
+
+    source: str
+    name: str
+    description: str
+    stepper: str
+    spec: WalkSpec
+
+
+def _fail(path, key: str, msg: str):
+    raise TaskFileError(f'{path}: "{key}" {msg}')
+
+
+def _table(path, key: str, value, allowed: set[str]) -> dict:
+    if not isinstance(value, dict):
+        _fail(path, key, f"must be a table, got {type(value).__name__}")
+    unknown = sorted(set(value) - allowed)
+    if unknown:
+        _fail(path, f"{key}.{unknown[0]}" if key else unknown[0], f"is not a known key; allowed: {sorted(allowed)}")
+    return value
+
+
+def _number(path, key: str, value, lo: float, hi: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        _fail(path, key, f"= {value!r} must be a number in [{lo}, {hi}]")
+    v = float(value)
+    if not (math.isfinite(v) and lo <= v <= hi):
+        _fail(path, key, f"= {value!r} is outside the allowed range [{lo}, {hi}]")
+    return v
+
+
+def _choice(path, key: str, value, choices) -> str:
+    if value not in choices:
+        _fail(path, key, f"= {value!r} must be one of {list(choices)}")
+    return value
+
+
+def load_walk_scenario(path: str | Path) -> WalkScenario:
+    """Read and validate a walk scenario file (schema in the module docstring)."""
+    path = Path(path)
+    if not path.is_file():
+        raise TaskFileError(
+            f'walk scenario "{path}" does not exist' if not path.exists() else f'"{path}" is not a file'
+        )
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as e:
+        raise TaskFileError(f"{path}: not UTF-8 text ({e.reason} at byte {e.start})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise TaskFileError(f"{path}: not valid TOML: {e}") from None
+    _table(path, "", data, TOP_KEYS)
+    if data.get("kind") != KIND:
+        _fail(path, "kind", f'= {data.get("kind")!r} must be "{KIND}" for a walk scenario')
+    if data.get("schema") != SCHEMA or isinstance(data.get("schema"), bool):
+        _fail(path, "schema", f"= {data.get('schema')!r} must be {SCHEMA}")
+    name = data.get("name")
+    if not isinstance(name, str) or not name.strip():
+        _fail(path, "name", "is required: a non-empty string")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        _fail(path, "description", "must be a string")
+    model = _choice(path, "model", data.get("model", "paper"), P.MODELS)
+    stepper = _choice(path, "stepper", data.get("stepper", "qp"), STEPPERS)
+    natural = 2 * P.GEOMETRIES[model].sole_lateral
+    if ("walk" in data) == ("footsteps" in data):
+        _fail(path, "walk", "or [[footsteps]]: give exactly one of them")
+    if "walk" in data:
+        w = _table(path, "walk", data["walk"], WALK_KEYS)
+        steps = w.get("steps", 4)
+        if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= 40:
+            _fail(path, "walk.steps", f"= {steps!r} must be an integer in [1, 40]")
+        left, right, footsteps = walk_command(
+            steps,
+            _number(path, "walk.length", w.get("length", 0.0), -0.08, 0.08),
+            _number(path, "walk.width", w.get("width", natural), 0.05, 0.2),
+            math.radians(_number(path, "walk.turn_deg", w.get("turn_deg", 0.0), -20.0, 20.0)),
+            _number(path, "walk.lateral", w.get("lateral", 0.0), -0.04, 0.04),
+            _choice(path, "walk.first", w.get("first", "left"), ("left", "right")),
+        )
+    else:
+        raw = data["footsteps"]
+        if not isinstance(raw, list) or not raw or len(raw) > 40:
+            _fail(path, "footsteps", "must be a list of 1 to 40 [[footsteps]] tables")
+        half = natural / 2
+        left, right = SolePose(0.0, half, 0.0), SolePose(0.0, -half, 0.0)
+        footsteps, last = [], None
+        for i, st in enumerate(raw):
+            key = f"footsteps[{i}]"
+            st = _table(path, key, st, STEP_KEYS)
+            side = _choice(path, f"{key}.side", st.get("side"), ("left", "right"))
+            if side == last:
+                _fail(path, f"{key}.side", f'= "{side}" repeats the previous step\'s foot; steps must alternate')
+            last = side
+            pose = SolePose(
+                _number(path, f"{key}.x", st.get("x"), -10.0, 10.0),
+                _number(path, f"{key}.y", st.get("y"), -10.0, 10.0),
+                math.radians(_number(path, f"{key}.yaw_deg", st.get("yaw_deg", 0.0), -180.0, 180.0)),
+            )
+            footsteps.append(Footstep(side, pose))
+    t = _table(path, "timing", data.get("timing", {}), set(TIMING))
+    timing = Timing(**{k: _number(path, f"timing.{k}", t.get(k, d), lo, hi) for k, (d, lo, hi) in TIMING.items()})
+    m = _table(path, "motion", data.get("motion", {}), set(MOTION))
+    motion = {}
+    for k, (d, lo, hi) in MOTION.items():
+        v = m.get(k, d)
+        motion[k] = None if v is None else _number(path, f"motion.{k}", v, lo, hi)
+    spec = WalkSpec(
+        left,
+        right,
+        tuple(footsteps),
+        timing,
+        clearance=motion["clearance"],
+        com_height=motion["com_height"],
+        knee=math.radians(motion["knee_deg"]),
+        zmp_margin=motion["zmp_margin"],
+        zmp_inward=motion["zmp_inward"],
+        rate=motion["rate"],
+        model=model,
+    )
+    return WalkScenario(str(path), name.strip(), description, stepper, spec)

@@ -1,0 +1,117 @@
+"""``poppy-ctrl walk``: every shipped scenario generates and passes the independent checks read back from the
+written CSV; the CLI contract (exit 2, one line on stderr, nothing written) for bad files and failed checks."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from poppy_ctrl.kinematics.robot import RobotModel
+from poppy_ctrl.scenarios.walk import load_walk_scenario
+from poppy_ctrl.tasks_file import TaskFileError
+from poppy_ctrl.walking import WalkTrajectory, check_walk
+
+ROOT = Path(__file__).resolve().parents[1]
+POPPY = str(Path(sys.executable).with_name("poppy-ctrl"))
+SCENARIOS = sorted((ROOT / "tasks").glob("walk_*.toml"))
+ZMP_MARGIN = 0.005  # [m] this test's own requirement on the written walks
+TORQUE_MAX = 0.7  # peak torque / stall torque (issue 9)
+
+
+def run(*argv, timeout=600):
+    return subprocess.run([POPPY, *argv], capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+
+
+def test_the_required_scenarios_are_shipped():
+    names = {p.stem for p in SCENARIOS}
+    for kind in ("in_place", "forward", "turn"):  # side steps: not feasible yet (README, Walking)
+        assert {f"walk_{kind}_paper", f"walk_{kind}_real"} <= names, f"{kind} on both models"
+    assert "walk_quasi_static_real" in names
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])
+def test_every_shipped_walk_passes_the_checks_read_back_from_its_csv(path, tmp_path):
+    out, report = tmp_path / "walk.csv", tmp_path / "report.json"
+    r = run("walk", str(path), "--out", str(out), "--report", str(report))
+    assert r.returncode == 0, r.stderr
+    sc = load_walk_scenario(path)
+    robot = RobotModel.default("lumped", floating=True, model=sc.spec.model)
+    traj = WalkTrajectory.read_csv(out, robot)
+    rep = check_walk(traj, robot, zmp_margin=ZMP_MARGIN, torque_ratio_max=TORQUE_MAX, clearance=sc.spec.clearance)
+    assert rep.passed, [c.message() for c in rep.failed]
+    assert max(rep.peak_torque_ratio.values()) <= TORQUE_MAX
+    data = json.loads(report.read_text())
+    assert data["passed"] and data["steps"] == len(sc.spec.steps)
+    if "quasi_static" in path.stem:  # the CoM over the stance sole at every instant of single support
+        import numpy as np
+        import pinocchio as pin
+
+        m, d = robot.model, robot.model.createData()
+        for k, ph in enumerate(traj.phase):
+            if ph == "double":
+                continue
+            com = pin.centerOfMass(m, d, traj.q[k])
+            sole = robot.frame_placement(traj.q[k], f"{ph[0]}_sole")
+            local = sole.rotation.T @ (com - sole.translation)
+            assert abs(local[0]) < 0.072 and abs(local[1]) < 0.026, f"CoM off the {ph} sole at t={traj.t[k]}"
+        assert np.isfinite(local).all()
+
+
+def _scenario(tmp_path, body: str) -> Path:
+    p = tmp_path / "s.toml"
+    p.write_text('kind = "walk"\nschema = 1\nname = "t"\n' + body)
+    return p
+
+
+@pytest.mark.parametrize(
+    ("body", "needle"),
+    [
+        ("[walk]\nsteps = 2\nspeed = 1\n", '"walk.speed" is not a known key'),
+        ("[walk]\nsteps = 0\n", '"walk.steps" = 0 must be an integer in [1, 40]'),
+        ("[walk]\nsteps = 2\n[timing]\nsingle = 0.01\n", '"timing.single" = 0.01 is outside the allowed range'),
+        ("[walk]\nsteps = 2\n[motion]\nclearance = 'high'\n", '"motion.clearance"'),
+        ('model = "sim"\n[walk]\nsteps = 2\n', '"model"'),
+        ("", '"walk" or [[footsteps]]'),
+        (
+            '[[footsteps]]\nside = "left"\nx = 0.0\ny = 0.07\n[[footsteps]]\nside = "left"\nx = 0.0\ny = 0.07\n',
+            "alternate",
+        ),
+    ],
+)
+def test_bad_scenarios_are_named_errors(tmp_path, body, needle):
+    p = _scenario(tmp_path, body)
+    with pytest.raises(TaskFileError, match=None) as e:
+        load_walk_scenario(p)
+    assert needle in str(e.value) and str(p) in str(e.value)
+    out = tmp_path / "w.csv"
+    r = run("walk", str(p), "--out", str(out))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and needle in r.stderr
+    assert not out.exists()
+
+
+def test_a_walk_failing_a_check_exits_2_naming_it_and_writes_nothing(tmp_path):
+    # A deep crouch (knees at 60 deg): the stance knee needs more than 0.7 of the MX-28's stall torque.
+    p = _scenario(tmp_path, "[walk]\nsteps = 2\n[motion]\nknee_deg = 60.0\n")
+    out, report = tmp_path / "w.csv", tmp_path / "r.json"
+    report.write_text("old")
+    r = run("walk", str(p), "--out", str(out), "--report", str(report))
+    assert r.returncode == 2, r.stderr
+    assert "torque" in r.stderr and "knee_y" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists() and report.read_text() == "old", "nothing written, an existing report untouched"
+
+
+def test_outputs_are_checked_before_any_work(tmp_path):
+    p = ROOT / "tasks" / "walk_in_place_paper.toml"
+    r = run("walk", str(p), "--out", str(tmp_path / "missing" / "w.csv"))
+    assert r.returncode == 2 and "does not exist" in r.stderr
+    r = run("walk", str(p), "--out", str(tmp_path / "w.csv"), "--report", str(tmp_path / "w.csv"))
+    assert r.returncode == 2 and "its own file" in r.stderr
+    copy = tmp_path / "s.toml"
+    copy.write_text(p.read_text())
+    r = run("walk", str(copy), "--out", str(copy))
+    assert r.returncode == 2 and "scenario file" in r.stderr and copy.read_text() == p.read_text()
