@@ -1,4 +1,8 @@
-"""Whole lower-body walks of the floating-base lumped model: the written trajectory and its independent checks."""
+"""Whole lower-body walks of the floating-base lumped model.
+
+footsteps -> CoM/ZMP plan -> swing feet -> whole-body tracking (:mod:`generator`), the written trajectory
+(:mod:`trajectory`) and its independent checks (:mod:`checks`).
+"""
 
 from poppy_ctrl.walking.checks import Check, WalkReport, check_walk
 from poppy_ctrl.walking.trajectory import SupportPhase, WalkTrajectory, support_phases
