@@ -25,3 +25,11 @@ fi
 "$PYTHON" -m venv "$VENV"
 "$VENV/bin/python" -m pip install -q --upgrade pip
 "$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[qp,bench,dev]"
+# The viewer's browser tests drive Debian's headless chromium through Playwright (never `playwright install`).
+if [ ! -x /usr/bin/chromium ]; then
+  if command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
+    apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium
+  else
+    echo "bootstrap: /usr/bin/chromium is missing (the viewer's browser tests skip); run: sudo apt-get install chromium" >&2
+  fi
+fi

@@ -17,7 +17,7 @@ from poppy_ctrl.exceptions import PoppyCtrlError
 
 PROG = "poppy-ctrl"
 # Sub-command modules, in the order --help lists them.
-COMMANDS = ("fk", "ik", "demo", "swing")
+COMMANDS = ("fk", "ik", "demo", "swing", "view")
 
 
 class OneLineParser(argparse.ArgumentParser):

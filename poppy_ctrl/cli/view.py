@@ -1,0 +1,86 @@
+"""``poppy-ctrl view``: draw a trajectory file in 3-D (Meshcat), live in a browser or as one HTML file.
+
+Reads every trajectory the project writes (walk CSV, swing CSV, ``ik`` output, IK iterate paths, Table 4's
+Figure 2 paths), recognised by its columns. With ``--html`` it writes a self-contained animation (no
+server, no network) and exits. Without it, it starts a Meshcat server on 127.0.0.1, prints the URL (it
+never opens a browser) and animates at real time (or ``--speed``) in a loop until Ctrl-C or SIGTERM, which
+stop the server and leave no process or port behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import time
+
+from poppy_ctrl.exceptions import InvalidInput
+
+POLL = 0.2  # [s] how often server mode checks that its server is alive
+
+
+def add_parser(sub) -> None:
+    from poppy_ctrl.viewer.scene import DISPLAY_RATE
+    from poppy_ctrl.viewer.trajectory import MODELS, UNITS
+
+    p = sub.add_parser(
+        "view",
+        help="3-D view of a trajectory file (Meshcat): live on 127.0.0.1 or a self-contained HTML file",
+        description=__doc__.split("\n\n")[1].replace("\n", " "),
+    )
+    p.add_argument("trajectory", metavar="TRAJECTORY.csv", help="walk, swing, ik or IK-path CSV")
+    p.add_argument("--model", choices=MODELS, default="paper", help="robot model the file is for (default: paper)")
+    p.add_argument("--units", choices=UNITS, default="rad", help="joint angle units of the file (default: rad)")
+    p.add_argument("--html", metavar="OUT.html", help="write a self-contained HTML animation and exit (no server)")
+    p.add_argument("--port", type=int, metavar="N", help="web port of the live viewer (default: first free from 7000)")
+    p.add_argument("--speed", type=float, default=1.0, metavar="X", help="playback speed, 1 = real time (default 1)")
+    p.add_argument(
+        "--rate", type=float, default=DISPLAY_RATE, metavar="HZ", help=f"display frame rate (default {DISPLAY_RATE:g})"
+    )
+    p.set_defaults(func=run)
+
+
+class _Stop(Exception):
+    pass
+
+
+def _on_sigterm(signum, frame):
+    raise _Stop
+
+
+def run(args: argparse.Namespace) -> int:
+    from poppy_ctrl.io import check_output_path
+    from poppy_ctrl.viewer import MeshcatServer, ViewerServerError, build_scene, export_html, read_trajectory
+
+    if not (math.isfinite(args.speed) and args.speed > 0):
+        raise InvalidInput(f"--speed {args.speed!r} must be a positive number (1 = real time)")
+    if args.port is not None and not 1 <= args.port <= 65535:
+        raise InvalidInput(f"--port {args.port} must be in 1..65535")
+    if args.html is not None:
+        if args.port is not None:
+            raise InvalidInput("--port applies to the live viewer; --html writes a file and starts no server")
+        check_output_path(args.html, "--html")
+    traj = read_trajectory(args.trajectory, units=args.units, model=args.model)
+    scene = build_scene(traj, rate=args.rate)
+    if args.html is not None:
+        t0 = time.perf_counter()
+        size = export_html(scene, args.html, speed=args.speed)
+        print(
+            f"view: {traj.kind} ({len(traj.t)} rows, {traj.duration:.2f} s) -> {args.html}: "
+            f"{size / 1e6:.2f} MB, {len(scene.times)} frames, {time.perf_counter() - t0:.2f} s"
+        )
+        return 0
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        with MeshcatServer(port=args.port) as server:
+            server.show(scene, speed=args.speed)
+            print(f"view: {traj.kind} at {server.web_url} (Ctrl-C to stop)", flush=True)
+            while server.alive():
+                time.sleep(POLL)
+            raise ViewerServerError("the Meshcat server exited unexpectedly")
+    except (KeyboardInterrupt, _Stop):
+        print("view: stopped", file=sys.stderr)
+        return 0
+    finally:
+        signal.signal(signal.SIGTERM, previous)
