@@ -34,3 +34,35 @@ def left_leg(robot):
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(20261213)
+
+
+@pytest.fixture
+def no_leaks():
+    """Fails a test that leaves a child process alive or a listening port open (the viewer's servers).
+
+    Yields a list: append the ports the test used; each must refuse connections afterwards.
+    """
+    import socket
+    import time
+
+    import psutil
+
+    me = psutil.Process()
+    before = {p.pid for p in me.children(recursive=True)}
+    ports: list[int] = []
+    yield ports
+    deadline = time.monotonic() + 10.0  # [s] grace for processes that are exiting
+    left = []
+    while time.monotonic() < deadline:
+        left = [p for p in me.children(recursive=True) if p.pid not in before and p.is_running()]
+        left = [p for p in left if p.status() != psutil.STATUS_ZOMBIE]
+        if not left:
+            break
+        time.sleep(0.1)
+    for p in left:
+        p.kill()
+    assert not left, f"the test left child processes: {[(p.pid, p.cmdline()) for p in left]}"
+    for port in ports:
+        with socket.socket() as s:
+            s.settimeout(1.0)
+            assert s.connect_ex(("127.0.0.1", port)) != 0, f"port {port} still accepts connections after the test"

@@ -20,7 +20,7 @@ from poppy_ctrl.viewer.scene import COLOURS, Scene
 
 ROOT = "/poppy"
 CYLINDER_TO_Z = np.array([[1.0, 0, 0, 0], [0, 0, -1.0, 0], [0, 1.0, 0, 0], [0, 0, 0, 1.0]])  # three.js y -> z
-CAMERA_POSITION = (0.9, 0.55, 0.9)  # [m] in Meshcat's y-up camera frame: in front, to the right, above
+CAMERA_POSITION = (0.7, 0.5, 0.7)  # [m] in Meshcat's y-up camera frame: in front, to the right, above
 
 
 def _path(name: str) -> MeshcatPath:

@@ -347,7 +347,9 @@ def _figure2(cols: _Columns, units: str, model: str) -> Trajectory:
     tips = paper_to_pelvis(cols.numbers(["X_cm", "Y_cm", "Z_cm"]))
     order = list(dict.fromkeys(labels))
     paths = {m: tips[[i for i, x in enumerate(labels) if x == m]] for m in order}
-    return paths_trajectory(robot, paths, None)
+    traj = paths_trajectory(robot, paths, None)
+    traj.kind = "figure2"
+    return traj
 
 
 def paths_trajectory(
