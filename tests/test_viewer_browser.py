@@ -1,0 +1,215 @@
+"""The viewer in a real browser: Debian's headless Chromium driven by Playwright, network blocked.
+
+The exported HTML and the live server must both draw the robot where Pinocchio's FK puts it: the test
+seeks the animation to a frame time, reads a link's world transform from the three.js scene and compares
+it with an independent FK of the CSV row (1 mm), then paints one link a flat colour and counts its pixels
+in a screenshot (and none once it is hidden). Skipped only when /usr/bin/chromium is absent
+(scripts/bootstrap.sh installs it).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from poppy_ctrl.kinematics.robot import RobotModel
+from poppy_ctrl.viewer import build_scene, export_html, read_trajectory
+from poppy_ctrl.viewer.marching import write_marching_walk
+
+CHROMIUM = Path("/usr/bin/chromium")
+# FACTS.md section 3: software WebGL, and no background networking.
+FLAGS = [
+    "--no-sandbox",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+ROOT = Path(__file__).resolve().parents[1]
+POSITION_TOL = 1e-3  # [m] link origin, browser vs FK
+ROTATION_TOL = 1e-3  # max |R_browser - R_fk| entry
+MIN_PIXELS = 50  # a link drawn in the 800x600 view covers at least this many pixels
+PAGE_TIMEOUT = 30_000  # [ms]
+LINK = "l_shin_0"  # the URDF visual compared with the FK
+PAINTED = "l_foot_0"  # the visual painted magenta for the pixel count
+
+pytestmark = [
+    pytest.mark.skipif(not CHROMIUM.exists(), reason="/usr/bin/chromium is absent (scripts/bootstrap.sh installs it)"),
+    pytest.mark.timeout(180),
+]
+
+_READ = """([path, t]) => {
+  const v = window.__poppy_viewer();
+  v.animator.pause(); v.animator.seek(t);
+  const o = v.scene_tree.find(path).object;
+  v.scene.updateMatrixWorld(true);
+  const THREE = MeshCat.THREE;
+  const rel = new THREE.Matrix4().copy(v.scene.matrixWorld).invert().multiply(o.matrixWorld);
+  return Array.from(rel.elements);
+}"""
+_PAINT = """([path, visible]) => {
+  const v = window.__poppy_viewer();
+  const node = v.scene_tree.find(path);
+  node.object.traverse(o => { if (o.isMesh) o.material = new MeshCat.THREE.MeshBasicMaterial({color: 0xff00ff}); });
+  node.object.visible = visible;
+  v.render();
+  return true;
+}"""
+
+
+@pytest.fixture(scope="module")
+def walk(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("browser")
+    path = folder / "walk.csv"
+    write_marching_walk(path, duration=2.0)
+    return path
+
+
+def _fk_visual(path: Path, t: float, name: str) -> np.ndarray:
+    """World placement of visual ``name`` at the CSV row nearest ``t`` [s] by Pinocchio (independent of the viewer)."""
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    r = min(rows, key=lambda r: abs(float(r["t"]) - t))
+    robot = RobotModel.default("lumped", floating=True)
+    m = robot.model
+    q = pin.neutral(m)
+    q[:7] = [float(r[c]) for c in ("base_x", "base_y", "base_z", "base_qx", "base_qy", "base_qz", "base_qw")]
+    for j in robot.joint_names[1:]:
+        q[m.joints[m.getJointId(j)].idx_q] = float(r[j])
+    geom = pin.buildGeomFromUrdfString(m, robot.urdf_text, pin.GeometryType.VISUAL)
+    gd, d = pin.GeometryData(geom), m.createData()
+    pin.forwardKinematics(m, d, q)
+    pin.updateGeometryPlacements(m, d, geom, gd)
+    return gd.oMg[geom.getGeometryId(name)].homogeneous
+
+
+def _magenta_pixels(png: bytes) -> int:
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    return int(((r > 200) & (g < 60) & (b > 200)).sum())
+
+
+def _check_page(page, walk: Path, scene_times: np.ndarray) -> None:
+    # Two frames of the animation: the link is where the FK puts it, and it moves between them.
+    seen = []
+    for t in (float(scene_times[len(scene_times) // 3]), float(scene_times[2 * len(scene_times) // 3])):
+        m = np.array(page.evaluate(_READ, [["poppy", "robot", LINK], t])).reshape(4, 4).T
+        fk = _fk_visual(walk, t, LINK)
+        assert np.abs(m[:3, 3] - fk[:3, 3]).max() < POSITION_TOL, (t, m[:3, 3], fk[:3, 3])
+        assert np.abs(m[:3, :3] - fk[:3, :3]).max() < ROTATION_TOL
+        seen.append(m[:3, 3])
+    assert np.linalg.norm(seen[0] - seen[1]) > 5 * POSITION_TOL  # the animation moves the robot
+    # The robot is rendered: the painted foot covers pixels, and none once hidden.
+    blank = page.screenshot()
+    assert len(set(blank[::97])) > 10  # not a uniformly white (failed WebGL) page
+    page.evaluate(_PAINT, [["poppy", "robot", PAINTED], True])
+    shown = _magenta_pixels(page.screenshot())
+    page.evaluate(_PAINT, [["poppy", "robot", PAINTED], False])
+    hidden = _magenta_pixels(page.screenshot())
+    assert shown >= MIN_PIXELS and hidden == 0, (shown, hidden)
+
+
+def _browser(p, profile: str):
+    return p.chromium.launch_persistent_context(
+        profile, executable_path=str(CHROMIUM), headless=True, args=FLAGS, viewport={"width": 800, "height": 600}
+    )
+
+
+def test_exported_html_draws_the_robot_at_its_fk_offline(walk, tmp_path, no_leaks):
+    from playwright.sync_api import sync_playwright
+
+    scene = build_scene(read_trajectory(walk))
+    html = tmp_path / "walk.html"
+    export_html(scene, html)
+    requests: list[str] = []
+    with sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
+        ctx = _browser(p, profile)
+        try:
+            page = ctx.new_page()
+
+            def route(r):
+                requests.append(r.request.url)
+                r.continue_() if r.request.url.startswith("file://") else r.abort()
+
+            page.route("**/*", route)
+            page.goto(html.as_uri())
+            page.wait_for_function("window.poppyViewer !== undefined", timeout=PAGE_TIMEOUT)
+            page.evaluate("() => { window.__poppy_viewer = () => window.poppyViewer.viewer; }")
+            assert page.evaluate("() => window.poppyViewer.duration") == pytest.approx(scene.times[-1], abs=1e-6)
+            _check_page(page, walk, scene.times)
+            # The page's own controls: the slider seeks the animation.
+            t = float(scene.times[len(scene.times) // 2])
+            page.evaluate(f"() => {{ const s = document.getElementById('poppy-slider'); s.value = {t};"
+                          " s.dispatchEvent(new Event('input')); }")  # fmt: skip
+            assert page.evaluate("() => window.poppyViewer.time()") == pytest.approx(t, abs=1e-3)
+        finally:
+            ctx.close()
+    assert [u for u in requests if not u.startswith("file://")] == []  # it asked for nothing from outside
+
+
+def test_live_server_draws_the_robot_and_stops(walk, no_leaks):
+    from playwright.sync_api import sync_playwright
+
+    scene = build_scene(read_trajectory(walk))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "poppy_ctrl", "view", str(walk)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    try:
+        line: list[str] = []
+        reader = threading.Thread(target=lambda: line.append(proc.stdout.readline()), daemon=True)
+        reader.start()
+        reader.join(40)
+        assert line and "http://127.0.0.1:" in line[0], line
+        url = "http://" + line[0].split("http://")[1].split()[0]
+        port = int(url.split(":")[2].split("/")[0])
+        no_leaks.append(port)
+        allowed = (f"http://127.0.0.1:{port}/", f"ws://127.0.0.1:{port}/")
+        outside: list[str] = []
+        with sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
+            ctx = _browser(p, profile)
+            try:
+                page = ctx.new_page()
+
+                def route(r):
+                    ok = r.request.url.startswith(allowed)
+                    if not ok:
+                        outside.append(r.request.url)
+                    r.continue_() if ok else r.abort()
+
+                page.route("**/*", route)
+                page.goto(url)
+                page.wait_for_function(
+                    "() => typeof viewer !== 'undefined' && viewer.animator.actions.length > 0", timeout=PAGE_TIMEOUT
+                )
+                page.evaluate("() => { window.__poppy_viewer = () => viewer; }")
+                _check_page(page, walk, scene.times)
+            finally:
+                ctx.close()
+        assert outside == []
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+        proc.stdout.close()
+        proc.stderr.close()
