@@ -61,6 +61,7 @@ DEMO_STEPS: tuple[DemoStep, ...] = (
     DemoStep(
         "swing_example", "swing_example.py"
     ),  # one swing per leg: CSV + pypot Move files (~2 s)  # swing optimiser (~3 s; full grid ~2 min)
+    DemoStep("viewer_example", "viewer_example.py"),  # HTML animations: a swing, Figure 2 in 3-D, a walk sample (~5 s)
 )
 
 

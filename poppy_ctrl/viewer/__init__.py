@@ -13,7 +13,7 @@ from poppy_ctrl.viewer.figure2 import DEFAULT_METHODS, figure2_results, figure2_
 from poppy_ctrl.viewer.html import export_html, scene_html
 from poppy_ctrl.viewer.meshcat_backend import MeshcatServer, ViewerServerError
 from poppy_ctrl.viewer.scene import DISPLAY_RATE, Scene, build_scene
-from poppy_ctrl.viewer.trajectory import Trajectory, read_trajectory, write_ik_paths
+from poppy_ctrl.viewer.trajectory import Trajectory, read_trajectory, swing_trajectory, write_ik_paths
 
 __all__ = [
     "DEFAULT_METHODS",
@@ -28,5 +28,6 @@ __all__ = [
     "figure2_scene",
     "read_trajectory",
     "scene_html",
+    "swing_trajectory",
     "write_ik_paths",
 ]

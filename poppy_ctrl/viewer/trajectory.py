@@ -413,3 +413,16 @@ def _complete(traj: Trajectory) -> None:
     if traj.com is None:
         traj.com = com
     traj.soles.update(soles)
+
+
+def swing_trajectory(trajectory, rate: float = 100.0, model: str = "paper") -> Trajectory:
+    """A planned swing (a :class:`~poppy_ctrl.trajopt.trajectory.JointTrajectory`) as the viewer reads its CSV.
+
+    Sampled at ``rate`` [Hz] exactly as ``to_csv`` writes it, then read by the swing CSV reader.
+    """
+    s = trajectory.sample(rate)
+    header = ["t", "foot_x", "foot_y", "foot_z", *trajectory.joint_names]
+    rows = [[repr(float(v)) for v in (t, *trajectory.chain.fk(q), *q)] for t, q in zip(s.t, s.q)]
+    traj = _swing(_Columns("<swing trajectory>", header, rows), "rad", model)
+    traj.source = "planned swing"
+    return traj

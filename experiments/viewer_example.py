@@ -1,0 +1,102 @@
+"""The viewer's showcase: self-contained HTML animations of a swing and of the paper's Figure 2 in 3-D.
+
+Writes to ``--out``: ``swing_left.csv`` (the default swing of ``poppy-ctrl swing``, radians) and
+``swing_left.html``; ``figure2_paths.csv`` (the end effector after each iteration of CCD, the paper's
+Jacobian method, the QP IK and Placo for the paper's target T1 from the zero pose) and ``figure2.html``
+(colour per method, with a workspace cloud); ``walk_sample.csv`` / ``walk_sample.html`` (a synthetic
+walk-format sample, the lumped robot marching on the spot, ``--walk-seconds`` long) and ``viewer_example.md``
+with each file's size and export time. Open the HTML files in any browser: no server, no network.
+
+Usage: ``.venv/bin/python experiments/viewer_example.py --out outputs/viewer_example [--walk-seconds 10]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from poppy_ctrl.exceptions import PoppyCtrlError  # noqa: E402
+from poppy_ctrl.io import atomic_write  # noqa: E402
+from poppy_ctrl.kinematics.robot import RobotModel  # noqa: E402
+from poppy_ctrl.tasks_file import load_task_file  # noqa: E402
+from poppy_ctrl.trajopt import SwingPlanner, SwingRequest, default_stance_sole  # noqa: E402
+from poppy_ctrl.viewer import build_scene, export_html, figure2_results, figure2_scene, read_trajectory  # noqa: E402
+from poppy_ctrl.viewer.marching import write_marching_walk  # noqa: E402
+from poppy_ctrl.viewer.trajectory import write_ik_paths  # noqa: E402
+
+TASK = REPO / "tasks" / "paper_targets.toml"
+FIGURE_TARGET = "T1"  # the target of the paper's Figure 2
+WORKSPACE_POINTS = 3000
+
+
+def _timed_export(scene, path: Path) -> tuple[int, float]:
+    t0 = time.perf_counter()
+    size = export_html(scene, path)
+    return size, time.perf_counter() - t0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", type=Path, default=REPO / "outputs" / "viewer_example", help="output folder")
+    p.add_argument("--walk-seconds", type=float, default=10.0, help="length of the synthetic walk sample [s]")
+    args = p.parse_args(argv)
+    rows = []
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+        # A swing, through its CSV as a user would view it.
+        stance = default_stance_sole("left")
+        step = np.array([0.05, 0.0, 0.0])
+        plan = SwingPlanner().plan(SwingRequest("left", stance - step, stance + step, 0.5, 0.03))
+        plan.trajectory.to_csv(args.out / "swing_left.csv", rate=100.0)
+        t0 = time.perf_counter()
+        scene = build_scene(read_trajectory(args.out / "swing_left.csv"))
+        build = time.perf_counter() - t0
+        rows.append(
+            ("swing_left.html", "0.5 s swing, 100 Hz CSV", build, *_timed_export(scene, args.out / "swing_left.html"))
+        )
+        # Figure 2 in 3-D: every method on the paper's target from the zero pose.
+        task = load_task_file(TASK)
+        chain = RobotModel.default().chain(task.base, task.tip)
+        target = task.target(FIGURE_TARGET).position_m
+        t0 = time.perf_counter()
+        results = figure2_results(chain, target)
+        write_ik_paths(args.out / "figure2_paths.csv", results)
+        scene = figure2_scene(chain, target, results=results, workspace_points=WORKSPACE_POINTS)
+        build = time.perf_counter() - t0
+        label = ", ".join(f"{k}: {r.iterations} it." for k, r in results.items())
+        paper = task.target(FIGURE_TARGET).position  # as the paper gives it (its frame, cm)
+        rows.append(("figure2.html", f"T1 = {list(paper)} cm (paper frame); {label}", build,
+                     *_timed_export(scene, args.out / "figure2.html")))  # fmt: skip
+        # A walk-format sample (synthetic: marching on the spot), as `poppy-ctrl view` reads it.
+        write_marching_walk(args.out / "walk_sample.csv", duration=args.walk_seconds)
+        t0 = time.perf_counter()
+        scene = build_scene(read_trajectory(args.out / "walk_sample.csv"))
+        build = time.perf_counter() - t0
+        rows.append(("walk_sample.html", f"{args.walk_seconds:g} s synthetic walk, 50 Hz CSV", build,
+                     *_timed_export(scene, args.out / "walk_sample.html")))  # fmt: skip
+    except PoppyCtrlError as e:
+        print(f"viewer_example: error: {e}", file=sys.stderr)
+        return 2
+    with atomic_write(args.out / "viewer_example.md") as f:
+        f.write("# Viewer: self-contained HTML animations\n\n")
+        f.write(
+            "Open any of them in a browser (no server, no network). `poppy-ctrl view FILE.csv` shows the CSVs live.\n\n"
+        )
+        f.write("| file | what | read + scene [s] | size [MB] | export [s] |\n|---|---|---|---|---|\n")
+        for name, what, build, size, secs in rows:
+            f.write(f"| [{name}]({name}) | {what} | {build:.2f} | {size / 1e6:.2f} | {secs:.2f} |\n")
+    for name, _, build, size, secs in rows:
+        print(f"viewer_example: {name}: {size / 1e6:.2f} MB, scene {build:.2f} s + export {secs:.2f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
