@@ -209,13 +209,16 @@ def test_decreasing_times_are_refused(walk_csv, tmp_path):
         read_trajectory(bad)
 
 
-def test_real_model_is_refused_until_it_exists_or_read_once_it_does(walk_csv):
-    import inspect
-
-    if "model" in inspect.signature(RobotModel.default).parameters:
-        pytest.skip("RobotModel.default has a model keyword: the real model is available")
-    with pytest.raises(InvalidInput, match="--model paper"):
-        read_trajectory(walk_csv, model="real")
+@pytest.mark.parametrize("model", ["paper", "real"])
+def test_each_model_is_drawn_at_its_own_fk(tmp_path, model):
+    path = tmp_path / "walk.csv"
+    write_marching_walk(path, duration=1.0, model=model)
+    traj = read_trajectory(path, model=model)
+    scene = build_scene(traj, rate=5.0)
+    robot = RobotModel.default("lumped", floating=True, model=model)
+    assert np.allclose(scene.solid("robot/l_shin_0").transforms[-1], _visual_world(robot, traj.q[-1], "l_shin_0"))
+    other = RobotModel.default("lumped", floating=True, model="real" if model == "paper" else "paper")
+    assert not np.allclose(scene.solid("robot/l_shin_0").transforms[-1], _visual_world(other, traj.q[-1], "l_shin_0"))
 
 
 # ------------------------------------------------------------------------------------------------- HTML
@@ -243,18 +246,23 @@ def test_cli_html(walk_csv, tmp_path, no_leaks):
         (["--speed", "nan"], "--speed"),
         (["--rate", "-1"], "display rate"),
         (["--port", "70000"], "--port"),
-        (["--model", "real"], "real"),
+        (["--model", "human"], "--model"),
+        (["--port", "7000"], "--port"),  # --port is for the live viewer only
     ],
 )
 def test_cli_bad_options_exit_2_without_output(walk_csv, tmp_path, args, message):
-    import inspect
-
-    if args[0] == "--model" and "model" in inspect.signature(RobotModel.default).parameters:
-        pytest.skip("the real model exists")
     out = tmp_path / "w.html"
     r = _cli("view", walk_csv, "--html", out, *args)
     assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and not out.exists()
+
+
+def test_cli_real_model_swing(tmp_path):
+    swing = tmp_path / "swing.csv"
+    assert _cli("swing", "--model", "real", "--out", swing).returncode == 0
+    r = _cli("view", swing, "--model", "real", "--html", tmp_path / "s.html")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "s.html").is_file()
 
 
 def test_cli_unknown_file_exits_2_naming_the_missing_columns(tmp_path):

@@ -9,25 +9,31 @@ The only package of the project that imports meshcat. Typical use::
 ``poppy-ctrl view TRAJECTORY.csv`` is the command line (:mod:`poppy_ctrl.cli.view`).
 """
 
-from poppy_ctrl.viewer.figure2 import DEFAULT_METHODS, figure2_results, figure2_scene
-from poppy_ctrl.viewer.html import export_html, scene_html
-from poppy_ctrl.viewer.meshcat_backend import MeshcatServer, ViewerServerError
-from poppy_ctrl.viewer.scene import DISPLAY_RATE, Scene, build_scene
-from poppy_ctrl.viewer.trajectory import Trajectory, read_trajectory, swing_trajectory, write_ik_paths
+from __future__ import annotations
 
-__all__ = [
-    "DEFAULT_METHODS",
-    "DISPLAY_RATE",
-    "MeshcatServer",
-    "Scene",
-    "Trajectory",
-    "ViewerServerError",
-    "build_scene",
-    "export_html",
-    "figure2_results",
-    "figure2_scene",
-    "read_trajectory",
-    "scene_html",
-    "swing_trajectory",
-    "write_ik_paths",
-]
+import importlib
+
+# name -> module; imported on first use, so reading a trajectory or building a scene does not load meshcat.
+_EXPORTS = {
+    "DEFAULT_METHODS": "figure2",
+    "figure2_results": "figure2",
+    "figure2_scene": "figure2",
+    "export_html": "html",
+    "scene_html": "html",
+    "MeshcatServer": "meshcat_backend",
+    "ViewerServerError": "meshcat_backend",
+    "DISPLAY_RATE": "scene",
+    "Scene": "scene",
+    "build_scene": "scene",
+    "Trajectory": "trajectory",
+    "read_trajectory": "trajectory",
+    "swing_trajectory": "trajectory",
+    "write_ik_paths": "trajectory",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)

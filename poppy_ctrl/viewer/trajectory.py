@@ -21,7 +21,6 @@ message suggesting the other unit.
 from __future__ import annotations
 
 import csv
-import inspect
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -33,9 +32,9 @@ import pinocchio as pin
 from poppy_ctrl.exceptions import InvalidInput, UnknownName
 from poppy_ctrl.io import write_csv
 from poppy_ctrl.kinematics.robot import RobotModel
+from poppy_ctrl.model.urdf_gen import MODELS
 
 UNITS = ("rad", "deg")
-MODELS = ("paper", "real")
 LIMIT_SLACK = 1e-6  # [rad] rounding allowed on joint values read from a file
 IK_FRAME_TIME = 1.0  # [s] an ik CSV is shown one target per second
 PATH_FRAME_TIME = 0.05  # [s] per displayed iterate of an ik_paths file
@@ -92,18 +91,10 @@ class Trajectory:
 
 # ------------------------------------------------------------------------------------------------ models
 def default_robot(variant: str, floating: bool, model: str = "paper") -> RobotModel:
-    """``RobotModel.default(variant, floating, model=...)``; ``model="real"`` only once the model supports it."""
+    """The project's generated model ``variant`` of ``model`` ("paper" or "real")."""
     if model not in MODELS:
         raise UnknownName("model", model, MODELS)
-    params = inspect.signature(RobotModel.default).parameters
-    if "model" in params:
-        return RobotModel.default(variant, floating=floating, model=model)
-    if model != "paper":
-        raise InvalidInput(
-            f'--model "{model}" is not available in this version: RobotModel.default has no "real" model yet; '
-            "use --model paper"
-        )
-    return RobotModel.default(variant, floating=floating)
+    return RobotModel.default(variant, floating=floating, model=model)
 
 
 def sole_frames(robot: RobotModel) -> list[str]:
