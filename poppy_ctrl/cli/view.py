@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         size = export_html(scene, args.html, speed=args.speed)
         print(
-            f"view: {traj.kind} ({len(traj.t)} rows, {traj.duration:.2f} s) -> {args.html}: "
+            f"view: {traj.kind} ({len(traj.t)} samples, {traj.duration:.2f} s) -> {args.html}: "
             f"{size / 1e6:.2f} MB, {len(scene.times)} frames, {time.perf_counter() - t0:.2f} s"
         )
         return 0
