@@ -41,7 +41,7 @@ class ThisInterpreterKernelSpecs(KernelSpecManager):
 
 def test_notebooks_exist():
     names = [p.name for p in NOTEBOOKS]
-    for expected in ("01_model_and_paper.ipynb", "02_qp_ik.ipynb", "03_swing.ipynb"):
+    for expected in ("01_model_and_paper.ipynb", "02_qp_ik.ipynb", "03_swing.ipynb", "04_walk.ipynb"):
         assert expected in names, f"notebooks/{expected} is missing (found {names})"
 
 
