@@ -27,6 +27,8 @@ POSE_TOL = 1e-9  # [m] scene transforms vs an independent Pinocchio FK
 GROUND_TOL = 1e-6  # [m]
 CLI_TIMEOUT = 60  # [s] per CLI subprocess
 
+pytestmark = pytest.mark.usefixtures("no_leaks")  # no test may leave a server process or a port behind
+
 
 def _cli(*args, timeout=CLI_TIMEOUT):
     return subprocess.run(

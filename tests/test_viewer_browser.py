@@ -49,6 +49,7 @@ PAINTED = "l_foot_0"  # the visual painted magenta for the pixel count
 pytestmark = [
     pytest.mark.skipif(not CHROMIUM.exists(), reason="/usr/bin/chromium is absent (scripts/bootstrap.sh installs it)"),
     pytest.mark.timeout(180),
+    pytest.mark.usefixtures("no_leaks"),  # no browser, driver or server process, no port left behind
 ]
 
 _READ = """([path, t]) => {
