@@ -3,11 +3,11 @@
 Writes to ``--out``: ``swing_left.csv`` (the default swing of ``poppy-ctrl swing``, radians) and
 ``swing_left.html``; ``figure2_paths.csv`` (the end effector after each iteration of CCD, the paper's
 Jacobian method, the QP IK and Placo for the paper's target T1 from the zero pose) and ``figure2.html``
-(colour per method, with a workspace cloud); ``walk_sample.csv`` / ``walk_sample.html`` (a synthetic
-walk-format sample, the lumped robot marching on the spot, ``--walk-seconds`` long) and ``viewer_example.md``
-with each file's size and export time. Open the HTML files in any browser: no server, no network.
+(colour per method, with a workspace cloud); ``walk_forward.csv`` / ``walk_forward.html`` (the shipped
+forward walk, ``tasks/walk_forward_paper.toml``, generated and checked as ``poppy-ctrl walk`` does) and
+``viewer_example.md`` with each file's size and export time. Open the HTML files in any browser: no server, no network.
 
-Usage: ``.venv/bin/python experiments/viewer_example.py --out outputs/viewer_example [--walk-seconds 10]``.
+Usage: ``.venv/bin/python experiments/viewer_example.py --out outputs/viewer_example``.
 """
 
 from __future__ import annotations
@@ -26,11 +26,12 @@ if str(REPO) not in sys.path:
 from poppy_ctrl.exceptions import PoppyCtrlError  # noqa: E402
 from poppy_ctrl.io import atomic_write  # noqa: E402
 from poppy_ctrl.kinematics.robot import RobotModel  # noqa: E402
+from poppy_ctrl.scenarios.walk import load_walk_scenario  # noqa: E402
 from poppy_ctrl.tasks_file import load_task_file  # noqa: E402
 from poppy_ctrl.trajopt import SwingPlanner, SwingRequest, default_stance_sole  # noqa: E402
 from poppy_ctrl.viewer import build_scene, export_html, figure2_results, figure2_scene, read_trajectory  # noqa: E402
-from poppy_ctrl.viewer.marching import write_marching_walk  # noqa: E402
 from poppy_ctrl.viewer.trajectory import write_ik_paths  # noqa: E402
+from poppy_ctrl.walking.checked import checked_walk  # noqa: E402
 
 TASK = REPO / "tasks" / "paper_targets.toml"
 FIGURE_TARGET = "T1"  # the target of the paper's Figure 2
@@ -46,7 +47,6 @@ def _timed_export(scene, path: Path) -> tuple[int, float]:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=REPO / "outputs" / "viewer_example", help="output folder")
-    p.add_argument("--walk-seconds", type=float, default=10.0, help="length of the synthetic walk sample [s]")
     args = p.parse_args(argv)
     rows = []
     try:
@@ -75,13 +75,16 @@ def main(argv: list[str] | None = None) -> int:
         paper = task.target(FIGURE_TARGET).position  # as the paper gives it (its frame, cm)
         rows.append(("figure2.html", f"T1 = {list(paper)} cm (paper frame); {label}", build,
                      *_timed_export(scene, args.out / "figure2.html")))  # fmt: skip
-        # A walk-format sample (synthetic: marching on the spot), as `poppy-ctrl view` reads it.
-        write_marching_walk(args.out / "walk_sample.csv", duration=args.walk_seconds)
+        # The shipped forward walk, generated and checked, as `poppy-ctrl walk` writes it.
+        sc = load_walk_scenario(REPO / "tasks" / "walk_forward_paper.toml")
+        walk = checked_walk(sc.spec, sc.stepper)
+        walk.report.raise_if_failed()
+        walk.trajectory.to_csv(args.out / "walk_forward.csv", walk.walk.robot)
         t0 = time.perf_counter()
-        scene = build_scene(read_trajectory(args.out / "walk_sample.csv"))
+        scene = build_scene(read_trajectory(args.out / "walk_forward.csv"))
         build = time.perf_counter() - t0
-        rows.append(("walk_sample.html", f"{args.walk_seconds:g} s synthetic walk, 50 Hz CSV", build,
-                     *_timed_export(scene, args.out / "walk_sample.html")))  # fmt: skip
+        rows.append(("walk_forward.html", f"{walk.walk.t[-1]:.1f} s forward walk (6 steps), 50 Hz CSV", build,
+                     *_timed_export(scene, args.out / "walk_forward.html")))  # fmt: skip
     except PoppyCtrlError as e:
         print(f"viewer_example: error: {e}", file=sys.stderr)
         return 2
