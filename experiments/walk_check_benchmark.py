@@ -1,6 +1,6 @@
 """Wall time of the independent walk checker (``poppy_ctrl.walking.check_walk``) on 10 s walks at 50 Hz.
 
-    .venv/bin/python experiments/walk_check_benchmark.py                 # ~30 s, prints the table
+    .venv/bin/python experiments/walk_check_benchmark.py                 # ~20 s, prints the table
     .venv/bin/python experiments/walk_check_benchmark.py --reps 2 --seconds 2   # smoke run
 
 Walks (the tests' synthetic ones, ``tests/walk_scenarios.py``, 501 samples each for 10 s):
@@ -8,6 +8,11 @@ Walks (the tests' synthetic ones, ``tests/walk_scenarios.py``, 501 samples each 
 checker's worst case); ``single``: single support with a 2 cm swing, then 1 s of double support.
 Each walk is checked ``--reps`` times per model (paper, real); the first call (imports, QP workspace) is
 timed separately. Prints one row per walk and model: median, min and first-call time, time per sample.
+``--csv WALK.csv:MODEL`` (repeatable) adds a written walk, e.g. one from ``poppy-ctrl walk`` (read once
+with ``WalkTrajectory.read_csv``, whose time is printed below the table):
+
+    .venv/bin/poppy-ctrl walk tasks/walk_forward_paper.toml --out /tmp/forward.csv
+    .venv/bin/python experiments/walk_check_benchmark.py --csv /tmp/forward.csv:paper
 """
 
 from __future__ import annotations
@@ -23,37 +28,46 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the sy
 import walk_scenarios as ws
 
 from poppy_ctrl.environment import environment as machine_environment
-from poppy_ctrl.walking import check_walk
+from poppy_ctrl.walking import WalkTrajectory, check_walk
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reps", type=int, default=7, help="timed checks per walk (default 7)")
     parser.add_argument("--seconds", type=float, default=10.0, help="walk duration [s] (default 10)")
+    parser.add_argument("--csv", action="append", default=[], metavar="WALK.csv:MODEL", help="a written walk")
     args = parser.parse_args(argv)
-    rows = []
+    jobs = []
     for model in ws.MODELS:
         r = ws.robot(model)
-        walks = {
-            "double": ws.sway(r, amplitude=0.01, period=args.seconds / 5, cycles=5),
-            "single": ws.one_leg(r, swing_s=args.seconds - 1.0, tail_s=1.0),
-        }
-        for name, traj in walks.items():
+        jobs.append((model, r, "double", ws.sway(r, amplitude=0.01, period=args.seconds / 5, cycles=5)))
+        jobs.append((model, r, "single", ws.one_leg(r, swing_s=args.seconds - 1.0, tail_s=1.0)))
+    reads = []
+    for item in args.csv:
+        path, _, model = item.rpartition(":")
+        r = ws.robot(model)
+        t0 = time.perf_counter()
+        jobs.append((model, r, Path(path).name, WalkTrajectory.read_csv(path, r)))
+        reads.append((path, time.perf_counter() - t0))
+    rows = []
+    for model, r, name, traj in jobs:
+        t0 = time.perf_counter()
+        report = check_walk(traj, r)
+        first = time.perf_counter() - t0
+        times = []
+        for _ in range(args.reps):
             t0 = time.perf_counter()
-            report = check_walk(traj, r)
-            first = time.perf_counter() - t0
-            times = []
-            for _ in range(args.reps):
-                t0 = time.perf_counter()
-                check_walk(traj, r)
-                times.append(time.perf_counter() - t0)
-            med = statistics.median(times)
-            rows.append((model, name, len(traj), med, min(times), first, med / len(traj), report.passed))
+            check_walk(traj, r)
+            times.append(time.perf_counter() - t0)
+        med = statistics.median(times)
+        rows.append((model, name, len(traj), med, min(times), first, med / len(traj), report.passed))
     print("| model | walk | samples | median [ms] | min [ms] | first call [ms] | per sample [us] | passed |")
     print("|---|---|---|---|---|---|---|---|")
     for model, name, n, med, lo, first, per, ok in rows:
         ms = f"{med * 1e3:.0f} | {lo * 1e3:.0f} | {first * 1e3:.0f}"
         print(f"| {model} | {name} | {n} | {ms} | {per * 1e6:.0f} | {ok} |")
+    for path, seconds in reads:
+        print(f"\nread_csv({path}): {seconds * 1e3:.0f} ms")
     print(f"\n{args.reps} timed runs per row")
     for item, value in machine_environment(["pin", "proxsuite", "numpy"]):
         print(f"- {item}: {value}")

@@ -423,3 +423,10 @@ def test_csv_needs_a_planned_zmp_and_the_walks_model(tmp_path, robot, standing):
     _rewrite(path, lambda rows: [row.append("1.0") for row in rows])  # an extra, unnamed column
     with pytest.raises(InvalidInput, match="unknown column"):
         WalkTrajectory.read_csv(path, paper)
+
+
+def test_split_does_not_depend_on_the_qp_backend(robot):
+    traj = ws.sway(robot, amplitude=0.01, period=1.0, cycles=1)
+    default = check_walk(traj, robot)
+    prox = check_walk(traj, robot, backend="proxsuite")
+    np.testing.assert_allclose(default.torque, prox.torque, atol=1e-4)  # [N m] solver tolerances

@@ -58,7 +58,7 @@ import pinocchio as pin
 from poppy_ctrl.exceptions import InvalidInput, ModelLoadError, SolverFailed, UnknownName, WalkInfeasible
 from poppy_ctrl.kinematics.robot import RobotModel
 from poppy_ctrl.qp import QPProblem, make_backend
-from poppy_ctrl.qp.backends import ProxSuiteBackend
+from poppy_ctrl.qp.backends import DaqpBackend, ProxSuiteBackend
 from poppy_ctrl.walking.trajectory import FEET, WalkTrajectory, support_phases
 
 LIMIT_TOL = 1e-9  # [rad] slack on joint limits
@@ -367,10 +367,26 @@ def _joint_bounds(limits, names: tuple[str, ...], default_lo: np.ndarray, defaul
 
 
 # --------------------------------------------------------------------------------------------- the check
+def _split_backend(name: str | None):
+    """The QP backend of the double-support split: ``name``, or DAQP (an exact active-set solver, measured
+    2x faster than ProxSuite on these 12-variable QPs; the ``qp`` extra) and else ProxSuite."""
+    if name is None:
+        try:
+            return DaqpBackend()
+        except ImportError:
+            return ProxSuiteBackend()
+    # The direct adapters without make_backend: it lists every backend, importing qpsolvers (1 s) on first use
+    if name == "proxsuite":
+        return ProxSuiteBackend()
+    if name == "daqp_direct":
+        return DaqpBackend()
+    return make_backend(name)
+
+
 class _SplitQP:
     """The double-support wrench split (module docstring); variables ``[w_l, w_r]`` (12,), world axes."""
 
-    def __init__(self, rects: list[np.ndarray], effort: np.ndarray, mu: float, backend: str):
+    def __init__(self, rects: list[np.ndarray], effort: np.ndarray, mu: float, backend: str | None):
         self.w2 = 1.0 / effort**2
         m = mu / math.sqrt(2.0)  # inner pyramid of the cone of slope mu
         # Rows of G per foot in sole-axis coefficients: G_f = Cf R^T (force), G_n = Cn R^T (moment).
@@ -393,8 +409,7 @@ class _SplitQP:
             Cn = np.zeros((9, 3))
             Cn[5, 1], Cn[6, 1], Cn[7, 0], Cn[8, 0] = -1.0, 1.0, 1.0, -1.0
             self.C.append((Cf, Cn))
-        # ProxSuite directly: make_backend lists every backend, importing qpsolvers (1 s) on first use
-        self.backend = ProxSuiteBackend() if backend == "proxsuite" else make_backend(backend)
+        self.backend = _split_backend(backend)
         self.problem = QPProblem(
             P=np.eye(12), q=np.zeros(12), G=np.zeros((18, 12)), h=np.zeros(18), A=np.zeros((6, 12)), b=np.zeros(6)
         )
@@ -445,7 +460,7 @@ def check_walk(
     touchdown_height: float = 1e-3,
     ground_tol: float = 1e-4,
     sole_size: tuple[float, float] | None = None,
-    backend: str = "proxsuite",
+    backend: str | None = None,
 ) -> WalkReport:
     """Check a written walk against every requirement (module docstring); returns the report, never raises
     for a failed check (call :meth:`WalkReport.raise_if_failed`). Units: m, rad, N, N m, s.
@@ -456,7 +471,7 @@ def check_walk(
         zmp_margin: required signed ZMP distance inside the support polygon [m] (may be negative).
         clearance: requested swing clearance [m] (default: ``traj.clearance``, else ``DEFAULT_CLEARANCE``).
         sole_size: (length, width) [m] of the soles instead of the URDF's foot box.
-        backend: QP backend for the double-support split.
+        backend: QP backend name for the double-support split (default: DAQP if installed, else ProxSuite).
     """
     t0 = time.perf_counter()
     traj.check_robot(robot)
