@@ -60,6 +60,7 @@ DEMO_STEPS: tuple[DemoStep, ...] = (
     DemoStep("swing_benchmark", "swing_benchmark.py", ("--smoke",)),
     DemoStep("swing_example", "swing_example.py"),  # one swing per leg: CSV + pypot Move files (~2 s)
     DemoStep("walk_example", "walk_example.py"),  # the forward walk on both models, checked, with plots (~20 s)
+    DemoStep("viewer_example", "viewer_example.py"),  # HTML animations: a swing, Figure 2 in 3-D, a walk (~5 s)
 )
 
 
