@@ -3,8 +3,10 @@
 For each leg: the default step (10 cm forward through the crouched stance, 0.5 s, 3 cm clearance), planned
 by :class:`poppy_ctrl.trajopt.SwingPlanner` and validated independently with Pinocchio. Writes
 ``swing_<side>.csv`` (t, sole position [m, pelvis frame], joints [deg] at 100 Hz), ``swing_<side>_move.json``
-(a pypot Move file, 50 Hz, [deg, deg/s]), ``swing_example.md`` (what each plan achieved) and
-``swing_example.png`` (side view of the sole paths and the joint speeds against the motor limits).
+(a pypot Move file, 50 Hz, [deg, deg/s], both legs), ``swing_<side>_from_stand_move.json`` (the same with a
+lead-in from pypot's stand pose), each with its start pose in ``<move>.start.json``, ``swing_example.md``
+(what each plan achieved) and ``swing_example.png`` (side view of the sole paths and the joint speeds against
+the motor limits).
 
 Usage: ``.venv/bin/python experiments/swing_example.py --out outputs/swing_example [--smoke]``.
 """
@@ -47,6 +49,7 @@ def write_outputs(out: Path, plans: dict) -> None:
     for side, plan in plans.items():
         plan.trajectory.to_csv(out / f"swing_{side}.csv", rate=CSV_RATE, units="deg")
         write_pypot_move(out / f"swing_{side}_move.json", plan.trajectory)
+        write_pypot_move(out / f"swing_{side}_from_stand_move.json", plan.trajectory, lead_in="stand")
         rep = plan.report  # the independent 1 kHz Pinocchio validation
         figures = (1e3 * rep.mid_height, np.degrees(rep.max_tilt), rep.peak_speed_ratio)
         rows.append((side, "yes" if rep.ok else "NO", *(f"{v:.4g}" for v in figures)))
@@ -55,7 +58,10 @@ def write_outputs(out: Path, plans: dict) -> None:
         f.write(
             f"Default step: {100 * STEP[0]:.0f} cm forward through the crouched stance, {DURATION} s, "
             f"{100 * CLEARANCE:.0f} cm clearance. Files: `swing_<side>.csv` ({CSV_RATE:.0f} Hz, degrees), "
-            "`swing_<side>_move.json` (pypot Move, 50 Hz).\n\n"
+            "`swing_<side>_move.json` (pypot Move, 50 Hz, both legs: the stance leg held at the default stance) "
+            "and `swing_<side>_from_stand_move.json` (the same after a lead-in from pypot's stand_position); "
+            "each Move's start pose, which the robot must be in (within 5 deg per joint) before playing, and how "
+            "to reach it are in `<move>.start.json` next to it.\n\n"
         )
         f.write("| leg | validated | mid-swing clearance [mm] | max tilt [deg] | peak speed / limit |\n")
         f.write("|---|---|---|---|---|\n")

@@ -63,3 +63,14 @@ class TrajectoryInfeasible(SolverFailed):
         self.requirement = requirement
         self.violations = dict(violations or {})
         super().__init__(message, status)
+
+
+class UnsafeMove(PoppyCtrlError):
+    """A robot file (pypot Move) would ask a joint for an angle or a speed the robot cannot safely reach.
+
+    ``joint``, ``time`` [s], ``value`` (deg or deg/s) and ``allowed`` (the allowed range) name the first offence.
+    """
+
+    def __init__(self, message: str, joint: str = "", time: float = 0.0, value: float = 0.0, allowed=()):
+        self.joint, self.time, self.value, self.allowed = joint, time, value, tuple(allowed)
+        super().__init__(message)

@@ -24,4 +24,6 @@ if ! "$PYTHON" -c 'import ensurepip, venv' >/dev/null 2>&1; then
 fi
 "$PYTHON" -m venv "$VENV"
 "$VENV/bin/python" -m pip install -q --upgrade pip
-"$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[qp,bench,dev]"
+"$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[qp,bench,dev,robot]"
+# pypot and poppy-humanoid (pinned in constraints.txt) without their declared dependencies (see `robot`).
+"$VENV/bin/python" -m pip install -q --no-deps -c constraints.txt pypot poppy-humanoid

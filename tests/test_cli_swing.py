@@ -47,7 +47,10 @@ def test_happy_path_writes_the_csv_and_the_pypot_move(capsys, tmp_path):
         assert np.allclose(p, row[1:4], atol=1e-9), "foot columns are not the FK of the joint columns (deg)"
         assert chain.within_limits(np.radians(row[4:]), 1e-9), "a CSV row leaves the joint limits"
     m = json.loads(move.read_text())
-    assert m["framerate"] == 50 and sorted(m["positions"]["0.0"]) == sorted(LEFT), "pypot move malformed"
+    legs = [*LEFT, *(f"r_{j[2:]}" for j in LEFT)]
+    assert m["framerate"] == 50 and sorted(m["positions"]["0.0"]) == sorted(legs), "pypot move: both legs"
+    start = json.loads((tmp_path / "move.start.json").read_text())
+    assert start["start_pose_deg"] == {j: v[0] for j, v in m["positions"]["0.0"].items()}, "start pose = frame 0"
 
 
 def test_defaults_give_a_step_through_the_stance(capsys, tmp_path):

@@ -17,9 +17,10 @@ from hypothesis import strategies as st
 
 from poppy_ctrl.exceptions import InvalidInput, TrajectoryInfeasible, UnknownName
 from poppy_ctrl.io import read_csv_columns
+from poppy_ctrl.robot_io.pypot_move import LEG_JOINTS, MAX_GAP_S
 from poppy_ctrl.trajopt import Obstacle, SwingPlanner, SwingRequest, default_stance_sole, validate
 from poppy_ctrl.trajopt.grid import GridFileError, load_grid
-from poppy_ctrl.trajopt.pypot_move import MAX_GAP_S, pypot_move, write_pypot_move
+from poppy_ctrl.trajopt.pypot_move import swing_move, write_pypot_move
 from poppy_ctrl.trajopt.request import SOLE_HALF_LENGTH, SOLE_HALF_WIDTH
 from poppy_ctrl.trajopt.transcription import SwingNLP
 
@@ -201,7 +202,7 @@ def test_csv_export_has_the_documented_columns_and_values(step, tmp_path):
 
 
 def test_pypot_move_is_uniform_in_degrees_and_ends_at_rest(step, tmp_path):
-    move = pypot_move(step.trajectory, 50)
+    move = swing_move(step.trajectory, 50).to_dict()
     assert move["framerate"] == 50
     keys = list(move["positions"])
     times = np.array([float(k) for k in keys])
@@ -209,18 +210,22 @@ def test_pypot_move_is_uniform_in_degrees_and_ends_at_rest(step, tmp_path):
     assert np.allclose(np.diff(times), 0.02) and np.diff(times).max() <= MAX_GAP_S, "keys not uniformly 1/50 s"
     assert times[-1] >= step.trajectory.duration, "the move stops before the swing ends"
     frame = move["positions"]["0.2"]
-    assert sorted(frame) == sorted(step.trajectory.joint_names), "a frame must hold every leg joint"
+    assert sorted(frame) == sorted(LEG_JOINTS), "a frame must hold every leg joint (the stance leg too)"
     q, qd = step.trajectory.evaluate(0.2)[:2]
     for k, name in enumerate(step.trajectory.joint_names):
         deg, dps = frame[name]
         assert deg == pytest.approx(math.degrees(q[k]), abs=1e-9), f"{name} position is not in degrees"
         assert dps == pytest.approx(math.degrees(qd[k]), abs=1e-9), f"{name} speed is not in deg/s"
+    stance = [j for j in LEG_JOINTS if j not in step.trajectory.joint_names]
+    for j in stance:
+        held = {move["positions"][k][j][0] for k in keys}
+        assert len(held) == 1 and move["positions"]["0.2"][j][1] == 0.0, f"stance joint {j} is not held still"
     assert all(abs(v[1]) <= 1e-9 for v in move["positions"][keys[-1]].values()), "the last frame is not at rest"
     path = tmp_path / "move.json"
     write_pypot_move(path, step.trajectory)
     assert json.loads(path.read_text()) == json.loads(json.dumps(move)), "written file differs from the move"
     with pytest.raises(InvalidInput, match="framerate"):
-        pypot_move(step.trajectory, 2)
+        swing_move(step.trajectory, 2)
 
 
 # ------------------------------------------------------------------------------------ failures

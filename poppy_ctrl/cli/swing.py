@@ -19,6 +19,8 @@ from poppy_ctrl.cli.common import UNITS, add_model_arg, parse_vector, robot_from
 from poppy_ctrl.exceptions import InvalidInput
 from poppy_ctrl.io import check_output_path
 from poppy_ctrl.model.params import SIDES
+from poppy_ctrl.robot_io.pypot_move import companion_path, write_move
+from poppy_ctrl.trajopt.pypot_move import LEAD_IN_POSES, swing_move
 from poppy_ctrl.trajopt.request import DEFAULT_TILT_TOL, Obstacle, SwingRequest, default_stance_sole
 from poppy_ctrl.trajopt.swing import SwingOptions, SwingPlanner
 from poppy_ctrl.trajopt.transcription import SOLVERS
@@ -46,7 +48,19 @@ def add_parser(sub) -> None:
     p.add_argument("--rate", type=float, default=DEFAULT_RATE, metavar="HZ", help="CSV sample rate [Hz] (100)")
     p.add_argument("--units", choices=UNITS, default="rad", help="joint angle units of the CSV (default: rad)")
     p.add_argument("--out", required=True, metavar="SWING.csv", help="output CSV")
-    p.add_argument("--pypot", metavar="MOVE.json", help="also write a pypot Move file (50 Hz, degrees)")
+    p.add_argument(
+        "--pypot",
+        metavar="MOVE.json",
+        help="also write a pypot Move file (50 Hz, degrees; both legs, the stance leg held) and its start pose "
+        "(MOVE.start.json); refused (exit 2, nothing written) if a frame leaves the model's limits or the real "
+        "robot's range",
+    )
+    p.add_argument(
+        "--lead-in",
+        choices=LEAD_IN_POSES,
+        help="start the Move in a named pose and lead from it to the swing: stand (pypot's stand_position) or "
+        "stance (both legs at the default stance)",
+    )
     p.add_argument("--from-yaw", type=float, metavar="DEG", help="start sole yaw [deg] (default: free)")
     p.add_argument("--to-yaw", type=float, metavar="DEG", help="end sole yaw [deg] (default: free)")
     p.add_argument(
@@ -105,20 +119,22 @@ def run(args: argparse.Namespace) -> int:
     check_output_path(args.out, "--out")
     if args.pypot:
         check_output_path(args.pypot, "--pypot")
+        check_output_path(companion_path(args.pypot), "--pypot start file")
+    elif args.lead_in:
+        raise InvalidInput(f"--lead-in {args.lead_in} shapes the pypot Move; give --pypot MOVE.json too")
     request = request_from_args(args)
     planner = SwingPlanner(robot_from_args(args), options=SwingOptions(solver=args.solver))
     plan = planner.plan(request)
+    move = swing_move(plan.trajectory, lead_in=args.lead_in) if args.pypot else None  # checked before any write
     plan.trajectory.to_csv(args.out, rate, args.units)
-    if args.pypot:
-        from poppy_ctrl.trajopt.pypot_move import write_pypot_move
-
-        write_pypot_move(args.pypot, plan.trajectory)
+    if move is not None:
+        write_move(args.pypot, move)
     r = plan.report
     print(
         f"{request.side} swing {np.round(request.start, 4).tolist()} -> {np.round(request.end, 4).tolist()} m, "
         f"{request.duration} s: solved by {plan.solver} (NLP {plan.timings['nlp'] * 1e3:.0f} ms); "
         f"mid-swing {r.mid_height * 1000:.1f} mm above the ground, max tilt {math.degrees(r.max_tilt):.2f} deg, "
         f"peak speed {100 * r.peak_speed_ratio:.0f} % of the motor limit; wrote {args.out}"
-        + (f" and {args.pypot}" if args.pypot else "")
+        + (f" and {args.pypot} (start pose in {companion_path(args.pypot)})" if args.pypot else "")
     )
     return 0
