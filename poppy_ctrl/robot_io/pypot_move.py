@@ -16,6 +16,8 @@ How pypot plays a file, and what this writer does about it:
   no joint may be asked to move faster than its motor's no-load speed between frames. Otherwise
   :class:`~poppy_ctrl.exceptions.UnsafeMove` names the joint, the time, the value and the allowed range, and
   nothing is written.
+- ``MovePlayer`` looks the file up at its own clock and stops after ``len / framerate`` s, so the last frame is
+  held :data:`END_HOLD_FRAMES` more frames (otherwise the last goal sent may fall short of it).
 - Joints missing from a file are not commanded at all, so every Move commands all ten leg joints at every frame
   (plus any other joint the motion drives, e.g. ``abs_x``).
 - ``MovePlayer`` sends any motor more than 5 deg from the first frame there at 50 deg/s and leaves that speed
@@ -49,6 +51,7 @@ LEAD_IN_SPEED_FRACTION = 0.5  # a lead-in's peak speed is at most this fraction 
 LEAD_IN_MIN_S = 1.0  # [s] shortest lead-in (a whole-body posture change under load)
 GOTO_SPEED_DPS = 30.0  # [deg/s] the pace of the suggested goto_position to the start pose
 ANGLE_TOL_DEG = 1e-6  # [deg] a frame this close outside a bound is set onto the bound (solver round-off)
+END_HOLD_FRAMES = 2  # the last frame is repeated this many times, at zero speed
 LIMIT_DIGITS = 7  # decimals of a degree kept from a model's limits
 TIME_TOL_S = 1e-9  # [s] times must lie on the frame grid within this
 
@@ -158,8 +161,9 @@ class PypotMove:
         )
         if self.lead_in_from == "stand":
             how = (
-                "Run pypot's stand_position (robot.stand_position.start(), then robot.stand_position.wait_to_stop()); "
-                "it ends with robot.power_up(), which lifts every speed limit. Then play the move: its first "
+                "Run pypot's stand_position (robot.stand_position.start(), then robot.stand_position.wait_to_stop()), "
+                "then call robot.power_up(): stand_position's gotos leave speed limits set on the motors (its own "
+                "power_up() is overridden by them until it ends). Then play the move: its first "
                 f"{self.lead_in_s:g} s lead from the stand pose to the motion."
             )
         else:
@@ -315,6 +319,10 @@ def build_move(
         ql, qdl = quintic_lead_in(p0, q[0], vmax, framerate)
         lead_s = len(ql) / framerate
         q, qd = np.vstack([ql, q]), np.vstack([qdl, qd])
+    # Hold the last frame END_HOLD_FRAMES more frames: MovePlayer looks the file up at its own (jittery) clock and
+    # stops at len / framerate, so without a hold its last goal may fall short of the last frame.
+    q = np.vstack([q, np.repeat(q[-1:], END_HOLD_FRAMES, axis=0)])
+    qd = np.vstack([qd, np.zeros((END_HOLD_FRAMES, n))])
     m = len(q)
     move = PypotMove(
         times=np.arange(m) / framerate,

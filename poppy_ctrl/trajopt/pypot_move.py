@@ -2,8 +2,9 @@
 
 The swing leg follows the trajectory, sampled at the Move's frames from 0 to the first multiple of
 ``1 / framerate`` at or after its end (past the end the final pose is held at zero speed, so the move ends at
-rest on the grid). The stance leg is held at the stance the swing was planned for: the project's default stance
-(:func:`~poppy_ctrl.trajopt.request.default_stance_sole`, flat foot under the hip) or a given configuration.
+rest on the grid; the writer holds it two frames more). The stance leg is held at the stance the swing was
+planned for: the project's default stance (:func:`~poppy_ctrl.trajopt.request.default_stance_sole`, flat foot
+under the hip) or a given configuration.
 Named start poses for a lead-in: ``stand`` (pypot's ``stand_position``) and ``stance`` (both legs at the
 default stance).
 """
