@@ -162,3 +162,12 @@ def test_cli_refuses_the_toe_out_swing_exit_2_one_line_no_files(tmp_path):
     assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
     assert "l_hip_z = " in lines[0] and " deg at t = " in lines[0] and "[-60, 25] deg" in lines[0], lines[0]
     assert list(tmp_path.iterdir()) == [], "no CSV, Move or start file may be left"
+
+
+def test_cli_lead_in_without_a_move_file_is_refused(capsys, tmp_path):
+    from poppy_ctrl.cli import main
+
+    code = main(["swing", "--out", str(tmp_path / "s.csv"), "--lead-in", "stand"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--lead-in stand" in err and "--pypot" in err, err
+    assert list(tmp_path.iterdir()) == [], "nothing written"
