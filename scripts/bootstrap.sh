@@ -27,3 +27,11 @@ fi
 "$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[qp,bench,dev,robot]"
 # pypot and poppy-humanoid (pinned in constraints.txt) without their declared dependencies (see `robot`).
 "$VENV/bin/python" -m pip install -q --no-deps -c constraints.txt pypot poppy-humanoid
+# The viewer's browser tests drive Debian's headless chromium through Playwright (never `playwright install`).
+if [ ! -x /usr/bin/chromium ]; then
+  if command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
+    apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium
+  else
+    echo "bootstrap: /usr/bin/chromium is missing (the viewer's browser tests skip); run: sudo apt-get install chromium" >&2
+  fi
+fi
