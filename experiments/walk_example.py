@@ -2,7 +2,8 @@
 
 For each model: ``tasks/walk_forward_<model>.toml`` generated and checked by the independent checker (the
 same pipeline as ``poppy-ctrl walk``). Writes ``walk_<model>.csv`` (the walk CSV, radians),
-``walk_<model>_report.json``, ``walk_<model>_plan.png`` (footprints, CoM and ZMP from above) and
+``walk_<model>_report.json``, ``walk_<model>_move.json`` (a pypot Move, its start pose in
+``walk_<model>_move.start.json``), ``walk_<model>_plan.png`` (footprints, CoM and ZMP from above) and
 ``walk_<model>_torque.png`` (peak-normalised joint torques over time against 0.7 of stall), and
 ``walk_example.md`` (the figures of both walks).
 
@@ -25,8 +26,10 @@ if str(REPO) not in sys.path:
 from poppy_ctrl.environment import environment  # noqa: E402
 from poppy_ctrl.io import atomic_write  # noqa: E402
 from poppy_ctrl.model.params import MODELS  # noqa: E402
+from poppy_ctrl.robot_io.pypot_move import write_move  # noqa: E402
 from poppy_ctrl.scenarios.walk import load_walk_scenario  # noqa: E402
 from poppy_ctrl.walking.checked import TORQUE_RATIO_MAX, checked_walk  # noqa: E402
+from poppy_ctrl.walking.move import walk_move  # noqa: E402
 
 
 def plots(out: Path, model: str, result) -> None:
@@ -82,6 +85,8 @@ def main(argv: list[str] | None = None) -> int:
         result = checked_walk(sc.spec, sc.stepper)
         result.report.raise_if_failed()
         result.trajectory.to_csv(args.out / f"walk_{model}.csv", result.walk.robot)
+        # The pypot Move (every walked joint, checked against the real robot's range) and its start pose.
+        write_move(args.out / f"walk_{model}_move.json", walk_move(result.trajectory, result.walk.robot))
         summary = result.summary(sc.name, sc.stepper)
         with atomic_write(args.out / f"walk_{model}_report.json") as f:
             json.dump(summary, f, indent=1)

@@ -115,3 +115,12 @@ def test_outputs_are_checked_before_any_work(tmp_path):
     copy.write_text(p.read_text())
     r = run("walk", str(copy), "--out", str(copy))
     assert r.returncode == 2 and "scenario file" in r.stderr and copy.read_text() == p.read_text()
+
+
+def test_move_options_are_checked_before_any_work(tmp_path):
+    p = ROOT / "tasks" / "walk_in_place_paper.toml"
+    out = tmp_path / "w.csv"
+    r = run("walk", str(p), "--out", str(out), "--lead-in", "stand")
+    assert r.returncode == 2 and "give --move" in r.stderr and not out.exists()
+    r = run("walk", str(p), "--out", str(out), "--move", str(tmp_path / "w.csv"))
+    assert r.returncode == 2 and "its own file" in r.stderr and not out.exists()

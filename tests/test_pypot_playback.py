@@ -70,6 +70,29 @@ def moves(tmp_path_factory) -> dict[str, Path]:
     for side in ("left", "right"):
         for suffix in ("move", "from_stand_move"):
             found[f"example_{side}_{suffix}"] = example / f"swing_{side}_{suffix}.json"
+    # Walks: the walk CLI's Moves (with and without a lead-in) and experiments/walk_example.py's.
+    for name, scenario, extra in (
+        ("walk_in_place_paper", "walk_in_place_paper", ()),
+        ("walk_in_place_real_stand", "walk_in_place_real", ("--lead-in", "stand")),
+    ):
+        move = out / f"{name}.json"
+        argv = [
+            "walk",
+            str(REPO / "tasks" / f"{scenario}.toml"),
+            "--out",
+            str(out / f"{name}.csv"),
+            "--move",
+            str(move),
+        ]
+        assert main([*argv, *extra]) == 0, name
+        found[name] = move
+    spec = importlib.util.spec_from_file_location("walk_example", REPO / "experiments" / "walk_example.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    walks = out / "walk_example"
+    assert module.main(["--out", str(walks)]) == 0
+    for model in ("paper", "real"):
+        found[f"walk_example_{model}"] = walks / f"walk_{model}_move.json"
     return found
 
 

@@ -27,6 +27,17 @@ def add_parser(sub) -> None:
     p.add_argument("scenario", metavar="SCENARIO.toml", help="walk scenario (tasks/walk_*.toml; tasks/README.md)")
     p.add_argument("--out", required=True, metavar="WALK.csv", help="output CSV, one row per control tick")
     p.add_argument("--report", metavar="REPORT.json", help="also write the checker's report as JSON")
+    p.add_argument(
+        "--move",
+        metavar="MOVE.json",
+        help="also write a pypot Move (50 Hz, degrees; every walked joint; its start pose in MOVE.start.json)",
+    )
+    p.add_argument(
+        "--lead-in",
+        choices=("stand", "stance"),
+        help="with --move: start the Move in pypot's stand_position or the project's stance and move smoothly "
+        "to the walk's first pose",
+    )
     p.add_argument("--model", choices=MODELS, help="override the scenario's model")
     p.add_argument("--stepper", choices=("qp", "placo"), help="override the scenario's whole-body tracker")
     p.add_argument("--units", choices=UNITS, default="rad", help="joint angle units of the CSV (default: rad)")
@@ -35,6 +46,12 @@ def add_parser(sub) -> None:
 
 def _outputs(args) -> list[tuple[str, str]]:
     outs = [("--out", args.out)] + ([("--report", args.report)] if args.report else [])
+    if args.move:
+        from poppy_ctrl.robot_io.pypot_move import companion_path
+
+        outs += [("--move", args.move), ("--move start file", str(companion_path(args.move)))]
+    elif args.lead_in:
+        raise InvalidInput(f"--lead-in {args.lead_in} shapes the pypot Move; give --move MOVE.json too")
     seen = {}
     from pathlib import Path
 
@@ -64,7 +81,16 @@ def run(args: argparse.Namespace) -> int:
     result = checked_walk(spec, stepper)
     result.report.raise_if_failed()
     walk, report = result.walk, result.report
+    move = None
+    if args.move:  # built (and checked against the real robot's range) before anything is written
+        from poppy_ctrl.walking.move import walk_move
+
+        move = walk_move(result.trajectory, walk.robot, args.lead_in)
     result.trajectory.to_csv(args.out, walk.robot, units=args.units)
+    if move is not None:
+        from poppy_ctrl.robot_io.pypot_move import write_move
+
+        write_move(args.move, move)
     summary = result.summary(scenario.name, stepper)
     if args.report:
         with atomic_write(args.report) as f:
@@ -75,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
         f"walk {scenario.name} ({spec.model}, {stepper}): {summary['steps']} steps, {summary['distance_m']:.3f} m in "
         f"{walk.t[-1]:.2f} s; min ZMP margin {1000 * report.min_zmp_margin:.1f} mm, peak torque "
         f"{peak[1]:.2f} of stall ({peak[0]}), generated in {walk.timings['total']:.1f} s; wrote {args.out}"
-        + (f" and {args.report}" if args.report else "")
+        + (f", {args.report}" if args.report else "")
+        + (f", {args.move} (start pose in its .start.json)" if args.move else "")
     )
     return 0
