@@ -12,10 +12,10 @@ from hypothesis import strategies as st
 
 from poppy_ctrl.exceptions import FrameNotFound, ModelLoadError
 from poppy_ctrl.ik import make_solver
-from poppy_ctrl.ik.base import LIMIT_TOL
 from poppy_ctrl.ik.tasks import ChainState, OrientationTask, PositionTask
 from poppy_ctrl.kinematics.robot import RobotModel
 
+LIMIT_TOL = 1e-9  # [rad] this test's own slack on the joint limits (not the code's)
 URDF = Path(__file__).parent / "data" / "arm7_mixed.urdf"
 JOINTS = ["shoulder_yaw", "shoulder_pitch", "upper_roll", "telescope", "elbow", "wrist_yaw", "wrist_pitch"]
 

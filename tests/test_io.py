@@ -20,6 +20,28 @@ def test_atomic_write_leaves_nothing_on_error(tmp_path):
     assert list(tmp_path.iterdir()) == [], "no partial or temporary file"
 
 
+def test_a_failed_write_leaves_the_existing_file_untouched(tmp_path):
+    out = tmp_path / "a.csv"
+    out.write_text("old,content\n1,2\n")
+    before = out.stat()
+    with pytest.raises(RuntimeError), atomic_write(out) as f:
+        f.write("new")
+        f.flush()
+        assert out.read_text() == "old,content\n1,2\n", "the file is being written in place"
+        raise RuntimeError("boom")
+    assert out.read_text() == "old,content\n1,2\n", "the old content must survive a failed write"
+    assert out.stat().st_ino == before.st_ino and out.stat().st_mtime_ns == before.st_mtime_ns
+    assert [p.name for p in tmp_path.iterdir()] == ["a.csv"], "no temporary file left behind"
+    with pytest.raises(InvalidInput):  # a bad row fails write_csv mid-way: the old file stays
+        write_csv(out, ["x", "y"], _bad_rows())
+    assert out.read_text() == "old,content\n1,2\n"
+
+
+def _bad_rows():
+    yield [1.0, 2.0]
+    raise InvalidInput("row 2 is bad")
+
+
 def test_atomic_write_replaces_and_uses_normal_permissions(tmp_path):
     out = tmp_path / "a.csv"
     out.write_text("old")

@@ -11,12 +11,12 @@ from hypothesis import strategies as st
 
 from poppy_ctrl.exceptions import FrameNotFound, InvalidInput, ModelLoadError, SolverFailed
 from poppy_ctrl.ik import make_solver
-from poppy_ctrl.ik.base import LIMIT_TOL
-from poppy_ctrl.ik.placo_ik import CLIP_TOL, PlacoSolver, load_placo_robot, strip_geometry
+from poppy_ctrl.ik.placo_ik import PlacoSolver, load_placo_robot, strip_geometry
 from poppy_ctrl.kinematics.robot import RobotModel
 
 TOL = 1e-5  # [m] the solver's default tolerance
 FK_TOL = 1e-9  # [m] Placo's tip vs Pinocchio's Chain.fk
+LIMIT_TOL = 1e-9  # [rad] this test's own slack on the joint limits (not the code's)
 
 # A 4-DOF arm unlike the legs (yaw twist, then three pitch joints, a tilted shoulder, a fixed tool
 # frame), whose meshes do not exist: Placo cannot load it unless the geometry is stripped.
@@ -236,7 +236,7 @@ def test_out_of_limit_step_becomes_solver_failed(left_leg):
 def test_round_off_is_clipped_and_larger_excess_refused(left_leg):
     solver = make_solver("placo", left_leg)
     q = left_leg.upper.copy()
-    q[2] += 0.5 * CLIP_TOL
+    q[2] += 1e-13  # [rad] QP round-off (this test's own figure)
     clipped = solver._checked_q(q)
     assert np.array_equal(clipped, left_leg.upper)
     q[2] = left_leg.upper[2] + 1e-10

@@ -9,7 +9,6 @@ from hypothesis import strategies as st
 
 from poppy_ctrl.exceptions import FrameNotFound, InvalidInput, UnknownName
 from poppy_ctrl.ik import make_solver
-from poppy_ctrl.ik.base import LIMIT_TOL
 from poppy_ctrl.ik.qp import QPSolver, build_ik
 from poppy_ctrl.ik.tasks import (
     ChainState,
@@ -23,6 +22,7 @@ from poppy_ctrl.kinematics.frames import paper_to_pelvis
 from poppy_ctrl.qp import available_backends
 
 TOL = 1e-5  # [m]
+LIMIT_TOL = 1e-9  # [rad] this test's own slack on the joint limits (not the code's)
 
 
 @pytest.fixture(scope="module")
@@ -194,6 +194,9 @@ def test_secondary_orientation_task_keeps_sole_flat(leg):
 def _fd_check(task, state, q, eps=1e-7):
     state.update(q)
     e0, J = task.compute(state)
+    # The public methods give what compute() gives (the QP uses compute(), users call jacobian()/error()).
+    assert np.array_equal(task.error(state), e0), f"{type(task).__name__}: error() differs from compute()"
+    assert np.allclose(task.jacobian(state), J, atol=1e-12), f"{type(task).__name__}: jacobian() differs"
     Jn = np.empty_like(J)
     for i in range(state.nv):
         dq = np.zeros(state.nv)
