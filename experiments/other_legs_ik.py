@@ -67,8 +67,10 @@ def main(argv=None) -> int:
     ap.add_argument("--legs", default=",".join(LEGS), help=f"comma-separated, of {list(LEGS)}")
     ap.add_argument("--solvers", default="qp,placo", help="comma-separated solver names (default qp,placo)")
     args = ap.parse_args(argv)
-    print("| leg | solver | targets | success (<= 1e-5 m) | median error [m] | worst error [m] | median time [ms] "
-          "| limit violations |")
+    print(
+        "| leg | solver | targets | success (<= 1e-5 m) | median error [m] | worst error [m] | median time [ms] "
+        "| limit violations |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for leg in args.legs.split(","):
         for solver in args.solvers.split(","):

@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import io
 import math
 import os
+import stat
 import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -18,19 +20,132 @@ import numpy as np
 
 from poppy_ctrl.exceptions import InvalidInput
 
+MAX_INPUT_BYTES = 200_000_000  # largest input file read [bytes]
+
+
+def _kind(st: os.stat_result) -> str:
+    if stat.S_ISDIR(st.st_mode):
+        return "a directory"
+    if stat.S_ISFIFO(st.st_mode):
+        return "a pipe (FIFO)"
+    if stat.S_ISSOCK(st.st_mode):
+        return "a socket"
+    if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode):
+        return "a device"
+    return "not a regular file"
+
+
+def check_input_path(path: str | Path, label: str = "input file", error: type[Exception] = InvalidInput) -> Path:
+    """``path`` as a Path if it is an existing regular file, else ``error`` saying what it is instead."""
+    path = Path(path)
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        raise error(f'{label} "{path}" does not exist') from None
+    except OSError as e:
+        raise error(f'{label} "{path}" cannot be opened: {e.strerror}') from None
+    if not stat.S_ISREG(st.st_mode):
+        raise error(f'{label} "{path}" is {_kind(st)}; give a file')
+    if st.st_size > MAX_INPUT_BYTES:
+        raise error(f'{label} "{path}" has {st.st_size} bytes; at most {MAX_INPUT_BYTES} are read')
+    return path
+
+
+def read_text(path: str | Path, label: str = "input file", error: type[Exception] = InvalidInput) -> str:
+    """The UTF-8 text of a regular file, or ``error`` naming the file and what is wrong (never a traceback)."""
+    path = check_input_path(path, label, error)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise error(f'{label} "{path}" cannot be read: {e.strerror}') from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = data[: e.start].count(b"\n") + 1
+        raise error(
+            f'{label} "{path}" is not UTF-8 text: byte 0x{data[e.start]:02x} on line {line}; save it as UTF-8'
+        ) from None
+
 
 def check_output_path(path: str | Path, label: str = "output path") -> Path:
-    """``path`` as a Path if a file can be written there, else :class:`InvalidInput` naming it.
+    """``path`` as a Path if a file can be written there, else :class:`InvalidInput` naming it and why.
 
+    Refused: a directory, a device, a pipe or anything but a regular file at ``path``, a missing or
+    non-directory parent, a folder where no file can be created (read-only, ``/proc``), a read-only file.
     The CLI calls this before any work, so a bad ``--out`` fails at once; :func:`atomic_write` calls it too.
     """
     path = Path(path)
-    if path.is_dir():
-        raise InvalidInput(f'{label} "{path}" is a directory; give a file name')
+    if str(path) in ("", "-"):
+        raise InvalidInput(f'{label} "{path}" is not a file name; give a file path')
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        st = None
+    except OSError as e:
+        raise InvalidInput(f'{label} "{path}" cannot be used: {e.strerror}') from None
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        raise InvalidInput(f'{label} "{path}" is {_kind(st)}; give a file name')
     parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
+    if not parent.exists():
         raise InvalidInput(f'{label} "{path}": folder "{parent}" does not exist')
+    if not parent.is_dir():
+        raise InvalidInput(f'{label} "{path}": "{parent}" is not a folder')
+    if st is not None and not os.access(path, os.W_OK):
+        raise InvalidInput(f'{label} "{path}" is read-only')
+    try:  # the only sure test: create (and remove) a file there, as atomic_write will
+        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".probe", dir=parent)
+    except OSError as e:
+        raise InvalidInput(f'{label} "{path}": no file can be written in folder "{parent}" ({e.strerror})') from None
+    os.close(fd)
+    os.unlink(probe)
     return path
+
+
+def _same(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve() or (a.exists() and b.exists() and os.path.samefile(a, b))
+    except OSError:
+        return False
+
+
+def check_outputs(outputs: dict[str, str | Path | None], inputs: dict[str, str | Path | None] | None = None) -> None:
+    """Check every output before any work: each writable (:func:`check_output_path`), none of them one of the
+    ``inputs`` or another output. Keys are the option names the messages use (``"--out"``); ``None`` values skip."""
+    outs = [(k, Path(v)) for k, v in outputs.items() if v is not None]
+    ins = [(k, Path(v)) for k, v in (inputs or {}).items() if v is not None]
+    for i, (label, path) in enumerate(outs):
+        for other, opath in outs[:i]:
+            if _same(path, opath):
+                raise InvalidInput(f'{label} "{path}" is also the {other} file; give each output its own file')
+        for other, ipath in ins:
+            if _same(path, ipath):
+                raise InvalidInput(f'{label} "{path}" is the {other} input file; give another output file')
+        check_output_path(path, label)
+
+
+@contextlib.contextmanager
+def staged_outputs(paths: Sequence[str | Path | None]) -> Iterator[list[Path | None]]:
+    """Temporary paths next to each of ``paths`` (``None`` stays ``None``); all are renamed onto ``paths``
+    when the block succeeds and all deleted when it fails, so a command never leaves one output of several."""
+    staged: list[Path | None] = []
+    try:
+        for p in paths:
+            if p is None:
+                staged.append(None)
+                continue
+            p = check_output_path(p)
+            fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".stage", dir=p.parent)
+            os.close(fd)
+            staged.append(Path(tmp))
+        yield staged
+        for p, tmp in zip(paths, staged):
+            if tmp is not None:
+                os.replace(tmp, p)
+    finally:
+        for tmp in staged:
+            if tmp is not None:
+                with contextlib.suppress(OSError):
+                    os.unlink(tmp)
 
 
 def _umask() -> int:
@@ -72,9 +187,10 @@ def read_csv_columns(path: str | Path, columns: Sequence[str]) -> np.ndarray:
     NaN or infinite cell (naming the row and column), or a file with no data rows.
     """
     path = Path(path)
-    if not path.is_file():
-        raise InvalidInput(f'input file "{path}" does not exist')
-    with path.open(newline="") as f:
+    text = read_text(path)
+    if "\x00" in text:
+        raise InvalidInput(f'input file "{path}" contains NUL bytes: it is not a CSV text file')
+    with io.StringIO(text, newline="") as f:
         reader = csv.reader(f)
         try:
             header = [h.strip() for h in next(reader)]

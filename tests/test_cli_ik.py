@@ -168,7 +168,7 @@ def _bad_cases(tmp_path: Path, good: Path):
         (["--targets", g, "--tol", "-1"], "-1"),
         (["--targets", g, "--tol", "nan"], "nan"),
         (["--targets", g, "--tol", "abc"], "abc"),
-        (["--targets", g, "--max-iter", "0"], "max_iter"),
+        (["--targets", g, "--max-iter", "0"], "--max-iter"),
         (["--targets", g, "--max-iter", "2.5"], "2.5"),
         (["--targets", g, "--q0", "0,0,0"], "0,0,0"),
         (["--targets", g, "--q0", "0,0,0,3,0"], "0,0,0,3,0"),

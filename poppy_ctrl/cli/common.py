@@ -39,6 +39,21 @@ def parse_vector(text: str, name: str, n: int | None = None) -> np.ndarray:
     return np.array(vals)
 
 
+def check_range(name: str, value, lo: float, hi: float, unit: str = "", lo_open: bool = False) -> float | None:
+    """``value`` (``None`` passes) as a float in ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``), else
+    :class:`InvalidInput` naming the option, the value and the allowed range."""
+    if value is None:
+        return None
+    v = float(value)
+    ok = math.isfinite(v) and (lo < v if lo_open else lo <= v) and v <= hi
+    if not ok:
+        left = "(" if lo_open else "["
+        raise InvalidInput(
+            f"{name} = {value!r} {unit}".rstrip() + f" is out of range; allowed: {left}{lo:g}, {hi:g}] {unit}".rstrip()
+        )
+    return v
+
+
 def to_rad(values: np.ndarray, units: str) -> np.ndarray:
     return np.radians(values) if units == "deg" else np.asarray(values, dtype=float)
 

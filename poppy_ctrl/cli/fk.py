@@ -8,7 +8,7 @@ import numpy as np
 
 from poppy_ctrl.cli.common import UNITS, add_chain_args, chain_from_args, parse_vector, to_rad
 from poppy_ctrl.exceptions import InvalidInput
-from poppy_ctrl.io import read_csv_columns, write_csv
+from poppy_ctrl.io import check_outputs, read_csv_columns, write_csv
 from poppy_ctrl.kinematics.frames import pelvis_to_paper
 
 
@@ -42,6 +42,11 @@ def _check_limits(chain, q: np.ndarray, where: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.q is not None and args.out is not None:
+        raise InvalidInput(f'--out "{args.out}" applies only with --in (a batch); with --q the result is printed')
+    if args.inp is not None and args.paper:
+        raise InvalidInput("--paper applies only with --q (one configuration); the batch output is in metres")
+    check_outputs({"--out": args.out}, {"--in": args.inp, "--urdf": args.urdf})
     chain = chain_from_args(args)
     if args.q is not None:
         q = to_rad(parse_vector(args.q, "--q", chain.n), args.units)

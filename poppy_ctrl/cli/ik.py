@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import argparse
 import inspect
-from pathlib import Path
 
 import numpy as np
 
-from poppy_ctrl.cli.common import add_chain_args, chain_from_args, parse_vector
+from poppy_ctrl.cli.common import add_chain_args, chain_from_args, check_range, parse_vector
 from poppy_ctrl.exceptions import InvalidInput, JointLimitViolation
-from poppy_ctrl.io import check_output_path, read_csv_columns, write_csv
+from poppy_ctrl.ik.base import MAX_ITER, check_target
+from poppy_ctrl.io import check_outputs, read_csv_columns, write_csv
 
 # The solver used without --solver: our QP IK (hard joint limits, restarts, 1e-5 m). The paper's baselines
 # stay available as --solver ccd|jacobian (their defaults: the paper's rule, 1 cm or 10,000 iterations).
@@ -67,16 +67,20 @@ def _accepts(cls, param: str) -> bool:
     return any(p.name == param or p.kind is inspect.Parameter.VAR_KEYWORD for p in params)
 
 
-def _check_out(out: str, targets: str) -> None:
-    path = check_output_path(out, "--out")
-    if Path(targets).exists() and path.exists() and path.resolve() == Path(targets).resolve():
-        raise InvalidInput(f'--out "{out}" is the --targets file; give another output file')
+MAX_TOL = 1.0  # [m] a larger --tol accepts anything as converged
 
 
 def run(args: argparse.Namespace) -> int:
     # Validate everything before solving anything.
-    _check_out(args.out, args.targets)
+    check_outputs({"--out": args.out}, {"--targets": args.targets, "--urdf": args.urdf})
+    check_range("--tol", args.tol, 0.0, MAX_TOL, "m", lo_open=True)
+    check_range("--max-iter", args.max_iter, 1, MAX_ITER)
     targets = read_csv_columns(args.targets, TARGET_COLUMNS)
+    for i, t in enumerate(targets):
+        try:
+            check_target(t)
+        except InvalidInput as e:
+            raise InvalidInput(f"{args.targets}: data row {i + 1}: {e}") from None
     chain = chain_from_args(args)
     cls = _solver_class(args.solver)
     options: dict[str, object] = {}

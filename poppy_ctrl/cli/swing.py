@@ -15,9 +15,9 @@ import math
 
 import numpy as np
 
-from poppy_ctrl.cli.common import UNITS, parse_vector
+from poppy_ctrl.cli.common import UNITS, check_range, parse_vector
 from poppy_ctrl.exceptions import InvalidInput
-from poppy_ctrl.io import check_output_path
+from poppy_ctrl.io import check_outputs, staged_outputs
 from poppy_ctrl.model.params import SIDES
 from poppy_ctrl.trajopt.request import DEFAULT_TILT_TOL, Obstacle, SwingRequest, default_stance_sole
 from poppy_ctrl.trajopt.swing import SwingOptions, SwingPlanner
@@ -27,6 +27,8 @@ DEFAULT_STEP = 0.10  # [m] default step length through the stance
 DEFAULT_DURATION = 0.5  # [s]
 DEFAULT_CLEARANCE = 0.03  # [m]
 DEFAULT_RATE = 100.0  # [Hz]
+MAX_POINT = 2.0  # [m] largest |coordinate| of --from/--to/--step-edge (the leg is under half a metre long)
+MAX_CLEARANCE = 1.0  # [m]
 
 
 def add_parser(sub) -> None:
@@ -68,21 +70,23 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _finite(name: str, value) -> float | None:
-    if value is None:
-        return None
-    if not math.isfinite(value):
-        raise InvalidInput(f"{name} = {value!r} is not finite")
-    return float(value)
+def _point(text: str, name: str) -> np.ndarray:
+    p = parse_vector(text, name, 3)
+    for v in p:
+        check_range(name, v, -MAX_POINT, MAX_POINT, "m")
+    return p
 
 
 def request_from_args(args: argparse.Namespace) -> SwingRequest:
     stance = default_stance_sole(args.side)
     half = np.array([DEFAULT_STEP / 2, 0.0, 0.0])
-    start = stance - half if args.start is None else parse_vector(args.start, "--from", 3)
-    end = stance + half if args.end is None else parse_vector(args.end, "--to", 3)
-    tilt = _finite("--tilt-tol", args.tilt_tol)
-    from_yaw, to_yaw = _finite("--from-yaw", args.from_yaw), _finite("--to-yaw", args.to_yaw)
+    start = stance - half if args.start is None else _point(args.start, "--from")
+    end = stance + half if args.end is None else _point(args.end, "--to")
+    check_range("--clearance", args.clearance, 0.0, MAX_CLEARANCE, "m")
+    tilt = check_range("--tilt-tol", args.tilt_tol, 0.0, 89.0, "deg", lo_open=True)
+    from_yaw = check_range("--from-yaw", args.from_yaw, -180.0, 180.0, "deg")
+    to_yaw = check_range("--to-yaw", args.to_yaw, -180.0, 180.0, "deg")
+    step_edge = check_range("--step-edge", args.step_edge, -MAX_POINT, MAX_POINT, "m")
     return SwingRequest(
         args.side,
         start,
@@ -92,7 +96,7 @@ def request_from_args(args: argparse.Namespace) -> SwingRequest:
         start_yaw=None if from_yaw is None else math.radians(from_yaw),
         end_yaw=None if to_yaw is None else math.radians(to_yaw),
         obstacles=tuple(Obstacle.parse(o) for o in args.obstacle),
-        step_edge=_finite("--step-edge", args.step_edge),
+        step_edge=step_edge,
         tilt_tol=math.radians(tilt),
     )
 
@@ -101,17 +105,21 @@ def run(args: argparse.Namespace) -> int:
     from poppy_ctrl.trajopt.trajectory import check_rate
 
     rate = check_rate(args.rate)
-    check_output_path(args.out, "--out")
-    if args.pypot:
-        check_output_path(args.pypot, "--pypot")
+    check_outputs({"--out": args.out, "--pypot": args.pypot})
     request = request_from_args(args)
+    if request.step_edge is not None and request.rise == 0.0:
+        raise InvalidInput(
+            f"--step-edge {request.step_edge} applies only to a step up or down (start and end heights differ); "
+            f"here both are at z = {request.start[2]:.4f} m"
+        )
     planner = SwingPlanner(options=SwingOptions(solver=args.solver))
     plan = planner.plan(request)
-    plan.trajectory.to_csv(args.out, rate, args.units)
-    if args.pypot:
-        from poppy_ctrl.trajopt.pypot_move import write_pypot_move
+    with staged_outputs([args.out, args.pypot]) as (out, pypot):
+        plan.trajectory.to_csv(out, rate, args.units)
+        if pypot is not None:
+            from poppy_ctrl.trajopt.pypot_move import write_pypot_move
 
-        write_pypot_move(args.pypot, plan.trajectory)
+            write_pypot_move(pypot, plan.trajectory)
     r = plan.report
     print(
         f"{request.side} swing {np.round(request.start, 4).tolist()} -> {np.round(request.end, 4).tolist()} m, "

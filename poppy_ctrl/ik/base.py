@@ -7,6 +7,7 @@ inside the chain's joint limits; ``IKResult.q_path`` keeps them all so tests can
 
 from __future__ import annotations
 
+import math
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
@@ -17,6 +18,13 @@ from poppy_ctrl.exceptions import InvalidInput, JointLimitViolation
 from poppy_ctrl.kinematics.robot import Chain
 
 LIMIT_TOL = 1e-9  # [rad] numerical slack allowed when checking joint limits
+MAX_ITER = 1_000_000  # largest iteration budget: every iterate is kept in IKResult.q_path (n floats each)
+MAX_TARGET = 1e100  # [m] largest target coordinate accepted (beyond, distances would overflow)
+# A target farther than FAR_FACTOR x the chain's reach (+ FAR_MARGIN) from the chain's first joint is solved
+# on a proxy target in the same direction at that distance: no solver has to work with huge residuals, and
+# the result (never converged) has the honest distance to the real target.
+FAR_FACTOR = 4.0
+FAR_MARGIN = 0.01  # [m]
 
 
 @dataclass(frozen=True)
@@ -59,6 +67,11 @@ def check_target(target) -> np.ndarray:
     if type(target) is np.ndarray and target.dtype == np.float64 and target.shape == (3,):
         if not np.isfinite(target).all():
             raise InvalidInput(f"target {target.tolist()} contains NaN or inf; give finite metres")
+        if np.abs(target).max() > MAX_TARGET:
+            raise InvalidInput(
+                f"target {target.tolist()} m is out of range; each coordinate must be in "
+                f"[-{MAX_TARGET:g}, {MAX_TARGET:g}] m"
+            )
         return target.copy()  # the common case, kept cheap: IK is called in loops
     try:
         arr = None if isinstance(target, str) else np.asarray(target, dtype=float)
@@ -68,7 +81,16 @@ def check_target(target) -> np.ndarray:
         raise InvalidInput(f"target {target!r} must be a 3-vector (x, y, z) in metres")
     if not np.all(np.isfinite(arr)):
         raise InvalidInput(f"target {arr.tolist()} contains NaN or inf; give finite metres")
+    if np.abs(arr).max() > MAX_TARGET:
+        raise InvalidInput(
+            f"target {arr.tolist()} m is out of range; each coordinate must be in [-{MAX_TARGET:g}, {MAX_TARGET:g}] m"
+        )
     return arr
+
+
+def distance(a: np.ndarray, b: np.ndarray) -> float:
+    """|a - b| [m] without overflow for huge coordinates (math.hypot scales)."""
+    return math.hypot(*(a - b).tolist())
 
 
 def check_positive(name: str, value, integer: bool = False) -> float | int:
@@ -146,9 +168,22 @@ class IKSolver(ABC):
         self.chain = chain
         self.tol = check_positive("tol", self.default_tol if tol is None else tol)
         self.max_iter = check_positive("max_iter", self.default_max_iter if max_iter is None else max_iter, True)
+        if self.max_iter > MAX_ITER:
+            raise InvalidInput(
+                f"max_iter = {max_iter!r} is out of range; allowed: [1, {MAX_ITER}] (every iterate is stored)"
+            )
         self._bounds = limit_bounds(chain)
         self._neutral = chain.neutral()
         self._neutral.flags.writeable = False  # the default start is shared by every solve: never mutated
+        centre, radius = chain.reach()
+        self._far_centre, self._far_radius = centre, FAR_FACTOR * radius + FAR_MARGIN
+
+    def _proxy(self, target: np.ndarray) -> np.ndarray:
+        """``target`` itself, or for a far target the point toward it at the far radius (see FAR_FACTOR)."""
+        d = distance(target, self._far_centre)
+        if d <= self._far_radius:
+            return target
+        return self._far_centre + (target - self._far_centre) * (self._far_radius / d)
 
     def solve(self, target, q0=None) -> IKResult:
         """Solve for the tip position ``target`` [m, base frame] from ``q0`` (default: zero pose)."""
@@ -165,10 +200,19 @@ class IKSolver(ABC):
             q0 = self.chain.clamp(q0)
         t0 = time.perf_counter()
         rec = PathRecorder(self.chain, q0, self.chain.fk(q0), self._bounds)
-        status, restarts, extra = self._solve(target, q0, rec)
+        goal = self._proxy(target)
+        status, restarts, extra = self._solve(goal, q0, rec)
+        if goal is not target:
+            # The solver kept its best iterate for the proxy; the result is the best for the real target.
+            d = np.array(rec.tips) - target
+            scale = float(np.abs(d).max())
+            k = int(np.argmin(np.linalg.norm(d / scale, axis=1))) if scale > 0 else len(rec.qs) - 1
+            if k != len(rec.qs) - 1:
+                rec.add(rec.qs[k], rec.tips[k])
+            extra = {**extra, "proxy_target": goal}
         elapsed = time.perf_counter() - t0
         q = rec.qs[-1]
-        err = float(np.linalg.norm(rec.tips[-1] - target))
+        err = distance(rec.tips[-1], target)
         return IKResult(
             q=q,
             converged=err <= self.tol,

@@ -110,6 +110,11 @@ def load_placo_robot(robot: RobotModel) -> tuple[placo.RobotWrapper, PlacoModelM
     for j in range(first, model.njoints):
         name = model.names[j]
         jm = model.joints[j]
+        if jm.shortname().startswith("JointModelRUB") or "RevoluteUnbounded" in jm.shortname():
+            raise ModelLoadError(
+                f'joint "{name}" is continuous: continuous joints (1-DOF revolute joints without limits) are not '
+                'supported; give it type="revolute" with a <limit lower=... upper=...>'
+            )
         if jm.nq != 1 or jm.nv != 1:
             raise ModelLoadError(
                 f'joint "{name}" ({jm.shortname()}) has nq={jm.nq}, nv={jm.nv}; the Placo backend supports '

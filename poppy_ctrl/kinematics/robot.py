@@ -11,6 +11,12 @@ are absent still loads.
 
 from __future__ import annotations
 
+import contextlib
+import math
+import os
+import sys
+import tempfile
+import xml.parsers.expat
 from functools import lru_cache
 from pathlib import Path
 
@@ -27,6 +33,103 @@ def _build(text: str, floating: bool) -> pin.Model:
     if floating:
         return pin.buildModelFromXML(text, pin.JointModelFreeFlyer())
     return pin.buildModelFromXML(text)
+
+
+@contextlib.contextmanager
+def captured_stderr(sink: list[str]):
+    """Send what C libraries write to file descriptor 2 (urdfdom's error lines) into ``sink``, not the terminal."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile(mode="w+b") as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield sink
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            sink.append(tmp.read().decode("utf-8", "replace"))
+
+
+MOVING_JOINTS = ("revolute", "continuous", "prismatic")
+JOINT_TYPES = (*MOVING_JOINTS, "fixed", "floating", "planar")
+
+
+def _numbers(text: str | None, n: int) -> list[float] | None:
+    try:
+        vals = [float(v) for v in (text or "").split()]
+    except ValueError:
+        return None
+    return vals if len(vals) == n and all(math.isfinite(v) for v in vals) else None
+
+
+def check_urdf_text(text: str, source: str) -> None:
+    """:class:`ModelLoadError` naming ``source``, the line and what is wrong, for XML errors and for the joint
+    attributes Pinocchio would otherwise accept silently or report without a line (zero or malformed axes,
+    malformed origins and limits, unknown joint types, missing parent/child links)."""
+    stack: list[tuple[str, dict, int]] = []
+    links: set[str] = set()
+    joints: list[dict] = []
+    parser = xml.parsers.expat.ParserCreate()
+
+    def start(tag, attrs):
+        line = parser.CurrentLineNumber
+        parent = stack[-1][0] if stack else None
+        if tag == "link" and parent == "robot":
+            links.add(attrs.get("name", ""))
+        elif tag == "joint" and parent == "robot":
+            joints.append({"name": attrs.get("name", ""), "type": attrs.get("type", ""), "line": line, "children": {}})
+        elif parent == "joint" and joints:
+            joints[-1]["children"][tag] = (attrs, line)
+        stack.append((tag, attrs, line))
+
+    parser.StartElementHandler = start
+    parser.EndElementHandler = lambda tag: stack.pop()
+    try:
+        parser.Parse(text, True)
+    except xml.parsers.expat.ExpatError as e:
+        raise ModelLoadError(
+            f'"{source}" is not a valid URDF: line {e.lineno}, column {e.offset + 1}: not well-formed XML '
+            f"({xml.parsers.expat.ErrorString(e.code)})"
+        ) from None
+    for j in joints:
+        where = f'"{source}": line {j["line"]}: joint "{j["name"]}"'
+        if j["type"] not in JOINT_TYPES:
+            raise ModelLoadError(f'{where} has type "{j["type"]}"; a URDF joint type is one of {list(JOINT_TYPES)}')
+        kids = j["children"]
+        for tag in ("parent", "child"):
+            attrs, line = kids.get(tag, ({}, j["line"]))
+            if attrs.get("link") not in links:
+                raise ModelLoadError(f'{where}: its {tag} link "{attrs.get("link")}" is not a link of the robot')
+        if "origin" in kids:
+            attrs, line = kids["origin"]
+            for key in ("xyz", "rpy"):
+                if key in attrs and _numbers(attrs[key], 3) is None:
+                    raise ModelLoadError(
+                        f'"{source}": line {line}: joint "{j["name"]}" origin {key}="{attrs[key]}": '
+                        "expected 3 finite numbers"
+                    )
+        if j["type"] in MOVING_JOINTS:
+            attrs, line = kids.get("axis", ({"xyz": "1 0 0"}, j["line"]))
+            axis = _numbers(attrs.get("xyz", "1 0 0"), 3)
+            if axis is None:
+                raise ModelLoadError(
+                    f'"{source}": line {line}: joint "{j["name"]}" axis xyz="{attrs.get("xyz")}": '
+                    "expected 3 finite numbers"
+                )
+            if math.hypot(*axis) < 1e-9:
+                raise ModelLoadError(
+                    f'"{source}": line {line}: joint "{j["name"]}" has a zero axis xyz="{attrs.get("xyz")}"; '
+                    "a joint axis must be a non-zero vector"
+                )
+        if "limit" in kids:
+            attrs, line = kids["limit"]
+            for key in ("lower", "upper", "effort", "velocity"):
+                if key in attrs and _numbers(attrs[key], 1) is None:
+                    raise ModelLoadError(
+                        f'"{source}": line {line}: joint "{j["name"]}" limit {key}="{attrs[key]}": '
+                        "expected a finite number"
+                    )
 
 
 @lru_cache(maxsize=8)
@@ -68,22 +171,23 @@ class RobotModel:
     @classmethod
     def from_urdf(cls, path: str | Path, floating: bool = False) -> RobotModel:
         """Load a URDF file (kinematics and inertias only; meshes are not opened)."""
-        path = Path(path)
-        if not path.is_file():
-            raise ModelLoadError(f'URDF file "{path}" does not exist')
-        try:
-            text = path.read_text()
-        except (OSError, UnicodeDecodeError) as e:
-            raise ModelLoadError(f'URDF file "{path}" cannot be read: {e}') from e
+        from poppy_ctrl.io import read_text
+
+        text = read_text(path, "URDF file", error=ModelLoadError)
         return cls.from_string(text, source=str(path), floating=floating)
 
     @classmethod
     def from_string(cls, text: str, source: str = "<string>", floating: bool = False) -> RobotModel:
+        check_urdf_text(text, source)
+        noise: list[str] = []
         try:
-            model = _build(text, floating)
+            with captured_stderr(noise):
+                model = _build(text, floating)
         except Exception as e:  # Pinocchio raises ValueError/RuntimeError with multi-line texts
+            said = [ln.strip() for ln in "".join(noise).splitlines() if ln.strip().startswith("Error:")]
             first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-            raise ModelLoadError(f'"{source}" is not a valid URDF: {first}') from e
+            why = said[0].removeprefix("Error:").strip() if said else first
+            raise ModelLoadError(f'"{source}" is not a valid URDF: {why}') from e
         if model.nq == 0:
             raise ModelLoadError(f'"{source}" has no movable joint')
         return cls(model, source, text, floating)
@@ -142,6 +246,11 @@ class Chain:
             raise ModelLoadError(f'no joint moves frame "{tip}" relative to frame "{base}"')
         for j in joint_ids:
             jm = self.model.joints[j]
+            if "RevoluteUnbounded" in jm.shortname() or jm.shortname().startswith("JointModelRUB"):
+                raise ModelLoadError(
+                    f'joint "{self.model.names[j]}" is continuous: continuous joints (1-DOF revolute joints without '
+                    'limits) are not supported; give it type="revolute" with a <limit lower=... upper=...>'
+                )
             if jm.nq != 1 or jm.nv != 1:
                 raise ModelLoadError(
                     f'joint "{self.model.names[j]}" ({jm.shortname()}) is not a 1-DOF revolute/prismatic joint; '
@@ -161,6 +270,7 @@ class Chain:
         self.effort_limit = self.model.effortLimit[self.v_idx].copy()  # [N m]
         self.q_ref = robot.neutral() if q_ref is None else np.asarray(q_ref, dtype=float).copy()
         self._q_full = self.q_ref.copy()
+        self._reach: tuple[np.ndarray, float] | None = None
 
     # ----------------------------------------------------------------- configuration helpers
     @property
@@ -203,6 +313,23 @@ class Chain:
         """
         self._q_full[self.q_idx] = q
         return self._q_full
+
+    def reach(self) -> tuple[np.ndarray, float]:
+        """A ball holding every tip position: centre [m, base frame] (3,) and radius [m].
+
+        The centre is the first joint's origin (nothing before it moves); the radius adds the fixed
+        distances between consecutive joint origins and to the tip, plus twice each prismatic joint's
+        largest travel (a bound, not the exact workspace). Cached: the chain's geometry does not change.
+        """
+        if self._reach is None:
+            q = self.neutral()
+            origins, _, revolute = self.joint_axes(q)
+            points = np.vstack([origins, self.fk(q)])
+            radius = float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+            travel = np.maximum(np.abs(self.lower), np.abs(self.upper))
+            radius += float(2.0 * np.sum(travel[~revolute]))
+            self._reach = (origins[0].copy(), radius)
+        return self._reach
 
     # ----------------------------------------------------------------- kinematics
     def _forward(self, q: np.ndarray) -> tuple[pin.SE3, pin.SE3]:
