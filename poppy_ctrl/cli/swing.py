@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from poppy_ctrl.cli.common import UNITS, check_range, parse_vector
+from poppy_ctrl.cli.common import UNITS, add_model_arg, check_range, parse_vector, robot_from_args
 from poppy_ctrl.exceptions import InvalidInput
 from poppy_ctrl.io import check_outputs, staged_outputs
 from poppy_ctrl.model.params import SIDES
@@ -38,6 +38,7 @@ def add_parser(sub) -> None:
         description=__doc__.split("\n\n")[1].replace("\n", " "),
     )
     p.add_argument("--side", choices=SIDES, default="left", help="swing leg (default: left)")
+    add_model_arg(p)
     p.add_argument("--from", dest="start", metavar="X,Y,Z", help="start sole position [m] (default: stance - 5 cm x)")
     p.add_argument("--to", dest="end", metavar="X,Y,Z", help="end sole position [m] (default: stance + 5 cm x)")
     p.add_argument("--duration", type=float, default=DEFAULT_DURATION, metavar="S", help="swing time [s] (0.5)")
@@ -78,7 +79,7 @@ def _point(text: str, name: str) -> np.ndarray:
 
 
 def request_from_args(args: argparse.Namespace) -> SwingRequest:
-    stance = default_stance_sole(args.side)
+    stance = default_stance_sole(args.side, args.model or "paper")
     half = np.array([DEFAULT_STEP / 2, 0.0, 0.0])
     start = stance - half if args.start is None else _point(args.start, "--from")
     end = stance + half if args.end is None else _point(args.end, "--to")
@@ -112,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
             f"--step-edge {request.step_edge} applies only to a step up or down (start and end heights differ); "
             f"here both are at z = {request.start[2]:.4f} m"
         )
-    planner = SwingPlanner(options=SwingOptions(solver=args.solver))
+    planner = SwingPlanner(robot_from_args(args), options=SwingOptions(solver=args.solver))
     plan = planner.plan(request)
     with staged_outputs([args.out, args.pypot]) as (out, pypot):
         plan.trajectory.to_csv(out, rate, args.units)
