@@ -102,7 +102,7 @@ def test_unreachable_targets_give_best_in_limit_configuration(leg_solver, ux, uy
     q0 = chain.lower + np.array(fractions) * (chain.upper - chain.lower)
     result = leg_solver.solve(target, q0)
     assert_path_valid(result, chain)
-    assert not result.converged and result.status in ("stalled", "max_iter")
+    assert not result.converged and result.status in ("stalled", "max_iter", "best_confirmed")
     errors = np.linalg.norm(result.tip_path - target, axis=1)
     assert result.error_m == pytest.approx(errors.min(), abs=1e-15), "the best iterate must be returned"
     assert result.error_m >= radius - 0.43, "an unreachable target cannot be approached closer than the reach allows"

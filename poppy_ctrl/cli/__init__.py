@@ -11,6 +11,9 @@ import argparse
 import importlib
 import re
 import sys
+import warnings
+
+import numpy as np
 
 from poppy_ctrl import __version__
 from poppy_ctrl.exceptions import PoppyCtrlError
@@ -45,10 +48,11 @@ def get_argument_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = get_argument_parser()
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
+    try:  # Ctrl-C while the sub-commands' libraries are imported is an interruption too
+        args = get_argument_parser().parse_args(argv)
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore", RuntimeWarning)  # numpy overflow noise: results are checked instead
+            return int(args.func(args) or 0)
     except PoppyCtrlError as e:
         print(f"{PROG} {args.command}: error: {e}", file=sys.stderr)
         return 2

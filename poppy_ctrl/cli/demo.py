@@ -149,6 +149,7 @@ def _run_step(step: DemoStep, path: Path, out: Path, full: bool) -> StepResult:
     _fresh(final)
     args = ["--out", str(final), *(step.full_args if full else step.args)]
     t0 = time.perf_counter()
+    interrupted = False
     try:
         rc = _load_main(step, path)(args)
         status = "ok" if rc in (0, None) else f"failed: main returned {rc}"
@@ -158,6 +159,8 @@ def _run_step(step: DemoStep, path: Path, out: Path, full: bool) -> StepResult:
         (final / "error.txt").write_text(traceback.format_exc())
         first = str(e).strip().splitlines()[0] if str(e).strip() else ""
         status = f"failed: {type(e).__name__}: {first}"[:300]
+    except KeyboardInterrupt:  # Ctrl-C: this step's output is not a result; the caller writes the index and stops
+        status, interrupted = "failed: interrupted (Ctrl-C)", True
     duration = time.perf_counter() - t0
     _claim(failed)
     if failed.exists():
@@ -167,7 +170,18 @@ def _run_step(step: DemoStep, path: Path, out: Path, full: bool) -> StepResult:
         os.replace(final, failed)
         folder = failed
     files = sorted(p.relative_to(out) for p in folder.rglob("*") if p.is_file() and p.name != MARKER)
-    return StepResult(step, status, duration, folder, files)
+    result = StepResult(step, status, duration, folder, files)
+    if interrupted:
+        raise StepInterrupted(result)
+    return result
+
+
+class StepInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a step: carries the step's (failed) result so the index can still be written."""
+
+    def __init__(self, result: StepResult):
+        super().__init__(result.status)
+        self.result = result
 
 
 def _index(out: Path, results: list[StepResult], full: bool, total_s: float) -> str:
@@ -208,7 +222,17 @@ def run_demo(out: str | Path = DEFAULT_OUT, full: bool = False, steps: tuple[Dem
     results = []
     for i, step in enumerate(steps, start=1):
         print(f"[demo {i}/{len(steps)}] {step.name}: experiments/{step.script}", flush=True)
-        r = _run_step(step, paths[step.name], out, full)
+        try:
+            r = _run_step(step, paths[step.name], out, full)
+        except StepInterrupted as e:
+            results.append(e.result)
+            with atomic_write(out / "index.md") as f:
+                f.write(_index(out, results, full, time.perf_counter() - t0))
+            print(
+                f"demo: interrupted in step {step.name} (moved to {e.result.folder}); wrote {out / 'index.md'}",
+                file=sys.stderr,
+            )
+            raise
         print(f"[demo {i}/{len(steps)}] {step.name}: {r.status} in {r.duration_s:.1f} s", flush=True)
         results.append(r)
     total = time.perf_counter() - t0

@@ -204,9 +204,14 @@ class IKSolver(ABC):
         status, restarts, extra = self._solve(goal, q0, rec)
         if goal is not target:
             # The solver kept its best iterate for the proxy; the result is the best for the real target.
-            d = np.array(rec.tips) - target
-            scale = float(np.abs(d).max())
-            k = int(np.argmin(np.linalg.norm(d / scale, axis=1))) if scale > 0 else len(rec.qs) - 1
+            # |tip - t|^2 = |t|^2 + |tip|^2 - 2 tip.t: rank by |tip|^2 / |t| - 2 tip.u (u = t / |t|), which keeps
+            # the differences between tips that the distances themselves lose to round-off for a huge |t|.
+            tips = np.array(rec.tips) - self._far_centre
+            rel = target - self._far_centre
+            scale = float(np.abs(rel).max())
+            norm = scale * float(np.linalg.norm(rel / scale))
+            key = np.einsum("ij,ij->i", tips, tips) / norm - 2.0 * tips @ (rel / norm)
+            k = int(np.argmin(key))
             if k != len(rec.qs) - 1:
                 rec.add(rec.qs[k], rec.tips[k])
             extra = {**extra, "proxy_target": goal}

@@ -28,6 +28,13 @@ from poppy_ctrl.kinematics.robot import Chain, RobotModel
 CLIP_TOL = 1e-12  # [rad] QP round-off clipped back into the limits; anything larger is a failure
 STALL_RATIO = 0.95  # an iterate must cut the attempt's best error by 5 % to count as progress
 STALL_PATIENCE = 3  # iterations without progress before an attempt is declared stalled
+# Restarting stops once AGREE attempts ended within AGREE_TOL of the best distance and that distance exceeds
+# AGREE_MIN_DIST: the target is then taken as unreachable (as in the QP IK). Closer than that, a stall on a
+# limit next to a reachable target is likelier (3-DOF legs: the other hip-abduction branch), so the
+# restarts go on.
+AGREE = 10
+AGREE_TOL = 1e-6  # [m]
+AGREE_MIN_DIST = 0.02  # [m]
 FREE_FLYER_IDENTITY = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])  # [x y z qx qy qz qw]
 
 
@@ -156,7 +163,8 @@ class PlacoSolver(IKSolver):
     Options:
         tol: tip distance [m] counted as converged (default 1e-5).
         max_iter: budget of recorded iterations over all attempts (default 200).
-        restarts: attempts from other seeds after the first one stalls (default 10). The seeds, fixed
+        restarts: attempts from other seeds after the first one stalls (default 30; fewer when several
+            attempts end at the same distance more than 2 cm from the target, taken as unreachable). The seeds, fixed
             at construction: the middle of the joint ranges, then uniform draws inside the limits from
             ``seed``; so a solve depends only on (target, q0), never on earlier solves.
         posture_weight: weight of a soft posture task pulling the chain joints toward ``posture``
@@ -175,7 +183,7 @@ class PlacoSolver(IKSolver):
         *,
         tol: float | None = None,
         max_iter: int | None = None,
-        restarts: int = 10,
+        restarts: int = 30,
         posture_weight: float = 0.0,
         posture=None,
         seed: int = 0,
@@ -284,8 +292,13 @@ class PlacoSolver(IKSolver):
         lo_l, hi_l = self.chain.lower.tolist(), self.chain.upper.tolist()
         tip_of, add = self._tip, rec.add
         seeds = self.seeds
+        ends: list[float] = []  # where each attempt ended [m]
+        confirmed = False
         for attempt in range(len(seeds) + 1):
             if best_err <= tol or k >= budget:
+                break
+            if best_err > AGREE_MIN_DIST and sum(abs(e - best_err) <= AGREE_TOL for e in ends) >= AGREE:
+                confirmed = True  # several seeds end at the same distance: likely the closest point
                 break
             seed = q0 if attempt == 0 else seeds[attempt - 1]
             attempts += 1
@@ -323,10 +336,13 @@ class PlacoSolver(IKSolver):
                     attempt_best, stall = err, 0
                 else:
                     stall += 1
+            ends.append(min(err, attempt_best))
         if best_err <= tol:
             status = "converged"
         elif k >= budget:
             status = "max_iter"
+        elif confirmed:
+            status = "best_confirmed"
         else:
             status = "stalled"  # every attempt stalled
         if best_k != k:
