@@ -119,7 +119,7 @@ def check_outputs(outputs: dict[str, str | Path | None], inputs: dict[str, str |
                 raise InvalidInput(f'{label} "{path}" is also the {other} file; give each output its own file')
         for other, ipath in ins:
             if _same(path, ipath):
-                raise InvalidInput(f'{label} "{path}" is the {other} input file; give another output file')
+                raise InvalidInput(f'{label} "{path}" is the {other} file, an input; give another output file')
         check_output_path(path, label)
 
 

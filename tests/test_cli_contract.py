@@ -67,9 +67,12 @@ def bad_cases(d: Path):
         (["swing", "--out", "s.csv", "--pypot", str(d / "missing" / "m.json")], "--pypot"),
         (["swing", "--out", str(d / "dir"), "--pypot", "m.json"], "is a directory"),
         # an output that is an input or another output
-        (["fk", "--in", q, "--out", q], "is the --in input file"),
-        (["ik", "--targets", t, "--out", t], "is the --targets input file"),
-        (["ik", "--targets", t, "--out", str(d / "my.urdf"), "--urdf", str(d / "my.urdf"), *QUAD], "--urdf input"),
+        (["fk", "--in", q, "--out", q], "is the --in file, an input"),
+        (["ik", "--targets", t, "--out", t], "is the --targets file, an input"),
+        (
+            ["ik", "--targets", t, "--out", str(d / "my.urdf"), "--urdf", str(d / "my.urdf"), *QUAD],
+            "is the --urdf file, an input",
+        ),
         (["swing", "--out", "s.csv", "--pypot", "s.csv"], "is also the --out file"),
         # options the command would ignore
         (["fk", "--q", Q5, "--out", "o.csv"], "--out"),

@@ -13,8 +13,7 @@ import argparse
 import json
 
 from poppy_ctrl.cli.common import UNITS
-from poppy_ctrl.exceptions import InvalidInput
-from poppy_ctrl.io import atomic_write, check_output_path
+from poppy_ctrl.io import atomic_write, check_outputs, staged_outputs
 from poppy_ctrl.model.params import MODELS
 
 
@@ -33,20 +32,8 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _outputs(args) -> list[tuple[str, str]]:
-    outs = [("--out", args.out)] + ([("--report", args.report)] if args.report else [])
-    seen = {}
-    from pathlib import Path
-
-    for label, path in outs:
-        p = check_output_path(path, label)
-        key = p.resolve()
-        if key == Path(args.scenario).resolve():
-            raise InvalidInput(f'{label} "{path}" is the scenario file; give another output file')
-        if key in seen:
-            raise InvalidInput(f'{label} "{path}" is also {seen[key]}; give each output its own file')
-        seen[key] = label
-    return outs
+def _outputs(args) -> None:
+    check_outputs({"--out": args.out, "--report": args.report}, {"scenario": args.scenario})
 
 
 def run(args: argparse.Namespace) -> int:
@@ -64,12 +51,13 @@ def run(args: argparse.Namespace) -> int:
     result = checked_walk(spec, stepper)
     result.report.raise_if_failed()
     walk, report = result.walk, result.report
-    result.trajectory.to_csv(args.out, walk.robot, units=args.units)
     summary = result.summary(scenario.name, stepper)
-    if args.report:
-        with atomic_write(args.report) as f:
-            json.dump(summary, f, indent=1)
-            f.write("\n")
+    with staged_outputs([args.out, args.report]) as (out, report_path):  # both outputs or neither
+        result.trajectory.to_csv(out, walk.robot, units=args.units)
+        if report_path is not None:
+            with atomic_write(report_path) as f:
+                json.dump(summary, f, indent=1)
+                f.write("\n")
     peak = max(report.peak_torque_ratio.items(), key=lambda kv: kv[1])
     print(
         f"walk {scenario.name} ({spec.model}, {stepper}): {summary['steps']} steps, {summary['distance_m']:.3f} m in "
