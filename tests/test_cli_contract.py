@@ -115,6 +115,16 @@ def test_a_bad_urdf_names_the_line_and_no_urdfdom_noise(files):
     line = text[: text.index('<joint name="fl_knee"')].count("\n") + 1
     assert p.stderr.count("\n") == 1 and f"line {line}" in p.stderr and '"fl_shin"' in p.stderr, p.stderr
     assert "urdfdom" not in p.stderr and "Error:" not in p.stderr
+    # An error only urdfdom finds (a revolute joint without <limit>): its own lines are kept off stderr, the
+    # message still names the file and the joint's line.
+    text = (DATA / "quad_leg3.urdf").read_text()
+    i = text.index('<limit lower="-2.7"')
+    (files / "nolimit.urdf").write_text(text[:i] + text[text.index("/>", i) + 2 :])
+    p = run(["fk", "--q", "0,0,-1", "--urdf", str(files / "nolimit.urdf"), *QUAD], files)
+    assert p.returncode == 2 and p.stderr.count("\n") == 1, p.stderr
+    assert "nolimit.urdf" in p.stderr and "does not specify limits" in p.stderr and "Error:" not in p.stderr
+    knee = text[: text.index('<joint name="fl_knee"')].count("\n") + 1
+    assert f"line {knee}:" in p.stderr, p.stderr
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")

@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import re
 import sys
 import tempfile
 import xml.parsers.expat
@@ -63,12 +64,13 @@ def _numbers(text: str | None, n: int) -> list[float] | None:
     return vals if len(vals) == n and all(math.isfinite(v) for v in vals) else None
 
 
-def check_urdf_text(text: str, source: str) -> None:
+def check_urdf_text(text: str, source: str) -> dict[str, int]:
     """:class:`ModelLoadError` naming ``source``, the line and what is wrong, for XML errors and for the joint
     attributes Pinocchio would otherwise accept silently or report without a line (zero or malformed axes,
     malformed origins and limits, unknown joint types, missing parent/child links)."""
     stack: list[tuple[str, dict, int]] = []
     links: set[str] = set()
+    lines: dict[str, int] = {}  # line of each link and joint, by name
     joints: list[dict] = []
     parser = xml.parsers.expat.ParserCreate()
 
@@ -77,8 +79,10 @@ def check_urdf_text(text: str, source: str) -> None:
         parent = stack[-1][0] if stack else None
         if tag == "link" and parent == "robot":
             links.add(attrs.get("name", ""))
+            lines.setdefault(attrs.get("name", ""), line)
         elif tag == "joint" and parent == "robot":
             joints.append({"name": attrs.get("name", ""), "type": attrs.get("type", ""), "line": line, "children": {}})
+            lines.setdefault(attrs.get("name", ""), line)
         elif parent == "joint" and joints:
             joints[-1]["children"][tag] = (attrs, line)
         stack.append((tag, attrs, line))
@@ -130,6 +134,7 @@ def check_urdf_text(text: str, source: str) -> None:
                         f'"{source}": line {line}: joint "{j["name"]}" limit {key}="{attrs[key]}": '
                         "expected a finite number"
                     )
+    return lines
 
 
 @lru_cache(maxsize=16)
@@ -192,7 +197,7 @@ class RobotModel:
 
     @classmethod
     def from_string(cls, text: str, source: str = "<string>", floating: bool = False) -> RobotModel:
-        check_urdf_text(text, source)
+        lines = check_urdf_text(text, source)
         noise: list[str] = []
         try:
             with captured_stderr(noise):
@@ -201,6 +206,9 @@ class RobotModel:
             said = [ln.strip() for ln in "".join(noise).splitlines() if ln.strip().startswith("Error:")]
             first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             why = said[0].removeprefix("Error:").strip() if said else first
+            named = [n for n in re.findall(r"\[([^\]]+)\]", why) if n in lines]  # urdfdom writes names in [...]
+            if named:
+                why = f"line {lines[named[0]]}: {why}"
             raise ModelLoadError(f'"{source}" is not a valid URDF: {why}') from e
         if model.nq == 0:
             raise ModelLoadError(f'"{source}" has no movable joint')
