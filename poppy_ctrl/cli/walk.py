@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 from poppy_ctrl.cli.common import UNITS
 from poppy_ctrl.exceptions import InvalidInput
-from poppy_ctrl.io import atomic_write, check_output_path
+from poppy_ctrl.io import atomic_write, check_outputs, staged_outputs
 from poppy_ctrl.model.params import MODELS
 
 
@@ -44,26 +45,16 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _outputs(args) -> list[tuple[str, str]]:
-    outs = [("--out", args.out)] + ([("--report", args.report)] if args.report else [])
-    if args.move:
-        from poppy_ctrl.robot_io.pypot_move import companion_path
+def _outputs(args) -> Path | None:
+    """Check every output before any work; the Move's start-pose file (or None)."""
+    from poppy_ctrl.robot_io.pypot_move import companion_path
 
-        outs += [("--move", args.move), ("--move start file", str(companion_path(args.move)))]
-    elif args.lead_in:
+    start = companion_path(args.move) if args.move else None
+    if args.lead_in and not args.move:
         raise InvalidInput(f"--lead-in {args.lead_in} shapes the pypot Move; give --move MOVE.json too")
-    seen = {}
-    from pathlib import Path
-
-    for label, path in outs:
-        p = check_output_path(path, label)
-        key = p.resolve()
-        if key == Path(args.scenario).resolve():
-            raise InvalidInput(f'{label} "{path}" is the scenario file; give another output file')
-        if key in seen:
-            raise InvalidInput(f'{label} "{path}" is also {seen[key]}; give each output its own file')
-        seen[key] = label
-    return outs
+    outputs = {"--out": args.out, "--report": args.report, "--move": args.move, "--move start file": start}
+    check_outputs(outputs, {"scenario": args.scenario})
+    return start
 
 
 def run(args: argparse.Namespace) -> int:
@@ -72,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     from poppy_ctrl.scenarios.walk import load_walk_scenario
     from poppy_ctrl.walking.checked import checked_walk
 
-    _outputs(args)
+    start = _outputs(args)
     scenario = load_walk_scenario(args.scenario)
     spec = scenario.spec
     if args.model is not None and args.model != spec.model:
@@ -86,16 +77,18 @@ def run(args: argparse.Namespace) -> int:
         from poppy_ctrl.walking.move import walk_move
 
         move = walk_move(result.trajectory, walk.robot, args.lead_in)
-    result.trajectory.to_csv(args.out, walk.robot, units=args.units)
-    if move is not None:
-        from poppy_ctrl.robot_io.pypot_move import write_move
-
-        write_move(args.move, move)
     summary = result.summary(scenario.name, stepper)
-    if args.report:
-        with atomic_write(args.report) as f:
-            json.dump(summary, f, indent=1)
-            f.write("\n")
+    paths = [args.out, args.report, args.move, start]
+    with staged_outputs(paths) as (out, report_path, move_path, start_path):  # every output or none
+        result.trajectory.to_csv(out, walk.robot, units=args.units)
+        if move is not None:
+            from poppy_ctrl.robot_io.pypot_move import write_move
+
+            write_move(move_path, move, start_path, Path(args.move).name)
+        if report_path is not None:
+            with atomic_write(report_path) as f:
+                json.dump(summary, f, indent=1)
+                f.write("\n")
     peak = max(report.peak_torque_ratio.items(), key=lambda kv: kv[1])
     print(
         f"walk {scenario.name} ({spec.model}, {stepper}): {summary['steps']} steps, {summary['distance_m']:.3f} m in "

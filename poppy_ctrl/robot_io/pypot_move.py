@@ -346,14 +346,17 @@ def companion_path(path: str | Path) -> Path:
     return path.with_name(stem + ".start.json")
 
 
-def write_move(path: str | Path, move: PypotMove) -> tuple[Path, Path]:
-    """Write the Move to ``path`` and its start pose to :func:`companion_path` (each atomically); both paths."""
+def write_move(
+    path: str | Path, move: PypotMove, start_path: str | Path | None = None, name: str | None = None
+) -> tuple[Path, Path]:
+    """Write the Move to ``path`` and its start pose to ``start_path`` (default :func:`companion_path`), each
+    atomically; ``name`` is the Move's file name the start file refers to (default ``path``'s). Both paths."""
     path = check_output_path(path, "Move file")
-    start = check_output_path(companion_path(path), "Move start file")
+    start = check_output_path(companion_path(path) if start_path is None else start_path, "Move start file")
     with atomic_write(path) as f:
         json.dump(move.to_dict(), f, indent=1)
         f.write("\n")
     with atomic_write(start) as f:
-        json.dump(move.start_info(path.name), f, indent=1)
+        json.dump(move.start_info(name or path.name), f, indent=1)
         f.write("\n")
     return path, start
