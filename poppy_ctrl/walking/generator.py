@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.exceptions import InvalidInput, UnknownName
 from poppy_ctrl.kinematics.robot import RobotModel
 from poppy_ctrl.model import params as P
 from poppy_ctrl.trajopt.world_swing import FootPath, WorldSwingOptimizer
@@ -126,13 +126,29 @@ def multibody_zmp(robot: RobotModel, q: np.ndarray, dt: float) -> np.ndarray:
     return out
 
 
-class WalkGenerator:
-    """Generates walks on one model; the swing optimiser and the tracker are built once and re-used."""
+STEPPERS = ("qp", "placo")  # the whole-body tracker: the project's QP IK, or Placo's solver (placo_walk)
 
-    def __init__(self, model: str = "paper"):
+
+class WalkGenerator:
+    """Generates walks on one model; the swing optimiser and the tracker are built once and re-used.
+
+    ``stepper``: the whole-body tracker per control tick, "qp" (:class:`WholeBodyTracker`) or "placo"
+    (:class:`poppy_ctrl.walking.placo_walk.PlacoTracker`, the same tasks on Placo's solver).
+    """
+
+    def __init__(self, model: str = "paper", stepper: str = "qp"):
         if model not in P.MODELS:
             raise InvalidInput(f'model "{model}" is not one of {list(P.MODELS)}')
+        if stepper not in STEPPERS:
+            raise UnknownName("stepper", stepper, STEPPERS)
+        if stepper == "placo":
+            from poppy_ctrl.walking.placo_walk import PlacoTracker  # Placo loaded only when asked for
+
+            self.tracker_class = PlacoTracker
+        else:
+            self.tracker_class = WholeBodyTracker
         self.model = model
+        self.stepper = stepper
         self.robot = RobotModel.default("lumped", floating=True, model=model)
         self.geometry = P.GEOMETRIES[model]
         self.swing = WorldSwingOptimizer()
@@ -163,7 +179,7 @@ class WalkGenerator:
         dt = 1.0 / spec.rate
         phases = support_sequence(spec.left, spec.right, list(spec.steps), spec.timing)
         posture = nominal_posture(robot, spec.knee)
-        tracker = WholeBodyTracker(robot, dt, posture, TrackerWeights())
+        tracker = self.tracker_class(robot, dt, posture, TrackerWeights())
         # Start pose: the nominal posture, pelvis above the feet's middle, settled onto the start soles.
         q0 = robot.neutral()
         q0[7:] = posture
@@ -221,4 +237,4 @@ class WalkGenerator:
         )  # fmt: skip
 
 
-__all__ = ["ComPlan", "GeneratedWalk", "WalkGenerator", "WalkSpec", "multibody_zmp"]
+__all__ = ["STEPPERS", "ComPlan", "GeneratedWalk", "WalkGenerator", "WalkSpec", "multibody_zmp"]

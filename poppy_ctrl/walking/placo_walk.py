@@ -1,0 +1,386 @@
+"""Placo in the walk generator: a whole-body tracker on Placo's solver, and Placo's own walk pattern generator.
+
+:class:`PlacoTracker` is :class:`poppy_ctrl.walking.tracker.WholeBodyTracker` with Placo's
+``KinematicsSolver`` in place of the project's IK builder and QP backend: the same tasks and weights (soft
+frame tasks for the soles, stiff in contact, a CoM task, the pelvis orientation with a weak roll, a weak
+posture, a small damping), hard joint limits, and several ``solve()`` steps per control tick until the step is
+below ``step_tol``. Over one tick the joints may move ``v_max dt`` at most: the hard joint limits are narrowed
+to that window around the previous tick for the tick's steps (Placo's own velocity limits, ``solver.dt`` and
+``enable_velocity_limits``, bound each step only, so they cannot bound a tick of several steps alone).
+
+:func:`placo_pattern_walk` runs Placo's ``WalkPatternGenerator`` (LIPM CoM plan, cubic swing feet) on a
+:class:`~poppy_ctrl.walking.generator.WalkSpec`'s footsteps and timings and tracks it with Placo's
+``WalkTasks``, so the two generators' outputs can be compared by the same checks.
+
+Placo is confined to this module within :mod:`poppy_ctrl.walking`. Units: SI; world frame x forward, y left,
+z up, ground z = 0; configurations in the project's Pinocchio free-flyer convention and joint order.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pinocchio as pin
+import placo
+
+from poppy_ctrl.exceptions import InvalidInput, ModelLoadError, SolverFailed
+from poppy_ctrl.ik.placo_ik import PlacoModelMap, load_placo_robot, strip_geometry
+from poppy_ctrl.kinematics.robot import RobotModel
+from poppy_ctrl.model import params as P
+from poppy_ctrl.walking.com_plan import GRAVITY
+from poppy_ctrl.walking.footsteps import SolePose, support_sequence
+from poppy_ctrl.walking.generator import GeneratedWalk, WalkSpec, nominal_posture
+from poppy_ctrl.walking.tracker import FEET, TickTargets, TrackerWeights
+
+PELVIS = "pelvis"
+AXES = "xyz"
+
+
+def _solve_error(e: Exception) -> SolverFailed:
+    return SolverFailed(f"Placo's whole-body QP failed: {e}", status=str(e))
+
+
+class PlacoTracker:
+    """Converged IK per control tick with Placo's ``KinematicsSolver`` (the API of ``WholeBodyTracker``).
+
+    Args:
+        robot: floating-base model with frames ``l_sole``, ``r_sole`` and ``pelvis``.
+        dt: control period [s] (the joints move at most ``v_max dt`` per tick).
+        posture: joint reference (n_joints,) [rad] in the model's joint order, pulled to weakly.
+        weights: task weights (the same meaning and units as the project tracker's).
+        max_iterations: Placo QP steps per tick at most.
+        step_tol: stop when the largest step of a joint or of the base is below this [m or rad].
+        backend: accepted for signature compatibility; Placo always uses its own QP solver (eiquadprog).
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        dt: float,
+        posture: np.ndarray,
+        weights: TrackerWeights | None = None,
+        max_iterations: int = 8,
+        step_tol: float = 1e-9,
+        backend: str = "daqp_direct",
+    ):
+        if not robot.floating:
+            raise InvalidInput(f'robot "{robot.source}" must be built with floating=True')
+        for frame in (*FEET, PELVIS):
+            robot.frame_id(frame)  # FrameNotFound names the valid frames
+        self.robot = robot
+        self.dt = float(dt)
+        self.w = TrackerWeights() if weights is None else weights
+        self.max_iterations, self.step_tol = max_iterations, step_tol
+        self.backend = "placo"
+        self.wrapper, self.map = load_placo_robot(robot)
+        m = self.map
+        model = robot.model
+        self.names = m.joint_names
+        self.lower = model.lowerPositionLimit[m.pin_q].copy()
+        self.upper = model.upperPositionLimit[m.pin_q].copy()
+        self.vmax = model.velocityLimit[m.pin_v].copy()
+        posture = np.asarray(posture, dtype=float)
+        if posture.shape != (len(self.names),):
+            raise InvalidInput(f"posture has shape {posture.shape}, expected ({len(self.names)},)")
+        for name, v in zip(self.names, self.vmax):
+            self.wrapper.set_velocity_limit(name, float(v))
+        solver = placo.KinematicsSolver(self.wrapper)
+        solver.dt = self.dt
+        solver.enable_joint_limits(True)
+        solver.enable_velocity_limits(True)
+        self.feet = [solver.add_frame_task(f, np.eye(4)) for f in FEET]
+        self._contact: list[bool | None] = [None, None]
+        # CoM: horizontal and vertical weights differ, so two masked tasks.
+        self.com_xy = solver.add_com_task(np.zeros(3))
+        self.com_xy.mask.set_axises("xy")
+        self.com_xy.configure("com_xy", "soft", self.w.com_xy)
+        self.com_z = solver.add_com_task(np.zeros(3))
+        self.com_z.mask.set_axises("z")
+        self.com_z.configure("com_z", "soft", self.w.com_z)
+        # Pelvis orientation: one task per pelvis axis (roll, pitch, yaw), each with its own weight.
+        self.pelvis = []
+        for axis, wk in zip(AXES, self.w.pelvis):
+            task = solver.add_orientation_task(PELVIS, np.eye(3))
+            task.mask.set_axises(axis, "local")
+            task.configure(f"pelvis_{axis}", "soft", float(wk))
+            self.pelvis.append(task)
+        self.posture = solver.add_joints_task()
+        self.posture.set_joints(dict(zip(self.names, posture.tolist())))
+        self.posture.configure("posture", "soft", self.w.posture)
+        self.damping = solver.add_regularization_task(self.w.damping)
+        self.solver = solver
+        self._q_placo = np.empty(m.nq_placo)
+
+    def set_targets(self, targets: TickTargets) -> None:
+        w = self.w
+        for i, (task, T, contact) in enumerate(
+            zip(self.feet, (targets.left_sole, targets.right_sole), targets.contact)
+        ):
+            task.T_world_frame = T
+            if self._contact[i] != contact:
+                pos, rot = (w.contact, w.contact) if contact else (w.swing_position, w.swing_orientation)
+                task.configure(FEET[i], "soft", pos, rot)
+                self._contact[i] = contact
+        self.com_xy.target_world = targets.com
+        self.com_z.target_world = targets.com
+        for task in self.pelvis:
+            task.R_world_frame = targets.pelvis_rotation
+
+    def _window(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        for name, a, b in zip(self.names, lo.tolist(), hi.tolist()):
+            self.wrapper.set_joint_limits(name, a, b)
+
+    def step(self, q_prev: np.ndarray, targets: TickTargets, speed_limited: bool = True) -> np.ndarray:
+        """The configuration of the next tick (inside the joint limits, and within ``v_max dt`` of
+        ``q_prev`` per joint when ``speed_limited``)."""
+        self.set_targets(targets)
+        m = self.map
+        qj_prev = q_prev[m.pin_q]
+        lo, hi = self.lower, self.upper
+        if speed_limited:
+            lo = np.maximum(lo, qj_prev - self.vmax * self.dt)
+            hi = np.minimum(hi, qj_prev + self.vmax * self.dt)
+        self._window(lo, hi)
+        self.solver.enable_velocity_limits(speed_limited)
+        state = self.wrapper.state
+        state.q = m.to_placo(q_prev, self._q_placo)
+        update, solve = self.wrapper.update_kinematics, self.solver.solve
+        try:
+            for _ in range(self.max_iterations):
+                update()
+                dq = solve(True)
+                if float(np.abs(dq).max()) < self.step_tol:
+                    break
+        except RuntimeError as e:  # Placo raises RuntimeError("QPError: ...") for a failed QP
+            raise _solve_error(e) from e
+        q = m.from_placo(state.q, q_prev.copy())
+        if not np.all(np.isfinite(q)):
+            raise SolverFailed("Placo returned a non-finite configuration", status="non_finite")
+        q[3:7] /= np.linalg.norm(q[3:7])
+        q[m.pin_q] = np.clip(q[m.pin_q], lo, hi)  # QP round-off only: the window is a hard constraint
+        return q
+
+    def settle(self, q0: np.ndarray, targets: TickTargets, iterations: int = 200) -> np.ndarray:
+        """A converged pose for ``targets`` from ``q0`` without speed limits (the walk's start pose)."""
+        q = q0.copy()
+        for _ in range(iterations):
+            q_next = self.step(q, targets, speed_limited=False)
+            moved = float(np.abs(q_next - q).max())
+            q = q_next
+            if moved < 1e-10:
+                break
+        return q
+
+
+# ----------------------------------------------------------------------------- Placo's walk pattern generator
+HUMANOID_FRAMES = (("left_foot", "l_sole"), ("right_foot", "r_sole"), ("trunk", PELVIS))  # Placo's name, ours
+PLAN_TIMESTEPS = 10  # Placo's planning steps per single support (its default)
+SETTLE_ITERATIONS = 200  # Placo QP steps to converge onto the start pose
+
+
+def humanoid_urdf(robot: RobotModel) -> str:
+    """``robot``'s URDF (geometry stripped) with the frames Placo's ``HumanoidRobot`` looks for: ``left_foot``
+    and ``right_foot`` at the sole centres (``l_sole``, ``r_sole``), ``trunk`` at the pelvis; fixed joints,
+    massless links, so the kinematic tree and the inertias are unchanged."""
+    if not robot.urdf_text:
+        raise ModelLoadError(f'robot "{robot.source}" has no URDF text; Placo needs the description it came from')
+    root = ET.fromstring(strip_geometry(robot.urdf_text))
+    links = {link.get("name") for link in root.iter("link")}
+    for name, parent in HUMANOID_FRAMES:
+        if parent not in links:
+            raise ModelLoadError(f'robot "{robot.source}" has no link "{parent}" for Placo\'s "{name}" frame')
+        if name in links:
+            raise ModelLoadError(f'robot "{robot.source}" already has a link "{name}"')
+        ET.SubElement(root, "link", name=name)
+        joint = ET.SubElement(root, "joint", name=f"{name}_frame", type="fixed")
+        ET.SubElement(joint, "parent", link=parent)
+        ET.SubElement(joint, "child", link=name)
+        ET.SubElement(joint, "origin", xyz="0 0 0", rpy="0 0 0")
+    return ET.tostring(root, encoding="unicode")
+
+
+def _placo_footstep(side: str, pose: SolePose, length: float, width: float) -> placo.Footstep:
+    fs = placo.Footstep(width, length)
+    fs.side = placo.HumanoidRobot_Side.names[side]
+    fs.frame = pose.homogeneous()
+    return fs
+
+
+def _parameters(spec: WalkSpec, length: float, width: float, com_height: float) -> placo.HumanoidParameters:
+    """Placo's walk parameters for the spec: its timing, clearance, ZMP margin and offset, the sole size."""
+    timing = spec.timing
+    if timing.single <= 0 or timing.double <= 0 or timing.start <= 0 or timing.end <= 0:
+        raise InvalidInput(f"timing {timing} must have positive durations for Placo's walk pattern generator")
+    p = placo.HumanoidParameters()
+    p.single_support_duration = timing.single
+    p.single_support_timesteps = PLAN_TIMESTEPS
+    p.double_support_ratio = timing.double / timing.single
+    p.startend_double_support_ratio = timing.start / timing.single
+    if p.double_support_timesteps() < 1 or p.startend_double_support_timesteps() < 1:
+        raise InvalidInput(
+            f"timing {timing}: Placo plans a double support in steps of single / {PLAN_TIMESTEPS}; "
+            f"double and start must be at least single / {2 * PLAN_TIMESTEPS}"
+        )
+    p.walk_com_height = com_height
+    p.walk_foot_height = spec.clearance
+    p.walk_trunk_pitch = 0.0
+    p.zmp_margin = spec.zmp_margin
+    p.foot_zmp_target_x = 0.0
+    p.foot_zmp_target_y = -spec.zmp_inward  # Placo's "positive is outward"; the spec's moves inwards
+    p.foot_length, p.foot_width = length, width
+    p.feet_spacing = math.hypot(spec.left.x - spec.right.x, spec.left.y - spec.right.y)
+    return p
+
+
+def _humanoid(robot: RobotModel) -> tuple[placo.HumanoidRobot, PlacoModelMap]:
+    """Placo's HumanoidRobot for ``robot`` and the joint map (checked against Placo's own loader's)."""
+    text = humanoid_urdf(robot)
+    _, m = load_placo_robot(robot)
+    try:
+        humanoid = placo.HumanoidRobot("", placo.Flags.ignore_collisions, text)
+    except Exception as e:  # Boost.Python maps C++ errors to RuntimeError/ValueError
+        raise ModelLoadError(f'Placo cannot load "{robot.source}" as a humanoid: {e}') from e
+    pm = humanoid.model
+    for name, iq in zip(m.joint_names, m.placo_q):
+        if not pm.existJointName(name) or pm.joints[pm.getJointId(name)].idx_q != iq:
+            raise ModelLoadError(f'joint "{name}" is not where Placo\'s loader put it in the humanoid model')
+    if pm.nq != m.nq_placo:
+        raise ModelLoadError(f"Placo's humanoid has nq = {pm.nq}, its loader's model {m.nq_placo}")
+    model = robot.model
+    for name, iq, iv in zip(m.joint_names, m.pin_q, m.pin_v):
+        humanoid.set_joint_limits(name, float(model.lowerPositionLimit[iq]), float(model.upperPositionLimit[iq]))
+        humanoid.set_velocity_limit(name, float(model.velocityLimit[iv]))
+    return humanoid, m
+
+
+def placo_pattern_walk(
+    spec: WalkSpec,
+    robot: RobotModel | None = None,
+    foot_weight: float = 1.0,
+    trunk_weight: float = 1.0,
+    iterations: int = 1,
+    posture_weight: float = 1e-6,
+) -> GeneratedWalk:
+    """Placo's ``WalkPatternGenerator`` on the spec's footsteps and timings, tracked by Placo's ``WalkTasks``.
+
+    The steps: the start pose is the project generator's (nominal posture, pelvis above the feet's middle,
+    converged onto the start soles by Placo's solver); the spec's footsteps become Placo footsteps (sole
+    centres: the ``left_foot``/``right_foot`` frames sit on ``l_sole``/``r_sole``), the supports Placo's
+    ``make_supports`` (start, single and double supports, end), each support's ``time_ratio`` set so its
+    duration is the spec's; Placo plans the CoM (LIPM, ZMP in the soles shrunk by ``zmp_margin``) and the
+    swing feet (cubic, ``walk_foot_height = clearance``); then every control tick (``1 / spec.rate``) updates
+    ``WalkTasks`` from the trajectory and runs one Placo QP step (velocity limits on), then puts the support
+    foot back on the floor (``update_support_side``, ``ensure_on_floor``) as Placo's examples do.
+
+    ``stiff_feet``: weigh the foot tasks 1e4 (position and orientation, relative to the CoM's and the trunk's
+    1) instead of ``WalkTasks``' default 1.
+
+    Returns a :class:`GeneratedWalk` with Placo's planned ZMP and CoM; ``timings`` has "plan", "track",
+    "total" [s]. Raises :class:`SolverFailed` if Placo's planner or QP fails.
+    """
+    t_start = time.perf_counter()
+    robot = RobotModel.default("lumped", floating=True, model=spec.model) if robot is None else robot
+    if not robot.floating:
+        raise InvalidInput(f'robot "{robot.source}" must be built with floating=True')
+    g = P.GEOMETRIES[spec.model]
+    humanoid, m = _humanoid(robot)
+    dt = 1.0 / spec.rate
+    phases = support_sequence(spec.left, spec.right, list(spec.steps), spec.timing)
+    posture = nominal_posture(robot, spec.knee)
+    # The project generator's start guess: the nominal posture, pelvis above the feet's middle, soles on z = 0.
+    yaw0 = math.atan2(
+        math.sin(spec.left.yaw) + math.sin(spec.right.yaw), math.cos(spec.left.yaw) + math.cos(spec.right.yaw)
+    )
+    R0 = pin.utils.rpyToMatrix(0.0, 0.0, yaw0)
+    q0 = robot.neutral()
+    q0[m.pin_q] = posture
+    q0[:2] = [(spec.left.x + spec.right.x) / 2, (spec.left.y + spec.right.y) / 2]
+    q0[3:7] = pin.Quaternion(R0).coeffs()
+    q0[2] -= float(robot.frame_placement(q0, "l_sole").translation[2])
+    data = robot.model.createData()
+    z = float(pin.centerOfMass(robot.model, data, q0)[2]) if spec.com_height is None else float(spec.com_height)
+    params = _parameters(spec, g.foot_length, g.foot_width, z)
+
+    solver = placo.KinematicsSolver(humanoid)
+    solver.dt = dt
+    solver.enable_joint_limits(True)
+    solver.enable_velocity_limits(True)
+    tasks = placo.WalkTasks()
+    tasks.initialize_tasks(solver, humanoid)
+    for name, task in (("left_foot", tasks.left_foot_task), ("right_foot", tasks.right_foot_task)):
+        task.configure(name, "soft", float(foot_weight), float(foot_weight))
+    tasks.trunk_orientation_task.configure("trunk", "soft", float(trunk_weight))
+    joints = solver.add_joints_task()
+    joints.set_joints(dict(zip(m.joint_names, posture.tolist())))
+    joints.configure("posture", "soft", posture_weight)
+
+    # Start pose: converge onto the start soles, CoM above their middle at height z.
+    mid = np.array([*q0[:2], z])
+    humanoid.state.q = m.to_placo(q0)
+    tasks.update_tasks(spec.left.homogeneous(), spec.right.homogeneous(), mid, R0)
+    try:
+        for _ in range(SETTLE_ITERATIONS):
+            humanoid.update_kinematics()
+            solver.solve(True)
+        humanoid.update_kinematics()
+    except RuntimeError as e:
+        raise _solve_error(e) from e
+
+    # Footsteps: the first swinging foot's start, the other's, then the steps.
+    first = spec.steps[0].side
+    other = "right" if first == "left" else "left"
+    start = {"left": spec.left, "right": spec.right}
+    footsteps = placo.Footsteps()
+    for side, pose in [(first, start[first]), (other, start[other])] + [(s.side, s.pose) for s in spec.steps]:
+        footsteps.append(_placo_footstep(side, pose, g.foot_length, g.foot_width))
+    supports = placo.FootstepsPlanner.make_supports(footsteps, 0.0, True, True, True)
+    wpg = placo.WalkPatternGenerator(humanoid, params)
+    ours = [ph.duration for ph in phases]
+    if len(supports) != len(ours):
+        raise SolverFailed(f"Placo made {len(supports)} supports of the footsteps, the spec has {len(ours)} phases")
+    for support, duration in zip(supports, ours):
+        support.time_ratio = duration / wpg.support_default_duration(support)
+    humanoid.update_support_side(other)  # the first swing's stance foot carries the robot first
+    humanoid.ensure_on_floor()
+    t_plan = time.perf_counter()
+    try:
+        traj = wpg.plan(supports, humanoid.com_world(), 0.0)
+    except RuntimeError as e:
+        raise SolverFailed(f"Placo's walk pattern generator failed: {e}", status=str(e)) from e
+    if not traj.replan_success:
+        raise SolverFailed("Placo's walk pattern generator reports a failed plan", status="replan_success")
+
+    n = math.floor(phases[-1].t1 * spec.rate + 1e-9) + 1
+    times = np.arange(n) * dt
+    omega = math.sqrt(GRAVITY / z)
+    qs = np.empty((n, robot.model.nq))
+    zmp = np.empty((n, 2))
+    com = np.empty((n, 3))
+    kinds = []
+    t_track = time.perf_counter()
+    q = q0.copy()
+    for i, t in enumerate(times):
+        tt = min(float(t), traj.t_end)
+        tasks.update_tasks_from_trajectory(traj, tt)
+        try:
+            for _ in range(iterations):
+                humanoid.update_kinematics()
+                solver.solve(True)
+        except RuntimeError as e:
+            raise _solve_error(e) from e
+        if not traj.support_is_both(tt):
+            humanoid.update_support_side(str(traj.support_side(tt)))
+            humanoid.ensure_on_floor()
+        q = m.from_placo(humanoid.state.q, q.copy())
+        qs[i] = q
+        zmp[i] = traj.get_p_world_ZMP(tt, omega)
+        com[i] = traj.get_p_world_CoM(tt)
+        kinds.append("double" if traj.support_is_both(tt) else str(traj.support_side(tt)))
+    t_end = time.perf_counter()
+    return GeneratedWalk(
+        robot, spec, times, np.array(kinds), qs, zmp, com, phases,
+        {"setup": t_plan - t_start, "plan": t_track - t_plan, "track": t_end - t_track, "total": t_end - t_start},
+    )  # fmt: skip
