@@ -26,14 +26,16 @@ import numpy as np
 import pinocchio as pin
 import placo
 
-from poppy_ctrl.exceptions import InvalidInput, ModelLoadError, SolverFailed
+from poppy_ctrl.exceptions import InvalidInput, ModelLoadError, SolverFailed, UnknownName
 from poppy_ctrl.ik.placo_ik import PlacoModelMap, load_placo_robot, strip_geometry
 from poppy_ctrl.kinematics.robot import RobotModel
 from poppy_ctrl.model import params as P
+from poppy_ctrl.walking.checks import check_walk
 from poppy_ctrl.walking.com_plan import GRAVITY
 from poppy_ctrl.walking.footsteps import SolePose, support_sequence
-from poppy_ctrl.walking.generator import GeneratedWalk, WalkSpec, nominal_posture
+from poppy_ctrl.walking.generator import CLEARANCE_MARGIN, GeneratedWalk, WalkGenerator, WalkSpec, nominal_posture
 from poppy_ctrl.walking.tracker import FEET, TickTargets, TrackerWeights
+from poppy_ctrl.walking.trajectory import WalkTrajectory
 
 PELVIS = "pelvis"
 AXES = "xyz"
@@ -41,6 +43,12 @@ AXES = "xyz"
 
 def _solve_error(e: Exception) -> SolverFailed:
     return SolverFailed(f"Placo's whole-body QP failed: {e}", status=str(e))
+
+
+def _set_limits(wrapper, names: tuple[str, ...], lo: np.ndarray, hi: np.ndarray) -> None:
+    """Placo's hard joint limits [rad] (the tick's window: the range met with ``q_prev +- v_max dt``)."""
+    for name, a, b in zip(names, lo.tolist(), hi.tolist()):
+        wrapper.set_joint_limits(name, a, b)
 
 
 class PlacoTracker:
@@ -129,10 +137,6 @@ class PlacoTracker:
         for task in self.pelvis:
             task.R_world_frame = targets.pelvis_rotation
 
-    def _window(self, lo: np.ndarray, hi: np.ndarray) -> None:
-        for name, a, b in zip(self.names, lo.tolist(), hi.tolist()):
-            self.wrapper.set_joint_limits(name, a, b)
-
     def step(self, q_prev: np.ndarray, targets: TickTargets, speed_limited: bool = True) -> np.ndarray:
         """The configuration of the next tick (inside the joint limits, and within ``v_max dt`` of
         ``q_prev`` per joint when ``speed_limited``)."""
@@ -143,7 +147,7 @@ class PlacoTracker:
         if speed_limited:
             lo = np.maximum(lo, qj_prev - self.vmax * self.dt)
             hi = np.minimum(hi, qj_prev + self.vmax * self.dt)
-        self._window(lo, hi)
+        _set_limits(self.wrapper, self.names, lo, hi)
         self.solver.enable_velocity_limits(speed_limited)
         state = self.wrapper.state
         state.q = m.to_placo(q_prev, self._q_placo)
@@ -177,7 +181,7 @@ class PlacoTracker:
 
 # ----------------------------------------------------------------------------- Placo's walk pattern generator
 HUMANOID_FRAMES = (("left_foot", "l_sole"), ("right_foot", "r_sole"), ("trunk", PELVIS))  # Placo's name, ours
-PLAN_TIMESTEPS = 10  # Placo's planning steps per single support (its default)
+PLACO_PLAN_TIMESTEPS = 10  # Placo's default planning steps per single support
 SETTLE_ITERATIONS = 200  # Placo QP steps to converge onto the start pose
 
 
@@ -209,23 +213,25 @@ def _placo_footstep(side: str, pose: SolePose, length: float, width: float) -> p
     return fs
 
 
-def _parameters(spec: WalkSpec, length: float, width: float, com_height: float) -> placo.HumanoidParameters:
+def _parameters(
+    spec: WalkSpec, length: float, width: float, com_height: float, timesteps: int
+) -> placo.HumanoidParameters:
     """Placo's walk parameters for the spec: its timing, clearance, ZMP margin and offset, the sole size."""
     timing = spec.timing
     if timing.single <= 0 or timing.double <= 0 or timing.start <= 0 or timing.end <= 0:
         raise InvalidInput(f"timing {timing} must have positive durations for Placo's walk pattern generator")
     p = placo.HumanoidParameters()
     p.single_support_duration = timing.single
-    p.single_support_timesteps = PLAN_TIMESTEPS
+    p.single_support_timesteps = timesteps
     p.double_support_ratio = timing.double / timing.single
     p.startend_double_support_ratio = timing.start / timing.single
     if p.double_support_timesteps() < 1 or p.startend_double_support_timesteps() < 1:
         raise InvalidInput(
-            f"timing {timing}: Placo plans a double support in steps of single / {PLAN_TIMESTEPS}; "
-            f"double and start must be at least single / {2 * PLAN_TIMESTEPS}"
+            f"timing {timing}: Placo plans a double support in steps of single / {timesteps}; "
+            f"double and start must be at least single / {2 * timesteps}"
         )
     p.walk_com_height = com_height
-    p.walk_foot_height = spec.clearance
+    p.walk_foot_height = spec.clearance + CLEARANCE_MARGIN  # as the project generator plans its swings
     p.walk_trunk_pitch = 0.0
     p.zmp_margin = spec.zmp_margin
     p.foot_zmp_target_x = 0.0
@@ -256,13 +262,24 @@ def _humanoid(robot: RobotModel) -> tuple[placo.HumanoidRobot, PlacoModelMap]:
     return humanoid, m
 
 
+def _support_kind(traj, t: float) -> str:
+    """The sample's phase from Placo's trajectory: single support strictly inside a single-support part (at a
+    part boundary the swing foot is still on the ground, as in the project's convention), else "double"."""
+    eps = 1e-6  # [s]
+    if all(not traj.support_is_both(min(max(t + d, 0.0), traj.t_end)) for d in (-eps, eps)):
+        return str(traj.support_side(t))
+    return "double"
+
+
 def placo_pattern_walk(
     spec: WalkSpec,
     robot: RobotModel | None = None,
     foot_weight: float = 1.0,
     trunk_weight: float = 1.0,
-    iterations: int = 1,
+    iterations: int = 10,
+    step_tol: float = 1e-9,
     posture_weight: float = 1e-6,
+    plan_timesteps: int | None = None,
 ) -> GeneratedWalk:
     """Placo's ``WalkPatternGenerator`` on the spec's footsteps and timings, tracked by Placo's ``WalkTasks``.
 
@@ -302,7 +319,11 @@ def placo_pattern_walk(
     q0[2] -= float(robot.frame_placement(q0, "l_sole").translation[2])
     data = robot.model.createData()
     z = float(pin.centerOfMass(robot.model, data, q0)[2]) if spec.com_height is None else float(spec.com_height)
-    params = _parameters(spec, g.foot_length, g.foot_width, z)
+    if plan_timesteps is None:
+        plan_timesteps = max(1, round(spec.timing.single * spec.rate))
+    if isinstance(plan_timesteps, bool) or not isinstance(plan_timesteps, int) or plan_timesteps < 1:
+        raise InvalidInput(f"plan_timesteps = {plan_timesteps!r} must be an integer >= 1")
+    params = _parameters(spec, g.foot_length, g.foot_width, z, plan_timesteps)
 
     solver = placo.KinematicsSolver(humanoid)
     solver.dt = dt
@@ -362,25 +383,83 @@ def placo_pattern_walk(
     kinds = []
     t_track = time.perf_counter()
     q = q0.copy()
+    model = robot.model
+    lower, upper = model.lowerPositionLimit[m.pin_q], model.upperPositionLimit[m.pin_q]
+    reach = model.velocityLimit[m.pin_v] * dt
     for i, t in enumerate(times):
         tt = min(float(t), traj.t_end)
         tasks.update_tasks_from_trajectory(traj, tt)
+        qj = humanoid.state.q[m.placo_q]
+        lo, hi = np.maximum(lower, qj - reach), np.minimum(upper, qj + reach)
+        _set_limits(humanoid, m.joint_names, lo, hi)
         try:
             for _ in range(iterations):
                 humanoid.update_kinematics()
-                solver.solve(True)
+                if float(np.abs(solver.solve(True)).max()) < step_tol:
+                    break
         except RuntimeError as e:
             raise _solve_error(e) from e
         if not traj.support_is_both(tt):
             humanoid.update_support_side(str(traj.support_side(tt)))
             humanoid.ensure_on_floor()
         q = m.from_placo(humanoid.state.q, q.copy())
+        q[m.pin_q] = np.clip(q[m.pin_q], lo, hi)  # QP round-off only: the window is a hard constraint
+        q[3:7] /= np.linalg.norm(q[3:7])
         qs[i] = q
         zmp[i] = traj.get_p_world_ZMP(tt, omega)
         com[i] = traj.get_p_world_CoM(tt)
-        kinds.append("double" if traj.support_is_both(tt) else str(traj.support_side(tt)))
+        kinds.append(_support_kind(traj, tt))
     t_end = time.perf_counter()
     return GeneratedWalk(
         robot, spec, times, np.array(kinds), qs, zmp, com, phases,
         {"setup": t_plan - t_start, "plan": t_track - t_plan, "track": t_end - t_track, "total": t_end - t_start},
     )  # fmt: skip
+
+
+# ----------------------------------------------------------------------------- comparison
+GENERATORS = ("qp", "placo", "placo_wpg")  # the project generator with either tracker, Placo's WPG
+
+
+def walk_figures(walk: GeneratedWalk) -> dict:
+    """Figures of a generated walk from its samples: the independent checks (:func:`check_walk`), the CoM
+    tracking error against the walk's own plan [m] and the largest stance-sole slip [m]."""
+    robot = walk.robot
+    model, data = robot.model, robot.model.createData()
+    com = np.array([pin.centerOfMass(model, data, q) for q in walk.q])
+    traj = WalkTrajectory(walk.t, walk.phase, walk.q, tuple(model.names[2:]), walk.zmp_plan, walk.spec.clearance)
+    report = check_walk(traj, robot)
+    return {
+        "time_s": walk.timings["total"],
+        "com_error_m": float(np.linalg.norm(com - walk.com_plan, axis=1).max()),
+        "slip_m": max(s.position for s in report.phase_slip),
+        "zmp_plan_error_m": report.zmp_plan_error,
+        "min_zmp_margin_m": report.min_zmp_margin,
+        "failed": [c.name for c in report.failed],
+        "report": report,
+    }
+
+
+def compare_trackers(spec: WalkSpec, generators: tuple[str, ...] = GENERATORS) -> dict[str, dict]:
+    """The same walk by the project generator with its QP tracker ("qp") and with :class:`PlacoTracker`
+    ("placo"), and by Placo's walk pattern generator ("placo_wpg"): per generator, :func:`walk_figures`
+    (``time_s``: the generate() call for "qp"/"placo", whose swing optimiser is built before; the whole
+    function, Placo's model load included, for "placo_wpg"; CoM error [m], stance slip [m], failed checks)
+    plus the largest CoM distance to the "qp" walk [m] ("com_vs_qp_m") when "qp" is among them."""
+    out: dict[str, dict] = {}
+    walks: dict[str, GeneratedWalk] = {}
+    for name in generators:
+        if name == "placo_wpg":
+            walks[name] = placo_pattern_walk(spec)
+        elif name in ("qp", "placo"):
+            walks[name] = WalkGenerator(spec.model, stepper=name).generate(spec)
+        else:
+            raise UnknownName("generator", name, GENERATORS)
+        out[name] = walk_figures(walks[name])
+    if "qp" in walks:
+        robot = walks["qp"].robot
+        model, data = robot.model, robot.model.createData()
+        ref = np.array([pin.centerOfMass(model, data, q) for q in walks["qp"].q])
+        for name, w in walks.items():
+            com = np.array([pin.centerOfMass(model, data, q) for q in w.q])
+            out[name]["com_vs_qp_m"] = float(np.linalg.norm(com - ref, axis=1).max()) if len(com) == len(ref) else None
+    return out
