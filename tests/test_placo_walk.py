@@ -16,7 +16,13 @@ from poppy_ctrl.model import params as P
 from poppy_ctrl.walking import WalkTrajectory, check_walk
 from poppy_ctrl.walking.footsteps import Timing, walk_command
 from poppy_ctrl.walking.generator import WalkGenerator, WalkSpec
-from poppy_ctrl.walking.placo_walk import PlacoTracker, compare_trackers, humanoid_urdf, placo_pattern_walk
+from poppy_ctrl.walking.placo_walk import (
+    PLACO_PLAN_TIMESTEPS,
+    PlacoTracker,
+    compare_trackers,
+    humanoid_urdf,
+    placo_pattern_walk,
+)
 from poppy_ctrl.walking.tracker import TickTargets
 
 SLIP = 0.5e-3  # [m] this test's bound on a stance sole's motion during a contact
@@ -158,21 +164,31 @@ def test_placo_wpg_on_the_same_footsteps(model):
         assert report.passed, [c.message() for c in report.failed]
 
 
-def test_placo_wpg_planned_zmp_stays_in_the_soles():
-    """Placo's planned ZMP (the returned zmp_plan) is inside the stance sole in single support, shrunk by
-    the margin, at the control samples (its planning grid is the control rate by default)."""
-    w = wpg_walk("real")
-    g = P.GEOMETRIES["real"]
+def planned_zmp_excess(w) -> float:
+    """Largest distance [m] of the planned ZMP beyond the stance sole shrunk by the margin (sole axes), over
+    the samples strictly inside single supports (<= 0: always inside)."""
+    g = P.GEOMETRIES[w.spec.model]
+    half = np.array([g.foot_length, g.foot_width]) / 2 - w.spec.zmp_margin
+    worst = -np.inf
     for ph in w.phases:
         if ph.kind == "double":
             continue
         sole = ph.stance()[0]
         idx = (w.t > ph.t0 + 1e-9) & (w.t < ph.t1 - 1e-9)
-        rel = w.zmp_plan[idx] - [sole.x, sole.y]
         c, s = math.cos(sole.yaw), math.sin(sole.yaw)
-        local = rel @ np.array([[c, -s], [s, c]])
-        half = np.array([g.foot_length, g.foot_width]) / 2 - w.spec.zmp_margin
-        assert np.all(np.abs(local) <= half + 1e-4), f"planned ZMP off the {ph.kind} sole: {np.abs(local).max(0)}"
+        local = (w.zmp_plan[idx] - [sole.x, sole.y]) @ np.array([[c, -s], [s, c]])
+        worst = max(worst, float((np.abs(local) - half).max()))
+    return worst
+
+
+def test_placo_wpg_planned_zmp_stays_in_the_soles():
+    """Placo's planned ZMP (zmp_plan) is inside the shrunk stance sole at every control sample of a single
+    support when its planning knots are the control ticks (the default); with Placo's default 10 knots per
+    single support it is constrained at the knots only and leaves the sole after lift-off (measured: 18 mm
+    beyond the shrunk sole on the real model, 36 mm on the paper one)."""
+    assert planned_zmp_excess(wpg_walk("real")) <= 1e-4
+    coarse = placo_pattern_walk(spec("real"), plan_timesteps=PLACO_PLAN_TIMESTEPS)
+    assert planned_zmp_excess(coarse) > 5e-3
 
 
 def test_placo_wpg_rejects_bad_planning_input():

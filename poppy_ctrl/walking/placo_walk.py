@@ -283,20 +283,27 @@ def placo_pattern_walk(
 ) -> GeneratedWalk:
     """Placo's ``WalkPatternGenerator`` on the spec's footsteps and timings, tracked by Placo's ``WalkTasks``.
 
-    The steps: the start pose is the project generator's (nominal posture, pelvis above the feet's middle,
-    converged onto the start soles by Placo's solver); the spec's footsteps become Placo footsteps (sole
-    centres: the ``left_foot``/``right_foot`` frames sit on ``l_sole``/``r_sole``), the supports Placo's
-    ``make_supports`` (start, single and double supports, end), each support's ``time_ratio`` set so its
-    duration is the spec's; Placo plans the CoM (LIPM, ZMP in the soles shrunk by ``zmp_margin``) and the
-    swing feet (cubic, ``walk_foot_height = clearance``); then every control tick (``1 / spec.rate``) updates
-    ``WalkTasks`` from the trajectory and runs one Placo QP step (velocity limits on), then puts the support
-    foot back on the floor (``update_support_side``, ``ensure_on_floor``) as Placo's examples do.
+    Start pose: the project generator's guess (nominal posture, pelvis above the feet's middle), converged
+    onto the start soles by Placo's solver. Footsteps: the spec's (sole centres; Placo's ``left_foot`` and
+    ``right_foot`` frames sit on ``l_sole``/``r_sole``), made into supports by Placo's ``make_supports``
+    (start, single, double, ..., end), each support's ``time_ratio`` set so its duration is the spec's.
+    Placo plans the CoM (LIPM at the CoM height; ZMP in the soles shrunk by ``zmp_margin`` at its planning
+    knots, ``plan_timesteps`` per single support, default one per control tick; Placo's own default is
+    ``PLACO_PLAN_TIMESTEPS``, whose 60 ms knots leave the planned ZMP off the sole right after lift-off) and
+    the swing feet (cubic, up to ``clearance + CLEARANCE_MARGIN`` as the project generator plans). Every
+    control tick ``1 / spec.rate`` updates ``WalkTasks`` from the trajectory and runs up to ``iterations``
+    Placo QP steps (until a step is below ``step_tol``) with the joints held within ``v_max dt`` of the
+    previous tick (hard limits), then puts the support foot back on the floor (``update_support_side``,
+    ``ensure_on_floor``) as Placo's examples do.
 
-    ``stiff_feet``: weigh the foot tasks 1e4 (position and orientation, relative to the CoM's and the trunk's
-    1) instead of ``WalkTasks``' default 1.
+    Weights: ``WalkTasks``' soft tasks (feet ``foot_weight``, trunk = pelvis orientation ``trunk_weight``, CoM
+    1: Placo's defaults) and a joints task to the nominal posture (``posture_weight``; 1e-2 already pulls the
+    torso roll back enough to leave the CoM 15-20 mm off its plan). Phases: single support strictly inside
+    Placo's single-support parts, "double" elsewhere (the project's convention at the boundaries).
 
-    Returns a :class:`GeneratedWalk` with Placo's planned ZMP and CoM; ``timings`` has "plan", "track",
-    "total" [s]. Raises :class:`SolverFailed` if Placo's planner or QP fails.
+    Returns a :class:`GeneratedWalk` with Placo's planned ZMP and CoM; ``timings`` has "setup", "plan",
+    "track", "total" [s]. Raises :class:`InvalidInput` for timings Placo cannot plan, :class:`SolverFailed`
+    if Placo's planner or QP fails.
     """
     t_start = time.perf_counter()
     robot = RobotModel.default("lumped", floating=True, model=spec.model) if robot is None else robot
@@ -319,6 +326,11 @@ def placo_pattern_walk(
     q0[2] -= float(robot.frame_placement(q0, "l_sole").translation[2])
     data = robot.model.createData()
     z = float(pin.centerOfMass(robot.model, data, q0)[2]) if spec.com_height is None else float(spec.com_height)
+    for name, v in (("foot_weight", foot_weight), ("trunk_weight", trunk_weight), ("posture_weight", posture_weight)):
+        if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+            raise InvalidInput(f"{name} = {v!r} must be a finite number >= 0")
+    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
+        raise InvalidInput(f"iterations = {iterations!r} must be an integer >= 1")
     if plan_timesteps is None:
         plan_timesteps = max(1, round(spec.timing.single * spec.rate))
     if isinstance(plan_timesteps, bool) or not isinstance(plan_timesteps, int) or plan_timesteps < 1:
