@@ -1,8 +1,9 @@
 """Walk benchmark: every shipped walk scenario, generated and checked, in one run.
 
-Per scenario: walk duration, generation time and its ratio to real time (target: >= 50x faster than real
-time), min multibody ZMP margin, peak torque ratio (joint), max stance slip, CoM tracking error (the
-multibody CoM of the written samples against the plan) and whether every check passed. Writes
+Per scenario and whole-body tracker (ours, ``qp``, and Placo's): walk duration, generation time and its
+ratio to real time (target: >= 50x faster than real time), min multibody ZMP margin, peak torque ratio
+(joint), max stance slip, CoM tracking error (the multibody CoM of the written samples against the plan) and
+whether every check passed. Writes
 ``walk_benchmark.csv`` (the data) then ``walk_benchmark.md`` (the table, with the environment).
 
 Usage: ``.venv/bin/python experiments/walk_benchmark.py --out outputs/walk_benchmark [--smoke]``
@@ -25,20 +26,20 @@ if str(REPO) not in sys.path:
 from poppy_ctrl.environment import environment  # noqa: E402
 from poppy_ctrl.io import atomic_write, write_csv  # noqa: E402
 from poppy_ctrl.scenarios.walk import load_walk_scenario  # noqa: E402
-from poppy_ctrl.walking.checked import checked_walk  # noqa: E402
+from poppy_ctrl.walking.checked import STEPPERS, checked_walk  # noqa: E402
 
 COLUMNS = ["scenario", "model", "stepper", "duration_s", "generation_s", "real_time_factor", "min_zmp_margin_mm",
            "peak_torque_ratio", "peak_torque_joint", "max_slip_mm", "com_tracking_mm", "passed"]  # fmt: skip
 
 
-def row(path: Path) -> list:
+def row(path: Path, stepper: str) -> list:
     sc = load_walk_scenario(path)
-    r = checked_walk(sc.spec, sc.stepper)
+    r = checked_walk(sc.spec, stepper)
     w, rep = r.walk, r.report
     joint, peak = max(rep.peak_torque_ratio.items(), key=lambda kv: kv[1])
     slip = max(c.worst for c in rep.checks if c.name == "slip_position")
     com_err = float(np.max(np.linalg.norm(rep.com - w.com_plan, axis=1)))
-    return [sc.name, sc.spec.model, sc.stepper, float(w.t[-1]), w.timings["total"], float(w.t[-1]) / w.timings["total"],
+    return [sc.name, sc.spec.model, stepper, float(w.t[-1]), w.timings["total"], float(w.t[-1]) / w.timings["total"],
             1000 * rep.min_zmp_margin, peak, joint, 1000 * slip, 1000 * com_err, int(rep.passed)]  # fmt: skip
 
 
@@ -51,18 +52,21 @@ def main(argv: list[str] | None = None) -> int:
     paths = sorted((REPO / "tasks").glob("walk_in_place_*.toml" if args.smoke else "walk_*.toml"))
     rows = []
     for path in paths:
-        rows.append(row(path))
-        print("walk_benchmark:", ", ".join(f"{c}={v:.3g}" if isinstance(v, float) else f"{c}={v}"
+        for stepper in STEPPERS:
+            rows.append(row(path, stepper))
+            print("walk_benchmark:", ", ".join(f"{c}={v:.3g}" if isinstance(v, float) else f"{c}={v}"
                                           for c, v in zip(COLUMNS, rows[-1])), flush=True)  # fmt: skip
     write_csv(args.out / "walk_benchmark.csv", COLUMNS, rows)
     with (args.out / "walk_benchmark.csv").open(newline="") as f:
         data = list(csv.DictReader(f))
-    lines = ["# Walk benchmark", "", "| scenario | model | duration [s] | generation [s] | real time / generation | "
-             "min ZMP margin [mm] | peak torque / stall | max slip [mm] | CoM tracking [mm] | checks |",
-             "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = ["# Walk benchmark", "", "| scenario | model | stepper | duration [s] | generation [s] | "
+             "real time / generation | min ZMP margin [mm] | peak torque / stall | max slip [mm] | "
+             "CoM tracking [mm] | checks |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for d in data:
         lines.append(
-            f"| {d['scenario']} | {d['model']} | {float(d['duration_s']):.1f} | {float(d['generation_s']):.1f} | "
+            f"| {d['scenario']} | {d['model']} | {d['stepper']} | {float(d['duration_s']):.1f} | "
+            f"{float(d['generation_s']):.1f} | "
             f"{float(d['real_time_factor']):.2f} | {float(d['min_zmp_margin_mm']):.1f} | "
             f"{float(d['peak_torque_ratio']):.2f} ({d['peak_torque_joint']}) | {float(d['max_slip_mm']):.4f} | "
             f"{float(d['com_tracking_mm']):.2f} | {'passed' if d['passed'] == '1' else 'FAILED'} |"

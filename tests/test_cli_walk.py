@@ -124,3 +124,12 @@ def test_move_options_are_checked_before_any_work(tmp_path):
     assert r.returncode == 2 and "give --move" in r.stderr and not out.exists()
     r = run("walk", str(p), "--out", str(out), "--move", str(tmp_path / "w.csv"))
     assert r.returncode == 2 and "its own file" in r.stderr and not out.exists()
+
+
+def test_placo_stepper_walks_pass_the_same_checks(tmp_path):
+    out = tmp_path / "w.csv"
+    r = run("walk", str(ROOT / "tasks" / "walk_in_place_real.toml"), "--stepper", "placo", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    robot = RobotModel.default("lumped", floating=True, model="real")
+    rep = check_walk(WalkTrajectory.read_csv(out, robot), robot, zmp_margin=ZMP_MARGIN, torque_ratio_max=TORQUE_MAX)
+    assert rep.passed, [c.message() for c in rep.failed]

@@ -12,7 +12,7 @@ from poppy_ctrl.walking.trajectory import WalkTrajectory
 
 ZMP_MARGIN = 0.005  # [m] the multibody ZMP at least 5 mm inside the support polygon
 TORQUE_RATIO_MAX = 0.7  # peak |torque| / stall torque per joint (issue 9)
-STEPPERS = ("qp",)
+STEPPERS = ("qp", "placo")  # whole-body tracker per tick: ours or Placo's
 
 
 @dataclass(frozen=True)
@@ -42,8 +42,9 @@ class CheckedWalk:
 def checked_walk(spec: WalkSpec, stepper: str = "qp", generator: WalkGenerator | None = None) -> CheckedWalk:
     """Generate ``spec`` and check it; the report may have failed checks (``report.raise_if_failed()``)."""
     if stepper not in STEPPERS:
-        raise InvalidInput(f'stepper "{stepper}" is not available for walks yet; choose one of {list(STEPPERS)}')
-    gen = WalkGenerator(spec.model) if generator is None or generator.model != spec.model else generator
+        raise InvalidInput(f'stepper "{stepper}" is not one of {list(STEPPERS)}')
+    reuse = generator is not None and generator.model == spec.model and generator.stepper == stepper
+    gen = generator if reuse else WalkGenerator(spec.model, stepper=stepper)
     walk = gen.generate(spec)
     traj = WalkTrajectory(walk.t, tuple(walk.phase), walk.q, tuple(walk.robot.model.names[2:]), walk.zmp_plan,
                           spec.clearance)  # fmt: skip
