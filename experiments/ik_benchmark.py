@@ -41,6 +41,7 @@ from importlib import metadata
 from pathlib import Path
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from poppy_ctrl.environment import environment as machine_environment
 from poppy_ctrl.exceptions import PoppyCtrlError
@@ -301,7 +302,8 @@ def run_method(method: Method, chain: Chain, sets: dict, caps: dict, tol: float)
     solve(sets["reachable"][0])  # untimed warm-up: first calls pay one-off allocations
     for set_name, targets in sets.items():
         k = min(len(targets), caps[set_name]) if method.slow else len(targets)
-        for i, t in enumerate(targets[:k]):
+        bar = tqdm(targets[:k], desc=f"{method.name} {set_name}", leave=False, disable=None)  # a TTY only
+        for i, t in enumerate(bar):
             t0 = time.perf_counter()
             try:
                 o = solve(t)

@@ -30,6 +30,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from tqdm.auto import tqdm
 
 REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:  # runnable as a script from a checkout
@@ -168,7 +169,7 @@ def run(args) -> list[dict]:
     repeats = 1 if args.smoke else max(1, args.repeats)
     rate = 100.0 if args.smoke else args.baseline_rate
     rows, plans = [], {}
-    for i, step in enumerate(steps):
+    for i, step in enumerate(tqdm(steps, desc="swings", disable=None)):  # a progress bar on a TTY
         row = {c: "" for c in COLUMNS}
         row.update(
             step=step.name,

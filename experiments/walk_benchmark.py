@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from tqdm.auto import tqdm
 
 REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
@@ -51,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     paths = sorted((REPO / "tasks").glob("walk_in_place_*.toml" if args.smoke else "walk_*.toml"))
     rows = []
-    for path in paths:
+    for path in tqdm(paths, desc="walks", disable=None):  # a progress bar on a TTY
         for stepper in STEPPERS:
             rows.append(row(path, stepper))
             print("walk_benchmark:", ", ".join(f"{c}={v:.3g}" if isinstance(v, float) else f"{c}={v}"
