@@ -1,10 +1,14 @@
-"""Open-loop replay of a walk in MuJoCo, streamed the way pypot streams goals.
+"""Replay of a walk in MuJoCo, streamed the way pypot streams goals: open loop, or closed loop.
 
 The joint goals are the walk's joint angles sampled every ``goal_period`` (20 ms, pypot's 50 Hz loop;
 linear interpolation between the file's rows as pypot's Move player does) and held in between (zero-order
 hold); the physics runs at the model's timestep (1-2 ms). The robot is placed at rest in the walk's first
 pose and settles on its soles for ``settle`` seconds holding the first goal; that instant is t = 0. After the walk
 the last goal is held for ``hold`` seconds. One record per goal tick.
+
+Open loop (``closed_loop=None``) sends the plan's joints. Closed loop (``closed_loop=StabilizerGains(...)``)
+sends the goals of :class:`poppy_ctrl.walking.stabilizer.WalkStabilizer`, fed every tick with the simulated
+CoM, CoM velocity and joint angles (DCM feedback and joint integral action, inside the joint limits).
 
 A fall is declared (and latched) at the first tick where the pelvis is more than ``FALL_HEIGHT_DROP`` below
 its planned height, or its z axis is more than ``FALL_TILT`` away from the planned pelvis z axis, or a body
@@ -24,7 +28,9 @@ import numpy as np
 
 from poppy_ctrl.exceptions import InvalidInput
 from poppy_ctrl.sim.model import FLOOR, ROOT_JOINT, SimModel
-from poppy_ctrl.sim.walk_csv import PlannedWalk
+from poppy_ctrl.sim.walk_csv import PlannedWalk, walk_robot
+from poppy_ctrl.walking import WalkTrajectory, check_walk
+from poppy_ctrl.walking.stabilizer import StabilizerGains, WalkStabilizer
 
 GOAL_PERIOD = 0.02  # [s] pypot's control loop (50 Hz)
 HOLD = 1.0  # [s] the last goal is held this long after the walk
@@ -81,6 +87,11 @@ class SimResult:
     goal_period: float
     wall_time: float
     pushes: list[Push] = field(default_factory=list)
+    gains: StabilizerGains | None = None  # the closed loop's gains; None = open loop
+
+    @property
+    def loop(self) -> str:
+        return "open" if self.gains is None else "closed"
 
     @property
     def real_time_factor(self) -> float:
@@ -112,8 +123,11 @@ def replay(
     hold: float = HOLD,
     goal_period: float = GOAL_PERIOD,
     settle: float = SETTLE,
+    closed_loop: StabilizerGains | None = None,
+    model: str = "paper",
 ) -> SimResult:
-    """Replay ``walk`` open loop on ``sm``; see the module docstring."""
+    """Replay ``walk`` on ``sm``, open loop or (with ``closed_loop`` gains) closed loop; ``model`` names the
+    walk's model variant (the closed loop's kinematics and joint bounds). See the module docstring."""
     m = sm.model
     missing = [j for j in sm.joint_names if j not in walk.joint_names]
     extra = [j for j in walk.joint_names if j not in sm.joint_names]
@@ -141,6 +155,12 @@ def replay(
     phase_idx = np.clip(np.searchsorted(t_file, t + 1e-9, side="right") - 1, 0, len(t_file) - 1)
     phase = [walk.phase[i] for i in phase_idx]
     plan_z_axis = _z_axis_xyzw(plan_quat)
+    stabilizer = None
+    if closed_loop is not None:
+        stabilizer = _stabilizer(
+            sm, walk, model, goal_period, t, t_file, plan_base, plan_quat, plan_com, phase, closed_loop
+        )
+        stabilizer.reset()
 
     d = mujoco.MjData(m)
     root_q = sm.qpos_index(ROOT_JOINT)
@@ -222,8 +242,12 @@ def replay(
         if k == n_ticks - 1:
             break
         # ---------------------------------------------------------------- hold goal k for one period
-        goal[k] = plan_q[k]
-        d.ctrl[:] = plan_q[k]
+        if stabilizer is None:
+            goal[k] = plan_q[k]
+        else:
+            mujoco.mj_subtreeVel(m, d)
+            goal[k] = stabilizer.goal(k, com[k], d.subtree_linvel[root_body])
+        d.ctrl[:] = goal[k]
         pushed = [p for p in pushes if p.t < t[k + 1] and p.t + p.duration > t[k]]
         for step in range(substeps):
             if pushed:
@@ -238,7 +262,7 @@ def replay(
             sat_steps += sat
         if pushed:
             xfrc[:] = 0.0
-    goal[-1] = plan_q[-1]
+    goal[-1] = goal[-2] if n_ticks > 1 else plan_q[-1]
     wall = time.perf_counter() - wall0
     return SimResult(
         walk=walk,
@@ -264,4 +288,39 @@ def replay(
         goal_period=goal_period,
         wall_time=wall,
         pushes=pushes,
+        gains=closed_loop,
     )
+
+
+def _stabilizer(sm, walk, model, period, t, t_file, plan_base, plan_quat, plan_com, phase, gains) -> WalkStabilizer:
+    """The closed loop on the replay's tick grid (the plan interpolated at the ticks, in the model's order)."""
+    robot = walk_robot(model)
+    names = list(robot.model.names[2:])
+    missing = [j for j in names if j not in walk.joint_names]
+    if missing:
+        raise InvalidInput(f"the walk has no column for joints {missing} of the {model} model")
+    q_joints = _interp(t, t_file, walk.q[:, [walk.joint_names.index(j) for j in names]])
+    quat = plan_quat / np.linalg.norm(plan_quat, axis=1, keepdims=True)
+    q_plan = np.hstack([plan_base, quat, q_joints])
+    ff = _interp(t, t_file, servo_feedforward(sm, walk, model)) if gains.servo_feedforward else None
+    return WalkStabilizer(
+        robot, list(sm.joint_names), phase, q_plan, plan_com, period, model=model, gains=gains, feedforward=ff
+    )
+
+
+def servo_feedforward(sm: SimModel, walk: PlannedWalk, model: str = "paper") -> np.ndarray:
+    """Per walk row (N, n) [rad], ``sm.joint_names`` order: the goal offset ``(tau + d q_dot) / kp`` that makes
+    each P-only servo produce the plan's joint torque ``tau`` (inverse dynamics with the contact forces, from the
+    walk checker on the walk's samples) at the plan's velocity ``q_dot`` (d: the servo's damping, kp: its
+    position gain at the model's firmware P)."""
+    robot = walk_robot(model)
+    names = list(robot.model.names[2:])
+    q = np.hstack([walk.base, walk.q[:, [walk.joint_names.index(j) for j in names]]])
+    traj = WalkTrajectory(t=walk.t, phase=walk.phase, q=q, joint_names=names, zmp_plan=walk.zmp)
+    rep = check_walk(traj, robot)
+    tau = np.nan_to_num(rep.torque)  # NaN only where no double-support split exists: no compensation there
+    cols = [list(rep.joint_names).index(j) for j in sm.joint_names]
+    qd = np.gradient(walk.q[:, [walk.joint_names.index(j) for j in sm.joint_names]], walk.t, axis=0)
+    kp = np.array([sm.servos[j].kp(sm.p_gain) for j in sm.joint_names])
+    damping = np.array([sm.servos[j].damping for j in sm.joint_names])
+    return (tau[:, cols] + damping * qd) / kp

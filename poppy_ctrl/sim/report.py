@@ -6,6 +6,7 @@ after a fall they would measure the fall, not the walk.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -102,6 +103,8 @@ def build_report(r: SimResult, source: str = "", model: str = "", p_gain: float 
         "input": source,
         "model": model,
         "firmware_p_gain": p_gain,
+        "loop": r.loop,
+        "closed_loop": None if r.gains is None else dataclasses.asdict(r.gains),
         "timestep_s": r.timestep,
         "goal_period_s": r.goal_period,
         "simulated_s": float(r.t[-1]),

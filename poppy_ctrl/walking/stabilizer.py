@@ -1,0 +1,200 @@
+"""Closed-loop walking: the planned walk's joint goals corrected each control tick from the measured state.
+
+The plan (a walk from :mod:`poppy_ctrl.walking.generator`) gives, per 20 ms tick ``k``, the joint goals
+``q_k``, the CoM ``c_k`` and the support phase. Two feedbacks correct the goals sent to the servos:
+
+1. **DCM feedback (balance).** The divergent component of motion of the linear inverted pendulum,
+   ``xi = c + c_dot / omega`` with ``omega = sqrt(g / z_c)``, is the part of the CoM motion the robot has to
+   catch. Its error against the plan's, ``e = xi_meas - xi_plan`` (horizontal, world), becomes a CoM shift
+   relative to the stance soles, ``dc = -K_dcm e`` (clipped to ``max_com_shift``): on a position-controlled
+   robot the servos then push the body back over the soles, and the reaction moves the ZMP toward the side
+   the DCM diverges to (ankle pitch forward and backward; hip roll and the torso roll ``abs_x`` sideways, as
+   Poppy has no ankle roll). The shift is mapped to joint displacements by a map ``M_k`` (n_joints x 2)
+   precomputed on the plan: the least-squares joint motion of the floating model that moves the CoM by
+   ``dc`` at constant height while every sole (stance and swing) keeps its world pose and the pelvis keeps
+   its orientation (weighted), i.e. ``dq = M_k dc`` (kinematics at the planned configuration, Pinocchio).
+2. **Servo compensation (feedforward).** A Dynamixel's P-only position loop gives the torque
+   ``tau = kp (goal - q) - d q_dot`` (:mod:`poppy_ctrl.sim.servo`): a low P gain sags under load (Poppy's
+   knees and ankles in single support) and lags in motion. With the plan's joint torques ``tau_k`` (inverse
+   dynamics with the contact forces, the walk checker's) and velocities, the goal
+   ``q_k + (tau_k + d q_dot_k) / kp`` makes the servo produce the planned torque at the planned angle. It is
+   given per tick by the caller (``feedforward``), who knows the servos.
+
+Every goal is clipped to the joint limits (the model's, intersected with the real robot's range for the
+``real`` model) and moves at most ``v_max dt`` per tick from the previous goal (the motors' no-load speeds):
+nothing the loop sends leaves the limits.
+
+Frames: world (x forward, y left, z up); SI units (m, rad, s).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.kinematics.robot import RobotModel
+from poppy_ctrl.model import params as P
+from poppy_ctrl.walking.trajectory import FEET, PHASES
+
+GRAVITY = 9.81  # [m/s^2]
+DCM_GAIN_MAX = 5.0  # [m/m] beyond this the loop is unstable on every shipped walk (0.5 already falls)
+
+
+@dataclass(frozen=True)
+class StabilizerGains:
+    """Gains of the closed loop (see the module docstring); all finite and >= 0."""
+
+    dcm: float = 0.3  # [m of CoM shift / m of DCM error]
+    max_com_shift: float = 0.03  # [m] clip of the CoM shift
+    servo_feedforward: bool = True  # add the caller's servo compensation to the goals
+
+    def __post_init__(self):
+        for name, hi in (("dcm", DCM_GAIN_MAX), ("max_com_shift", 0.1)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= hi):
+                raise InvalidInput(f"stabilizer {name} = {v!r} must be a number in [0, {hi}]")
+
+
+# Weights of the CoM-shift map (dimensionless trade-offs of the least-squares problem).
+_W_COM = 1.0
+_W_PELVIS = 1e-2  # [m^2/rad^2] pelvis orientation change (keeps the trunk upright: an ankle strategy)
+_W_JOINT = 1e-5  # [m^2/rad^2] joint motion regularisation
+
+
+def joint_bounds(robot: RobotModel, joint_names: list[str], model: str) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) [rad] per joint: the model's limits, intersected with the real robot's range (pypot's
+    angle limits) for the ``real`` model."""
+    m = robot.model
+    lo, hi = [], []
+    for j in joint_names:
+        iq = m.joints[m.getJointId(j)].idx_q
+        a, b = float(m.lowerPositionLimit[iq]), float(m.upperPositionLimit[iq])
+        if model == "real" and j in P.REAL_MOTOR_CONFIG:
+            ra, rb = (math.radians(v) for v in P.real_range_deg(j))
+            a, b = max(a, ra), min(b, rb)
+        lo.append(a)
+        hi.append(b)
+    return np.array(lo), np.array(hi)
+
+
+class WalkStabilizer:
+    """The closed loop of one planned walk on a tick grid (see the module docstring).
+
+    Args:
+        robot: the floating lumped model the walk was planned for.
+        joint_names: the order of the joint vectors this object takes and returns.
+        phase: support phase per tick (M,), each one of ``PHASES``.
+        q_plan: planned Pinocchio configurations per tick (M, 7 + n) ``[x, y, z, qx, qy, qz, qw, joints]``
+            (joints in the robot's order).
+        com_plan: planned CoM per tick (M, 3) [m, world].
+        dt: tick period [s].
+        model: "paper" or "real" (which joint bounds apply).
+        gains: :class:`StabilizerGains`.
+        feedforward: servo compensation per tick (M, n) [rad] in ``joint_names`` order, or None.
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        joint_names: list[str],
+        phase,
+        q_plan: np.ndarray,
+        com_plan: np.ndarray,
+        dt: float,
+        model: str = "paper",
+        gains: StabilizerGains | None = None,
+        feedforward: np.ndarray | None = None,
+    ):
+        if not robot.floating:
+            raise InvalidInput(f'robot "{robot.source}" must be built with floating=True')
+        self.gains = StabilizerGains() if gains is None else gains
+        m = robot.model
+        names = list(m.names[2:])
+        unknown = [j for j in joint_names if j not in names]
+        if unknown or len(joint_names) != len(names):
+            raise InvalidInput(f"joints {list(joint_names)} do not match the model's {names}")
+        bad = [p for p in phase if p not in PHASES]
+        if bad:
+            raise InvalidInput(f"phase {bad[0]!r} is not one of {PHASES}")
+        q_plan = np.asarray(q_plan, dtype=float)
+        com_plan = np.asarray(com_plan, dtype=float)
+        if q_plan.shape != (len(phase), m.nq) or com_plan.shape != (len(phase), 3):
+            raise InvalidInput(f"plan shapes {q_plan.shape}, {com_plan.shape} do not match {len(phase)} ticks")
+        if not (math.isfinite(dt) and dt > 0):
+            raise InvalidInput(f"tick period {dt} s must be > 0")
+        self.dt = float(dt)
+        # Column i of our joint vectors is Pinocchio joint names.index(joint_names[i]).
+        self._cols = np.array([names.index(j) for j in joint_names])
+        self._v_idx = np.array([m.joints[m.getJointId(j)].idx_v for j in joint_names])
+        self.lower, self.upper = joint_bounds(robot, list(joint_names), model)
+        vmax = np.array([m.velocityLimit[i] for i in self._v_idx])
+        self.step_max = np.where(vmax > 0, vmax, np.inf) * self.dt
+        self.q_goal_plan = q_plan[:, 7:][:, self._cols]
+        if feedforward is not None and self.gains.servo_feedforward:
+            ff = np.asarray(feedforward, dtype=float)
+            if ff.shape != self.q_goal_plan.shape or not np.isfinite(ff).all():
+                raise InvalidInput(f"feedforward must be finite with shape {self.q_goal_plan.shape}, got {ff.shape}")
+            self.q_goal_plan = self.q_goal_plan + ff
+        self.omega = math.sqrt(GRAVITY / float(np.mean(com_plan[:, 2])))
+        vel = np.gradient(com_plan, self.dt, axis=0) if len(com_plan) > 1 else np.zeros_like(com_plan)
+        self.dcm_plan = com_plan[:, :2] + vel[:, :2] / self.omega
+        self.maps = self._com_shift_maps(robot, q_plan)
+        self.reset()
+
+    def _com_shift_maps(self, robot: RobotModel, q_plan: np.ndarray) -> np.ndarray:
+        """M_k (M, n, 2): joint displacement per unit horizontal CoM shift at each planned configuration."""
+        m, d = robot.model, robot.model.createData()
+        feet = [m.getFrameId(f) for f in FEET]
+        pelvis = m.getFrameId("pelvis")
+        nv = m.nv
+        out = np.zeros((len(q_plan), len(self._v_idx), 2))
+        W = np.zeros(nv)
+        W[self._v_idx] = _W_JOINT
+        for k, q in enumerate(q_plan):
+            pin.computeJointJacobians(m, d, q)
+            pin.framesForwardKinematics(m, d, q)
+            Jc = pin.jacobianCenterOfMass(m, d, q, False)  # 3 rows: the CoM height is held
+            A = np.vstack([pin.getFrameJacobian(m, d, f, pin.LOCAL_WORLD_ALIGNED) for f in feet])
+            Jp = pin.getFrameJacobian(m, d, pelvis, pin.LOCAL_WORLD_ALIGNED)[3:]
+            # Null space of the sole constraints: dv = N z.
+            _, s, vt = np.linalg.svd(A)
+            rank = int((s > 1e-9 * s[0]).sum())
+            N = vt[rank:].T
+            H = N.T @ (_W_COM * Jc.T @ Jc + _W_PELVIS * Jp.T @ Jp + np.diag(W)) @ N
+            B = N.T @ (_W_COM * Jc[:2].T)
+            dv = N @ np.linalg.solve(H, B)  # (nv, 2)
+            out[k] = dv[self._v_idx]
+        return out
+
+    def reset(self) -> None:
+        """Forget the previous goal (a new run)."""
+        self.prev_goal: np.ndarray | None = None
+        self.last_com_shift = np.zeros(2)
+
+    def __len__(self) -> int:
+        return len(self.q_goal_plan)
+
+    def goal(self, k: int, com: np.ndarray, com_vel: np.ndarray) -> np.ndarray:
+        """The joint goals (n,) [rad] for tick ``k`` from the measured CoM (3,) [m] and CoM velocity (3,) [m/s]
+        (world frame), in ``joint_names`` order."""
+        k = min(max(int(k), 0), len(self) - 1)
+        g = self.gains
+        com, com_vel = np.asarray(com, float), np.asarray(com_vel, float)
+        if com.shape != (3,) or com_vel.shape != (3,) or not (np.isfinite(com).all() and np.isfinite(com_vel).all()):
+            raise InvalidInput(f"measured CoM {com} and CoM velocity {com_vel} must be finite 3-vectors")
+        err = com[:2] + com_vel[:2] / self.omega - self.dcm_plan[k]
+        dc = -g.dcm * err
+        norm = float(np.linalg.norm(dc))
+        if norm > g.max_com_shift:
+            dc *= g.max_com_shift / norm
+        self.last_com_shift = dc
+        goal = np.clip(self.q_goal_plan[k] + self.maps[k] @ dc, self.lower, self.upper)
+        if self.prev_goal is not None:
+            goal = np.clip(goal, self.prev_goal - self.step_max, self.prev_goal + self.step_max)
+            goal = np.clip(goal, self.lower, self.upper)
+        self.prev_goal = goal
+        return goal.copy()
