@@ -1,5 +1,6 @@
 """``poppy-ctrl walk``: every shipped scenario generates and passes the independent checks read back from the
-written CSV; the CLI contract (exit 2, one line on stderr, nothing written) for bad files and failed checks."""
+written CSV, and replays truthfully in MuJoCo (open and closed loop); the CLI contract (exit 2, one line on
+stderr, nothing written) for bad files and failed checks."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from sim_truth import assert_report_truthful
 
 from poppy_ctrl.kinematics.robot import RobotModel
 from poppy_ctrl.scenarios.walk import load_walk_scenario
@@ -47,6 +49,16 @@ def test_every_shipped_walk_passes_the_checks_read_back_from_its_csv(path, tmp_p
     assert max(rep.peak_torque_ratio.values()) <= TORQUE_MAX
     data = json.loads(report.read_text())
     assert data["passed"] and data["steps"] == len(sc.spec.steps)
+    # The paper's balance question, per shipped walk: open- and closed-loop replays in MuJoCo report what their
+    # simulated CSVs show; the closed loop keeps every shipped walk up at P 128 (README, Physics).
+    model = ["--model", sc.spec.model, "--p-gain", "128"]
+    for loop in ("open", "closed"):
+        sim, sim_rep = tmp_path / f"{loop}.csv", tmp_path / f"{loop}.json"
+        r = run("simulate", str(out), "--out", str(sim), "--report", str(sim_rep), "--loop", loop, *model)
+        assert r.returncode == 0, r.stderr
+        rep_sim = assert_report_truthful(sim, out, sim_rep)
+        if loop == "closed":
+            assert not rep_sim["fell"], f"closed loop fell at {rep_sim['fall_time_s']} s"
     if "quasi_static" in path.stem:  # the CoM over the stance sole at every instant of single support
         import numpy as np
         import pinocchio as pin

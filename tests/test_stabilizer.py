@@ -1,0 +1,165 @@
+"""The closed loop's controller (poppy_ctrl.walking.stabilizer), without a simulator: what it sends for a given
+measured state. The CoM-shift map is checked by forward kinematics (Pinocchio) with the soles held; the
+safety property (goals inside the joint bounds and the motors' speeds) on every tick of adversarial inputs."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.kinematics.robot import RobotModel
+from poppy_ctrl.model import params as P
+from poppy_ctrl.walking.footsteps import Timing, walk_command
+from poppy_ctrl.walking.generator import WalkGenerator, WalkSpec
+from poppy_ctrl.walking.stabilizer import StabilizerGains, WalkStabilizer, joint_bounds
+
+DT = 0.02  # [s] the walk's control period (50 Hz)
+SHIFT = np.array([0.002, -0.001])  # [m] a small CoM shift for the first-order check
+SHIFT_TOL = 0.1  # relative error of the CoM shift achieved (first order in a 2 mm shift)
+SOLE_TOL = 5e-5  # [m] the soles must stay put to this (second order)
+BOUND_TOL = 1e-12  # [rad]
+# Robotis datasheets at 12 V: no-load speeds (MX-28AT 55 rpm, MX-64AT 63 rpm), restated by this test.
+NO_LOAD_SPEED = {"MX-28AT": 55 * 2 * math.pi / 60, "MX-64AT": 63 * 2 * math.pi / 60}
+MOTOR = {"hip_x": "MX-28AT", "hip_z": "MX-28AT", "hip_y": "MX-64AT", "knee_y": "MX-28AT", "ankle_y": "MX-28AT"}
+MOTOR_ABS_X = "MX-64AT"  # Poppy's torso roll (poppy-humanoid's configuration)
+
+
+@pytest.fixture(scope="module", params=["paper", "real"])
+def plan(request):
+    model = request.param
+    gen = WalkGenerator(model)
+    left, right, steps = walk_command(2, 0.03, 2 * P.GEOMETRIES[model].sole_lateral)
+    timing = Timing(single=0.6, double=0.3, start=0.6, end=0.6)
+    g = gen.generate(WalkSpec(left, right, tuple(steps), timing, clearance=0.02, model=model))
+    robot = RobotModel.default("lumped", floating=True, model=model)
+    m, d = robot.model, robot.model.createData()
+    com = np.array([pin.centerOfMass(m, d, q) for q in g.q])
+    return model, robot, list(g.phase), np.array(g.q), com
+
+
+def _stabilizer(plan, gains=None, names=None, feedforward=None):
+    model, robot, phase, q, com = plan
+    names = list(robot.model.names[2:]) if names is None else names
+    return WalkStabilizer(robot, names, phase, q, com, DT, model=model, gains=gains, feedforward=feedforward)
+
+
+def _plan_velocity(com):
+    return np.gradient(com, DT, axis=0)
+
+
+def test_on_plan_state_the_goals_are_the_plan(plan):
+    _, _, _, q, com = plan
+    st = _stabilizer(plan, StabilizerGains(dcm=0.3, servo_feedforward=False))
+    vel = _plan_velocity(com)
+    for k in range(len(q)):
+        np.testing.assert_allclose(st.goal(k, com[k], vel[k]), q[k, 7:], atol=1e-12)
+
+
+def test_a_dcm_error_shifts_the_com_against_it(plan):
+    """Ahead of the plan (DCM error +x) -> the CoM is moved back (-x) relative to the soles, and vice versa."""
+    _, _, _, q, com = plan
+    st = _stabilizer(plan, StabilizerGains(dcm=0.5, servo_feedforward=False))
+    vel = _plan_velocity(com)
+    k = len(q) // 2
+    st.goal(k, com[k] + [0.01, -0.004, 0.0], vel[k])
+    np.testing.assert_allclose(st.last_com_shift, [-0.005, 0.002], atol=1e-12)
+
+
+@pytest.mark.parametrize("which", ["double", "left", "right"])
+def test_the_com_shift_map_moves_the_com_with_the_soles_held(plan, which):
+    """Joints + M_k dc, the base re-placed so the left sole keeps its world pose: the CoM moves by dc (first
+    order), the right sole stays, the CoM height holds."""
+    _, robot, phase, q, _ = plan
+    st = _stabilizer(plan, StabilizerGains(dcm=0.0, servo_feedforward=False))
+    k = [i for i, p in enumerate(phase) if p == which][len([p for p in phase if p == which]) // 2]
+    m, d = robot.model, robot.model.createData()
+    q0 = q[k].copy()
+    q1 = q0.copy()
+    q1[7:] += st.maps[k] @ SHIFT
+    lf, rf = m.getFrameId("l_sole"), m.getFrameId("r_sole")
+
+    def placed(qq):  # the base moved so that the left sole is where it is in q0
+        pin.framesForwardKinematics(m, d, q0)
+        target = d.oMf[lf].copy()
+        pin.framesForwardKinematics(m, d, qq)
+        base = pin.XYZQUATToSE3(qq[:7])
+        new_base = target * d.oMf[lf].inverse() * base
+        out = qq.copy()
+        out[:7] = pin.SE3ToXYZQUAT(new_base)
+        return out
+
+    q1 = placed(q1)
+    pin.framesForwardKinematics(m, d, q0)
+    r0 = d.oMf[rf].translation.copy()
+    pin.framesForwardKinematics(m, d, q1)
+    r1 = d.oMf[rf].translation.copy()
+    shift = pin.centerOfMass(m, d, q1) - pin.centerOfMass(m, d, q0)
+    assert np.linalg.norm(shift[:2] - SHIFT) < SHIFT_TOL * np.linalg.norm(SHIFT), shift
+    assert abs(shift[2]) < SHIFT_TOL * np.linalg.norm(SHIFT), "the CoM height must hold"
+    assert np.linalg.norm(r1 - r0) < SOLE_TOL, "the other sole must stay put"
+
+
+def test_goals_stay_inside_the_bounds_and_speeds_on_every_tick(plan):
+    """Adversarial measurements (the CoM metres away, 10 m/s) with the largest gain: every goal is inside the
+    joint bounds and within the motor's no-load speed x one tick of the previous goal."""
+    model, robot, _, q, com = plan
+    names = list(robot.model.names[2:])
+    st = _stabilizer(plan, StabilizerGains(dcm=5.0, max_com_shift=0.1, servo_feedforward=False))
+    lo, hi = joint_bounds(robot, names, model)
+    if model == "real":
+        for i, j in enumerate(names):
+            if j in P.REAL_MOTOR_CONFIG:
+                a, b = P.real_range_deg(j)
+                assert lo[i] >= math.radians(a) - BOUND_TOL and hi[i] <= math.radians(b) + BOUND_TOL, j
+    m = robot.model
+    speed = np.array([NO_LOAD_SPEED[MOTOR_ABS_X if j == "abs_x" else MOTOR[j[2:]]] for j in names])
+    assert np.all(speed > 0)
+    rng = np.random.default_rng(11)
+    prev = None
+    for k in range(len(q)):
+        c = com[k] + rng.normal(0, 1.0, 3)
+        v = rng.normal(0, 10.0, 3)
+        g = st.goal(k, c, v)
+        assert np.all(g >= lo - BOUND_TOL) and np.all(g <= hi + BOUND_TOL), f"tick {k}"
+        iq = [m.joints[m.getJointId(j)].idx_q for j in names]
+        assert np.all(g >= m.lowerPositionLimit[iq] - BOUND_TOL) and np.all(g <= m.upperPositionLimit[iq] + BOUND_TOL)
+        if prev is not None:
+            assert np.all(np.abs(g - prev) <= speed * DT * (1 + 1e-9)), f"tick {k}: faster than the motors"
+        prev = g
+
+
+def test_feedforward_is_added_and_the_joint_order_is_the_callers(plan):
+    _, robot, _, q, com = plan
+    names = list(robot.model.names[2:])[::-1]
+    ff = np.tile(np.linspace(-0.01, 0.01, len(names)), (len(q), 1))
+    st = _stabilizer(plan, StabilizerGains(dcm=0.0), names=names, feedforward=ff)
+    k = len(q) // 3
+    expected = q[k, 7:][::-1] + ff[k]
+    lo, hi = st.lower, st.upper
+    np.testing.assert_allclose(st.goal(k, com[k], np.zeros(3)), np.clip(expected, lo, hi), atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"dcm": -0.1}, {"dcm": math.nan}, {"dcm": 6.0}, {"max_com_shift": math.inf}, {"max_com_shift": -1.0}],
+)
+def test_bad_gains_are_refused(kwargs):
+    with pytest.raises(InvalidInput, match=next(iter(kwargs))):
+        StabilizerGains(**kwargs)
+
+
+def test_bad_inputs_are_refused(plan):
+    _, robot, _, q, com = plan
+    st = _stabilizer(plan)
+    with pytest.raises(InvalidInput, match="finite"):
+        st.goal(0, np.array([math.nan, 0, 0]), np.zeros(3))
+    with pytest.raises(InvalidInput, match="feedforward"):
+        _stabilizer(plan, feedforward=np.zeros((3, 3)))
+    with pytest.raises(InvalidInput, match="do not match"):
+        _stabilizer(plan, names=["l_hip_x"])
+    with pytest.raises(InvalidInput, match="phase"):
+        WalkStabilizer(robot, list(robot.model.names[2:]), ["flying"] * len(q), q, com, DT)
