@@ -2,6 +2,7 @@
 
     .venv/bin/python experiments/closed_loop_benchmark.py --out outputs/closed_loop_benchmark   # ~10 min
     .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb --smoke                # < 1 min
+    .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb --walk walk_forward_real --direction inward
 
 For each shipped walk (tasks/walk_*.toml, generated and checked as ``poppy-ctrl walk`` does), firmware P gain
 (32 = pypot's default, 128) and loop mode (open: the walk's joints streamed at 50 Hz; closed:
@@ -67,10 +68,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reps", type=int, default=3, help="repeats per configuration for the timing medians")
     ap.add_argument("--smoke", action="store_true", help="one walk, one repeat, one push direction, coarse search")
     ap.add_argument("--no-pushes", action="store_true", help="skip the push searches")
+    ap.add_argument("--walk", action="append", metavar="NAME", help="a shipped walk (tasks/NAME.toml); repeatable")
+    ap.add_argument("--direction", action="append", choices=DIRECTIONS, help="push direction; repeatable (all)")
     args = ap.parse_args(argv)
+    shipped = sorted(p.stem for p in (ROOT / "tasks").glob("walk_*.toml"))
+    unknown = [w for w in args.walk or () if w not in shipped]
+    if unknown:
+        ap.error(f"--walk {unknown[0]} is not a shipped walk; choose from {shipped}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    names = SMOKE_WALKS if args.smoke else sorted(p.stem for p in (ROOT / "tasks").glob("walk_*.toml"))
+    names = args.walk or (SMOKE_WALKS if args.smoke else shipped)
     reps = 1 if args.smoke else max(1, args.reps)
     walks = generate(names)
 
@@ -91,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
 
     pushes = []
     if not args.no_pushes:
-        directions = DIRECTIONS[:1] if args.smoke else DIRECTIONS
+        directions = args.direction or (DIRECTIONS[:1] if args.smoke else DIRECTIONS)
         resolution = 4.0 if args.smoke else RESOLUTION
         for name, (model, walk) in walks.items():
             sm = default_model(model, p_gain=PUSH_P_GAIN)
