@@ -37,6 +37,13 @@ Schema 1 (every key optional unless marked; units in the key names' comments; un
     zmp_inward = 0.01                  # [m] single-support ZMP reference towards the other foot, 0 .. 0.02
     rate = 50.0                        # [Hz] control rate, 10 .. 500
 
+    [motion.com_profile]               # optional: without it the CoM height is constant (com_height)
+    single_rise = 0.003                # required: [m] CoM higher in single support than in double support
+                                       # (com_height), -0.01 .. 0.01; straightens the stance knee
+    rise_time = 0.15                   # [s] each rise (ending at lift-off) and fall (starting at touchdown),
+                                       # quintic, at rest at both ends: 0.05 .. min(1, timing.start,
+                                       # timing.end, timing.double / 2)
+
 Errors are :class:`~poppy_ctrl.tasks_file.TaskFileError` naming the file, the key path and what is allowed.
 """
 
@@ -68,6 +75,10 @@ MOTION = {
     "zmp_inward": (0.01, 0.0, 0.02),
     "rate": (50.0, 10.0, 500.0),
 }
+PROFILE = "com_profile"  # the [motion.com_profile] table
+PROFILE_KEYS = {"single_rise", "rise_time"}
+SINGLE_RISE = (-0.01, 0.01)  # [m]
+RISE_TIME = (0.15, 0.05, 1.0)  # [s] default, lower, upper (also at most start, end, double / 2)
 
 
 @dataclass(frozen=True)
@@ -173,11 +184,23 @@ def load_walk_scenario(path: str | Path) -> WalkScenario:
             footsteps.append(Footstep(side, pose))
     t = _table(path, "timing", data.get("timing", {}), set(TIMING))
     timing = Timing(**{k: _number(path, f"timing.{k}", t.get(k, d), lo, hi) for k, (d, lo, hi) in TIMING.items()})
-    m = _table(path, "motion", data.get("motion", {}), set(MOTION))
+    m = _table(path, "motion", data.get("motion", {}), set(MOTION) | {PROFILE})
     motion = {}
     for k, (d, lo, hi) in MOTION.items():
         v = m.get(k, d)
         motion[k] = None if v is None else _number(path, f"motion.{k}", v, lo, hi)
+    rise, rise_time = 0.0, RISE_TIME[0]
+    if PROFILE in m:
+        key = f"motion.{PROFILE}"
+        prof = _table(path, key, m[PROFILE], PROFILE_KEYS)
+        if "single_rise" not in prof:
+            _fail(path, f"{key}.single_rise", f"is required: a number in [{SINGLE_RISE[0]}, {SINGLE_RISE[1]}] [m]")
+        rise = _number(path, f"{key}.single_rise", prof["single_rise"], *SINGLE_RISE)
+        upper = min(RISE_TIME[2], timing.start, timing.end, timing.double / 2)
+        if upper < RISE_TIME[1]:
+            _fail(path, key, f"needs timing.start, timing.end and timing.double / 2 of at least {RISE_TIME[1]} s")
+        rise_time = _number(path, f"{key}.rise_time", prof.get("rise_time", min(RISE_TIME[0], upper)),
+                            RISE_TIME[1], upper)  # fmt: skip
     spec = WalkSpec(
         left,
         right,
@@ -185,6 +208,8 @@ def load_walk_scenario(path: str | Path) -> WalkScenario:
         timing,
         clearance=motion["clearance"],
         com_height=motion["com_height"],
+        com_single_rise=rise,
+        com_rise_time=rise_time,
         knee=math.radians(motion["knee_deg"]),
         zmp_margin=motion["zmp_margin"],
         zmp_inward=motion["zmp_inward"],

@@ -1,8 +1,11 @@
 """Centre-of-mass plan over the whole support sequence: a QP over the CoM jerk (linear inverted pendulum).
 
-The CoM moves at height ``z`` above the ground; on a knot grid of step ``h`` the horizontal CoM state
+The CoM moves at a known height ``z(t)`` above the ground (:class:`HeightProfile`: constant, or higher in
+single support than in double support); on a knot grid of step ``h`` the horizontal CoM state
 ``(c, c', c'')`` per axis is driven by a piecewise-constant jerk (exact integration), and the ZMP of the
-linear inverted pendulum is ``p = c - (z / g) c''`` (plus an optional per-knot offset ``zmp_offset``: the
+inverted pendulum is ``p = c - z / (g + z'') c''`` (the moment balance of a point mass about the ZMP; with
+``z(t)`` given it is still linear in the horizontal CoM, so the plan stays a QP; constant ``z``: the linear
+inverted pendulum ``p = c - (z / g) c''``), plus an optional per-knot offset ``zmp_offset``: the
 difference between the multibody ZMP and this model, measured on a first whole-body pass, so a second plan
 corrects for what the pendulum leaves out: the torso's angular momentum, the legs' masses).
 
@@ -23,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import ConvexHull
 
-from poppy_ctrl.exceptions import SolverFailed, TrajectoryInfeasible
+from poppy_ctrl.exceptions import InvalidInput, SolverFailed, TrajectoryInfeasible
 from poppy_ctrl.qp import QPProblem, solve_qp
 from poppy_ctrl.walking.footsteps import Phase
 
@@ -52,12 +55,85 @@ def _reference(phase: Phase, inward: float) -> np.ndarray:
     return np.array([stance.x, stance.y]) + side * inward * lateral
 
 
+def _smoothstep(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The quintic rest-to-rest blend on s in [0, 1] and its first two derivatives in s."""
+    s = np.clip(s, 0.0, 1.0)
+    return s**3 * (10 - 15 * s + 6 * s * s), 30 * s * s * (1 - s) ** 2, 60 * s * (1 - s) * (1 - 2 * s)
+
+
+@dataclass(frozen=True)
+class HeightProfile:
+    """A CoM height ``z(t)`` [m] above the ground: quintic rest-to-rest blends between knots ``(times,
+    heights)`` (strictly increasing times [s]), constant before the first knot and after the last, so ``z``
+    is twice continuously differentiable with ``z' = z'' = 0`` at every knot."""
+
+    times: np.ndarray  # (K,) [s]
+    heights: np.ndarray  # (K,) [m]
+
+    @classmethod
+    def constant(cls, z: float) -> HeightProfile:
+        return cls(np.array([0.0]), np.array([float(z)]))
+
+    @property
+    def is_constant(self) -> bool:
+        return bool(np.all(self.heights == self.heights[0]))
+
+    def at(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(z, z', z'') at times ``t`` (m,), each (m,) [m, m/s, m/s^2]."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        tk, zk = self.times, self.heights
+        if len(tk) == 1:
+            return np.full(t.shape, zk[0]), np.zeros(t.shape), np.zeros(t.shape)
+        i = np.clip(np.searchsorted(tk, t, side="right") - 1, 0, len(tk) - 2)
+        T = tk[i + 1] - tk[i]
+        f, df, ddf = _smoothstep((t - tk[i]) / T)
+        dz = zk[i + 1] - zk[i]
+        inside = (t > tk[0]) & (t < tk[-1])
+        z = np.where(t <= tk[0], zk[0], np.where(t >= tk[-1], zk[-1], zk[i] + dz * f))
+        return z, np.where(inside, dz * df / T, 0.0), np.where(inside, dz * ddf / T**2, 0.0)
+
+
+def height_profile(phases: list[Phase], z: float, single_rise: float = 0.0, rise_time: float = 0.15) -> HeightProfile:
+    """The CoM at ``z`` [m] in double support and ``z + single_rise`` throughout every single support; each
+    rise ends at lift-off and each fall starts at touchdown, ``rise_time`` [s] long (quintic, at rest at both
+    ends), so the height changes inside the double supports only. Raises :class:`InvalidInput` when a double
+    support is too short for its fall and rise (the start and end stands for one of them)."""
+    if not (math.isfinite(single_rise) and math.isfinite(rise_time) and rise_time > 0):
+        raise InvalidInput(f"single_rise = {single_rise!r} must be finite and rise_time = {rise_time!r} > 0 [s]")
+    if single_rise == 0.0:
+        return HeightProfile.constant(z)
+    times, heights = [phases[0].t0], [z]
+    for ph in phases:
+        if ph.kind == "double":
+            continue
+        for t, h in (
+            (ph.t0 - rise_time, z),
+            (ph.t0, z + single_rise),
+            (ph.t1, z + single_rise),
+            (ph.t1 + rise_time, z),
+        ):
+            if t < times[-1] - 1e-12 or t > phases[-1].t1 + 1e-12:
+                raise InvalidInput(
+                    f"rise_time = {rise_time} s does not fit the double supports around the single support at "
+                    f"{ph.t0:.3f}-{ph.t1:.3f} s: at most the start and end stands and half of each double support"
+                )
+            if t <= times[-1] + 1e-12:  # a knot shared by a fall and the next rise
+                heights[-1] = h
+                continue
+            times.append(t)
+            heights.append(h)
+    if phases[-1].t1 > times[-1] + 1e-12:
+        times.append(phases[-1].t1)
+        heights.append(z)
+    return HeightProfile(np.array(times), np.array(heights))
+
+
 @dataclass(frozen=True)
 class ComPlan:
     """The planned CoM (and pendulum ZMP) on the knot grid; evaluate anywhere with :meth:`at`."""
 
     knots: np.ndarray  # (N + 1,) [s] knot times (every phase boundary is a knot)
-    z: float  # [m] CoM height above the ground
+    height: HeightProfile  # the CoM height above the ground
     states: np.ndarray  # (N + 1, 2, 3): knot, axis (x, y), (c, c', c'')
     jerks: np.ndarray  # (N, 2)
 
@@ -78,9 +154,15 @@ class ComPlan:
         return c, v, a
 
     def zmp(self, t) -> np.ndarray:
-        """The pendulum ZMP (m, 2) [m] at times ``t``."""
+        """The pendulum ZMP (m, 2) [m] at times ``t``: ``c - z / (g + z'') c''``."""
         c, _, a = self.at(t)
-        return c - self.z / GRAVITY * a
+        z, _, zdd = self.height.at(t)
+        return c - (z / (GRAVITY + zdd))[:, None] * a
+
+    def com(self, t) -> np.ndarray:
+        """The planned CoM (m, 3) [m] at times ``t``."""
+        c, _, _ = self.at(t)
+        return np.column_stack([c, self.height.at(t)[0]])
 
 
 def _step(h: float) -> tuple[np.ndarray, np.ndarray]:
@@ -108,7 +190,7 @@ def _integration(hs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
 
 def plan_com(
     phases: list[Phase],
-    z: float,
+    z: float | HeightProfile,
     foot_length: float,
     foot_width: float,
     margin: float,
@@ -122,6 +204,7 @@ def plan_com(
 ) -> ComPlan:
     """The CoM plan of the module docstring over ``phases`` (see :mod:`footsteps`).
 
+    ``z``: the CoM height [m], a number (constant) or a :class:`HeightProfile`.
     ``zmp_offset``: a callable t -> (m, 2) offset added to the pendulum ZMP in the constraints and the cost.
     Raises :class:`TrajectoryInfeasible` (requirement ``"zmp"``) when no CoM motion keeps the ZMP inside.
     """
@@ -155,11 +238,15 @@ def plan_com(
     A_rows = [(k, *polygons[id(phase_at(t))]) for k, t in enumerate(t_all)]
     off = np.zeros((len(t_all), 2)) if zmp_offset is None else np.asarray(zmp_offset(t_all), dtype=float)
 
+    height = z if isinstance(z, HeightProfile) else HeightProfile.constant(z)
     s0 = [np.array([c_start[i], 0.0, 0.0]) for i in range(2)]
-    # ZMP per knot and axis: p = Zx s0 + Zu u  (Zu (N+1, N)).
-    zrow = np.array([1.0, 0.0, -z / GRAVITY])
-    Zu = np.einsum("j,kjn->kn", zrow, Su_all)
-    Zx = [np.einsum("j,kjm,m->k", zrow, Sx_all, s0[i]) for i in range(2)]
+    # ZMP per constrained instant and axis: p = Zx s0 + Zu u  (Zu (2N+1, N)), p = c - z / (g + z'') c''.
+    zk, _, zddk = height.at(t_all)
+    if np.any(GRAVITY + zddk <= 0):
+        raise InvalidInput("the CoM height profile falls faster than gravity (z'' <= -g): lengthen rise_time")
+    zrow = np.column_stack([np.ones_like(zk), np.zeros_like(zk), -zk / (GRAVITY + zddk)])
+    Zu = np.einsum("kj,kjn->kn", zrow, Su_all)
+    Zx = [np.einsum("kj,kjm,m->k", zrow, Sx_all, s0[i]) for i in range(2)]
     nk = N + 1  # the cost uses the knots only
     n = 2 * N  # u = [u_x (N), u_y (N)]
     P = w_jerk * np.eye(n)
@@ -188,7 +275,8 @@ def plan_com(
         sol = solve_qp(problem, "daqp_direct")
     except SolverFailed as e:
         raise TrajectoryInfeasible(
-            f"no CoM motion keeps the ZMP {margin * 1000:.0f} mm inside the support polygons at height {z} m "
+            f"no CoM motion keeps the ZMP {margin * 1000:.0f} mm inside the support polygons at height "
+            f"{float(height.heights.min()):.3f}-{float(height.heights.max()):.3f} m "
             f"({e}): lengthen the phases or reduce the margin",
             status=e.status,
             requirement="zmp",
@@ -197,4 +285,4 @@ def plan_com(
     states = np.empty((N + 1, 2, 3))
     for i in range(2):
         states[:, i, :] = Sx @ s0[i] + Su @ u[:, i]
-    return ComPlan(tk, z, states, u)
+    return ComPlan(tk, height, states, u)

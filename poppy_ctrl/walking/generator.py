@@ -5,7 +5,8 @@
    by the margin;
 3. a world-frame swing path per step (:mod:`poppy_ctrl.trajopt.world_swing`, CasADi);
 4. the whole-body tracker (:mod:`tracker`) at every control tick: stance soles fixed, swing sole on its
-   path, CoM on its plan at a constant height, pelvis level and turning with the feet;
+   path, CoM on its plan (horizontal) and on the height profile (vertical: constant, or higher in single
+   support), pelvis level and turning with the feet;
 5. a second pass: the multibody ZMP of the first pass (the centroidal momentum rate of the tracked motion)
    minus the pendulum's is added to the pendulum model, the CoM is re-planned and re-tracked, so the ZMP the
    checker computes from the written trajectory is the one the plan kept inside the polygons.
@@ -26,7 +27,7 @@ from poppy_ctrl.exceptions import InvalidInput, UnknownName
 from poppy_ctrl.kinematics.robot import RobotModel
 from poppy_ctrl.model import params as P
 from poppy_ctrl.trajopt.world_swing import FootPath, WorldSwingOptimizer
-from poppy_ctrl.walking.com_plan import GRAVITY, ComPlan, plan_com
+from poppy_ctrl.walking.com_plan import GRAVITY, ComPlan, HeightProfile, height_profile, plan_com
 from poppy_ctrl.walking.footsteps import Footstep, Phase, SolePose, Timing, support_sequence
 from poppy_ctrl.walking.tracker import TickTargets, TrackerWeights, WholeBodyTracker
 
@@ -41,7 +42,10 @@ class WalkSpec:
         left, right: start sole poses; steps: the footsteps in order.
         timing: phase durations [s].
         clearance: swing sole-centre height at mid-swing [m].
-        com_height: CoM height above the ground [m] (``None``: the nominal stance's).
+        com_height: CoM height above the ground in double support [m] (``None``: the nominal stance's).
+        com_single_rise: the CoM this much higher in single support [m] (0: constant height; a higher CoM
+            straightens the stance knee, whose torque is the walk's largest).
+        com_rise_time: duration of each rise (ending at lift-off) and fall (starting at touchdown) [s].
         knee: nominal knee flexion of the stance [rad] (the posture the tracker pulls to).
         zmp_margin: the ZMP stays this far inside the support polygons [m].
         zmp_inward: single-support ZMP reference moved towards the other foot [m].
@@ -56,6 +60,8 @@ class WalkSpec:
     timing: Timing
     clearance: float = 0.02
     com_height: float | None = None
+    com_single_rise: float = 0.0
+    com_rise_time: float = 0.15
     knee: float = math.radians(20.0)
     zmp_margin: float = 0.01
     zmp_inward: float = 0.01
@@ -98,6 +104,13 @@ def nominal_posture(robot: RobotModel, knee: float) -> np.ndarray:
         elif n.endswith("hip_y") or n.endswith("ankle_y"):
             out[i] = -knee / 2
     return out
+
+
+def knee_for_rise(knee: float, rise: float, leg: float) -> float:
+    """The knee flexion [rad] that lengthens a leg of thigh + shin ``leg`` [m], flexed by ``knee`` with the hip
+    and the ankle at ``-knee / 2`` (thigh and shin equally inclined), by ``rise`` [m] vertically (0 if straight
+    is not enough): ``leg cos(knee' / 2) = leg cos(knee / 2) + rise``."""
+    return 2.0 * math.acos(min(1.0, max(-1.0, math.cos(knee / 2) + rise / leg)))
 
 
 def multibody_zmp(robot: RobotModel, q: np.ndarray, dt: float) -> np.ndarray:
@@ -155,7 +168,9 @@ class WalkGenerator:
         self.geometry = P.GEOMETRIES[model]
         self.swing = WorldSwingOptimizer()
 
-    def _targets(self, t: float, phases: list[Phase], paths: dict[int, FootPath], com: np.ndarray) -> TickTargets:
+    def _targets(
+        self, t: float, phases: list[Phase], paths: dict[int, FootPath], com: np.ndarray, posture=None
+    ) -> TickTargets:
         k = next(i for i, p in enumerate(phases) if t <= p.t1 + 1e-9)
         ph = phases[k]
         feet = {"left": ph.left.homogeneous(), "right": ph.right.homogeneous()}
@@ -173,6 +188,7 @@ class WalkGenerator:
             (contact["left"], contact["right"]),
             com,
             _rz(_mean_yaw(yaws["left"], yaws["right"])),
+            posture,
         )
 
     def generate(self, spec: WalkSpec) -> GeneratedWalk:
@@ -195,6 +211,15 @@ class WalkGenerator:
         q0 = tracker.settle(q0, start_targets)
         end = phases[-1]
         c_end = np.array([(end.left.x + end.right.x) / 2, (end.left.y + end.right.y) / 2])
+        height = height_profile(phases, z, spec.com_single_rise, spec.com_rise_time)
+        # The posture reference follows the height: knees straighter as the CoM rises (else the weak posture
+        # task holds the CoM below its profile).
+        postures = None
+        if not height.is_constant:
+            rise = spec.com_single_rise
+            straight = nominal_posture(robot, knee_for_rise(spec.knee, rise, g.thigh_length + g.shin_length))
+            zt = height.at(np.arange(math.floor(phases[-1].t1 * spec.rate + 1e-9) + 1) / spec.rate)[0]
+            postures = posture + ((zt - z) / rise)[:, None] * (straight - posture)
         t_plan = time.perf_counter()
         paths = {}
         for k, ph in enumerate(phases):
@@ -211,14 +236,15 @@ class WalkGenerator:
         offset = None
         for _pass in range(spec.correction_passes + 1):
             plan = plan_com(
-                phases, z, g.foot_length, g.foot_width, spec.zmp_margin, mid, c_end,
+                phases, height, g.foot_length, g.foot_width, spec.zmp_margin, mid, c_end,
                 zmp_offset=offset, zmp_inward=spec.zmp_inward,
             )  # fmt: skip
-            c, _, _ = plan.at(times)
+            com = plan.com(times)
             qs = np.empty((n, robot.model.nq))
             q = q0
             for i, t in enumerate(times):
-                q = tracker.step(q, self._targets(float(t), phases, paths, np.array([*c[i], z])))
+                pose = None if postures is None else postures[i]
+                q = tracker.step(q, self._targets(float(t), phases, paths, com[i], pose))
                 qs[i] = q
             if _pass < spec.correction_passes:
                 mb = multibody_zmp(robot, qs, dt)
@@ -236,9 +262,9 @@ class WalkGenerator:
             kinds.append(single[0].kind if single else "double")
         t_end = time.perf_counter()
         return GeneratedWalk(
-            robot, spec, times, np.array(kinds), qs, zmp, np.column_stack([c, np.full(n, z)]), phases,
+            robot, spec, times, np.array(kinds), qs, zmp, com, phases,
             {"setup": t_plan - t_start, "swing": t_swing - t_plan, "track": t_end - t_swing, "total": t_end - t_start},
         )  # fmt: skip
 
 
-__all__ = ["STEPPERS", "ComPlan", "GeneratedWalk", "WalkGenerator", "WalkSpec", "multibody_zmp"]
+__all__ = ["STEPPERS", "ComPlan", "GeneratedWalk", "HeightProfile", "WalkGenerator", "WalkSpec", "multibody_zmp"]

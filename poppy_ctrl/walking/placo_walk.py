@@ -116,6 +116,8 @@ class PlacoTracker:
             task.configure(f"pelvis_{axis}", "soft", float(wk))
             self.pelvis.append(task)
         self.posture = solver.add_joints_task()
+        self.posture_ref = posture
+        self._posture_now = posture
         self.posture.set_joints(dict(zip(self.names, posture.tolist())))
         self.posture.configure("posture", "soft", self.w.posture)
         self.damping = solver.add_regularization_task(self.w.damping)
@@ -136,6 +138,10 @@ class PlacoTracker:
         self.com_z.target_world = targets.com
         for task in self.pelvis:
             task.R_world_frame = targets.pelvis_rotation
+        posture = self.posture_ref if targets.posture is None else np.asarray(targets.posture, dtype=float)
+        if posture is not self._posture_now:
+            self.posture.set_joints(dict(zip(self.names, posture.tolist())))
+            self._posture_now = posture
 
     def step(self, q_prev: np.ndarray, targets: TickTargets, speed_limited: bool = True) -> np.ndarray:
         """The configuration of the next tick (inside the joint limits, and within ``v_max dt`` of
@@ -306,6 +312,11 @@ def placo_pattern_walk(
     if Placo's planner or QP fails.
     """
     t_start = time.perf_counter()
+    if spec.com_single_rise != 0.0:
+        raise InvalidInput(
+            f"com_single_rise = {spec.com_single_rise} m: Placo's pattern generator plans the CoM at a constant "
+            "height (0 only); the project's generator follows a height profile"
+        )
     robot = RobotModel.default("lumped", floating=True, model=spec.model) if robot is None else robot
     if not robot.floating:
         raise InvalidInput(f'robot "{robot.source}" must be built with floating=True')

@@ -49,13 +49,15 @@ class TrackerWeights:
 @dataclass(frozen=True)
 class TickTargets:
     """World-frame targets of one tick: sole poses (4, 4), which soles are in contact, CoM (3,), pelvis
-    orientation (3, 3)."""
+    orientation (3, 3), and optionally the posture task's joint reference (n_joints,) [rad] (``None``: the
+    tracker's own)."""
 
     left_sole: np.ndarray
     right_sole: np.ndarray
     contact: tuple[bool, bool]
     com: np.ndarray
     pelvis_rotation: np.ndarray
+    posture: np.ndarray | None = None
 
 
 class WholeBodyTracker:
@@ -92,7 +94,8 @@ class WholeBodyTracker:
         self.feet = [FramePoseTask(f, np.eye(4)) for f in FEET]
         self.com = ComTask(np.zeros(3), [self.w.com_xy, self.w.com_xy, self.w.com_z])
         self.pelvis = OrientationTask("pelvis", np.eye(3), self.w.pelvis)
-        self.posture = PostureTask(np.asarray(posture, dtype=float), self.w.posture)
+        self.posture_ref = np.asarray(posture, dtype=float)
+        self.posture = PostureTask(self.posture_ref, self.w.posture)
         self.tasks = [*self.feet, self.com, self.pelvis, self.posture]
         self.builder = IKProblemBuilder(st.nv, [])
         self.lower, self.upper = st.joint_lower, st.joint_upper
@@ -107,6 +110,7 @@ class WholeBodyTracker:
             task.set_weight(np.concatenate((np.full(3, pos), np.full(3, rot))))
         self.com.set_target(targets.com)
         self.pelvis.set_target(targets.pelvis_rotation)
+        self.posture.set_target(self.posture_ref if targets.posture is None else targets.posture)
 
     def step(self, q_prev: np.ndarray, targets: TickTargets, speed_limited: bool = True) -> np.ndarray:
         """The configuration of the next tick (inside the joint limits, and within ``v_max dt`` of
