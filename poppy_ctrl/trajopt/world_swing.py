@@ -95,17 +95,39 @@ class WorldSwingOptimizer:
         opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes", "tol": 1e-10})
         self.opti, self.J, self.X = opti, J, X
         self._last = None
+        self._A, self._B = A, B
+        # The NLP is invariant to translating both ends (x, y, yaw): its solution depends on the step's shape
+        # (end - start, clearance) only, so a walk's repeated strides re-use one solve.
+        self._shapes: dict[tuple, np.ndarray] = {}
 
     def plan(self, start, end, duration: float, clearance: float) -> FootPath:
         """The swing from ``start`` to ``end`` ((x, y, yaw) on the ground) in ``duration`` [s] with
         ``clearance`` [m] at mid-swing. Raises :class:`TrajectoryInfeasible` if IPOPT fails."""
         sx, sy, syaw = (float(v) for v in start)
         ex, ey, eyaw = (float(v) for v in end)
+        key = (round(ex - sx, 12), round(ey - sy, 12), round(eyaw - syaw, 12), round(float(clearance), 12))
+        Jn = self._shapes.get(key)
+        if Jn is None:
+            Jn = self._solve(sx, sy, syaw, ex, ey, eyaw, clearance, start, end)
+            self._shapes[key] = Jn
+        # Knot states by the same exact integration as the NLP (normalised time), from rest at the start.
+        Xn = np.zeros((self.N + 1, 4, 3))
+        Xn[0, :, 0] = [sx, sy, 0.0, syaw]
+        for k in range(self.N):
+            Xn[k + 1] = Xn[k] @ self._A.T + np.outer(Jn[:, k], self._B)
+        T = float(duration)
+        states = Xn.copy()
+        states[..., 1] /= T
+        states[..., 2] /= T**2
+        return FootPath(T, states, Jn.T / T**3)
+
+    def _solve(self, sx, sy, syaw, ex, ey, eyaw, clearance, start, end) -> np.ndarray:
+        """The NLP's jerks (4, N) in normalised time for one swing."""
         o = self.opti
         o.set_value(self.p_start, [sx, sy, 0.0, syaw])
         o.set_value(self.p_end, [ex, ey, 0.0, eyaw])
         o.set_value(self.p_clear, clearance)
-        o.set_value(self.p_T, duration)
+        o.set_value(self.p_T, 1.0)  # unused by the NLP (normalised time); the path scales by the duration
         if self._last is not None:
             o.set_initial(self.J, self._last)
         try:
@@ -116,9 +138,4 @@ class WorldSwingOptimizer:
             ) from e
         Jn = np.array(sol.value(self.J)).reshape(4, self.N)
         self._last = Jn
-        Xn = np.array([np.array(sol.value(x)).reshape(4, 3) for x in self.X])
-        T = float(duration)
-        states = Xn.copy()
-        states[..., 1] /= T
-        states[..., 2] /= T**2
-        return FootPath(T, states, Jn.T / T**3)
+        return Jn

@@ -178,9 +178,13 @@ class WalkGenerator:
         yaws = {"left": ph.left.yaw, "right": ph.right.yaw}
         if ph.kind != "double":
             side = ph.swing_side
-            path = paths[k]
-            feet[side] = path.homogeneous(t - ph.t0)
-            yaws[side] = float(path.at(t - ph.t0)[0][0, 3])
+            (x, y, zs, yaw), _, _ = (a[0] for a in paths[k].at(t - ph.t0))
+            c, s = math.cos(yaw), math.sin(yaw)
+            T = np.eye(4)
+            T[:2, :2] = [[c, -s], [s, c]]
+            T[:3, 3] = (x, y, zs)
+            feet[side] = T  # FootPath.homogeneous, sharing the one evaluation with the yaw
+            yaws[side] = float(yaw)
             contact[side] = False
         return TickTargets(
             feet["left"],
@@ -234,6 +238,8 @@ class WalkGenerator:
         n = math.floor(phases[-1].t1 * spec.rate + 1e-9) + 1
         times = np.arange(n) * dt
         offset = None
+        # The tick targets but the CoM (and posture), the same in every pass: computed once.
+        ticks = [self._targets(float(t), phases, paths, None) for t in times]
         for _pass in range(spec.correction_passes + 1):
             plan = plan_com(
                 phases, height, g.foot_length, g.foot_width, spec.zmp_margin, mid, c_end,
@@ -242,9 +248,11 @@ class WalkGenerator:
             com = plan.com(times)
             qs = np.empty((n, robot.model.nq))
             q = q0
-            for i, t in enumerate(times):
+            for i, tk in enumerate(ticks):
                 pose = None if postures is None else postures[i]
-                q = tracker.step(q, self._targets(float(t), phases, paths, com[i], pose))
+                q = tracker.step(
+                    q, TickTargets(tk.left_sole, tk.right_sole, tk.contact, com[i], tk.pelvis_rotation, pose)
+                )
                 qs[i] = q
             if _pass < spec.correction_passes:
                 mb = multibody_zmp(robot, qs, dt)

@@ -101,13 +101,19 @@ class WholeBodyTracker:
         self.lower, self.upper = st.joint_lower, st.joint_upper
         self.vmax = st.joint_velocity_limit
         self.jq, self.jv = st.joint_q_idx, st.joint_v_idx
+        self._contact: list[bool | None] = [None, None]
+        self._damping = self.w.damping * np.eye(st.nv)
 
     def set_targets(self, targets: TickTargets) -> None:
-        for task, T, contact in zip(self.feet, (targets.left_sole, targets.right_sole), targets.contact):
+        w = self.w
+        for i, (task, T, contact) in enumerate(
+            zip(self.feet, (targets.left_sole, targets.right_sole), targets.contact)
+        ):
             task.set_target(T)
-            w = self.w
-            pos, rot = (w.contact, w.contact) if contact else (w.swing_position, w.swing_orientation)
-            task.set_weight(np.concatenate((np.full(3, pos), np.full(3, rot))))
+            if self._contact[i] != contact:  # the weights change only at lift-off and touchdown
+                pos, rot = (w.contact, w.contact) if contact else (w.swing_position, w.swing_orientation)
+                task.set_weight(np.concatenate((np.full(3, pos), np.full(3, rot))))
+                self._contact[i] = contact
         self.com.set_target(targets.com)
         self.pelvis.set_target(targets.pelvis_rotation)
         self.posture.set_target(self.posture_ref if targets.posture is None else targets.posture)
@@ -127,7 +133,7 @@ class WholeBodyTracker:
         for _ in range(self.max_iterations):
             st.update(q)
             H, g, _, _ = self.builder.linearise(st, self.tasks)
-            np.add(H, self.w.damping * np.eye(st.nv), out=p.P)
+            np.add(H, self._damping, out=p.P)
             p.q[:] = g
             p.lb.fill(-np.inf)
             p.ub.fill(np.inf)
