@@ -6,8 +6,9 @@ ratio to real time (target: >= 50x faster than real time), min multibody ZMP mar
 whether every check passed. Writes
 ``walk_benchmark.csv`` (the data) then ``walk_benchmark.md`` (the table, with the environment).
 
-Usage: ``.venv/bin/python experiments/walk_benchmark.py --out outputs/walk_benchmark [--smoke]``
-(``--smoke``: the two in-place walks only).
+Usage: ``.venv/bin/python experiments/walk_benchmark.py --out outputs/walk_benchmark [--smoke] [--scenario NAME]``
+(``--smoke``: the two in-place walks only; ``--scenario forward_real``: ``tasks/walk_forward_real.toml`` only,
+repeatable).
 """
 
 from __future__ import annotations
@@ -48,9 +49,17 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=Path("outputs/walk_benchmark"))
     p.add_argument("--smoke", action="store_true", help="the in-place walks only")
+    p.add_argument("--scenario", action="append", default=[], metavar="NAME",
+                   help="only tasks/walk_NAME.toml (repeatable)")  # fmt: skip
     args = p.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
     paths = sorted((REPO / "tasks").glob("walk_in_place_*.toml" if args.smoke else "walk_*.toml"))
+    if args.scenario:
+        known = {q.stem.removeprefix("walk_"): q for q in paths}
+        unknown = [n for n in args.scenario if n not in known]
+        if unknown:
+            p.error(f"unknown scenario {unknown[0]!r}; shipped: {sorted(known)}")
+        paths = [known[n] for n in args.scenario]
+    args.out.mkdir(parents=True, exist_ok=True)
     rows = []
     for path in tqdm(paths, desc="walks", disable=None):  # a progress bar on a TTY
         for stepper in STEPPERS:
