@@ -49,13 +49,15 @@ class TrackerWeights:
 @dataclass(frozen=True)
 class TickTargets:
     """World-frame targets of one tick: sole poses (4, 4), which soles are in contact, CoM (3,), pelvis
-    orientation (3, 3)."""
+    orientation (3, 3), and optionally the posture task's joint reference (n_joints,) [rad] (``None``: the
+    tracker's own)."""
 
     left_sole: np.ndarray
     right_sole: np.ndarray
     contact: tuple[bool, bool]
     com: np.ndarray
     pelvis_rotation: np.ndarray
+    posture: np.ndarray | None = None
 
 
 class WholeBodyTracker:
@@ -92,21 +94,29 @@ class WholeBodyTracker:
         self.feet = [FramePoseTask(f, np.eye(4)) for f in FEET]
         self.com = ComTask(np.zeros(3), [self.w.com_xy, self.w.com_xy, self.w.com_z])
         self.pelvis = OrientationTask("pelvis", np.eye(3), self.w.pelvis)
-        self.posture = PostureTask(np.asarray(posture, dtype=float), self.w.posture)
+        self.posture_ref = np.asarray(posture, dtype=float)
+        self.posture = PostureTask(self.posture_ref, self.w.posture)
         self.tasks = [*self.feet, self.com, self.pelvis, self.posture]
         self.builder = IKProblemBuilder(st.nv, [])
         self.lower, self.upper = st.joint_lower, st.joint_upper
         self.vmax = st.joint_velocity_limit
         self.jq, self.jv = st.joint_q_idx, st.joint_v_idx
+        self._contact: list[bool | None] = [None, None]
+        self._damping = self.w.damping * np.eye(st.nv)
 
     def set_targets(self, targets: TickTargets) -> None:
-        for task, T, contact in zip(self.feet, (targets.left_sole, targets.right_sole), targets.contact):
+        w = self.w
+        for i, (task, T, contact) in enumerate(
+            zip(self.feet, (targets.left_sole, targets.right_sole), targets.contact)
+        ):
             task.set_target(T)
-            w = self.w
-            pos, rot = (w.contact, w.contact) if contact else (w.swing_position, w.swing_orientation)
-            task.set_weight(np.concatenate((np.full(3, pos), np.full(3, rot))))
+            if self._contact[i] != contact:  # the weights change only at lift-off and touchdown
+                pos, rot = (w.contact, w.contact) if contact else (w.swing_position, w.swing_orientation)
+                task.set_weight(np.concatenate((np.full(3, pos), np.full(3, rot))))
+                self._contact[i] = contact
         self.com.set_target(targets.com)
         self.pelvis.set_target(targets.pelvis_rotation)
+        self.posture.set_target(self.posture_ref if targets.posture is None else targets.posture)
 
     def step(self, q_prev: np.ndarray, targets: TickTargets, speed_limited: bool = True) -> np.ndarray:
         """The configuration of the next tick (inside the joint limits, and within ``v_max dt`` of
@@ -123,7 +133,7 @@ class WholeBodyTracker:
         for _ in range(self.max_iterations):
             st.update(q)
             H, g, _, _ = self.builder.linearise(st, self.tasks)
-            np.add(H, self.w.damping * np.eye(st.nv), out=p.P)
+            np.add(H, self._damping, out=p.P)
             p.q[:] = g
             p.lb.fill(-np.inf)
             p.ub.fill(np.inf)
