@@ -1,7 +1,9 @@
 """``poppy-ctrl view``: draw a trajectory file in 3-D (Meshcat), live in a browser or as one HTML file.
 
-Reads every trajectory the project writes (walk CSV, swing CSV, ``ik`` output, IK iterate paths, Table 4's
-Figure 2 paths), recognised by its columns. With ``--html`` it writes a self-contained animation (no
+Reads every trajectory the project writes (walk CSV, ``simulate`` output, swing CSV, ``ik`` output, IK
+iterate paths, Table 4's Figure 2 paths), recognised by its columns. A simulated run is drawn with its
+fallen state; with ``--plan WALK.csv`` the walk it replays is drawn too, opaque, with the simulated robot
+translucent over it (or beside it, ``--offset``), time-aligned. With ``--html`` it writes a self-contained animation (no
 server, no network) and exits. Without it, it starts a Meshcat server on 127.0.0.1, prints the URL (it
 never opens a browser) and animates at real time (or ``--speed``) in a loop until Ctrl-C or SIGTERM, which
 stop the server and leave no process or port behind.
@@ -29,7 +31,20 @@ def add_parser(sub) -> None:
         help="3-D view of a trajectory file (Meshcat): live on 127.0.0.1 or a self-contained HTML file",
         description=__doc__.split("\n\n")[1].replace("\n", " "),
     )
-    p.add_argument("trajectory", metavar="TRAJECTORY.csv", help="walk, swing, ik or IK-path CSV")
+    p.add_argument("trajectory", metavar="TRAJECTORY.csv", help="walk, sim (simulate), swing, ik or IK-path CSV")
+    p.add_argument(
+        "--plan",
+        metavar="WALK.csv",
+        help="with a sim CSV: also draw the walk it replays (opaque; the simulated robot translucent), time-aligned",
+    )
+    p.add_argument(
+        "--offset",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="with --plan: move the simulated robot M metres along y (left) to stand beside the plan (default 0: "
+        "overlaid)",
+    )
     p.add_argument("--model", choices=MODELS, default="paper", help="robot model the file is for (default: paper)")
     p.add_argument("--units", choices=UNITS, default="rad", help="joint angle units of the file (default: rad)")
     p.add_argument("--html", metavar="OUT.html", help="write a self-contained HTML animation and exit (no server)")
@@ -51,7 +66,14 @@ def _on_sigterm(signum, frame):
 
 def run(args: argparse.Namespace) -> int:
     from poppy_ctrl.io import check_output_path
-    from poppy_ctrl.viewer import MeshcatServer, ViewerServerError, build_scene, export_html, read_trajectory
+    from poppy_ctrl.viewer import (
+        MeshcatServer,
+        ViewerServerError,
+        build_scene,
+        export_html,
+        overlay_scene,
+        read_trajectory,
+    )
 
     if not (math.isfinite(args.speed) and args.speed > 0):
         raise InvalidInput(f"--speed {args.speed!r} must be a positive number (1 = real time)")
@@ -61,13 +83,29 @@ def run(args: argparse.Namespace) -> int:
         if args.port is not None:
             raise InvalidInput("--port applies to the live viewer; --html writes a file and starts no server")
         check_output_path(args.html, "--html")
+    if not math.isfinite(args.offset):
+        raise InvalidInput(f"--offset {args.offset!r} must be a finite number of metres")
+    if args.plan is None and args.offset != 0.0:
+        raise InvalidInput("--offset places the simulated robot beside its plan; give --plan WALK.csv too")
     traj = read_trajectory(args.trajectory, units=args.units, model=args.model)
-    scene = build_scene(traj, rate=args.rate)
+    if args.plan is not None:
+        if traj.kind != "sim":
+            raise InvalidInput(
+                f"--plan needs a sim CSV (poppy-ctrl simulate) as TRAJECTORY; {args.trajectory} is a {traj.kind} file"
+            )
+        plan = read_trajectory(args.plan, units=args.units, model=args.model)
+        scene = overlay_scene(traj, plan, rate=args.rate, offset=args.offset)
+    else:
+        scene = build_scene(traj, rate=args.rate)
+    what = traj.kind if args.plan is None else "sim + plan"
+    if traj.kind == "sim":
+        fall = traj.fall_time
+        what += ", stayed up" if fall is None else f", fell at {fall:.2f} s"
     if args.html is not None:
         t0 = time.perf_counter()
         size = export_html(scene, args.html, speed=args.speed)
         print(
-            f"view: {traj.kind} ({len(traj.t)} samples, {traj.duration:.2f} s) -> {args.html}: "
+            f"view: {what} ({len(traj.t)} samples, {traj.duration:.2f} s) -> {args.html}: "
             f"{size / 1e6:.2f} MB, {len(scene.times)} frames, {time.perf_counter() - t0:.2f} s"
         )
         return 0
@@ -75,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         with MeshcatServer(port=args.port) as server:
             server.show(scene, speed=args.speed)
-            print(f"view: {traj.kind} at {server.web_url} (Ctrl-C to stop)", flush=True)
+            print(f"view: {what} at {server.web_url} (Ctrl-C to stop)", flush=True)
             while server.alive():
                 time.sleep(POLL)
             raise ViewerServerError("the Meshcat server exited unexpectedly")

@@ -6,6 +6,10 @@ The only package of the project that imports meshcat. Typical use::
     scene = build_scene(read_trajectory("walk.csv"))
     export_html(scene, "walk.html")   # self-contained; or display `scene` in Jupyter (inline, no server)
 
+A simulated run next to its plan (the simulated robot translucent)::
+
+    scene = overlay_scene(read_trajectory("sim.csv"), read_trajectory("walk.csv"), offset=0.0)
+
 ``poppy-ctrl view TRAJECTORY.csv`` is the command line (:mod:`poppy_ctrl.cli.view`).
 """
 
@@ -21,6 +25,9 @@ _EXPORTS = {
     "export_html": "html",
     "scene_html": "html",
     "MeshcatServer": "meshcat_backend",
+    "SIM_OPACITY": "overlay",
+    "check_overlay": "overlay",
+    "overlay_scene": "overlay",
     "ViewerServerError": "meshcat_backend",
     "DISPLAY_RATE": "scene",
     "Scene": "scene",

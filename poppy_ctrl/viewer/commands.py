@@ -104,23 +104,20 @@ def scene_commands(scene: Scene, speed: float = 1.0) -> list[dict]:
         cmds.append(SetObject(_geometry(s.kind, s.size), _material(s.rgba), path).lower())
         M = solid_matrices(s.kind, s.transforms)
         cmds.append(SetTransform(M[0], path).lower())
+        if s.visible is not None:
+            cmds.append(SetProperty("visible", bool(s.visible[0]), path).lower())
         if len(M) > 1:
             times = [float(t) / speed * fps for t in scene.times]
             pos = [{"time": t, "value": [float(v) for v in m[:3, 3]]} for t, m in zip(times, M)]
             quat = [{"time": t, "value": _quaternion_xyzw(m[:3, :3])} for t, m in zip(times, M)]
-            animations.append(
-                {
-                    "path": path.lower(),
-                    "clip": {
-                        "fps": fps,
-                        "name": "default",
-                        "tracks": [
-                            {"name": ".position", "type": "vector3", "keys": pos},
-                            {"name": ".quaternion", "type": "quaternion", "keys": quat},
-                        ],
-                    },
-                }
-            )
+            tracks = [
+                {"name": ".position", "type": "vector3", "keys": pos},
+                {"name": ".quaternion", "type": "quaternion", "keys": quat},
+            ]
+            if s.visible is not None:  # three.js BooleanKeyframeTrack: a step at each change
+                shown = [{"time": t, "value": bool(v)} for t, v in zip(times, s.visible)]
+                tracks.append({"name": ".visible", "type": "bool", "keys": shown})
+            animations.append({"path": path.lower(), "clip": {"fps": fps, "name": "default", "tracks": tracks}})
     if animations:
         cmds.append(
             {

@@ -32,7 +32,11 @@ COLOURS = {
     "target": (0.85, 0.1, 0.1, 1.0),
     "target_missed": (0.5, 0.0, 0.5, 1.0),
     "workspace": (0.55, 0.55, 0.6, 1.0),
+    "cop": (0.55, 0.1, 0.75, 1.0),
+    "fallen": (0.9, 0.05, 0.05, 1.0),
 }
+SIM_COM_COLOURS = ((0.3, 0.6, 0.95, 1.0), (0.2, 0.4, 0.7, 1.0))  # the simulated CoM (trace, ground projection)
+FALLEN_MARKER_ABOVE = 0.08  # [m] the fallen marker floats this far above the robot's highest visual origin
 SOLE_COLOURS = ((0.2, 0.4, 0.9, 1.0), (0.9, 0.3, 0.2, 1.0))
 METHOD_COLOURS = (
     (0.12, 0.47, 0.71, 1.0),
@@ -54,6 +58,7 @@ class Solid:
     size: tuple[float, ...]
     rgba: tuple[float, float, float, float]
     transforms: np.ndarray
+    visible: np.ndarray | None = None  # (F,) bool: shown at each frame; None = always
 
 
 @dataclass
@@ -83,7 +88,11 @@ class Patch:
 
 @dataclass
 class Scene:
-    """What a viewer draws. ``times`` (F,) [s] are the displayed frames; solids move, the rest is static."""
+    """What a viewer draws. ``times`` (F,) [s] are the displayed frames; solids move, the rest is static.
+
+    ``status``: (time [s], text, alarm) triples; the HTML page shows the text of the latest time <= the current
+    one (in red if ``alarm``).
+    """
 
     title: str
     times: np.ndarray
@@ -92,6 +101,7 @@ class Scene:
     clouds: list[Cloud] = field(default_factory=list)
     patches: list[Patch] = field(default_factory=list)
     ground: bool = True
+    status: list[tuple[float, str, bool]] = field(default_factory=list)
 
     def solid(self, name: str) -> Solid:
         for s in self.solids:
@@ -207,52 +217,122 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 def build_scene(traj: Trajectory, rate: float = DISPLAY_RATE, title: str | None = None) -> Scene:
     """The :class:`Scene` of ``traj`` with frames subsampled to ``rate`` [Hz]."""
+    keep = display_indices(traj.t, rate)
+    if title is None:
+        title = f"{traj.kind}: {traj.source}"
+        if traj.kind == "sim":
+            fall = traj.fall_time
+            title += " (stayed up)" if fall is None else f" (fell at {fall:.2f} s)"
+    scene = Scene(title, traj.t[keep] - traj.t[0], ground=traj.ground)
+    add_trajectory(scene, traj, keep)
+    return scene
+
+
+def add_trajectory(
+    scene: Scene,
+    traj: Trajectory,
+    frames: np.ndarray,
+    prefix: str = "",
+    opacity: float = 1.0,
+    shift: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    ground_overlays: bool = True,
+) -> None:
+    """Draw ``traj`` into ``scene``: its row ``frames[k]`` at the scene's frame k (len(frames) = len(scene.times)).
+
+    Every path starts with ``prefix`` (the robot's solids are ``{prefix}robot/<visual>``); the robot's materials
+    get ``opacity`` (< 1: translucent); everything is moved by ``shift`` [m, world]. Without
+    ``ground_overlays`` the footprints, support polygons and sole paths are left out (another trajectory of
+    the scene draws them). A sim trajectory also gets its measured CoP and a red marker above the robot that
+    is visible from the fall on (``{prefix}fallen/marker``) plus a status text (HTML page).
+    """
     robot, m = traj.robot, traj.robot.model
     d = m.createData()
-    keep = display_indices(traj.t, rate)
-    scene = Scene(title or f"{traj.kind}: {traj.source}", traj.t[keep] - traj.t[0], ground=traj.ground)
+    frames = np.asarray(frames, dtype=int)
+    move = np.eye(4)
+    move[:3, 3] = shift
+    root = move @ traj.root
     solids = visual_solids(robot)
-    T = {name: np.empty((len(keep), 4, 4)) for name, *_ in solids}
+    T = {name: np.empty((len(frames), 4, 4)) for name, *_ in solids}
     sole_ids = {f: robot.frame_id(f) for f in sole_frames(robot)}
     sole_T = {f: np.empty((len(traj.q), 4, 4)) for f in sole_ids}
     for k, q in enumerate(traj.q):
         pin.forwardKinematics(m, d, q)
         for f, fid in sole_ids.items():
-            sole_T[f][k] = traj.root @ pin.updateFramePlacement(m, d, fid).homogeneous
-    for k, i in enumerate(keep):
+            sole_T[f][k] = root @ pin.updateFramePlacement(m, d, fid).homogeneous
+    for k, i in enumerate(frames):
         pin.forwardKinematics(m, d, traj.q[i])
         for name, _, _, _, joint, jMg in solids:
-            T[name][k] = traj.root @ d.oMi[joint].homogeneous @ jMg
+            T[name][k] = root @ d.oMi[joint].homogeneous @ jMg
     for name, kind, size, rgba, _, _ in solids:
-        scene.solids.append(Solid(f"robot/{name}", kind, size, rgba, T[name]))
+        colour = (*rgba[:3], rgba[3] * opacity)
+        scene.solids.append(Solid(f"{prefix}robot/{name}", kind, size, colour, T[name]))
 
     # Overlays.
-    for k, (f, p) in enumerate(traj.soles.items()):
-        if traj.kind in ("walk", "swing"):
-            scene.lines.append(Polyline(f"paths/{f}", _decimate(p), SOLE_COLOURS[k % 2]))
-    if traj.com is not None and traj.kind in ("walk", "swing"):
-        scene.lines.append(Polyline("com/trace", _decimate(traj.com), COLOURS["com"]))
-        ground = traj.com.copy()
+    off = np.asarray(shift, dtype=float)
+    walk_like = traj.kind in ("walk", "swing", "sim")
+    if ground_overlays:
+        for k, (f, p) in enumerate(traj.soles.items()):
+            if walk_like:
+                scene.lines.append(Polyline(f"{prefix}paths/{f}", _decimate(p + off), SOLE_COLOURS[k % 2]))
+    if traj.com is not None and walk_like:
+        com = traj.com + off
+        colours = SIM_COM_COLOURS if traj.kind == "sim" else (COLOURS["com"], COLOURS["com_ground"])
+        scene.lines.append(Polyline(f"{prefix}com/trace", _decimate(com), colours[0]))
+        ground = com.copy()
         ground[:, 2] = LIFT
-        scene.lines.append(Polyline("com/ground", _decimate(ground), COLOURS["com_ground"]))
-        scene.solids.append(Solid("com/marker", "sphere", (0.012,), COLOURS["com"], _translations(traj.com[keep])))
+        scene.lines.append(Polyline(f"{prefix}com/ground", _decimate(ground), colours[1]))
+        scene.solids.append(Solid(f"{prefix}com/marker", "sphere", (0.012,), colours[0], _translations(com[frames])))
     if traj.zmp is not None:
-        z = np.column_stack([traj.zmp, np.full(len(traj.zmp), 2 * LIFT)])
-        scene.lines.append(Polyline("zmp/planned", _decimate(z), COLOURS["zmp"]))
-        scene.solids.append(Solid("zmp/marker", "sphere", (0.008,), COLOURS["zmp"], _translations(z[keep])))
-    if traj.ground and sole_ids:
-        _support(scene, traj, sole_T)
+        z = np.column_stack([traj.zmp + off[:2], np.full(len(traj.zmp), 2 * LIFT)])
+        scene.lines.append(Polyline(f"{prefix}zmp/planned", _decimate(z), COLOURS["zmp"]))
+        scene.solids.append(Solid(f"{prefix}zmp/marker", "sphere", (0.008,), COLOURS["zmp"], _translations(z[frames])))
+    if traj.cop is not None:
+        _cop(scene, traj, frames, prefix, off)
+    if traj.fallen is not None:
+        _fallen(scene, traj, frames, prefix, T)
+    if traj.ground and sole_ids and ground_overlays:
+        _support(scene, traj, sole_T, prefix)
     if traj.targets is not None:
         ok = traj.target_ok if traj.target_ok is not None else np.ones(len(traj.targets), bool)
         for label, mask in (("reached", ok), ("missed", ~ok)):
             if mask.any():
                 colour = COLOURS["target"] if label == "reached" else COLOURS["target_missed"]
-                scene.clouds.append(Cloud(f"targets/{label}", traj.targets[mask], colour, 0.012))
+                scene.clouds.append(Cloud(f"{prefix}targets/{label}", traj.targets[mask] + off, colour, 0.012))
     for k, (label, p) in enumerate(traj.paths.items()):
         colour = METHOD_COLOURS[k % len(METHOD_COLOURS)]
-        scene.lines.append(Polyline(f"ik_paths/{_safe(label)}/line", _decimate(np.atleast_2d(p)), colour))
-        scene.clouds.append(Cloud(f"ik_paths/{_safe(label)}/iterates", _decimate(np.atleast_2d(p)), colour, 0.006))
-    return scene
+        pts = _decimate(np.atleast_2d(p)) + off
+        scene.lines.append(Polyline(f"{prefix}ik_paths/{_safe(label)}/line", pts, colour))
+        scene.clouds.append(Cloud(f"{prefix}ik_paths/{_safe(label)}/iterates", pts, colour, 0.006))
+
+
+def _cop(scene: Scene, traj: Trajectory, frames: np.ndarray, prefix: str, off: np.ndarray) -> None:
+    """The measured CoP of a sim run: one line per run of ticks with contact; its marker hides without contact."""
+    has = ~np.isnan(traj.cop[:, 0])
+    z = np.column_stack([traj.cop + off[:2], np.full(len(traj.cop), 3 * LIFT)])
+    for n, (a, b) in enumerate(_runs(has)):
+        scene.lines.append(Polyline(f"{prefix}cop/measured_{n}", _decimate(z[a:b]), COLOURS["cop"]))
+    if has.any():
+        pos = np.where(has[:, None], z, z[int(np.argmax(has))])[frames]  # any finite point while hidden
+        marker = Solid(f"{prefix}cop/marker", "sphere", (0.008,), COLOURS["cop"], _translations(pos))
+        marker.visible = has[frames]
+        scene.solids.append(marker)
+
+
+def _fallen(scene: Scene, traj: Trajectory, frames: np.ndarray, prefix: str, T: dict[str, np.ndarray]) -> None:
+    """A red sphere above the simulated robot from its fall on, and the status text of the HTML page."""
+    tops = np.max([t[:, 2, 3] for t in T.values()], axis=0)  # highest visual origin per displayed frame
+    pelvis = np.mean([t[:, :3, 3] for t in T.values()], axis=0)
+    pos = np.column_stack([pelvis[:, :2], tops + FALLEN_MARKER_ABOVE])  # follows the robot down
+    marker = Solid(f"{prefix}fallen/marker", "sphere", (0.03,), COLOURS["fallen"], _translations(pos))
+    marker.visible = traj.fallen[frames]
+    scene.solids.append(marker)
+    who = "simulated robot" if prefix else "robot"
+    fall = traj.fall_time
+    t0 = scene.times[0] if len(scene.times) else 0.0
+    scene.status.append((float(t0), f"{who}: up" if fall is None else f"{who}: up (falls at {fall:.2f} s)", False))
+    if fall is not None:
+        k = int(np.argmax(traj.fallen[frames]))  # the flag latches, and the last row is always displayed
+        scene.status.append((float(scene.times[k]), f"{who}: FALLEN (since {fall:.2f} s)", True))
 
 
 def _safe(label: str) -> str:
@@ -265,7 +345,7 @@ def _translations(p: np.ndarray) -> np.ndarray:
     return T
 
 
-def _support(scene: Scene, traj: Trajectory, sole_T: dict[str, np.ndarray]) -> None:
+def _support(scene: Scene, traj: Trajectory, sole_T: dict[str, np.ndarray], prefix: str = "") -> None:
     """Footprints (a sole's ground contacts) and the support polygon of each support phase."""
     frames = list(sole_T)
     sizes = {f: sole_size(traj.robot, f) for f in frames}
@@ -280,7 +360,9 @@ def _support(scene: Scene, traj: Trajectory, sole_T: dict[str, np.ndarray]) -> N
         for a, b in _runs(contact[f]):
             mid = (a + b - 1) // 2
             scene.lines.append(
-                Polyline(f"footprints/{f}_{n}", _rectangle(sole_T[f][mid], sizes[f]), COLOURS["footprint"], True)
+                Polyline(
+                    f"{prefix}footprints/{f}_{n}", _rectangle(sole_T[f][mid], sizes[f]), COLOURS["footprint"], True
+                )
             )
             n += 1
     start = 0
@@ -292,5 +374,5 @@ def _support(scene: Scene, traj: Trajectory, sole_T: dict[str, np.ndarray]) -> N
                 hull = _hull(corners[:, :2])
                 pts = np.column_stack([hull, np.full(len(hull), LIFT / 2)])
                 label = "double" if len(soles) > 1 else soles[0]
-                scene.patches.append(Patch(f"support/{start:05d}_{label}", pts, COLOURS["support"]))
+                scene.patches.append(Patch(f"{prefix}support/{start:05d}_{label}", pts, COLOURS["support"]))
             start = k

@@ -4,6 +4,9 @@ Kinds and the columns that identify them (see ``read_trajectory``):
 
 - ``walk``: ``t, phase, base_x .. base_qw``, one column per joint of the floating lumped model, optionally
   ``com_*``, ``zmp_x, zmp_y``, ``l_sole_*``, ``r_sole_*`` (world frame, metres; ground z = 0).
+- ``sim``: a walk CSV's columns plus ``l_force_*``, ``r_force_*`` (contact force on each sole [N, world]) and
+  ``fallen`` (0/1), as ``poppy-ctrl simulate`` writes it; its ``zmp_x, zmp_y`` are the measured CoP, empty
+  when no sole touches the floor. Its ``t`` is 0 at the walk's first row.
 - ``swing``: ``t, foot_x, foot_y, foot_z`` + the five joints of one leg (pelvis fixed; sole in the pelvis
   frame). The pelvis is drawn lifted so that the first sole position is on the ground (z = 0); the other leg
   holds the mirror image of the swing leg's first pose.
@@ -15,7 +18,8 @@ Kinds and the columns that identify them (see ``read_trajectory``):
   the paper's frame in cm, left leg).
 
 Angles are radians unless ``units="deg"``; joint values outside the model's limits are refused with a
-message suggesting the other unit.
+message suggesting the other unit. The sole columns of a walk or sim file must agree with the chosen model's
+FK (``SOLE_FK_TOL``): a file made for the other model is refused with a hint at ``--model``.
 """
 
 from __future__ import annotations
@@ -39,7 +43,12 @@ LIMIT_SLACK = 1e-6  # [rad] rounding allowed on joint values read from a file
 IK_FRAME_TIME = 1.0  # [s] an ik CSV is shown one target per second
 PATH_FRAME_TIME = 0.05  # [s] per displayed iterate of an ik_paths file
 WALK_BASE = ("base_x", "base_y", "base_z", "base_qx", "base_qy", "base_qz", "base_qw")
-KINDS: dict[str, tuple[str, ...]] = {  # kind -> the columns that identify it
+FORCES = ("l_force_x", "l_force_y", "l_force_z", "r_force_x", "r_force_y", "r_force_z")
+# [m] a file's sole columns vs the model's FK of its joints. Measured: a walk agrees to 0; a MuJoCo run's sole
+# sites to <= 2 mm (also once fallen); the same rows under the other model's FK are >= 28 mm off.
+SOLE_FK_TOL = 0.01
+KINDS: dict[str, tuple[str, ...]] = {  # kind -> the columns that identify it; the first match wins
+    "sim": ("t", "phase", *WALK_BASE, *FORCES, "fallen"),
     "walk": ("t", "phase", *WALK_BASE),
     "swing": ("t", "foot_x", "foot_y", "foot_z"),
     "ik": ("x", "y", "z", "converged", "error_m", "iterations"),
@@ -61,6 +70,9 @@ class Trajectory:
         root: world placement of the model's root (4x4) for a fixed-base model (identity if floating).
         com: centre of mass [m, world], shape (F, 3), or None.
         zmp: planned ZMP [m, world, ground], shape (F, 2), or None.
+        cop: measured centre of pressure [m, world, ground], shape (F, 2), NaN where nothing touches (sim).
+        fallen: whether the simulated robot has fallen, shape (F,) bool (sim), else None.
+        forces: contact force on each sole [N, world], shape (F, 2, 3) (left, right) (sim), else None.
         soles: sole-centre positions per sole frame name [m, world], each (F, 3).
         phase: support phase per frame ("double", "left", "right") or None.
         targets: IK targets [m, world], shape (K, 3), or None; ``target_ok`` (K,) whether each was reached.
@@ -76,6 +88,9 @@ class Trajectory:
     root: np.ndarray = field(default_factory=lambda: np.eye(4))
     com: np.ndarray | None = None
     zmp: np.ndarray | None = None
+    cop: np.ndarray | None = None
+    fallen: np.ndarray | None = None
+    forces: np.ndarray | None = None
     soles: dict[str, np.ndarray] = field(default_factory=dict)
     phase: list[str] | None = None
     targets: np.ndarray | None = None
@@ -87,6 +102,13 @@ class Trajectory:
     @property
     def duration(self) -> float:
         return float(self.t[-1] - self.t[0]) if len(self.t) else 0.0
+
+    @property
+    def fall_time(self) -> float | None:
+        """Time [s] of the first fallen row of a sim file, None if it stayed up (or is not a sim file)."""
+        if self.fallen is None or not self.fallen.any():
+            return None
+        return float(self.t[int(np.argmax(self.fallen))])
 
 
 # ------------------------------------------------------------------------------------------------ models
@@ -178,10 +200,14 @@ class _Columns:
         i = self.header.index(name)
         return [r[i].strip() if i < len(r) else "" for r in self.rows]
 
-    def numbers(self, names: Sequence[str]) -> np.ndarray:
+    def numbers(self, names: Sequence[str], empty_nan: bool = False) -> np.ndarray:
+        """The columns as floats; with ``empty_nan`` an empty cell is NaN (else refused)."""
         out = np.empty((len(self.rows), len(names)))
         for k, name in enumerate(names):
             for r, cell in enumerate(self.text(name)):
+                if empty_nan and cell == "":
+                    out[r, k] = np.nan
+                    continue
                 try:
                     v = float(cell)
                 except ValueError:
@@ -207,7 +233,7 @@ def read_trajectory(path: str | Path, units: str = "rad", model: str = "paper") 
     header, rows = _read_table(path)
     kind = detect_kind(header, str(path))
     cols = _Columns(str(path), header, rows)
-    reader = {"walk": _walk, "swing": _swing, "ik": _ik, "ik_paths": _ik_paths, "figure2": _figure2}[kind]
+    reader = {"sim": _sim, "walk": _walk, "swing": _swing, "ik": _ik, "ik_paths": _ik_paths, "figure2": _figure2}[kind]
     traj = reader(cols, units, model)
     traj.source = str(path)
     return traj
@@ -220,10 +246,10 @@ def _angles(cols: _Columns, robot: RobotModel, names: list[str], units: str) -> 
     return rad
 
 
-def _walk(cols: _Columns, units: str, model: str) -> Trajectory:
+def _walk(cols: _Columns, units: str, model: str, kind: str = "walk") -> Trajectory:
     robot = default_robot("lumped", True, model)
     joints = [n for n in robot.joint_names if robot.model.joints[robot.model.getJointId(n)].nq == 1]
-    cols.require(joints, f"a walk CSV of the {model} lumped model (joints {','.join(joints)})")
+    cols.require(joints, f"a {kind} CSV of the {model} lumped model (joints {','.join(joints)})")
     t = cols.times()
     phase = cols.text("phase")
     bad = [(i, p) for i, p in enumerate(phase) if p not in PHASES]
@@ -239,17 +265,54 @@ def _walk(cols: _Columns, units: str, model: str) -> Trajectory:
     q[:, 3:7] = base[:, 3:] / norms[:, None]
     idx = _joint_q_index(robot)
     q[:, [idx[n] for n in joints]] = _angles(cols, robot, joints, units)
-    traj = Trajectory("walk", robot, t, q, phase=phase)
+    traj = Trajectory(kind, robot, t, q, phase=phase)
     if {"com_x", "com_y", "com_z"} <= set(cols.header):
         traj.com = cols.numbers(["com_x", "com_y", "com_z"])
     if {"zmp_x", "zmp_y"} <= set(cols.header):
-        traj.zmp = cols.numbers(["zmp_x", "zmp_y"])
+        if kind == "sim":  # the measured CoP: empty while no sole touches the floor
+            traj.cop = cols.numbers(["zmp_x", "zmp_y"], empty_nan=True)
+        else:
+            traj.zmp = cols.numbers(["zmp_x", "zmp_y"])
     for frame in sole_frames(robot):
         names = [f"{frame}_{a}" for a in "xyz"]
         if set(names) <= set(cols.header):
             traj.soles[frame] = cols.numbers(names)
+    _check_soles(traj, cols.path, model)
     _complete(traj)
     return traj
+
+
+def _sim(cols: _Columns, units: str, model: str) -> Trajectory:
+    """A ``poppy-ctrl simulate`` CSV: the simulated walk plus sole forces and the fallen flag."""
+    traj = _walk(cols, units, model, kind="sim")
+    flags = cols.text("fallen")
+    bad = [(i, f) for i, f in enumerate(flags) if f not in ("0", "1")]
+    if bad:
+        raise InvalidInput(f'{cols.path}: line {bad[0][0] + 2}, column fallen: "{bad[0][1]}" is not 0 or 1')
+    traj.fallen = np.array([f == "1" for f in flags])
+    traj.forces = cols.numbers(FORCES).reshape(-1, 2, 3)
+    return traj
+
+
+def _check_soles(traj: Trajectory, path: str, model: str) -> None:
+    """Refuse a file whose sole columns are not the FK of its joints on ``model`` (made for the other model)."""
+    robot, m = traj.robot, traj.robot.model
+    d = m.createData()
+    fids = {f: robot.frame_id(f) for f in traj.soles}
+    worst, row, frame = 0.0, 0, ""
+    for k, q in enumerate(traj.q):
+        pin.forwardKinematics(m, d, q)
+        for f, fid in fids.items():
+            err = float(np.abs(pin.updateFramePlacement(m, d, fid).translation - traj.soles[f][k]).max())
+            if err > worst:
+                worst, row, frame = err, k, f
+    if worst > SOLE_FK_TOL:
+        others = [x for x in MODELS if x != model]
+        raise InvalidInput(
+            f"{path}: column {frame}_* (line {row + 2}) is {worst * 1e3:.1f} mm from the {model} model's forward "
+            f"kinematics of the file's joints (allowed {SOLE_FK_TOL * 1e3:g} mm); was it made for another model "
+            f"(--model {' or '.join(others)})?"
+        )
 
 
 def _leg_joints(robot: RobotModel, header: Sequence[str]) -> list[str]:
