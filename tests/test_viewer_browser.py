@@ -3,8 +3,10 @@
 The exported HTML and the live server must both draw the robot where Pinocchio's FK puts it: the test
 seeks the animation to a frame time, reads a link's world transform from the three.js scene and compares
 it with an independent FK of the CSV row (1 mm), then paints one link a flat colour and counts its pixels
-in a screenshot (and none once it is hidden). Skipped only when /usr/bin/chromium is absent
-(scripts/bootstrap.sh installs it).
+in a screenshot (and none once it is hidden). The overlay of a simulated run on its plan (``view SIM.csv
+--plan WALK.csv``, inputs made by the real CLIs) is checked the same way for both robots, with the simulated
+robot's materials translucent and its fallen marker and status following the sim CSV's fallen flag.
+Skipped only when /usr/bin/chromium is absent (scripts/bootstrap.sh installs it).
 """
 
 from __future__ import annotations
@@ -21,9 +23,10 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
+import sim_runs
 
 from poppy_ctrl.kinematics.robot import RobotModel
-from poppy_ctrl.viewer import build_scene, export_html, read_trajectory
+from poppy_ctrl.viewer import build_scene, export_html, overlay_scene, read_trajectory
 from poppy_ctrl.viewer.marching import write_marching_walk
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -45,6 +48,7 @@ MIN_PIXELS = 50  # a link drawn in the 800x600 view covers at least this many pi
 PAGE_TIMEOUT = 30_000  # [ms]
 LINK = "l_shin_0"  # the URDF visual compared with the FK
 PAINTED = "l_foot_0"  # the visual painted magenta for the pixel count
+OPAQUE_TOL = 1e-6  # an opaque material's opacity is 1 within this
 
 pytestmark = [
     pytest.mark.skipif(not CHROMIUM.exists(), reason="/usr/bin/chromium is absent (scripts/bootstrap.sh installs it)"),
@@ -79,11 +83,37 @@ def walk(tmp_path_factory):
     return path
 
 
-def _fk_visual(path: Path, t: float, name: str) -> np.ndarray:
-    """World placement of visual ``name`` at the CSV row nearest ``t`` [s] by Pinocchio (independent of the viewer)."""
+_MATERIALS = """([path]) => {
+  const out = [];
+  window.__poppy_viewer().scene_tree.find(path).object.traverse(o => {
+    if (o.isMesh) out.push([o.material.transparent, o.material.opacity]);
+  });
+  return out;
+}"""
+_VISIBLE = """([path, t]) => {
+  const v = window.__poppy_viewer();
+  v.animator.pause(); v.animator.seek(t);
+  return v.scene_tree.find(path).object.visible;
+}"""
+
+
+@pytest.fixture(scope="module")
+def sim_pair(tmp_path_factory):
+    """(sim CSV, walk CSV): a one-step walk in place and its replay at P 32, which falls (the real CLIs)."""
+    folder = tmp_path_factory.mktemp("sim")
+    walk = sim_runs.walk(folder)
+    return sim_runs.simulate(walk, folder / "sim.csv"), walk
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
     with path.open(newline="") as f:
-        rows = list(csv.DictReader(f))
-    r = min(rows, key=lambda r: abs(float(r["t"]) - t))
+        return list(csv.DictReader(f))
+
+
+def _fk_visual(path: Path, t: float, name: str, t0: float = 0.0) -> np.ndarray:
+    """World placement of visual ``name`` at the CSV row nearest ``t0 + t`` [s] by Pinocchio (independent of
+    the viewer); ``t0`` = the file's time at the scene's t = 0."""
+    r = min(_rows(path), key=lambda r: abs(float(r["t"]) - t0 - t))
     robot = RobotModel.default("lumped", floating=True)
     m = robot.model
     q = pin.neutral(m)
@@ -103,6 +133,36 @@ def _magenta_pixels(png: bytes) -> int:
     img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
     r, g, b = img[..., 0], img[..., 1], img[..., 2]
     return int(((r > 200) & (g < 60) & (b > 200)).sum())
+
+
+def _check_link(page, path: list[str], csv_path: Path, t: float, t0: float = 0.0) -> np.ndarray:
+    """The link at ``path`` is drawn at the FK of the CSV row at scene time ``t`` (1 mm); its position."""
+    m = np.array(page.evaluate(_READ, [path, t])).reshape(4, 4).T
+    fk = _fk_visual(csv_path, t, path[-1], t0)
+    assert np.abs(m[:3, 3] - fk[:3, 3]).max() < POSITION_TOL, (path, t, m[:3, 3], fk[:3, 3])
+    assert np.abs(m[:3, :3] - fk[:3, :3]).max() < ROTATION_TOL, (path, t)
+    return m[:3, 3]
+
+
+def _check_overlay_page(page, sim: Path, walk: Path, scene_times: np.ndarray) -> None:
+    """Both robots at their own rows' FK before and after the fall; the simulated one translucent; its
+    fallen marker shown exactly when the sim CSV says it has fallen."""
+    sim_rows = _rows(sim)
+    plan_t0 = float(_rows(walk)[0]["t"])
+    fall = next(float(r["t"]) for r in sim_rows if r["fallen"] == "1")
+    before = float(scene_times[scene_times < fall][len(scene_times[scene_times < fall]) // 2])
+    after = float(scene_times[-2])
+    for t in (before, after):
+        p_sim = _check_link(page, ["poppy", "sim", "robot", LINK], sim, t)
+        p_plan = _check_link(page, ["poppy", "plan", "robot", LINK], walk, t, plan_t0)
+        fallen = min(sim_rows, key=lambda r: abs(float(r["t"]) - t))["fallen"] == "1"
+        assert page.evaluate(_VISIBLE, [["poppy", "sim", "fallen", "marker"], t]) is fallen
+    assert np.linalg.norm(p_sim - p_plan) > 0.05  # after the fall the two robots are apart
+    sim_m = page.evaluate(_MATERIALS, [["poppy", "sim", "robot"]])
+    plan_m = page.evaluate(_MATERIALS, [["poppy", "plan", "robot"]])
+    assert len(sim_m) == len(plan_m) > 5
+    assert all(transparent and opacity < 1 - OPAQUE_TOL for transparent, opacity in sim_m), sim_m
+    assert all(not transparent and abs(opacity - 1) < OPAQUE_TOL for transparent, opacity in plan_m), plan_m
 
 
 def _check_page(page, walk: Path, scene_times: np.ndarray) -> None:
@@ -161,6 +221,81 @@ def test_exported_html_draws_the_robot_at_its_fk_offline(walk, tmp_path, no_leak
         finally:
             ctx.close()
     assert [u for u in requests if not u.startswith("file://")] == []  # it asked for nothing from outside
+
+
+def test_exported_overlay_draws_plan_and_translucent_sim_at_their_fk(sim_pair, tmp_path, no_leaks):
+    from playwright.sync_api import sync_playwright
+
+    sim, walk = sim_pair
+    scene = overlay_scene(read_trajectory(sim), read_trajectory(walk))
+    html = tmp_path / "overlay.html"
+    export_html(scene, html)
+    with sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
+        ctx = _browser(p, profile)
+        try:
+            page = ctx.new_page()
+            page.route("**/*", lambda r: r.continue_() if r.request.url.startswith("file://") else r.abort())
+            page.goto(html.as_uri())
+            page.wait_for_function("window.poppyViewer !== undefined", timeout=PAGE_TIMEOUT)
+            page.evaluate("() => { window.__poppy_viewer = () => window.poppyViewer.viewer; }")
+            _check_overlay_page(page, sim, walk, scene.times)
+            # The page's status line follows the fall.
+            page.evaluate("() => window.poppyViewer.seek(0)")
+            assert "up" in page.evaluate("() => window.poppyViewer.status()")
+            page.evaluate(f"() => window.poppyViewer.seek({float(scene.times[-1])})")
+            assert "FALLEN" in page.evaluate("() => window.poppyViewer.status()")
+            assert "FALLEN" in page.inner_text("#poppy-status")
+        finally:
+            ctx.close()
+
+
+def _start_view(args: list[str]) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "poppy_ctrl", "view", *map(str, args)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+
+
+def test_live_server_draws_the_overlay(sim_pair, no_leaks):
+    from playwright.sync_api import sync_playwright
+
+    sim, walk = sim_pair
+    scene = overlay_scene(read_trajectory(sim), read_trajectory(walk))
+    proc = _start_view([sim, "--plan", walk])
+    try:
+        line: list[str] = []
+        reader = threading.Thread(target=lambda: line.append(proc.stdout.readline()), daemon=True)
+        reader.start()
+        reader.join(40)
+        assert line and "http://127.0.0.1:" in line[0] and "sim + plan" in line[0], line
+        url = "http://" + line[0].split("http://")[1].split()[0]
+        port = int(url.split(":")[2].split("/")[0])
+        no_leaks.append(port)
+        allowed = (f"http://127.0.0.1:{port}/", f"ws://127.0.0.1:{port}/")
+        with sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
+            ctx = _browser(p, profile)
+            try:
+                page = ctx.new_page()
+                page.route("**/*", lambda r: r.continue_() if r.request.url.startswith(allowed) else r.abort())
+                page.goto(url)
+                page.wait_for_function(
+                    "() => typeof viewer !== 'undefined' && viewer.animator.actions.length > 0", timeout=PAGE_TIMEOUT
+                )
+                page.evaluate("() => { window.__poppy_viewer = () => viewer; }")
+                _check_overlay_page(page, sim, walk, scene.times)
+            finally:
+                ctx.close()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+        proc.stdout.close()
+        proc.stderr.close()
 
 
 def test_live_server_draws_the_robot_and_stops(walk, no_leaks):
