@@ -3,8 +3,8 @@
 Reads every trajectory the project writes (walk CSV, ``simulate`` output, swing CSV, ``ik`` output, IK
 iterate paths, Table 4's Figure 2 paths), recognised by its columns. A simulated run is drawn with its
 fallen state; with ``--plan WALK.csv`` the walk it replays is drawn too, opaque, with the simulated robot
-translucent over it (or beside it, ``--offset``), time-aligned. With ``--html`` it writes a self-contained animation (no
-server, no network) and exits. Without it, it starts a Meshcat server on 127.0.0.1, prints the URL (it
+translucent over it (or beside it, ``--offset``), time-aligned. With ``--html`` it writes a self-contained
+animation (no server, no network) and exits. Without it, it starts a Meshcat server on 127.0.0.1, prints the URL (it
 never opens a browser) and animates at real time (or ``--speed``) in a loop until Ctrl-C or SIGTERM, which
 stop the server and leave no process or port behind.
 """

@@ -271,6 +271,7 @@ def _walk(cols: _Columns, units: str, model: str, kind: str = "walk") -> Traject
     if {"zmp_x", "zmp_y"} <= set(cols.header):
         if kind == "sim":  # the measured CoP: empty while no sole touches the floor
             traj.cop = cols.numbers(["zmp_x", "zmp_y"], empty_nan=True)
+            traj.cop[np.isnan(traj.cop).any(axis=1)] = np.nan
         else:
             traj.zmp = cols.numbers(["zmp_x", "zmp_y"])
     for frame in sole_frames(robot):
