@@ -4,8 +4,10 @@ Writes to ``--out``: ``swing_left.csv`` (the default swing of ``poppy-ctrl swing
 ``swing_left.html``; ``figure2_paths.csv`` (the end effector after each iteration of CCD, the paper's
 Jacobian method, the QP IK and Placo for the paper's target T1 from the zero pose) and ``figure2.html``
 (colour per method, with a workspace cloud); ``walk_forward.csv`` / ``walk_forward.html`` (the shipped
-forward walk, ``tasks/walk_forward_paper.toml``, generated and checked as ``poppy-ctrl walk`` does) and
-``viewer_example.md`` with each file's size and export time. Open the HTML files in any browser: no server, no network.
+forward walk, ``tasks/walk_forward_paper.toml``, generated and checked as ``poppy-ctrl walk`` does),
+``walk_forward_sim.csv`` / ``walk_forward_sim.html`` (that walk replayed closed loop in MuJoCo, drawn translucent
+over its plan) and ``viewer_example.md`` with each file's size and export time. Open the HTML files in any
+browser: no server, no network.
 
 Usage: ``.venv/bin/python experiments/viewer_example.py --out outputs/viewer_example``.
 """
@@ -27,15 +29,23 @@ from poppy_ctrl.exceptions import PoppyCtrlError  # noqa: E402
 from poppy_ctrl.io import atomic_write  # noqa: E402
 from poppy_ctrl.kinematics.robot import RobotModel  # noqa: E402
 from poppy_ctrl.scenarios.walk import load_walk_scenario  # noqa: E402
+from poppy_ctrl.sim.model import default_model  # noqa: E402
+from poppy_ctrl.sim.replay import replay  # noqa: E402
+from poppy_ctrl.sim.report import write_sim_csv  # noqa: E402
+from poppy_ctrl.sim.walk_csv import read_walk  # noqa: E402
 from poppy_ctrl.tasks_file import load_task_file  # noqa: E402
 from poppy_ctrl.trajopt import SwingPlanner, SwingRequest, default_stance_sole  # noqa: E402
-from poppy_ctrl.viewer import build_scene, export_html, figure2_results, figure2_scene, read_trajectory  # noqa: E402
+from poppy_ctrl.viewer import build_scene, export_html, figure2_results, figure2_scene, overlay_scene, read_trajectory  # noqa: E402  # noqa: E402
 from poppy_ctrl.viewer.trajectory import write_ik_paths  # noqa: E402
 from poppy_ctrl.walking.checked import checked_walk  # noqa: E402
+from poppy_ctrl.walking.stabilizer import StabilizerGains  # noqa: E402
 
 TASK = REPO / "tasks" / "paper_targets.toml"
 FIGURE_TARGET = "T1"  # the target of the paper's Figure 2
 WORKSPACE_POINTS = 3000
+
+
+SIM_P_GAIN = 128.0  # firmware P of the simulated servos (README, Physics)
 
 
 def _timed_export(scene, path: Path) -> tuple[int, float]:
@@ -85,6 +95,20 @@ def main(argv: list[str] | None = None) -> int:
         build = time.perf_counter() - t0
         rows.append(("walk_forward.html", f"{walk.walk.t[-1]:.1f} s forward walk (6 steps), 50 Hz CSV", build,
                      *_timed_export(scene, args.out / "walk_forward.html")))  # fmt: skip
+        # The same walk replayed closed loop in MuJoCo (firmware P 128), drawn over its plan (translucent).
+        sm = default_model("paper", p_gain=SIM_P_GAIN)
+        sim = replay(sm, read_walk(args.out / "walk_forward.csv", "paper"), closed_loop=StabilizerGains())
+        write_sim_csv(args.out / "walk_forward_sim.csv", sim)
+        t0 = time.perf_counter()
+        scene = overlay_scene(
+            read_trajectory(args.out / "walk_forward_sim.csv"),
+            read_trajectory(args.out / "walk_forward.csv"),
+            title="forward walk: plan vs closed-loop MuJoCo (translucent)",
+        )
+        build = time.perf_counter() - t0
+        fate = "stays up" if sim.fall_time is None else f"falls at {sim.fall_time:.2f} s"
+        rows.append(("walk_forward_sim.html", f"the walk replayed closed loop in MuJoCo at P {SIM_P_GAIN}: {fate}",
+                     build, *_timed_export(scene, args.out / "walk_forward_sim.html")))  # fmt: skip
     except PoppyCtrlError as e:
         print(f"viewer_example: error: {e}", file=sys.stderr)
         return 2

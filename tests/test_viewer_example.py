@@ -20,7 +20,7 @@ def _main():
 
 def test_viewer_example_writes_each_animation_and_its_data(tmp_path, no_leaks):
     assert _main()(["--out", str(tmp_path)]) == 0
-    for name in ("swing_left", "figure2", "walk_forward"):
+    for name in ("swing_left", "figure2", "walk_forward", "walk_forward_sim"):
         html = tmp_path / f"{name}.html"
         assert 0 < html.stat().st_size < MAX_HTML_BYTES, name
         assert "MeshCat.Viewer" in html.read_text()
@@ -29,5 +29,7 @@ def test_viewer_example_writes_each_animation_and_its_data(tmp_path, no_leaks):
     assert read_trajectory(tmp_path / "swing_left.csv").kind == "swing"
     walk = read_trajectory(tmp_path / "walk_forward.csv")
     assert walk.kind == "walk" and walk.duration == 6.7, "the shipped forward walk: 6 steps, 6.7 s"
+    sim = read_trajectory(tmp_path / "walk_forward_sim.csv")
+    assert sim.kind == "sim" and sim.fall_time is None, "the closed loop keeps the forward walk up at P 128"
     report = (tmp_path / "viewer_example.md").read_text()
-    assert all(f"[{n}.html]" in report for n in ("swing_left", "figure2", "walk_forward"))
+    assert all(f"[{n}.html]" in report for n in ("swing_left", "figure2", "walk_forward", "walk_forward_sim"))
