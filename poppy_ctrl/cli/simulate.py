@@ -26,7 +26,7 @@ DEFAULT_TIMESTEP = 0.002  # [s]
 P_GAIN_MAX = 254  # the MX firmware's P gain register is one byte (0-254)
 LOOPS = ("open", "closed")
 DCM_GAIN_MAX = 5.0  # restated from poppy_ctrl.walking.stabilizer (checked there too)
-DEFAULT_DCM_GAIN = 0.3
+DEFAULT_DCM_GAIN = 0.2
 
 
 def add_parser(sub) -> None:

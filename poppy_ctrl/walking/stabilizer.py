@@ -48,7 +48,7 @@ DCM_GAIN_MAX = 5.0  # [m/m] beyond this the loop is unstable on every shipped wa
 class StabilizerGains:
     """Gains of the closed loop (see the module docstring); all finite and >= 0."""
 
-    dcm: float = 0.3  # [m of CoM shift / m of DCM error]
+    dcm: float = 0.2  # [m of CoM shift / m of DCM error]; 0.3 loses the quasi-static walk to 1 N lateral pushes
     max_com_shift: float = 0.03  # [m] clip of the CoM shift
     servo_feedforward: bool = True  # add the caller's servo compensation to the goals
 
