@@ -13,6 +13,15 @@ orientation (yaw and pitch; roll left free so the stance hip can roll the pelvis
 targets are exactly reachable, so the stiff soles stay where they are to a few micrometres; the
 independent checker measures the slip on the written trajectory.
 
+Two implementations of one step, the same QP: with the default backend (``"daqp_direct"``) a dedicated path
+builds the Gauss-Newton normal equations directly (one Pinocchio pass per iteration: the joint Jacobians,
+the two soles' and the pelvis' frame Jacobians, the CoM Jacobian; the posture task and the damping added on
+the diagonal; preallocated buffers), solves the unconstrained step with a Cholesky factorisation and calls
+DAQP only when that step leaves the box. The QP is strictly convex (the damping), so an unconstrained
+minimiser inside the box is the QP's unique solution: the one DAQP returns too (a dual active-set method
+that starts from the unconstrained minimiser and stops at once when it is feasible). Any other backend, or
+``fast=False``, takes the generic path (the project's IK task objects and builder).
+
 Why the torso joint: with both soles flat the legs and the pelvis form a locked linkage (no lateral CoM
 motion at all); the CoM shifts sideways by rolling the upper body on ``abs_x``.
 """
@@ -22,10 +31,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
+from scipy.linalg import lapack
 
 from poppy_ctrl.exceptions import InvalidInput, SolverFailed
 from poppy_ctrl.ik.qp import IKProblemBuilder
 from poppy_ctrl.ik.tasks import ComTask, FloatingState, FramePoseTask, OrientationTask, PostureTask
+from poppy_ctrl.ik.tasks.frame_pose_task import check_pose
+from poppy_ctrl.ik.tasks.task import check_rotation, check_vector
 from poppy_ctrl.kinematics.robot import RobotModel
 from poppy_ctrl.qp import make_backend
 
@@ -70,6 +83,9 @@ class WholeBodyTracker:
         weights: task weights.
         max_iterations: Gauss-Newton steps per tick at most.
         step_tol: stop when the largest tangent step is below this [m or rad].
+        backend: QP backend name; ``"daqp_direct"`` (default) allows the dedicated path.
+        fast: use the dedicated path when the backend allows it (``False``: the generic IK path, the
+            reference the dedicated one is tested against).
     """
 
     def __init__(
@@ -81,6 +97,7 @@ class WholeBodyTracker:
         max_iterations: int = 2,
         step_tol: float = 1e-8,
         backend: str = "daqp_direct",
+        fast: bool = True,
     ):
         if not robot.floating:
             raise InvalidInput(f'robot "{robot.source}" must be built with floating=True')
@@ -103,8 +120,120 @@ class WholeBodyTracker:
         self.jq, self.jv = st.joint_q_idx, st.joint_v_idx
         self._contact: list[bool | None] = [None, None]
         self._damping = self.w.damping * np.eye(st.nv)
+        self.fast = bool(fast) and backend == "daqp_direct"
+        if self.fast:
+            self._init_fast()
 
+    # ------------------------------------------------------------------ the dedicated path
+    def _init_fast(self) -> None:
+        st, w = self.state, self.w
+        nv = st.nv
+        self._model, self._data = st.model, st.model.createData()
+        self._fids = [self.robot.frame_id(f) for f in (*FEET, "pelvis")]
+        jv, jq = self.jv, self.jq
+        if not (np.array_equal(jv, np.arange(jv[0], jv[0] + len(jv))) and np.array_equal(jq, jv + 1)):
+            raise InvalidInput(f"robot {self.robot.source!r}: the joints must follow the root in q and v")
+        self._jv, self._jq = slice(int(jv[0]), nv), slice(int(jq[0]), st.model.nq)
+        self._rows = np.zeros((18, nv))  # sqrt(w)-scaled task Jacobians: soles (6 each), pelvis, CoM
+        self._res = np.zeros(18)  # sqrt(w)-scaled residuals, same rows
+        self._blocks = [np.zeros((6, 6)), np.zeros((6, 6))]  # diag(sqrt w) blockdiag(R, Jlog3) per sole
+        self._H, self._g = np.empty((nv, nv)), np.empty(nv)
+        self._diag = np.full(nv, w.damping)
+        self._diag[self._jv] += self.posture.weight  # the posture task's J^T W J: its weights on the joints
+        self._w_posture = self.posture.weight
+        self._sw_com = np.sqrt(self.com.weight)
+        self._sw_pelvis = np.sqrt(self.pelvis.weight)
+        self._sw_feet = [np.sqrt(f.weight) for f in self.feet]
+        self._fast_contact: list[bool | None] = [None, None]
+        self._lb_j, self._ub_j = np.empty(len(jv)), np.empty(len(jv))
+        self._t_sole_RT = [np.eye(3), np.eye(3)]  # target rotations, transposed
+        self._t_sole_p = [np.zeros(3), np.zeros(3)]
+        self._t_pelvis_RT = np.eye(3)
+        self._t_com = np.zeros(3)
+        self._t_posture = self.posture_ref
+
+    def _set_targets_fast(self, targets: TickTargets) -> None:
+        w = self.w
+        for i, (T, contact) in enumerate(zip((targets.left_sole, targets.right_sole), targets.contact)):
+            T = check_pose(f"FramePoseTask({FEET[i]}) target", T)
+            self._t_sole_RT[i] = T[:3, :3].T
+            self._t_sole_p[i] = T[:3, 3]
+            if self._fast_contact[i] != contact:
+                pos, rot = (w.contact, w.contact) if contact else (w.swing_position, w.swing_orientation)
+                self._sw_feet[i] = np.sqrt(np.concatenate((np.full(3, pos), np.full(3, rot))))
+                self._fast_contact[i] = contact
+        self._t_com = check_vector("ComTask target", targets.com, 3)
+        self._t_pelvis_RT = check_rotation("OrientationTask(pelvis) target", targets.pelvis_rotation).T
+        pose = targets.posture
+        self._t_posture = self.posture_ref if pose is None else check_vector("PostureTask target", pose, len(self.jq))
+
+    def _step_fast(self, q_prev: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        m, d = self._model, self._data
+        fl, fr, fp = self._fids
+        rows, res, H, g = self._rows, self._res, self._H, self._g
+        jv, jq = self._jv, self._jq
+        lb, ub = self._lb_j, self._ub_j
+        nv = H.shape[0]
+        q = q_prev.copy()
+        for _ in range(self.max_iterations):
+            pin.computeJointJacobians(m, d, q)  # joint placements and Jacobians: every query below reads them
+            for i, fid in enumerate((fl, fr)):
+                J = pin.getFrameJacobian(m, d, fid, pin.LOCAL)  # also places the frame (data.oMf)
+                oMf = d.oMf[fid]
+                R = oMf.rotation
+                Y = self._t_sole_RT[i] @ R  # the sole in its target's axes
+                sw, B, r = self._sw_feet[i], self._blocks[i], 6 * i
+                # Position rows: R J_local (world axes); orientation rows: Jlog3(Y) J_local (local angular).
+                np.multiply(R, sw[:3, None], out=B[:3, :3])
+                np.multiply(pin.Jlog3(Y), sw[3:, None], out=B[3:, 3:])
+                np.matmul(B, J, out=rows[r : r + 6])
+                np.multiply(sw[:3], oMf.translation - self._t_sole_p[i], out=res[r : r + 3])
+                np.multiply(sw[3:], pin.log3(Y), out=res[r + 3 : r + 6])
+            J = pin.getFrameJacobian(m, d, fp, pin.LOCAL)
+            Y = self._t_pelvis_RT @ d.oMf[fp].rotation
+            sw = self._sw_pelvis
+            np.matmul(pin.Jlog3(Y) * sw[:, None], J[3:], out=rows[12:15])
+            np.multiply(sw, pin.log3(Y), out=res[12:15])
+            Jc = pin.jacobianCenterOfMass(m, d, False)  # from the joint Jacobians above; sets data.com[0]
+            np.multiply(Jc, self._sw_com[:, None], out=rows[15:18])
+            np.multiply(self._sw_com, d.com[0] - self._t_com, out=res[15:18])
+            # Normal equations: H = J^T W J + posture + damping (diagonal), g = J^T W r + posture.
+            np.matmul(rows.T, rows, out=H)
+            H.flat[:: nv + 1] += self._diag
+            np.matmul(rows.T, res, out=g)
+            qj = q[jq]
+            g[jv] += self._w_posture * (qj - self._t_posture)
+            np.minimum(lo - qj, 0.0, out=lb)
+            np.maximum(hi - qj, 0.0, out=ub)
+            _, x, info = lapack.dposv(H, g)
+            dq = -x
+            dqj = dq[jv]
+            if info != 0 or not ((dqj >= lb).all() and (dqj <= ub).all()):  # a bound binds (or NaN): the QP
+                dq = self._solve_box(H, g, lb, ub)
+            q = pin.integrate(m, q, dq)
+            np.clip(q[jq], lo, hi, out=q[jq])
+            if float(np.abs(dq).max()) < self.step_tol:
+                break
+        return q
+
+    def _solve_box(self, H: np.ndarray, g: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
+        p = self.builder.problem
+        p.P[:] = H
+        p.q[:] = g
+        p.lb.fill(-np.inf)
+        p.ub.fill(np.inf)
+        p.lb[self._jv] = lb
+        p.ub[self._jv] = ub
+        try:
+            return self.backend.solve(p).x.copy()
+        except SolverFailed as e:
+            raise SolverFailed(f"whole-body tracking QP failed: {e}", status=e.status) from e
+
+    # ------------------------------------------------------------------ both paths
     def set_targets(self, targets: TickTargets) -> None:
+        if self.fast:
+            self._set_targets_fast(targets)
+            return
         w = self.w
         for i, (task, T, contact) in enumerate(
             zip(self.feet, (targets.left_sole, targets.right_sole), targets.contact)
@@ -128,6 +257,8 @@ class WholeBodyTracker:
         if speed_limited:
             lo = np.maximum(lo, qj_prev - self.vmax * self.dt)
             hi = np.minimum(hi, qj_prev + self.vmax * self.dt)
+        if self.fast:
+            return self._step_fast(q_prev, lo, hi)
         q = q_prev.copy()
         p = self.builder.problem
         for _ in range(self.max_iterations):
