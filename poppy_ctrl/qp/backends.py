@@ -226,10 +226,8 @@ class DaqpBackend(QPBackend):
     def _workspace(self, problem: QPProblem):
         dims = (problem.n, problem.n_in, problem.n_eq)
         if dims != self._dims:
-            from ctypes import c_int
-
             n, m_in, m_eq = dims
-            self._sense = np.zeros(n + m_in + m_eq, dtype=c_int)
+            self._sense = np.zeros(n + m_in + m_eq, dtype=np.intc)  # a C int (np.intc is ctypes.c_int)
             self._sense[n + m_in :] = 5  # DAQP's flag for an equality row
             self._upper = np.empty(n + m_in + m_eq)
             self._lower = np.empty(n + m_in + m_eq)

@@ -24,21 +24,44 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import ConvexHull
 
 from poppy_ctrl.exceptions import InvalidInput, SolverFailed, TrajectoryInfeasible
-from poppy_ctrl.qp import QPProblem, solve_qp
+from poppy_ctrl.qp import QPProblem, make_backend
 from poppy_ctrl.walking.footsteps import Phase
 
 GRAVITY = 9.81  # [m/s^2]
 
 
+def _hull(pts: np.ndarray) -> np.ndarray:
+    """The convex hull's vertices of the points (m, 2), counter-clockwise, without collinear points (Andrew's
+    monotone chain; a turn smaller than 1e-12 of the squared extent counts as straight)."""
+    order = np.lexsort((pts[:, 1], pts[:, 0]))
+    p = pts[order].tolist()
+    ext = float(np.ptp(pts, axis=0).max()) ** 2
+    tol = 1e-12 * ext
+
+    def chain(points):
+        out: list = []
+        for x, y in points:
+            while len(out) >= 2:
+                (ax, ay), (bx, by) = out[-2], out[-1]
+                if (bx - ax) * (y - ay) - (by - ay) * (x - ax) > tol:  # a left turn: keep b
+                    break
+                out.pop()
+            out.append((x, y))
+        return out
+
+    lower, upper = chain(p), chain(p[::-1])
+    return np.array(lower[:-1] + upper[:-1])
+
+
 def support_polygon(phase: Phase, length: float, width: float, margin: float) -> tuple[np.ndarray, np.ndarray]:
-    """Half-planes ``A p <= b`` (A (m, 2), b (m,)) of the phase's support polygon shrunk by ``margin`` [m]."""
-    pts = np.vstack([s.corners(length, width) for s in phase.stance()])
-    hull = ConvexHull(pts)
-    A = hull.equations[:, :2]
-    b = -hull.equations[:, 2] - margin * np.linalg.norm(A, axis=1)
+    """Half-planes ``A p <= b`` (A (m, 2) unit outward normals, b (m,)) of the phase's support polygon (the
+    convex hull of its stance soles) shrunk by ``margin`` [m]."""
+    v = _hull(np.vstack([s.corners(length, width) for s in phase.stance()]))
+    d = np.roll(v, -1, axis=0) - v  # counter-clockwise edges: the outward normal is d turned clockwise
+    A = np.column_stack([d[:, 1], -d[:, 0]]) / np.hypot(d[:, 0], d[:, 1])[:, None]
+    b = np.einsum("ij,ij->i", A, v) - margin
     return A, b
 
 
@@ -165,27 +188,162 @@ class ComPlan:
         return np.column_stack([c, self.height.at(t)[0]])
 
 
-def _step(h: float) -> tuple[np.ndarray, np.ndarray]:
-    return np.array([[1.0, h, h * h / 2], [0.0, 1.0, h], [0.0, 0.0, 1.0]]), np.array([h**3 / 6, h * h / 2, h])
+def _response(s: np.ndarray, tk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For one axis, the states at times ``s`` (m,) as ``Sx s0 + Su u`` (Sx (m, 3, 3), Su (m, 3, N)): the
+    triple integrator from the state ``s0`` at t = 0 driven by the jerk ``u_j`` on the knot interval
+    ``[tk_j, tk_j+1]`` (exact integration, in closed form: the transition over a time ``tau`` is
+    ``[[1, tau, tau^2/2], [0, 1, tau], [0, 0, 1]]``; a jerk pulse of duration ``h`` ending ``tau`` before ``s``
+    adds ``(h^3/6 + tau h^2/2 + tau^2 h/2, h^2/2 + tau h, h)``, one still under way ``d`` after its start
+    ``(d^3/6, d^2/2, d)``)."""
+    m, N = len(s), len(tk) - 1
+    Sx = np.zeros((m, 3, 3))
+    Sx[:, 0, 0] = Sx[:, 1, 1] = Sx[:, 2, 2] = 1.0
+    Sx[:, 0, 1] = Sx[:, 1, 2] = s
+    Sx[:, 0, 2] = s * s / 2
+    t0, t1 = tk[:-1], tk[1:]
+    hs = t1 - t0
+    tau = s[:, None] - t1[None, :]  # (m, N)
+    full = tau >= 0.0
+    d = np.where(full, 0.0, np.maximum(s[:, None] - t0[None, :], 0.0))  # a pulse under way (0: not started)
+    tau = np.where(full, tau, 0.0)
+    h = np.where(full, hs[None, :], 0.0)
+    Su = np.empty((m, 3, N))
+    Su[:, 0] = h**3 / 6 + tau * h * h / 2 + tau * tau * h / 2 + d**3 / 6
+    Su[:, 1] = h * h / 2 + tau * h + d * d / 2
+    Su[:, 2] = h + d
+    return Sx, Su
 
 
-def _integration(hs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """For one axis, knot states ``Sx[k] s0 + Su[k] u`` (Sx (N+1, 3, 3), Su (N+1, 3, N)) and the states at the
-    middle of each interval (Mx (N, 3, 3), Mu (N, 3, N)), for interval durations ``hs`` (N,)."""
+@dataclass(frozen=True)
+class _Structure:
+    """Everything of the plan's QP that does not depend on ``zmp_offset`` (cached between the passes)."""
+
+    tk: np.ndarray  # (N + 1,) knot times
+    t_all: np.ndarray  # (2N + 1,) constrained instants: the knots, then the interval middles
+    Sx: np.ndarray  # (N + 1, 3, 3)
+    Su: np.ndarray  # (N + 1, 3, N)
+    height: HeightProfile
+    s0: tuple[np.ndarray, np.ndarray]
+    Zu_cost: np.ndarray  # (N + 1, N) the ZMP of the knots: p = Zx s0 + Zu u
+    r_base: tuple[np.ndarray, np.ndarray]  # Zx s0 - p_ref at the knots, per axis
+    P: np.ndarray  # (2N, 2N)
+    G: np.ndarray  # (M, 2N) the half-planes of every constrained instant
+    h_base: np.ndarray  # (M,) their bounds without the offset
+    normal: np.ndarray  # (M, 2) each half-plane's (a_x, a_y)
+    instant: np.ndarray  # (M,) each half-plane's instant (index into t_all)
+    A: np.ndarray  # (6, 2N) rest-to-rest end: c(T) = c_end, c' = c'' = 0
+    b: np.ndarray  # (6,)
+
+
+# The plan's QP for the last structure built, and the half-planes active at its last solution: the
+# generator's correction pass re-plans with the same phases and only a new ZMP offset.
+_LAST: list = [None, None, None]  # [key, _Structure, working set]
+SCREEN_TOL = 1e-9  # [m] a half-plane violated by more than this at a reduced solution joins the working set
+SCREEN_ROUNDS = 50  # reduced solves before the full QP is solved instead
+
+
+def _key(phases, height: HeightProfile, foot_length, foot_width, margin, c_start, c_end, h, zmp_inward, w_jerk, w_zmp):
+    return (
+        tuple(phases),
+        height.times.tobytes(),
+        height.heights.tobytes(),
+        *(float(v) for v in (foot_length, foot_width, margin, c_start[0], c_start[1], c_end[0], c_end[1])),
+        *(float(v) for v in (h, zmp_inward, w_jerk, w_zmp)),
+    )
+
+
+def _structure(phases, height, foot_length, foot_width, margin, c_start, c_end, h, zmp_inward, w_jerk, w_zmp):
+    # Knots: every phase boundary, each phase cut into equal intervals of at most h.
+    knots = [0.0]
+    for ph in phases:
+        n_k = max(1, math.ceil(ph.duration / h - 1e-9))
+        knots.extend(ph.t0 + ph.duration * np.arange(1, n_k + 1) / n_k)
+    tk = np.array(knots)
+    hs = np.diff(tk)
     N = len(hs)
-    Sx = np.empty((N + 1, 3, 3))
-    Su = np.zeros((N + 1, 3, N))
-    Mx = np.empty((N, 3, 3))
-    Mu = np.zeros((N, 3, N))
-    Sx[0] = np.eye(3)
-    for k, h in enumerate(hs):
-        A, B = _step(h)
-        Ah, Bh = _step(h / 2)
-        Sx[k + 1], Su[k + 1] = A @ Sx[k], A @ Su[k]
-        Su[k + 1, :, k] = B
-        Mx[k], Mu[k] = Ah @ Sx[k], Ah @ Su[k]
-        Mu[k, :, k] = Bh
-    return Sx, Su, Mx, Mu
+    # The polygon of each constrained instant (knots and interval middles). A knot on a boundary takes the
+    # single-support polygon, so the ZMP is already inside the stance sole at lift-off and still at touchdown.
+    polygons = [support_polygon(p, foot_length, foot_width, margin) for p in phases]
+    t_all = np.concatenate([tk, tk[:-1] + hs / 2])
+    # The phase of each instant: the first single support containing it, else the first phase containing it.
+    t0s, t1s = np.array([p.t0 for p in phases]), np.array([p.t1 for p in phases])
+    inside = (t0s[None, :] - 1e-9 <= t_all[:, None]) & (t_all[:, None] <= t1s[None, :] + 1e-9)
+    single = inside & np.array([p.kind != "double" for p in phases])[None, :]
+    phase_of = np.where(single.any(axis=1), single.argmax(axis=1), inside.argmax(axis=1))
+    refs = np.array([_reference(p, zmp_inward) for p in phases])[phase_of[: N + 1]]
+    # Smooth the reference (a moving average over ~0.2 s) so the cost does not ask for ZMP jumps.
+    width = max(1, round(0.1 / h))
+    kernel = np.ones(2 * width + 1) / (2 * width + 1)
+    padded = np.pad(refs, ((width, width), (0, 0)), mode="edge")
+    refs = np.column_stack([np.convolve(padded[:, i], kernel, mode="valid") for i in range(2)])
+    Sx_all, Su_all = _response(t_all, tk)
+    Sx, Su = Sx_all[: N + 1], Su_all[: N + 1]
+    s0 = (np.array([c_start[0], 0.0, 0.0]), np.array([c_start[1], 0.0, 0.0]))
+    # ZMP per constrained instant and axis: p = Zx s0 + Zu u  (Zu (2N+1, N)), p = c - z / (g + z'') c''.
+    zk, _, zddk = height.at(t_all)
+    if np.any(GRAVITY + zddk <= 0):
+        raise InvalidInput("the CoM height profile falls faster than gravity (z'' <= -g): lengthen rise_time")
+    zrow = np.column_stack([np.ones_like(zk), np.zeros_like(zk), -zk / (GRAVITY + zddk)])
+    Zu = np.einsum("kj,kjn->kn", zrow, Su_all)
+    Zx = [np.einsum("kj,kjm,m->k", zrow, Sx_all, s0[i]) for i in range(2)]
+    nk = N + 1  # the cost uses the knots only
+    n = 2 * N  # u = [u_x (N), u_y (N)]
+    P = w_jerk * np.eye(n)
+    ZtZ = w_zmp * Zu[:nk].T @ Zu[:nk]
+    P[:N, :N] += ZtZ
+    P[N:, N:] += ZtZ
+    # The half-planes of every instant, stacked: a . p <= b with p = Zx s0 + Zu u (+ the offset).
+    normals = [polygons[i][0] for i in phase_of]
+    bounds = [polygons[i][1] for i in phase_of]
+    instants = [np.full(len(polygons[i][1]), k) for k, i in enumerate(phase_of)]
+    normal, bound, instant = np.vstack(normals), np.concatenate(bounds), np.concatenate(instants)
+    G = np.empty((len(bound), n))
+    np.multiply(normal[:, :1], Zu[instant], out=G[:, :N])
+    np.multiply(normal[:, 1:], Zu[instant], out=G[:, N:])
+    h_base = bound - normal[:, 0] * Zx[0][instant] - normal[:, 1] * Zx[1][instant]
+    A_eq, b_eq = np.zeros((6, n)), np.empty(6)
+    for i in range(2):
+        for j, target in enumerate((c_end[i], 0.0, 0.0)):
+            A_eq[3 * i + j, i * N : (i + 1) * N] = Su[N, j]
+            b_eq[3 * i + j] = target - Sx[N, j] @ s0[i]
+    r_base = tuple(Zx[i][:nk] - refs[:, i] for i in range(2))
+    return _Structure(tk, t_all, Sx, Su, height, s0, Zu[:nk].copy(), r_base, P, G, h_base, normal, instant, A_eq, b_eq)
+
+
+def _solve_screened(st: _Structure, q: np.ndarray, h: np.ndarray, working: np.ndarray | None):
+    """The plan's QP solved on a working set of its half-planes: solve with the set, add every half-plane the
+    solution violates, repeat. The QP is strictly convex (the jerk weight), so a reduced solution that
+    satisfies every half-plane is the full QP's unique solution (the reduced QP is a relaxation of it).
+
+    Returns (solution, the half-planes active at it). Raises :class:`SolverFailed` when a reduced QP (and so
+    the full one) is infeasible.
+    """
+    backend = make_backend("daqp_direct")
+    work = np.zeros(len(h), bool)
+    if working is None:
+        # No working set yet: start from the half-planes the equality-constrained minimiser violates (the
+        # KKT system solved directly; it only seeds the working set).
+        n, m = st.P.shape[0], len(st.b)
+        kkt = np.zeros((n + m, n + m))
+        kkt[:n, :n], kkt[:n, n:], kkt[n:, :n] = st.P, st.A.T, st.A
+        x0 = np.linalg.solve(kkt, np.concatenate([-q, st.b]))[:n]
+        work |= st.G @ x0 - h > SCREEN_TOL
+    else:
+        work[working] = True
+    for _ in range(SCREEN_ROUNDS):
+        idx = np.flatnonzero(work)
+        if len(idx):
+            problem = QPProblem(st.P, q, G=st.G[idx], h=h[idx], A=st.A, b=st.b)
+        else:
+            problem = QPProblem(st.P, q, A=st.A, b=st.b)
+        x = backend.solve(problem).x
+        slack = st.G @ x - h
+        violated = slack > SCREEN_TOL
+        if not violated.any():
+            return x, np.flatnonzero(slack >= -SCREEN_TOL)
+        work |= violated
+    # Not settled (never seen): the full QP.
+    return backend.solve(QPProblem(st.P, q, G=st.G, h=h, A=st.A, b=st.b)).x, None
 
 
 def plan_com(
@@ -207,72 +365,31 @@ def plan_com(
     ``z``: the CoM height [m], a number (constant) or a :class:`HeightProfile`.
     ``zmp_offset``: a callable t -> (m, 2) offset added to the pendulum ZMP in the constraints and the cost.
     Raises :class:`TrajectoryInfeasible` (requirement ``"zmp"``) when no CoM motion keeps the ZMP inside.
+
+    The QP's offset-free part is kept from the previous call with the same arguments (the generator's
+    correction pass changes the offset only), and the QP is solved on a working set of its half-planes
+    (:func:`_solve_screened`, warm-started from the previous call's active ones): the same unique solution.
     """
-    # Knots: every phase boundary, each phase cut into equal intervals of at most h.
-    knots = [0.0]
-    for ph in phases:
-        n_k = max(1, math.ceil(ph.duration / h - 1e-9))
-        knots.extend(ph.t0 + ph.duration * np.arange(1, n_k + 1) / n_k)
-    tk = np.array(knots)
-    hs = np.diff(tk)
-    N = len(hs)
-    Sx, Su, Mx, Mu = _integration(hs)
-    tm = tk[:-1] + hs / 2
-    # The polygon of each constrained instant (knots and interval middles). A knot on a boundary takes the
-    # single-support polygon, so the ZMP is already inside the stance sole at lift-off and still at touchdown.
-    polygons = {id(p): support_polygon(p, foot_length, foot_width, margin) for p in phases}
-
-    def phase_at(t: float) -> Phase:
-        cands = [p for p in phases if p.t0 - 1e-9 <= t <= p.t1 + 1e-9]
-        single = [p for p in cands if p.kind != "double"]
-        return single[0] if single else cands[0]
-
-    refs = np.array([_reference(phase_at(t), zmp_inward) for t in tk])
-    # Smooth the reference (a moving average over ~0.2 s) so the cost does not ask for ZMP jumps.
-    width = max(1, round(0.1 / h))
-    kernel = np.ones(2 * width + 1) / (2 * width + 1)
-    padded = np.pad(refs, ((width, width), (0, 0)), mode="edge")
-    refs = np.column_stack([np.convolve(padded[:, i], kernel, mode="valid") for i in range(2)])
-    t_all = np.concatenate([tk, tm])
-    Sx_all, Su_all = np.concatenate([Sx, Mx]), np.concatenate([Su, Mu])
-    A_rows = [(k, *polygons[id(phase_at(t))]) for k, t in enumerate(t_all)]
-    off = np.zeros((len(t_all), 2)) if zmp_offset is None else np.asarray(zmp_offset(t_all), dtype=float)
-
     height = z if isinstance(z, HeightProfile) else HeightProfile.constant(z)
-    s0 = [np.array([c_start[i], 0.0, 0.0]) for i in range(2)]
-    # ZMP per constrained instant and axis: p = Zx s0 + Zu u  (Zu (2N+1, N)), p = c - z / (g + z'') c''.
-    zk, _, zddk = height.at(t_all)
-    if np.any(GRAVITY + zddk <= 0):
-        raise InvalidInput("the CoM height profile falls faster than gravity (z'' <= -g): lengthen rise_time")
-    zrow = np.column_stack([np.ones_like(zk), np.zeros_like(zk), -zk / (GRAVITY + zddk)])
-    Zu = np.einsum("kj,kjn->kn", zrow, Su_all)
-    Zx = [np.einsum("kj,kjm,m->k", zrow, Sx_all, s0[i]) for i in range(2)]
-    nk = N + 1  # the cost uses the knots only
-    n = 2 * N  # u = [u_x (N), u_y (N)]
-    P = w_jerk * np.eye(n)
-    q = np.zeros(n)
+    args = (phases, height, foot_length, foot_width, margin, c_start, c_end, h, zmp_inward, w_jerk, w_zmp)
+    key = _key(*args)
+    if _LAST[0] == key:
+        st, working = _LAST[1], _LAST[2]
+    else:
+        st, working = _structure(*args), None
+        _LAST[:] = [key, st, None]
+    N = len(st.tk) - 1
+    nk = N + 1
+    q = np.empty(2 * N)
+    h_in = st.h_base
+    off = None if zmp_offset is None else np.asarray(zmp_offset(st.t_all), dtype=float)
     for i in range(2):
-        sl = slice(i * N, (i + 1) * N)
-        r = Zx[i][:nk] + off[:nk, i] - refs[:, i]
-        P[sl, sl] += w_zmp * Zu[:nk].T @ Zu[:nk]
-        q[sl] += w_zmp * Zu[:nk].T @ r
-    G, hv = [], []
-    for k, A, b in A_rows:
-        row = np.zeros((len(b), n))
-        row[:, :N] = A[:, :1] * Zu[k]
-        row[:, N:] = A[:, 1:] * Zu[k]
-        G.append(row)
-        hv.append(b - A[:, 0] * (Zx[0][k] + off[k, 0]) - A[:, 1] * (Zx[1][k] + off[k, 1]))
-    Aeq, beq = [], []
-    for i in range(2):
-        for j, target in enumerate((c_end[i], 0.0, 0.0)):
-            row = np.zeros(n)
-            row[i * N : (i + 1) * N] = Su[N, j]
-            Aeq.append(row)
-            beq.append(target - Sx[N, j] @ s0[i])
-    problem = QPProblem(P, q, G=np.vstack(G), h=np.concatenate(hv), A=np.array(Aeq), b=np.array(beq))
+        r = st.r_base[i] if off is None else st.r_base[i] + off[:nk, i]
+        q[i * N : (i + 1) * N] = w_zmp * st.Zu_cost.T @ r
+    if off is not None:
+        h_in = h_in - st.normal[:, 0] * off[st.instant, 0] - st.normal[:, 1] * off[st.instant, 1]
     try:
-        sol = solve_qp(problem, "daqp_direct")
+        x, active = _solve_screened(st, q, h_in, working)
     except SolverFailed as e:
         raise TrajectoryInfeasible(
             f"no CoM motion keeps the ZMP {margin * 1000:.0f} mm inside the support polygons at height "
@@ -281,8 +398,10 @@ def plan_com(
             status=e.status,
             requirement="zmp",
         ) from e
-    u = sol.x.reshape(2, N).T
+    if _LAST[0] == key:
+        _LAST[2] = active
+    u = x.reshape(2, N).T
     states = np.empty((N + 1, 2, 3))
     for i in range(2):
-        states[:, i, :] = Sx @ s0[i] + Su @ u[:, i]
-    return ComPlan(tk, height, states, u)
+        states[:, i, :] = st.Sx @ st.s0[i] + st.Su @ u[:, i]
+    return ComPlan(st.tk, height, states, u)
