@@ -24,9 +24,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import cholesky, solve_triangular
 
 from poppy_ctrl.exceptions import InvalidInput, SolverFailed, TrajectoryInfeasible
 from poppy_ctrl.qp import QPProblem, make_backend
+from poppy_ctrl.qp.backends import FEASIBILITY_TOL
 from poppy_ctrl.walking.footsteps import Phase
 
 GRAVITY = 9.81  # [m/s^2]
@@ -233,6 +235,9 @@ class _Structure:
     instant: np.ndarray  # (M,) each half-plane's instant (index into t_all)
     A: np.ndarray  # (6, 2N) rest-to-rest end: c(T) = c_end, c' = c'' = 0
     b: np.ndarray  # (6,)
+    L: np.ndarray  # (2N, 2N) lower Cholesky factor of P
+    A_t: np.ndarray  # (6, 2N) A L^-T
+    eye: np.ndarray  # (2N, 2N) the identity (the Hessian in y = L^T x)
 
 
 # The plan's QP for the last structure built, and the half-planes active at its last solution: the
@@ -240,6 +245,19 @@ class _Structure:
 _LAST: list = [None, None, None]  # [key, _Structure, working set]
 SCREEN_TOL = 1e-9  # [m] a half-plane violated by more than this at a reduced solution joins the working set
 SCREEN_ROUNDS = 50  # reduced solves before the full QP is solved instead
+
+
+_BLAS: list = []  # the process's BLAS libraries (a threadpoolctl controller), found on first use
+
+
+def _one_blas_thread():
+    """A context with one BLAS thread: the plan's factorisations and products (n ~ 200-400) cost up to 10 times
+    more CPU time multi-threaded on two busy cores (measured), and gain nothing at this size."""
+    if not _BLAS:
+        from threadpoolctl import ThreadpoolController
+
+        _BLAS.append(ThreadpoolController())
+    return _BLAS[0].limit(limits=1, user_api="blas")
 
 
 def _key(phases, height: HeightProfile, foot_length, foot_width, margin, c_start, c_end, h, zmp_inward, w_jerk, w_zmp):
@@ -307,7 +325,12 @@ def _structure(phases, height, foot_length, foot_width, margin, c_start, c_end, 
             A_eq[3 * i + j, i * N : (i + 1) * N] = Su[N, j]
             b_eq[3 * i + j] = target - Sx[N, j] @ s0[i]
     r_base = tuple(Zx[i][:nk] - refs[:, i] for i in range(2))
-    return _Structure(tk, t_all, Sx, Su, height, s0, Zu[:nk].copy(), r_base, P, G, h_base, normal, instant, A_eq, b_eq)
+    L = cholesky(P, lower=True, check_finite=False)
+    A_t = solve_triangular(L, A_eq.T, lower=True, check_finite=False).T
+    return _Structure(
+        tk, t_all, Sx, Su, height, s0, Zu[:nk].copy(), r_base, P, G, h_base, normal, instant, A_eq, b_eq,
+        L, A_t, np.eye(n),
+    )  # fmt: skip
 
 
 def _solve_screened(st: _Structure, q: np.ndarray, h: np.ndarray, working: np.ndarray | None):
@@ -315,28 +338,40 @@ def _solve_screened(st: _Structure, q: np.ndarray, h: np.ndarray, working: np.nd
     solution violates, repeat. The QP is strictly convex (the jerk weight), so a reduced solution that
     satisfies every half-plane is the full QP's unique solution (the reduced QP is a relaxation of it).
 
+    Each reduced QP is solved in the variable ``y = L^T x`` (``P = L L^T``, factorised once per structure):
+    ``min |y|^2 / 2 + (L^-1 q)^T y`` under the same constraints, so DAQP skips its own dense factorisation
+    of ``P``. Without a working set, the first one is the half-planes the equality-constrained minimiser
+    violates (none: that minimiser is the solution).
+
     Returns (solution, the half-planes active at it). Raises :class:`SolverFailed` when a reduced QP (and so
     the full one) is infeasible.
     """
-    backend = make_backend("daqp_direct")
+    L = st.L
+    qt = solve_triangular(L, q, lower=True, check_finite=False)
     work = np.zeros(len(h), bool)
     if working is None:
-        # No working set yet: start from the half-planes the equality-constrained minimiser violates (the
-        # KKT system solved directly; it only seeds the working set).
-        n, m = st.P.shape[0], len(st.b)
-        kkt = np.zeros((n + m, n + m))
-        kkt[:n, :n], kkt[:n, n:], kkt[n:, :n] = st.P, st.A.T, st.A
-        x0 = np.linalg.solve(kkt, np.concatenate([-q, st.b]))[:n]
-        work |= st.G @ x0 - h > SCREEN_TOL
+        At = st.A_t
+        mu = np.linalg.solve(At @ At.T, -(At @ qt) - st.b)
+        x = solve_triangular(L, -qt - At.T @ mu, lower=True, trans="T", check_finite=False)
+        slack = st.G @ x - h
+        if not (slack > SCREEN_TOL).any():
+            eq = float(np.abs(st.A @ x - st.b).max())
+            if not eq <= FEASIBILITY_TOL:
+                raise SolverFailed(f"the CoM plan's equality constraints are violated by {eq:.3g}", "equality")
+            return x, np.flatnonzero(slack >= -SCREEN_TOL)
+        work |= slack > SCREEN_TOL
     else:
         work[working] = True
+    backend = make_backend("daqp_direct")
     for _ in range(SCREEN_ROUNDS):
         idx = np.flatnonzero(work)
         if len(idx):
-            problem = QPProblem(st.P, q, G=st.G[idx], h=h[idx], A=st.A, b=st.b)
+            Gt = solve_triangular(L, st.G[idx].T, lower=True, check_finite=False).T
+            problem = QPProblem(st.eye, qt, G=Gt, h=h[idx], A=st.A_t, b=st.b)
         else:
-            problem = QPProblem(st.P, q, A=st.A, b=st.b)
-        x = backend.solve(problem).x
+            problem = QPProblem(st.eye, qt, A=st.A_t, b=st.b)
+        y = backend.solve(problem).x
+        x = solve_triangular(L, y, lower=True, trans="T", check_finite=False)
         slack = st.G @ x - h
         violated = slack > SCREEN_TOL
         if not violated.any():
@@ -372,6 +407,11 @@ def plan_com(
     """
     height = z if isinstance(z, HeightProfile) else HeightProfile.constant(z)
     args = (phases, height, foot_length, foot_width, margin, c_start, c_end, h, zmp_inward, w_jerk, w_zmp)
+    with _one_blas_thread():
+        return _plan(args, height, margin, w_zmp, zmp_offset)
+
+
+def _plan(args, height, margin, w_zmp, zmp_offset) -> ComPlan:
     key = _key(*args)
     if _LAST[0] == key:
         st, working = _LAST[1], _LAST[2]
