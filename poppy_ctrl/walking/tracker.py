@@ -28,6 +28,7 @@ motion at all); the CoM shifts sideways by rolling the upper body on ``abs_x``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -136,14 +137,13 @@ class WholeBodyTracker:
         self._jv, self._jq = slice(int(jv[0]), nv), slice(int(jq[0]), st.model.nq)
         self._rows = np.zeros((18, nv))  # sqrt(w)-scaled task Jacobians: soles (6 each), pelvis, CoM
         self._res = np.zeros(18)  # sqrt(w)-scaled residuals, same rows
-        self._blocks = [np.zeros((6, 6)), np.zeros((6, 6))]  # diag(sqrt w) blockdiag(R, Jlog3) per sole
         self._H, self._g = np.empty((nv, nv)), np.empty(nv)
         self._diag = np.full(nv, w.damping)
         self._diag[self._jv] += self.posture.weight  # the posture task's J^T W J: its weights on the joints
         self._w_posture = self.posture.weight
-        self._sw_com = np.sqrt(self.com.weight)
-        self._sw_pelvis = np.sqrt(self.pelvis.weight)
-        self._sw_feet = [np.sqrt(f.weight) for f in self.feet]
+        # sqrt(w) per row: soles (position, orientation; set with the contacts), pelvis, CoM.
+        self._sw = np.concatenate([np.zeros(12), np.sqrt(self.pelvis.weight), np.sqrt(self.com.weight)])
+        self._step_max = self.vmax * self.dt
         self._fast_contact: list[bool | None] = [None, None]
         self._lb_j, self._ub_j = np.empty(len(jv)), np.empty(len(jv))
         self._t_sole_RT = [np.eye(3), np.eye(3)]  # target rotations, transposed
@@ -160,59 +160,71 @@ class WholeBodyTracker:
             self._t_sole_p[i] = T[:3, 3]
             if self._fast_contact[i] != contact:
                 pos, rot = (w.contact, w.contact) if contact else (w.swing_position, w.swing_orientation)
-                self._sw_feet[i] = np.sqrt(np.concatenate((np.full(3, pos), np.full(3, rot))))
+                self._sw[6 * i : 6 * i + 3] = math.sqrt(pos)
+                self._sw[6 * i + 3 : 6 * i + 6] = math.sqrt(rot)
                 self._fast_contact[i] = contact
         self._t_com = check_vector("ComTask target", targets.com, 3)
         self._t_pelvis_RT = check_rotation("OrientationTask(pelvis) target", targets.pelvis_rotation).T
         pose = targets.posture
         self._t_posture = self.posture_ref if pose is None else check_vector("PostureTask target", pose, len(self.jq))
 
-    def _step_fast(self, q_prev: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    def _step_fast(self, q_prev: np.ndarray, speed_limited: bool) -> np.ndarray:
         m, d = self._model, self._data
         fl, fr, fp = self._fids
-        rows, res, H, g = self._rows, self._res, self._H, self._g
+        rows, res, H, g, sw = self._rows, self._res, self._H, self._g, self._sw
         jv, jq = self._jv, self._jq
         lb, ub = self._lb_j, self._ub_j
-        nv = H.shape[0]
+        diag = H.reshape(-1)[:: H.shape[0] + 1]  # a view of H's diagonal
+        lo, hi = self.lower, self.upper
+        if speed_limited:
+            qj = q_prev[jq]
+            lo = np.maximum(lo, qj - self._step_max)
+            hi = np.minimum(hi, qj + self._step_max)
+        sole_RT, sole_p = self._t_sole_RT, self._t_sole_p
         q = q_prev.copy()
-        for _ in range(self.max_iterations):
-            pin.computeJointJacobians(m, d, q)  # joint placements and Jacobians: every query below reads them
-            for i, fid in enumerate((fl, fr)):
+        last = self.max_iterations - 1
+        for it in range(self.max_iterations):
+            # One kinematic pass; the rows below are unweighted, then scaled by sqrt(w) at once. Sole position
+            # rows are in the sole's axes (J_local) with the residual R^T (p - p_target): the weights are the
+            # same on x, y, z, so the normal equations are those of the world-axes rows (R^T R = I).
+            pin.computeJointJacobians(m, d, q)
+            for r, fid in ((0, fl), (6, fr)):
                 J = pin.getFrameJacobian(m, d, fid, pin.LOCAL)  # also places the frame (data.oMf)
                 oMf = d.oMf[fid]
                 R = oMf.rotation
-                Y = self._t_sole_RT[i] @ R  # the sole in its target's axes
-                sw, B, r = self._sw_feet[i], self._blocks[i], 6 * i
-                # Position rows: R J_local (world axes); orientation rows: Jlog3(Y) J_local (local angular).
-                np.multiply(R, sw[:3, None], out=B[:3, :3])
-                np.multiply(pin.Jlog3(Y), sw[3:, None], out=B[3:, 3:])
-                np.matmul(B, J, out=rows[r : r + 6])
-                np.multiply(sw[:3], oMf.translation - self._t_sole_p[i], out=res[r : r + 3])
-                np.multiply(sw[3:], pin.log3(Y), out=res[r + 3 : r + 6])
+                Y = sole_RT[r // 6] @ R  # the sole in its target's axes
+                rows[r : r + 3] = J[:3]
+                np.matmul(pin.Jlog3(Y), J[3:], out=rows[r + 3 : r + 6])
+                np.matmul(oMf.translation - sole_p[r // 6], R, out=res[r : r + 3])
+                res[r + 3 : r + 6] = pin.log3(Y)
             J = pin.getFrameJacobian(m, d, fp, pin.LOCAL)
             Y = self._t_pelvis_RT @ d.oMf[fp].rotation
-            sw = self._sw_pelvis
-            np.matmul(pin.Jlog3(Y) * sw[:, None], J[3:], out=rows[12:15])
-            np.multiply(sw, pin.log3(Y), out=res[12:15])
-            Jc = pin.jacobianCenterOfMass(m, d, False)  # from the joint Jacobians above; sets data.com[0]
-            np.multiply(Jc, self._sw_com[:, None], out=rows[15:18])
-            np.multiply(self._sw_com, d.com[0] - self._t_com, out=res[15:18])
+            np.matmul(pin.Jlog3(Y), J[3:], out=rows[12:15])
+            res[12:15] = pin.log3(Y)
+            rows[15:18] = pin.jacobianCenterOfMass(m, d, False)  # from the joint Jacobians; sets data.com[0]
+            np.subtract(d.com[0], self._t_com, out=res[15:18])
+            rows *= sw[:, None]
+            res *= sw
             # Normal equations: H = J^T W J + posture + damping (diagonal), g = J^T W r + posture.
             np.matmul(rows.T, rows, out=H)
-            H.flat[:: nv + 1] += self._diag
+            diag += self._diag
             np.matmul(rows.T, res, out=g)
             qj = q[jq]
             g[jv] += self._w_posture * (qj - self._t_posture)
-            np.minimum(lo - qj, 0.0, out=lb)
-            np.maximum(hi - qj, 0.0, out=ub)
+            np.subtract(lo, qj, out=lb)
+            np.minimum(lb, 0.0, out=lb)
+            np.subtract(hi, qj, out=ub)
+            np.maximum(ub, 0.0, out=ub)
             _, x, info = lapack.dposv(H, g)
-            dq = -x
+            dq = np.negative(x, out=x)
             dqj = dq[jv]
             if info != 0 or not ((dqj >= lb).all() and (dqj <= ub).all()):  # a bound binds (or NaN): the QP
                 dq = self._solve_box(H, g, lb, ub)
             q = pin.integrate(m, q, dq)
-            np.clip(q[jq], lo, hi, out=q[jq])
-            if float(np.abs(dq).max()) < self.step_tol:
+            qj = q[jq]  # a view: clip in place (the box keeps it inside to the solver's tolerance)
+            np.maximum(qj, lo, out=qj)
+            np.minimum(qj, hi, out=qj)
+            if it < last and float(np.abs(dq).max()) < self.step_tol:
                 break
         return q
 
@@ -251,14 +263,14 @@ class WholeBodyTracker:
         """The configuration of the next tick (inside the joint limits, and within ``v_max dt`` of
         ``q_prev`` per joint when ``speed_limited``)."""
         self.set_targets(targets)
+        if self.fast:
+            return self._step_fast(q_prev, speed_limited)
         st = self.state
         qj_prev = q_prev[self.jq]
         lo, hi = self.lower, self.upper
         if speed_limited:
             lo = np.maximum(lo, qj_prev - self.vmax * self.dt)
             hi = np.minimum(hi, qj_prev + self.vmax * self.dt)
-        if self.fast:
-            return self._step_fast(q_prev, lo, hi)
         q = q_prev.copy()
         p = self.builder.problem
         for _ in range(self.max_iterations):
