@@ -66,7 +66,7 @@ def test_fast_tracker_step_matches_the_generic_step_when_the_speed_window_binds(
     """A far CoM target: the unconstrained step leaves the speed window, so the fast path solves the QP."""
     robot, fast, q0, soles, com = _tracker_and_pose(True)
     _, generic, _, _, _ = _tracker_and_pose(False)
-    targets = TickTargets(soles[0], soles[1], (True, True), com + [0.0, 0.03, 0.0], np.eye(3))
+    targets = TickTargets(soles[0], soles[1], (True, True), com + np.array([0.0, 0.03, 0.0]), np.eye(3))
     q_fast, q_generic = fast.step(q0, targets), generic.step(q0, targets)
     moved = np.abs(q_fast[7:] - q0[7:])
     window = robot.model.velocityLimit[6:] * 0.02
