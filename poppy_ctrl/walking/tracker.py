@@ -143,6 +143,7 @@ class WholeBodyTracker:
         self._w_posture = self.posture.weight
         # sqrt(w) per row: soles (position, orientation; set with the contacts), pelvis, CoM.
         self._sw = np.concatenate([np.zeros(12), np.sqrt(self.pelvis.weight), np.sqrt(self.com.weight)])
+        self._sw_col = self._sw[:, None]  # a view: follows the contact weights
         self._step_max = self.vmax * self.dt
         self._fast_contact: list[bool | None] = [None, None]
         self._lb_j, self._ub_j = np.empty(len(jv)), np.empty(len(jv))
@@ -171,7 +172,7 @@ class WholeBodyTracker:
     def _step_fast(self, q_prev: np.ndarray, speed_limited: bool) -> np.ndarray:
         m, d = self._model, self._data
         fl, fr, fp = self._fids
-        rows, res, H, g, sw = self._rows, self._res, self._H, self._g, self._sw
+        rows, res, H, g, sw, sw_col = self._rows, self._res, self._H, self._g, self._sw, self._sw_col
         jv, jq = self._jv, self._jq
         lb, ub = self._lb_j, self._ub_j
         diag = H.reshape(-1)[:: H.shape[0] + 1]  # a view of H's diagonal
@@ -203,7 +204,7 @@ class WholeBodyTracker:
             res[12:15] = pin.log3(Y)
             rows[15:18] = pin.jacobianCenterOfMass(m, d, False)  # from the joint Jacobians; sets data.com[0]
             np.subtract(d.com[0], self._t_com, out=res[15:18])
-            rows *= sw[:, None]
+            rows *= sw_col
             res *= sw
             # Normal equations: H = J^T W J + posture + damping (diagonal), g = J^T W r + posture.
             np.matmul(rows.T, rows, out=H)
