@@ -109,7 +109,7 @@ def _offset(t):
 def test_working_set_plan_is_the_full_qps_solution():
     phases, geometry = _plan_inputs()
     height = HeightProfile.constant(0.5)
-    com_plan._LAST[:] = [None, None, None]
+    com_plan._LAST[0] = None
     plans = [plan_com(phases, height, *geometry, zmp_inward=0.01, zmp_offset=off) for off in (None, _offset)]
     args = (phases, height, *geometry, 0.08, 0.01, 1e-6, 1.0)
     st = com_plan._structure(*args)
@@ -122,7 +122,7 @@ def test_working_set_plan_is_the_full_qps_solution():
         diff = float(np.abs(plan.jerks - full.reshape(2, N).T).max())
         assert diff < PLAN_AGREE, f"working-set plan {diff:.2e} from the full QP's"
     # The second call re-used the first's structure and working set; a cold call gives the same plan.
-    com_plan._LAST[:] = [None, None, None]
+    com_plan._LAST[0] = None
     cold = plan_com(phases, height, *geometry, zmp_inward=0.01, zmp_offset=_offset)
     assert np.abs(cold.jerks - plans[1].jerks).max() < PLAN_AGREE
 

@@ -242,7 +242,8 @@ class _Structure:
 
 # The plan's QP for the last structure built, and the half-planes active at its last solution: the
 # generator's correction pass re-plans with the same phases and only a new ZMP offset.
-_LAST: list = [None, None, None]  # [key, _Structure, working set]
+# One entry, (key, _Structure, working set), replaced whole: a reader takes one consistent snapshot.
+_LAST: list = [None]
 SCREEN_TOL = 1e-9  # [m] a half-plane violated by more than this at a reduced solution joins the working set
 SCREEN_ROUNDS = 50  # reduced solves before the full QP is solved instead
 
@@ -413,11 +414,11 @@ def plan_com(
 
 def _plan(args, height, margin, w_zmp, zmp_offset) -> ComPlan:
     key = _key(*args)
-    if _LAST[0] == key:
-        st, working = _LAST[1], _LAST[2]
+    entry = _LAST[0]
+    if entry is not None and entry[0] == key:
+        _, st, working = entry
     else:
         st, working = _structure(*args), None
-        _LAST[:] = [key, st, None]
     N = len(st.tk) - 1
     nk = N + 1
     q = np.empty(2 * N)
@@ -438,10 +439,9 @@ def _plan(args, height, margin, w_zmp, zmp_offset) -> ComPlan:
             status=e.status,
             requirement="zmp",
         ) from e
-    if _LAST[0] == key:
-        _LAST[2] = active
+    _LAST[0] = (key, st, active)
     u = x.reshape(2, N).T
     states = np.empty((N + 1, 2, 3))
     for i in range(2):
         states[:, i, :] = st.Sx @ st.s0[i] + st.Su @ u[:, i]
-    return ComPlan(st.tk, height, states, u)
+    return ComPlan(st.tk.copy(), height, states, u)  # a copy: the structure is cached
