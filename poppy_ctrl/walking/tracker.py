@@ -131,17 +131,28 @@ class WholeBodyTracker:
         nv = st.nv
         self._model, self._data = st.model, st.model.createData()
         self._fids = [self.robot.frame_id(f) for f in (*FEET, "pelvis")]
+        # Views of the data's frame placements and CoM (fixed storage, updated in place by the calls below).
+        d = self._data
+        self._R = [d.oMf[f].rotation for f in self._fids]
+        self._p = [d.oMf[f].translation for f in self._fids]
+        self._c = d.com[0]
         jv, jq = self.jv, self.jq
         if not (np.array_equal(jv, np.arange(jv[0], jv[0] + len(jv))) and np.array_equal(jq, jv + 1)):
             raise InvalidInput(f"robot {self.robot.source!r}: the joints must follow the root in q and v")
         self._jv, self._jq = slice(int(jv[0]), nv), slice(int(jq[0]), st.model.nq)
-        self._rows = np.zeros((18, nv))  # sqrt(w)-scaled task Jacobians: soles (6 each), pelvis, CoM
-        self._res = np.zeros(18)  # sqrt(w)-scaled residuals, same rows
+        nj = len(jv)
+        # Task rows: soles (6 each), pelvis (3), CoM (3), unweighted then scaled by sqrt(w) in place; then the
+        # posture rows, constant and already scaled (sqrt(w) on the joints' columns).
+        self._rows = np.zeros((18 + nj, nv))
+        self._res = np.zeros(18 + nj)
+        self._rows[18:, self._jv] = np.diag(np.sqrt(self.posture.weight))
+        self._sqrt_posture = np.sqrt(self.posture.weight)
+        self._rv = [self._rows[a:b] for a, b in ((0, 3), (3, 6), (6, 9), (9, 12), (12, 15), (15, 18), (0, 18))]
+        self._ev = [self._res[a:b] for a, b in ((0, 3), (3, 6), (6, 9), (9, 12), (12, 15), (15, 18), (0, 18))]
+        self._res_posture = self._res[18:]
         self._H, self._g = np.empty((nv, nv)), np.empty(nv)
         self._diag = np.full(nv, w.damping)
-        self._diag[self._jv] += self.posture.weight  # the posture task's J^T W J: its weights on the joints
-        self._w_posture = self.posture.weight
-        # sqrt(w) per row: soles (position, orientation; set with the contacts), pelvis, CoM.
+        # sqrt(w) per task row: soles (position, orientation; set with the contacts), pelvis, CoM.
         self._sw = np.concatenate([np.zeros(12), np.sqrt(self.pelvis.weight), np.sqrt(self.com.weight)])
         self._sw_col = self._sw[:, None]  # a view: follows the contact weights
         self._step_max = self.vmax * self.dt
@@ -172,7 +183,7 @@ class WholeBodyTracker:
     def _step_fast(self, q_prev: np.ndarray, speed_limited: bool) -> np.ndarray:
         m, d = self._model, self._data
         fl, fr, fp = self._fids
-        rows, res, H, g, sw, sw_col = self._rows, self._res, self._H, self._g, self._sw, self._sw_col
+        rows, res, H, g, sw_col = self._rows, self._res, self._H, self._g, self._sw_col
         jv, jq = self._jv, self._jq
         lb, ub = self._lb_j, self._ub_j
         diag = H.reshape(-1)[:: H.shape[0] + 1]  # a view of H's diagonal
@@ -182,36 +193,39 @@ class WholeBodyTracker:
             lo = np.maximum(lo, qj - self._step_max)
             hi = np.minimum(hi, qj + self._step_max)
         sole_RT, sole_p = self._t_sole_RT, self._t_sole_p
+        rv, ev, sw_res, res_posture = self._rv, self._ev, self._sw, self._res_posture
+        Rs, ps = self._R, self._p
+        feet = ((fl, 0, rv[0], rv[1], ev[0], ev[1]), (fr, 1, rv[2], rv[3], ev[2], ev[3]))
         q = q_prev.copy()
         last = self.max_iterations - 1
         for it in range(self.max_iterations):
-            # One kinematic pass; the rows below are unweighted, then scaled by sqrt(w) at once. Sole position
+            # One kinematic pass; the task rows are unweighted, then scaled by sqrt(w) at once. Sole position
             # rows are in the sole's axes (J_local) with the residual R^T (p - p_target): the weights are the
             # same on x, y, z, so the normal equations are those of the world-axes rows (R^T R = I).
             pin.computeJointJacobians(m, d, q)
-            for r, fid in ((0, fl), (6, fr)):
+            for fid, i, rows_p, rows_o, res_p, res_o in feet:
                 J = pin.getFrameJacobian(m, d, fid, pin.LOCAL)  # also places the frame (data.oMf)
-                oMf = d.oMf[fid]
-                R = oMf.rotation
-                Y = sole_RT[r // 6] @ R  # the sole in its target's axes
-                rows[r : r + 3] = J[:3]
-                np.matmul(pin.Jlog3(Y), J[3:], out=rows[r + 3 : r + 6])
-                np.matmul(oMf.translation - sole_p[r // 6], R, out=res[r : r + 3])
-                res[r + 3 : r + 6] = pin.log3(Y)
+                R = Rs[i]
+                Y = np.dot(sole_RT[i], R)  # the sole in its target's axes
+                rows_p[:] = J[:3]
+                np.dot(pin.Jlog3(Y), J[3:], out=rows_o)
+                np.dot(ps[i] - sole_p[i], R, out=res_p)
+                res_o[:] = pin.log3(Y)
             J = pin.getFrameJacobian(m, d, fp, pin.LOCAL)
-            Y = self._t_pelvis_RT @ d.oMf[fp].rotation
-            np.matmul(pin.Jlog3(Y), J[3:], out=rows[12:15])
-            res[12:15] = pin.log3(Y)
-            rows[15:18] = pin.jacobianCenterOfMass(m, d, False)  # from the joint Jacobians; sets data.com[0]
-            np.subtract(d.com[0], self._t_com, out=res[15:18])
-            rows *= sw_col
-            res *= sw
-            # Normal equations: H = J^T W J + posture + damping (diagonal), g = J^T W r + posture.
-            np.matmul(rows.T, rows, out=H)
-            diag += self._diag
-            np.matmul(rows.T, res, out=g)
+            Y = np.dot(self._t_pelvis_RT, Rs[2])
+            np.dot(pin.Jlog3(Y), J[3:], out=rv[4])
+            ev[4][:] = pin.log3(Y)
+            rv[5][:] = pin.jacobianCenterOfMass(m, d, False)  # from the joint Jacobians; sets data.com[0]
+            np.subtract(self._c, self._t_com, out=ev[5])
+            rv[6] *= sw_col
+            ev[6] *= sw_res
             qj = q[jq]
-            g[jv] += self._w_posture * (qj - self._t_posture)
+            np.subtract(qj, self._t_posture, out=res_posture)
+            res_posture *= self._sqrt_posture
+            # Normal equations: H = J^T W J + damping (diagonal), g = J^T W r.
+            np.dot(rows.T, rows, out=H)
+            diag += self._diag
+            np.dot(rows.T, res, out=g)
             np.subtract(lo, qj, out=lb)
             np.minimum(lb, 0.0, out=lb)
             np.subtract(hi, qj, out=ub)
