@@ -15,7 +15,9 @@ corrects for what the pendulum leaves out: the torso's angular momentum, the leg
 
 ``p_ref`` is the centre of each support polygon (moved ``zmp_inward`` towards the other foot in single
 support; smoothed), so the ZMP sits well inside its polygon when
-the constraints allow. Units: metres, seconds. The QP is solved with the project's QP layer.
+the constraints allow. Units: metres, seconds. The QP is solved with the project's QP layer (DAQP), on a
+working set of its half-planes (few are active: ~20 of ~800); its offset-free part is kept between calls
+with the same arguments (the correction pass changes only the offset). See :func:`_solve_screened`.
 """
 
 from __future__ import annotations
@@ -252,8 +254,9 @@ _BLAS: list = []  # the process's BLAS libraries (a threadpoolctl controller), f
 
 
 def _one_blas_thread():
-    """A context with one BLAS thread: the plan's factorisations and products (n ~ 200-400) cost up to 10 times
-    more CPU time multi-threaded on two busy cores (measured), and gain nothing at this size."""
+    """A context with one BLAS thread for the plan's factorisations and products (n ~ 200-400). Measured on a
+    busy 2-core machine: the plan of the 6.7 s forward walk took 295 ms of CPU time with OpenBLAS' threads
+    and 14 ms with one (the threads spin against the other processes)."""
     if not _BLAS:
         from threadpoolctl import ThreadpoolController
 
