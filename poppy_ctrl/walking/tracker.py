@@ -19,10 +19,10 @@ two soles' and the pelvis' frame Jacobians, the CoM Jacobian; the posture task a
 on the diagonal; preallocated buffers), solves the unconstrained step with a Cholesky factorisation and calls
 DAQP only when that step leaves the box (never on the shipped walks). The QP is strictly convex (the damping),
 so an unconstrained minimiser inside the box is the QP's unique solution: the one DAQP returns too (a dual
-active-set method that starts from the unconstrained minimiser and stops at once when it is feasible). Any
-other backend, or ``fast=False``, takes the generic path (the project's IK task objects and builder); the two
-agree to rounding (measured: 5e-8 rad per tick at most, the normal equations weighing the soles 1e6 against
-the posture's 1e-2).
+active-set method that starts from the unconstrained minimiser and stops at once when it is feasible;
+Arnström, Bemporad and Axehill, IEEE TAC 2022). Any other backend, or ``fast=False``, takes the generic path
+(the project's IK task objects and builder); the two agree to rounding (measured: 5e-8 rad per tick at most,
+the normal equations weighing the soles 1e6 against the posture's 1e-2).
 
 Why the torso joint: with both soles flat the legs and the pelvis form a locked linkage (no lateral CoM
 motion at all); the CoM shifts sideways by rolling the upper body on ``abs_x``.
