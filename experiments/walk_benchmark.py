@@ -3,7 +3,8 @@
 Per scenario and whole-body tracker (ours, ``qp``, and Placo's): walk duration, generation time and its
 ratio to real time (target: >= 50x faster than real time), both wall time (the checked run) and CPU time
 (``time.process_time``, median of ``--repeat`` generations with the warm generator: wall time on a shared
-machine counts the other processes' load), min multibody ZMP margin, peak torque ratio
+machine counts the other processes' load; the repeated generations also re-use the CoM plan's QP structure,
+~15 ms of a forward walk's), min multibody ZMP margin, peak torque ratio
 (joint), max stance slip, CoM tracking error (the multibody CoM of the written samples against the plan) and
 whether every check passed. Writes
 ``walk_benchmark.csv`` (the data) then ``walk_benchmark.md`` (the table, with the environment).
