@@ -40,6 +40,15 @@ class ModelLoadError(PoppyCtrlError):
     """A robot description could not be read or is not usable (file missing, bad XML, bad chain)."""
 
 
+class OutputError(PoppyCtrlError):
+    """An output file could not be written (disk full, I/O error, permissions changed under the run); every
+    output of the command is left as it was before the run. ``path`` is the file that could not be written."""
+
+    def __init__(self, message: str, path: object = None, reason: str = ""):
+        self.path, self.reason = path, reason or message
+        super().__init__(message)
+
+
 class SolverFailed(PoppyCtrlError):
     """A numerical solver reported a failure; ``status`` keeps what it said."""
 

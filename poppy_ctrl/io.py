@@ -11,6 +11,7 @@ import csv
 import io
 import math
 import os
+import shutil
 import stat
 import tempfile
 from collections.abc import Iterator, Sequence
@@ -18,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.exceptions import InvalidInput, OutputError
 
 MAX_INPUT_BYTES = 200_000_000  # largest input file read [bytes]
 
@@ -123,24 +124,90 @@ def check_outputs(outputs: dict[str, str | Path | None], inputs: dict[str, str |
         check_output_path(path, label)
 
 
+def _target_of(filename: object, targets: Sequence[Path | None], staged: Sequence[Path | None]) -> Path | None:
+    """The output whose staged (or temporary) file is ``filename``, if any."""
+    if filename is None:
+        return None
+    name = Path(str(filename)).name
+    for target, tmp in zip(targets, staged):
+        if target is None:
+            continue
+        if name == target.name or name.startswith(f".{target.name}.") or (tmp is not None and tmp.name in name):
+            return target
+    return None
+
+
+def _backup(path: Path) -> Path | None:
+    """A second name (a hard link, else a copy) for the existing file ``path``, kept until the commit is done."""
+    if not path.exists():
+        return None
+    fd, bak = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".bak", dir=path.parent)
+    os.close(fd)
+    os.unlink(bak)
+    try:
+        os.link(path, bak)
+    except OSError:  # a file system without hard links
+        shutil.copy2(path, bak)
+    return Path(bak)
+
+
+def _commit(targets: Sequence[Path | None], staged: Sequence[Path | None]) -> None:
+    """Rename every staged file onto its target; if any rename fails, put every target back as it was."""
+    pairs = [(p, tmp) for p, tmp in zip(targets, staged) if p is not None and tmp is not None]
+    backups: list[tuple[Path, Path | None]] = []
+    done: list[tuple[Path, Path | None]] = []
+    try:
+        for p, _ in pairs:
+            backups.append((p, _backup(p)))
+        for (p, tmp), (_, bak) in zip(pairs, backups):
+            os.replace(tmp, p)
+            done.append((p, bak))
+    except BaseException:
+        for p, bak in reversed(done):  # undo: the old file back, or no file where there was none
+            with contextlib.suppress(OSError):
+                if bak is None:
+                    os.unlink(p)
+                else:
+                    os.replace(bak, p)
+        raise
+    finally:
+        for _, bak in backups:
+            if bak is not None:
+                with contextlib.suppress(OSError):
+                    os.unlink(bak)
+
+
 @contextlib.contextmanager
 def staged_outputs(paths: Sequence[str | Path | None]) -> Iterator[list[Path | None]]:
     """Temporary paths next to each of ``paths`` (``None`` stays ``None``); all are renamed onto ``paths``
-    when the block succeeds and all deleted when it fails, so a command never leaves one output of several."""
+    when the block succeeds and all deleted when it fails, so a command never leaves one output of several.
+
+    All or nothing: a failure (or Ctrl-C) while an output is written, or while the staged files are renamed
+    onto their paths, leaves every path as it was before (an existing file keeps its old content). An
+    :class:`OSError` on the way becomes :class:`~poppy_ctrl.exceptions.OutputError` naming the output.
+    """
+    targets = [None if p is None else check_output_path(p) for p in paths]
     staged: list[Path | None] = []
     try:
-        for p in paths:
-            if p is None:
-                staged.append(None)
-                continue
-            p = check_output_path(p)
-            fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".stage", dir=p.parent)
-            os.close(fd)
-            staged.append(Path(tmp))
-        yield staged
-        for p, tmp in zip(paths, staged):
-            if tmp is not None:
-                os.replace(tmp, p)
+        try:
+            for p in targets:
+                if p is None:
+                    staged.append(None)
+                    continue
+                fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".stage", dir=p.parent)
+                os.close(fd)
+                os.chmod(tmp, 0o666 & ~_umask())  # the permissions open() would give
+                staged.append(Path(tmp))
+            yield staged
+            _commit(targets, staged)
+        except (OSError, OutputError) as e:
+            names = (e.path,) if isinstance(e, OutputError) else (e.filename, e.filename2)
+            target = next((t for t in (_target_of(n, targets, staged) for n in names) if t is not None), None)
+            reason = e.reason if isinstance(e, OutputError) else (e.strerror or str(e))
+            what = f'output "{target}"' if target is not None else "the outputs"
+            raise OutputError(
+                f"{what} could not be written ({reason}); no output was written or changed", target
+            ) from None
     finally:
         for tmp in staged:
             if tmp is not None:
@@ -165,6 +232,13 @@ def atomic_write(path: str | Path, mode: str = "w", newline: str | None = "") ->
         with os.fdopen(fd, mode, **kwargs) as f:
             yield f
         os.replace(tmp, path)
+    except OSError as e:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        reason = e.strerror or str(e)
+        raise OutputError(
+            f'output "{path}" could not be written ({reason}); it was left as it was', path, reason
+        ) from None
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)

@@ -8,8 +8,8 @@ import stat
 import numpy as np
 import pytest
 
-from poppy_ctrl.exceptions import InvalidInput
-from poppy_ctrl.io import atomic_write, read_csv_columns, write_csv
+from poppy_ctrl.exceptions import InvalidInput, OutputError
+from poppy_ctrl.io import atomic_write, read_csv_columns, staged_outputs, write_csv
 
 
 def test_atomic_write_leaves_nothing_on_error(tmp_path):
@@ -72,3 +72,36 @@ def test_read_csv_columns_and_errors(tmp_path):
         read_csv_columns(tmp_path / "missing.csv", ["x"])
     with pytest.raises(InvalidInput, match="does not exist"):
         write_csv(tmp_path / "no" / "dir.csv", ["x"], [])
+
+
+def test_a_failed_commit_removes_the_outputs_that_did_not_exist_and_restores_the_others(tmp_path, monkeypatch):
+    a, b, c = tmp_path / "a.csv", tmp_path / "b.json", tmp_path / "c.json"
+    c.write_text("old c\n")
+    real = os.replace
+
+    def replace(src, dst):
+        if str(dst) == str(c):  # the last of three: a and b are already in place
+            raise OSError(28, "No space left on device", str(src), None, str(dst))
+        real(src, dst)
+
+    monkeypatch.setattr(os, "replace", replace)
+    with pytest.raises(OutputError, match=r'output ".*c\.json" could not be written \(No space left on device\)'):
+        with staged_outputs([a, None, b, c]) as (sa, none, sb, sc):
+            assert none is None
+            for s in (sa, sb, sc):
+                with atomic_write(s) as f:
+                    f.write("new\n")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.json"] and c.read_text() == "old c\n"
+
+
+def test_staged_outputs_give_normal_permissions_and_replace_all(tmp_path):
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    b.write_text("old\n")
+    with staged_outputs([a, b]) as (sa, sb):
+        sa.write_text("A\n")  # written straight into the staged file, not through atomic_write
+        sb.write_text("B\n")
+    mask = os.umask(0)
+    os.umask(mask)
+    assert stat.S_IMODE(a.stat().st_mode) == 0o666 & ~mask
+    assert (a.read_text(), b.read_text()) == ("A\n", "B\n")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.csv", "b.csv"]
