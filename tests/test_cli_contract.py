@@ -9,6 +9,7 @@ and absurd numbers. Far targets are not bad input: they give rows with converged
 from __future__ import annotations
 
 import csv
+import ctypes
 import os
 import signal
 import subprocess
@@ -127,14 +128,51 @@ def test_a_bad_urdf_names_the_line_and_no_urdfdom_noise(files):
     assert f"line {knee}:" in p.stderr, p.stderr
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH, CAP_FOWNER = 1, 2, 3  # linux/capability.h
+PR_CAPBSET_DROP = 24  # linux/prctl.h
+
+
+def _drop_root_overrides() -> None:
+    """In the child, before exec: take out of the capability bounding set what lets root ignore file
+    permissions, so the command run next (still uid 0) meets a read-only folder as any user does."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    for cap in (CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH, CAP_FOWNER):
+        if libc.prctl(PR_CAPBSET_DROP, cap, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), f"prctl(PR_CAPBSET_DROP, {cap})")
+
+
+def run_as_a_user(argv, cwd):
+    """``run``, but as root without the permission overrides (CI runs as root; the interpreter lives under
+    /root, which an unprivileged user such as nobody cannot enter, so the uid is kept and the rights dropped)."""
+    preexec = _drop_root_overrides if os.geteuid() == 0 else None
+    return subprocess.run([EXE, *argv], capture_output=True, text=True, timeout=120, cwd=cwd, preexec_fn=preexec)
+
+
 def test_read_only_folder_is_refused_before_solving(files):
-    (files / "ro").chmod(0o555)
+    ro = files / "ro"
+    ro.chmod(0o555)
     try:
-        p = run(["ik", "--targets", str(files / "t.csv"), "--out", str(files / "ro" / "o.csv")], files)
+        try:  # the test's own premise first: this user cannot create a file there
+            probe = run_as_a_user(["--version"], files)  # any harmless run, to know the child starts at all
+        except subprocess.SubprocessError as e:
+            pytest.skip(f"cannot drop root's permission overrides here (no CAP_SETPCAP?): {e}")
+        assert probe.returncode == 0, probe.stderr
+        check = subprocess.run(
+            [sys.executable, "-c", f"open({str(ro / 'x')!r}, 'w')"],
+            capture_output=True,
+            text=True,
+            preexec_fn=_drop_root_overrides if os.geteuid() == 0 else None,
+        )
+        assert check.returncode != 0 and "PermissionError" in check.stderr, "the folder must be read-only to the run"
+        p = run_as_a_user(["ik", "--targets", str(files / "t.csv"), "--out", str(ro / "o.csv")], files)
+        q = run_as_a_user(["swing", "--out", str(files / "s.csv"), "--pypot", str(ro / "m.json")], files)
     finally:
-        (files / "ro").chmod(0o755)
-    assert p.returncode == 2 and "no file can be written" in p.stderr
+        ro.chmod(0o755)
+    for r in (p, q):
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1 and "no file can be written" in lines[0], r.stderr
+    assert '--pypot "' in q.stderr, q.stderr
+    assert not any(ro.iterdir()) and not (files / "s.csv").exists()
 
 
 def test_far_targets_give_unconverged_rows(files):
