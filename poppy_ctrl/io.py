@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from poppy_ctrl import interrupt
 from poppy_ctrl.exceptions import InvalidInput, OutputError
 
 MAX_INPUT_BYTES = 200_000_000  # largest input file read [bytes]
@@ -196,6 +197,7 @@ def staged_outputs(paths: Sequence[str | Path | None]) -> Iterator[list[Path | N
                     continue
                 fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".stage", dir=p.parent)
                 os.close(fd)
+                interrupt.track(tmp)  # removed by a prompt exit on Ctrl-C too
                 os.chmod(tmp, 0o666 & ~_umask())  # the permissions open() would give
                 staged.append(Path(tmp))
             yield staged
@@ -213,6 +215,7 @@ def staged_outputs(paths: Sequence[str | Path | None]) -> Iterator[list[Path | N
             if tmp is not None:
                 with contextlib.suppress(OSError):
                     os.unlink(tmp)
+                interrupt.untrack(tmp)
 
 
 def _umask() -> int:
@@ -226,6 +229,7 @@ def atomic_write(path: str | Path, mode: str = "w", newline: str | None = "") ->
     """Open a temporary file next to ``path``; on success rename it to ``path``, on error delete it."""
     path = check_output_path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    interrupt.track(tmp)  # removed by a prompt exit on Ctrl-C too
     os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the permissions open() would
     try:
         kwargs = {"newline": newline} if "b" not in mode else {}
@@ -243,6 +247,8 @@ def atomic_write(path: str | Path, mode: str = "w", newline: str | None = "") ->
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+    finally:
+        interrupt.untrack(tmp)
 
 
 def write_csv(path: str | Path, header: Sequence[str], rows: Sequence[Sequence[object]]) -> None:

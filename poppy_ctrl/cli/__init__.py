@@ -10,12 +10,15 @@ from __future__ import annotations
 import argparse
 import importlib
 import re
+import signal
 import sys
+import threading
 import warnings
+from contextlib import nullcontext
 
 import numpy as np
 
-from poppy_ctrl import __version__
+from poppy_ctrl import __version__, interrupt
 from poppy_ctrl.exceptions import PoppyCtrlError
 
 PROG = "poppy-ctrl"
@@ -48,9 +51,21 @@ def get_argument_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command line; ``argv`` None: ``sys.argv`` (the program itself, which then ends on the result)."""
+    try:
+        return _main(argv)
+    finally:
+        if argv is None and threading.current_thread() is threading.main_thread():
+            # The outcome is decided: a Ctrl-C during the interpreter's shutdown would only print a traceback.
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _main(argv: list[str] | None) -> int:
     try:  # Ctrl-C while the sub-commands' libraries are imported is an interruption too
         args = get_argument_parser().parse_args(argv)
-        with warnings.catch_warnings(), np.errstate(all="ignore"):
+        # Ctrl-C held up in native code ends the process at once; not in demo, which writes its index then
+        prompt = interrupt.exit_promptly(130, f"{PROG}: interrupted") if args.command != "demo" else nullcontext()
+        with prompt, warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore", RuntimeWarning)  # numpy overflow noise: results are checked instead
             return int(args.func(args) or 0)
     except PoppyCtrlError as e:

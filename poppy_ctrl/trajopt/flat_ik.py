@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from poppy_ctrl.interrupt import interruptible
 from poppy_ctrl.kinematics.robot import Chain
 from poppy_ctrl.trajopt.symbolic_fk import symbolic_placement
 
@@ -53,6 +54,7 @@ class FlatIKResult:
 class FlatFootIK:
     """Flat-foot IK on a base->sole chain (CasADi-evaluated residuals and Jacobians)."""
 
+    @interruptible()  # Ctrl-C inside CasADi is raised, not swallowed (poppy_ctrl.interrupt)
     def __init__(self, chain: Chain):
         self.chain = chain
         n = chain.n

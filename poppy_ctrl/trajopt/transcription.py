@@ -50,6 +50,7 @@ import casadi as ca
 import numpy as np
 
 from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.interrupt import interruptible
 from poppy_ctrl.kinematics.robot import Chain
 from poppy_ctrl.trajopt.request import OBSTACLE_MARGIN, OBSTACLE_RAMP, SOLE_HALF_LENGTH, SOLE_HALF_WIDTH
 from poppy_ctrl.trajopt.symbolic_fk import fk_function
@@ -139,6 +140,7 @@ class SwingNLP:
     bound, so neighbouring steps re-use the same solver.
     """
 
+    @interruptible()  # building it runs CasADi C++ that may swallow a Ctrl-C
     def __init__(
         self,
         chain: Chain,
@@ -402,6 +404,7 @@ class SwingNLP:
         viol = np.maximum(np.maximum(lbg - gv, gv - ubg), 0.0)
         return {name: float(viol[idx].max()) if idx.size else 0.0 for name, idx in self._row_index.items()}
 
+    @interruptible()  # IPOPT stops on Ctrl-C and reports a failure, fatrop ignores it: both raise here
     def solve(
         self,
         p: np.ndarray,

@@ -22,6 +22,7 @@ import casadi as ca
 import numpy as np
 
 from poppy_ctrl.exceptions import TrajectoryInfeasible
+from poppy_ctrl.interrupt import interruptible
 
 YAW_SCALE = 0.05  # [m/rad] weights yaw jerk like a 5 cm lever arm
 
@@ -61,6 +62,7 @@ class FootPath:
 class WorldSwingOptimizer:
     """Builds the NLP once (``N`` intervals); :meth:`plan` solves it for one swing."""
 
+    @interruptible()  # Ctrl-C inside CasADi is raised, not swallowed (poppy_ctrl.interrupt)
     def __init__(self, intervals: int = 16, slope: float = 2.0, edge_fraction: float = 0.3):
         self.N = N = intervals
         opti = ca.Opti()
@@ -96,6 +98,7 @@ class WorldSwingOptimizer:
         self.opti, self.J, self.X = opti, J, X
         self._last = None
 
+    @interruptible()  # an interrupted IPOPT raises RuntimeError: it becomes KeyboardInterrupt, not infeasible
     def plan(self, start, end, duration: float, clearance: float) -> FootPath:
         """The swing from ``start`` to ``end`` ((x, y, yaw) on the ground) in ``duration`` [s] with
         ``clearance`` [m] at mid-swing. Raises :class:`TrajectoryInfeasible` if IPOPT fails."""

@@ -1,0 +1,192 @@
+"""Ctrl-C inside CasADi: exit 130 at once, one line on stderr, nothing written.
+
+CasADi swallows a KeyboardInterrupt raised inside its C++ (IPOPT reports a failed solve, fatrop runs on), and
+``casadi.nlpsol`` runs for up to a second or more in C++ without returning to Python. The subprocess tests
+mark the moment the command enters the C++ call (a line on stdout from a wrapper around the real call), send
+SIGINT just after it, and time the exit. The in-process test checks the library side: an interrupted solve
+raises KeyboardInterrupt instead of returning a failure the planner would answer with its next solver.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+MAX_LATENCY = 3.0  # [s] this test's bound from SIGINT to the process's end (measured median: ~0.4 s)
+MAX_MESSAGE_LATENCY = 1.0  # [s] from SIGINT to the "interrupted" line (measured: <= 0.26 s; the N=20 build
+# alone takes 0.9-1.6 s on the 2-core development machine, so waiting for it to return would exceed this)
+
+DRIVER = r"""
+import sys
+import time
+from poppy_ctrl.trajopt import transcription
+
+where, argv = sys.argv[1], sys.argv[2:]
+real_build, real_solve = transcription.SwingNLP._make_solver, transcription.SwingNLP.solve
+
+
+def mark(text, nlp):
+    sys.stdout.write(f"{text} N={nlp.N} {time.monotonic()!r}\n")
+    sys.stdout.flush()
+
+
+def build(self, solver, user):  # casadi.nlpsol: the Hessian and Jacobians derived in C++
+    mark("enter build", self)
+    f = real_build(self, solver, user)
+    mark("left build", self)
+    return f
+
+
+def solve(self, *args, **kwargs):
+    mark("enter solve", self)
+    r = real_solve(self, *args, **kwargs)
+    mark("left solve", self)
+    return r
+
+
+if where == "build":
+    transcription.SwingNLP._make_solver = build
+else:
+    transcription.SwingNLP.solve = solve
+from poppy_ctrl.cli import main
+
+sys.exit(main(argv))
+"""
+
+# --clearance 0.15 cannot be met: the planner goes through fatrop and IPOPT at N = 12 and N = 20 (builds and
+# solves of a second each), so every moment is inside CasADi; --pypot gives a second output to leave unwritten.
+SWING = ["swing", "--out", "s.csv", "--pypot", "s.json", "--clearance", "0.15"]
+
+
+@pytest.mark.parametrize(("where", "n"), [("build", 20), ("solve", 12)])
+def test_ctrl_c_inside_casadi_exits_130_at_once_with_nothing_written(tmp_path, where, n):
+    """SIGINT inside casadi.nlpsol building the N=20 NLP (the longest C++ call), or inside the first fatrop
+    solve (which ignores it and, before, ended with exit 2: "infeasible", after trying every other solve)."""
+    proc = subprocess.Popen(
+        [sys.executable, "-c", DRIVER, where, *SWING],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    err_lines: list[tuple[float, str]] = []
+    reader = threading.Thread(target=lambda: err_lines.extend((time.monotonic(), x) for x in proc.stderr))
+    try:
+        reader.start()
+        for line in proc.stdout:  # until the command enters the C++ call for this N
+            if line.startswith(f"enter {where} N={n} "):
+                break
+        else:
+            pytest.fail(f"the command never entered the {where} of N={n}: {err_lines}")
+        time.sleep(0.02)
+        sent = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=60)
+        latency = time.monotonic() - sent
+        out = proc.stdout.read()
+        reader.join(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    err = "".join(x for _, x in err_lines)
+    assert proc.returncode == 130, f"exit {proc.returncode}: {err[-2000:]}"
+    assert err == "poppy-ctrl: interrupted\n", f"stderr must be the one line: {err!r}"
+    assert err_lines[0][0] - sent < MAX_MESSAGE_LATENCY, f"interrupted after {err_lines[0][0] - sent:.2f} s"
+    assert latency < MAX_LATENCY, f"the process ended {latency:.2f} s after SIGINT"
+    assert not [m for m in out.splitlines() if m.startswith("enter")], f"nothing more entered: {out}"
+    assert list(tmp_path.iterdir()) == [], "nothing written, no temporary file left"
+
+
+def test_ctrl_c_during_the_normal_python_path_still_exits_130(tmp_path):
+    """SIGINT while the command runs Python code (endpoint IK, checks) is honoured as before."""
+    p = subprocess.Popen(
+        [sys.executable, "-m", "poppy_ctrl", *SWING], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    time.sleep(1.0)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and err == b"poppy-ctrl: interrupted\n", (p.returncode, err)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("solver", ["ipopt", "fatrop"])
+def test_an_interrupted_solve_raises_instead_of_failing(solver):
+    from poppy_ctrl.cli import get_argument_parser
+    from poppy_ctrl.cli.swing import request_from_args
+    from poppy_ctrl.trajopt.swing import Margins, SwingOptions, SwingPlanner
+
+    request = request_from_args(get_argument_parser().parse_args(["swing", "--out", "x.csv", "--clearance", "0.15"]))
+    planner = SwingPlanner(options=SwingOptions(solver=solver))
+    nlp = planner.nlp("left", 0, solver, 20)
+    request, q0, q1 = planner.endpoints(request)
+    p = planner._parameters(nlp, request, q0, q1, Margins())
+    w0 = planner.initial_guess(request, nlp, q0, q1)
+    t0 = time.perf_counter()
+    plain = nlp.solve(p, request.duration, w0)
+    t_plain = time.perf_counter() - t0
+    assert not plain.success, "the premise: an NLP that runs until its iteration limit"
+    timer = threading.Timer(min(0.1, t_plain / 4), os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            nlp.solve(p, request.duration, w0)
+    finally:
+        timer.cancel()
+    # and the solver still works afterwards (the handler and stderr are restored)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    again = nlp.solve(p, request.duration, w0)
+    assert again.iterations == plain.iterations and np.allclose(again.w, plain.w)
+
+
+NATIVE = r"""
+import contextlib, ctypes, signal, sys
+from poppy_ctrl import interrupt
+
+prompt = sys.argv[1] == "prompt"
+libc = ctypes.CDLL(None)
+with interrupt.exit_promptly(130, "demo: interrupted") if prompt else contextlib.nullcontext():
+    try:
+        with interrupt.interruptible():
+            # A native call that never looks at signals, for 3 s: SIGINT blocked in this thread (the
+            # process's C-level handler still runs, in another thread), ctypes releasing the GIL like CasADi.
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+            print("in", flush=True)
+            libc.sleep(3)
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+            print("returned", flush=True)
+    except KeyboardInterrupt:
+        print("KeyboardInterrupt", flush=True)
+        sys.exit(7)
+"""
+
+
+@pytest.mark.parametrize("prompt", [True, False])
+def test_a_native_call_deaf_to_sigint(prompt):
+    """With exit_promptly the watchdog ends the process GRACE after SIGINT; without it (a library user, the
+    demo) the call runs to its end and the interruption is raised then: it is never lost."""
+    p = subprocess.Popen(
+        [sys.executable, "-c", NATIVE, "prompt" if prompt else "library"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert p.stdout.readline() == "in\n"
+    time.sleep(0.05)
+    sent = time.monotonic()
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=30)
+    took = time.monotonic() - sent
+    if prompt:
+        assert (p.returncode, out, err) == (130, "", "demo: interrupted\n")
+        assert took < MAX_MESSAGE_LATENCY, took
+    else:
+        assert (p.returncode, out, err) == (7, "KeyboardInterrupt\n", ""), "raised as soon as the call returned"
+        assert took > 2.0, "the call ran to its end"
