@@ -39,6 +39,8 @@ def _kind(st: os.stat_result) -> str:
 
 def check_input_path(path: str | Path, label: str = "input file", error: type[Exception] = InvalidInput) -> Path:
     """``path`` as a Path if it is an existing regular file, else ``error`` saying what it is instead."""
+    if str(path) == "":
+        raise error(f'{label} "" is not a file name; give a file path')
     path = Path(path)
     try:
         st = path.stat()
@@ -76,12 +78,12 @@ def check_output_path(path: str | Path, label: str = "output path") -> Path:
     non-directory parent, a folder where no file can be created (read-only, ``/proc``), a read-only file.
     The CLI calls this before any work, so a bad ``--out`` fails at once; :func:`atomic_write` calls it too.
     """
-    path = Path(path)
     if str(path) in ("", "-"):
         raise InvalidInput(f'{label} "{path}" is not a file name; give a file path')
+    path = Path(path)
     try:
         st = path.stat()
-    except FileNotFoundError:
+    except (FileNotFoundError, NotADirectoryError):  # the folder checks below say which
         st = None
     except OSError as e:
         raise InvalidInput(f'{label} "{path}" cannot be used: {e.strerror}') from None
@@ -103,6 +105,29 @@ def check_output_path(path: str | Path, label: str = "output path") -> Path:
     return path
 
 
+def check_output_dir(path: str | Path, label: str = "output folder") -> Path:
+    """``path`` as a Path if it is a folder files can be written into, or can be made as one (its parents
+    too), else :class:`InvalidInput` naming it and why (an empty name, a file, ``/proc``, read-only)."""
+    if str(path) == "":
+        raise InvalidInput(f'{label} "" is not a folder name; give a folder path')
+    path = Path(path)
+    existing = path
+    while not existing.exists():  # the nearest existing ancestor decides whether it can be made
+        if existing.parent == existing:
+            break
+        existing = existing.parent
+    if not existing.is_dir():
+        what = "is" if existing == path else f'is inside "{existing}", which is'
+        raise InvalidInput(f'{label} "{path}" {what} not a folder; give a folder path')
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".probe.", dir=existing)
+    except OSError as e:
+        raise InvalidInput(f'{label} "{path}": no file can be written in "{existing}" ({e.strerror})') from None
+    os.close(fd)
+    os.unlink(probe)
+    return path
+
+
 def _same(a: Path, b: Path) -> bool:
     try:
         return a.resolve() == b.resolve() or (a.exists() and b.exists() and os.path.samefile(a, b))
@@ -113,6 +138,9 @@ def _same(a: Path, b: Path) -> bool:
 def check_outputs(outputs: dict[str, str | Path | None], inputs: dict[str, str | Path | None] | None = None) -> None:
     """Check every output before any work: each writable (:func:`check_output_path`), none of them one of the
     ``inputs`` or another output. Keys are the option names the messages use (``"--out"``); ``None`` values skip."""
+    for k, v in outputs.items():
+        if v is not None and str(v) in ("", "-"):  # before Path("") becomes "."
+            check_output_path(v, k)
     outs = [(k, Path(v)) for k, v in outputs.items() if v is not None]
     ins = [(k, Path(v)) for k, v in (inputs or {}).items() if v is not None]
     for i, (label, path) in enumerate(outs):

@@ -29,13 +29,14 @@ COMMANDS = ("fk", "ik", "demo", "swing", "walk", "view", "simulate")
 class OneLineParser(argparse.ArgumentParser):
     """argparse with a one-line error message (exit 2) instead of usage + message.
 
-    Values that start with a minus and a digit (``--q -0.1,0,0.5,0,0``) are read as values, not options:
-    argparse would only do so for a single negative number. No option of ours starts with ``-<digit>``.
+    Values that start with a minus and a digit (``--q -0.1,0,0.5,0,0``), ``-inf`` or ``-nan`` are read as
+    values, not options (so the range check can name them): argparse would only do so for a single negative
+    number. No option of ours starts with ``-<digit>``, ``-i`` or ``-n``.
     """
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
-        self._negative_number_matcher = re.compile(r"^-\.?\d")
+        self._negative_number_matcher = re.compile(r"^-(\.?\d|inf|nan)", re.IGNORECASE)
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message}\n")

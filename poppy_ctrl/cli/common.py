@@ -8,6 +8,7 @@ import math
 import numpy as np
 
 from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.io import check_input_path, check_outputs
 from poppy_ctrl.kinematics.robot import DEFAULT_BASE, DEFAULT_TIP, Chain, RobotModel
 from poppy_ctrl.model.params import MODELS
 
@@ -73,6 +74,22 @@ def check_range(name: str, value, lo: float, hi: float, unit: str = "", lo_open:
             f"{name} = {value!r} {unit}".rstrip() + f" is out of range; allowed: {left}{lo:g}, {hi:g}] {unit}".rstrip()
         )
     return v
+
+
+def check_files(inputs: dict[str, str | None], outputs: dict[str, str | None]) -> None:
+    """Before any work: each input (``{"walk": path}``, named "walk file" in messages) an existing regular
+    file, each output (``{"--out": path}``) writable and neither an input nor another output."""
+    for name, path in inputs.items():
+        if path is not None:
+            check_input_path(path, f"{name} file")
+    check_outputs(outputs, inputs)
+
+
+def check_vector_ranges(name: str, values, ranges: list[tuple[str, float, float, str, bool]]) -> None:
+    """Each entry of ``values`` (from :func:`parse_vector`) in its ``(label, lo, hi, unit, lo_open)`` range;
+    the message names the option, the entry and its allowed range."""
+    for v, (label, lo, hi, unit, lo_open) in zip(values, ranges):
+        check_range(f"{name} {label}", float(v), lo, hi, unit, lo_open)
 
 
 def to_rad(values: np.ndarray, units: str) -> np.ndarray:

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import poppy_ctrl
 from poppy_ctrl.exceptions import PoppyCtrlError
-from poppy_ctrl.io import atomic_write
+from poppy_ctrl.io import atomic_write, check_output_dir
 
 DEFAULT_OUT = "outputs/demo"
 MARKER = ".poppy-ctrl-demo"  # file inside every folder the demo wrote; only those are ever replaced
@@ -262,4 +262,5 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_output_dir(args.out, "--out")
     return run_demo(args.out, args.full)

@@ -14,14 +14,16 @@ from __future__ import annotations
 import argparse
 import math
 
-from poppy_ctrl.cli.common import UNITS, parse_vector
+from poppy_ctrl.cli.common import UNITS, check_files, check_range, check_vector_ranges, parse_vector
 from poppy_ctrl.exceptions import InvalidInput
-from poppy_ctrl.io import check_output_path
 
 MODELS = ("paper", "real")
 TIMESTEP_RANGE = (0.001, 0.002)  # [s] the physics step the issue allows
 DEFAULT_TIMESTEP = 0.002  # [s]
 P_GAIN_MAX = 254  # the MX firmware's P gain register is one byte (0-254)
+MAX_HOLD = 60.0  # [s] longest hold of the last goal after the walk
+MAX_PUSH_TIME = 3600.0  # [s] latest push start and longest push
+MAX_PUSH_FORCE = 1000.0  # [N] largest push force component (the robot weighs about 35 N)
 
 
 def add_parser(sub) -> None:
@@ -64,23 +66,27 @@ def add_parser(sub) -> None:
 def parse_push(text: str):
     from poppy_ctrl.sim.replay import Push
 
-    t, fx, fy, dur = parse_vector(text, "--push", 4)
+    values = parse_vector(text, "--push", 4)
+    check_vector_ranges(
+        f'--push "{text}"',
+        values,
+        [
+            ("T", 0.0, MAX_PUSH_TIME, "s", False),
+            ("FX", -MAX_PUSH_FORCE, MAX_PUSH_FORCE, "N", False),
+            ("FY", -MAX_PUSH_FORCE, MAX_PUSH_FORCE, "N", False),
+            ("DURATION", 0.0, MAX_PUSH_TIME, "s", True),
+        ],
+    )
+    t, fx, fy, dur = (float(v) for v in values)
     return Push(t, fx, fy, dur)
 
 
 def run(args: argparse.Namespace) -> int:
-    outputs = [(args.out, "--out"), (args.save_model, "--save-model"), (args.report, "--report")]
-    for path, label in outputs:
-        if path is not None:
-            check_output_path(path, label)
-    paths = [str(p) for p, _ in outputs if p is not None]
-    if len(set(paths)) != len(paths):
-        raise InvalidInput(f"--out, --save-model and --report must be different files, got {paths}")
+    check_files({"walk": args.walk}, {"--out": args.out, "--save-model": args.save_model, "--report": args.report})
     lo, hi = TIMESTEP_RANGE
     if not (math.isfinite(args.timestep) and lo - 1e-12 <= args.timestep <= hi + 1e-12):
         raise InvalidInput(f"--timestep {args.timestep} s is outside [{lo}, {hi}] s")
-    if not (math.isfinite(args.hold) and args.hold >= 0):
-        raise InvalidInput(f"--hold {args.hold} s must be a finite number >= 0")
+    check_range("--hold", args.hold, 0.0, MAX_HOLD, "s")
     if not (math.isfinite(args.p_gain) and 1 <= args.p_gain <= P_GAIN_MAX):
         raise InvalidInput(f"--p-gain {args.p_gain} is outside [1, {P_GAIN_MAX}] (the MX firmware's P register)")
     pushes = [parse_push(s) for s in args.push]

@@ -10,14 +10,16 @@ stop the server and leave no process or port behind.
 from __future__ import annotations
 
 import argparse
-import math
 import signal
 import sys
 import time
 
+from poppy_ctrl.cli.common import check_files, check_range
 from poppy_ctrl.exceptions import InvalidInput
 
 POLL = 0.2  # [s] how often server mode checks that its server is alive
+SPEED_RANGE = (0.01, 100.0)  # playback speed, 1 = real time
+RATE_RANGE = (0.1, 1000.0)  # [Hz] display frame rate (a file's own rate is at most its control rate)
 
 
 def add_parser(sub) -> None:
@@ -50,17 +52,15 @@ def _on_sigterm(signum, frame):
 
 
 def run(args: argparse.Namespace) -> int:
-    from poppy_ctrl.io import check_output_path
     from poppy_ctrl.viewer import MeshcatServer, ViewerServerError, build_scene, export_html, read_trajectory
 
-    if not (math.isfinite(args.speed) and args.speed > 0):
-        raise InvalidInput(f"--speed {args.speed!r} must be a positive number (1 = real time)")
+    check_range("--speed", args.speed, *SPEED_RANGE)
+    check_range("--rate (display rate)", args.rate, *RATE_RANGE, "Hz")
     if args.port is not None and not 1 <= args.port <= 65535:
         raise InvalidInput(f"--port {args.port} must be in 1..65535")
-    if args.html is not None:
-        if args.port is not None:
-            raise InvalidInput("--port applies to the live viewer; --html writes a file and starts no server")
-        check_output_path(args.html, "--html")
+    if args.html is not None and args.port is not None:
+        raise InvalidInput("--port applies to the live viewer; --html writes a file and starts no server")
+    check_files({"trajectory": args.trajectory}, {"--html": args.html})
     traj = read_trajectory(args.trajectory, units=args.units, model=args.model)
     scene = build_scene(traj, rate=args.rate)
     if args.html is not None:

@@ -21,6 +21,7 @@ message suggesting the other unit.
 from __future__ import annotations
 
 import csv
+import io
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -30,7 +31,7 @@ import numpy as np
 import pinocchio as pin
 
 from poppy_ctrl.exceptions import InvalidInput, UnknownName
-from poppy_ctrl.io import write_csv
+from poppy_ctrl.io import read_text, write_csv
 from poppy_ctrl.kinematics.robot import RobotModel
 from poppy_ctrl.model.urdf_gen import MODELS
 
@@ -132,12 +133,10 @@ def _show(v: float, units: str) -> str:
 
 # ------------------------------------------------------------------------------------------------ CSV input
 def _read_table(path: Path) -> tuple[list[str], list[list[str]]]:
-    if not path.is_file():
-        raise InvalidInput(f'trajectory file "{path}" does not exist')
+    text = read_text(path, "trajectory file")  # a directory, a device, a missing or non-UTF-8 file: named
     try:
-        with path.open(newline="") as f:
-            rows = [r for r in csv.reader(f) if r and any(c.strip() for c in r)]
-    except (OSError, UnicodeDecodeError, csv.Error) as e:
+        rows = [r for r in csv.reader(io.StringIO(text, newline="")) if r and any(c.strip() for c in r)]
+    except csv.Error as e:
         raise InvalidInput(f'trajectory file "{path}" cannot be read as CSV: {e}') from None
     if not rows:
         raise InvalidInput(f'trajectory file "{path}" is empty; expected a CSV header')

@@ -15,6 +15,7 @@ degrees with ``units="deg"``.
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +24,7 @@ import numpy as np
 import pinocchio as pin
 
 from poppy_ctrl.exceptions import InvalidInput, JointLimitViolation
-from poppy_ctrl.io import write_csv
+from poppy_ctrl.io import read_text, write_csv
 from poppy_ctrl.kinematics.robot import RobotModel
 
 PHASES = ("double", "left", "right")
@@ -197,13 +198,12 @@ class WalkTrajectory:
         """
         _check_units(units)
         path = Path(path)
-        if not path.is_file():
-            raise InvalidInput(f'walk file "{path}" does not exist')
+        text = read_text(path, "walk file")  # a directory, a device, a missing or non-UTF-8 file: named
         names = tuple(robot.model.names[2:])
         if not robot.floating:
             raise InvalidInput(f'model "{robot.source}" is fixed-base; a walk needs the floating-base model')
         numeric = ("t", *BASE_COLUMNS, *names, *COM_COLUMNS, *ZMP_COLUMNS, *SOLE_COLUMNS)
-        with path.open(newline="") as f:
+        with io.StringIO(text, newline="") as f:
             reader = csv.reader(f)
             try:
                 header = [h.strip() for h in next(reader)]
