@@ -57,6 +57,7 @@ AGREE_MIN_DIST = 0.02
 MU_MAX = 1e12  # relative LM damping beyond which no descent step exists (a stall)
 MU_STALL = 1e6  # above this, a backend failure is taken as a stall (steps are ~1e-6 of Gauss-Newton's)
 MU_MIN = 1e-10  # floor of the relative LM damping: keeps the QP Hessian well conditioned for every backend
+SEED_POOL = 256  # in-limit configurations (and their tips) the restarts are drawn from, nearest tip first
 
 
 class IKProblemBuilder:
@@ -196,10 +197,15 @@ class QPSolver(IKSolver):
         self.builder = IKProblemBuilder(chain.n)
         # Restart seeds: the middle of the joint ranges first (far from the stretched-leg singularity and
         # from every limit; measured: mean QP solves 8.3 -> 7.2, p95 24 -> 16 on 2000 leg targets), then
-        # uniform draws inside the limits.
-        self.seeds = chain.random_q(np.random.default_rng(seed), size=self.max_restarts)
-        if self.max_restarts:
-            self.seeds[0] = 0.5 * (chain.lower + chain.upper)
+        # configurations of a fixed pool of uniform in-limit draws, nearest tip to the target first: the
+        # same draws for every target let a family of targets (a hip near its limit) stall from each of the
+        # first few, so that "agreeing" seeds ended the search at a reachable target (1 % of them on a
+        # 3-DOF leg).
+        self.seed_pool = chain.random_q(
+            np.random.default_rng(seed), size=max(SEED_POOL, self.max_restarts) if self.max_restarts else 0
+        )
+        self.seed_tips = np.array([chain.fk(q) for q in self.seed_pool]).reshape(-1, 3)
+        self.middle = 0.5 * (chain.lower + chain.upper)
 
     # ----------------------------------------------------------------- one local solve
     def _local(self, q: np.ndarray, rec: PathRecorder, budget: list[int], deadline: float | None, best: list):
@@ -294,7 +300,11 @@ class QPSolver(IKSolver):
             if best_m > AGREE_MIN_DIST and sum(abs(e - best_m) <= AGREE_TOL for e in ends) >= self.agree:
                 status = "best_confirmed"  # several seeds end at the same distance: likely the closest point
                 break
-            seed = self.seeds[restarts]
+            if restarts == 0:
+                seed = self.middle
+                order = np.argsort(np.sum((self.seed_tips - target) ** 2, axis=1), kind="stable")
+            else:
+                seed = self.seed_pool[order[restarts - 1]]
             restarts += 1
             tip = self.chain.fk(seed)
             rec.add(seed, tip)  # a jump between in-limit configurations
