@@ -133,7 +133,7 @@ def test_an_interrupted_solve_raises_instead_of_failing(solver):
     plain = nlp.solve(p, request.duration, w0)
     t_plain = time.perf_counter() - t0
     assert not plain.success, "the premise: an NLP that runs until its iteration limit"
-    timer = threading.Timer(min(0.1, t_plain / 4), os.kill, (os.getpid(), signal.SIGINT))
+    timer = threading.Timer(t_plain / 10, os.kill, (os.getpid(), signal.SIGINT))  # early in the same solve
     timer.start()
     try:
         with pytest.raises(KeyboardInterrupt):
