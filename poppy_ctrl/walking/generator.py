@@ -16,6 +16,7 @@ Units: SI; world frame x forward, y left, z up, ground z = 0.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -29,8 +30,10 @@ from poppy_ctrl.model import params as P
 from poppy_ctrl.trajopt.world_swing import FootPath, WorldSwingOptimizer
 from poppy_ctrl.walking.com_plan import GRAVITY, ComPlan, HeightProfile, height_profile, plan_com
 from poppy_ctrl.walking.footsteps import Footstep, Phase, SolePose, Timing, support_sequence
+from poppy_ctrl.walking.pelvis_yaw import ClosureSolver, offset_at, pelvis_yaw_offsets
 from poppy_ctrl.walking.tracker import TickTargets, TrackerWeights, WholeBodyTracker
 
+SIDE_STEP_YAW_SIGN = 1.0
 CLEARANCE_MARGIN = 1e-3  # [m] the swing path clears the requested height by this much (tracking error)
 
 
@@ -211,7 +214,14 @@ class WalkGenerator:
         q0[2] = -float(robot.frame_placement(q0, "l_sole").translation[2]) + q0[2]
         com0 = pin.centerOfMass(robot.model, robot.model.createData(), q0)
         z = float(com0[2]) if spec.com_height is None else float(spec.com_height)
+        # Side steps: the pelvis yaw that closes every double support narrower than the zero-pose width
+        # (None for every other walk: the pelvis keeps the feet's mean yaw).
+        yaw_offsets = pelvis_yaw_offsets(ClosureSolver(robot, posture), phases, SIDE_STEP_YAW_SIGN)
         start_targets = self._targets(0.0, phases, {}, np.array([*mid, z]))
+        if yaw_offsets is not None:
+            start_targets = dataclasses.replace(
+                start_targets, pelvis_rotation=_rz(offset_at(0.0, phases, yaw_offsets)) @ start_targets.pelvis_rotation
+            )
         q0 = tracker.settle(q0, start_targets)
         end = phases[-1]
         c_end = np.array([(end.left.x + end.right.x) / 2, (end.left.y + end.right.y) / 2])
@@ -240,6 +250,13 @@ class WalkGenerator:
         offset = None
         # The tick targets but the CoM (and posture), the same in every pass: computed once.
         ticks = [self._targets(float(t), phases, paths, None) for t in times]
+        if yaw_offsets is not None:
+            ticks = [
+                dataclasses.replace(
+                    tk, pelvis_rotation=_rz(offset_at(float(t), phases, yaw_offsets)) @ tk.pelvis_rotation
+                )
+                for t, tk in zip(times, ticks, strict=True)
+            ]
         for _pass in range(spec.correction_passes + 1):
             plan = plan_com(
                 phases, height, g.foot_length, g.foot_width, spec.zmp_margin, mid, c_end,
