@@ -21,6 +21,8 @@ ROOT = Path(__file__).resolve().parents[1]
 POPPY = str(Path(sys.executable).with_name("poppy-ctrl"))
 SCENARIOS = sorted((ROOT / "tasks").glob("walk_*.toml"))
 ZMP_MARGIN = 0.005  # [m] this test's own requirement on the written walks
+SIDE_TOL = 1e-4  # [m] the side walk's soles where its command puts them
+SIDE_COM_TOL = 1e-3  # [m] its CoM at the end, at rest, over the middle of the feet
 TORQUE_MAX = 0.7  # peak torque / stall torque (issue 9)
 
 
@@ -30,7 +32,7 @@ def run(*argv, timeout=600):
 
 def test_the_required_scenarios_are_shipped():
     names = {p.stem for p in SCENARIOS}
-    for kind in ("in_place", "forward", "turn"):  # side steps: not feasible yet (README, Walking)
+    for kind in ("in_place", "forward", "turn", "side"):
         assert {f"walk_{kind}_paper", f"walk_{kind}_real"} <= names, f"{kind} on both models"
     assert "walk_quasi_static_real" in names
 
@@ -59,6 +61,8 @@ def test_every_shipped_walk_passes_the_checks_read_back_from_its_csv(path, tmp_p
         rep_sim = assert_report_truthful(sim, out, sim_rep)
         if loop == "closed":
             assert not rep_sim["fell"], f"closed loop fell at {rep_sim['fall_time_s']} s"
+    if "side" in path.stem:
+        _assert_moves_sideways(path, out, sc.spec.model)
     if "quasi_static" in path.stem:  # the CoM over the stance sole at every instant of single support
         import numpy as np
         import pinocchio as pin
@@ -72,6 +76,44 @@ def test_every_shipped_walk_passes_the_checks_read_back_from_its_csv(path, tmp_p
             local = sole.rotation.T @ (com - sole.translation)
             assert abs(local[0]) < 0.072 and abs(local[1]) < 0.026, f"CoM off the {ph} sole at t={traj.t[k]}"
         assert np.isfinite(local).all()
+
+
+def _assert_moves_sideways(scenario: Path, csv_path: Path, model: str) -> None:
+    """The written side walk: feet and CoM moved sideways by the command's amount (read from the CSV), the
+    narrow double support really narrower, and the pelvis yaw inside what both hip_z ranges allow."""
+    import csv
+    import math
+    import tomllib
+
+    import numpy as np
+
+    from poppy_ctrl.model import params as P
+
+    cmd = tomllib.loads(scenario.read_text())["walk"]
+    assert cmd["steps"] % 2 == 0 and cmd.get("length", 0.0) == 0.0 and cmd.get("turn_deg", 0.0) == 0.0
+    lateral, pairs = cmd["lateral"], cmd["steps"] // 2
+    with csv_path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    col = {k: np.array([float(r[k]) for r in rows]) for k in rows[0] if k != "phase"}
+    double = np.array([r["phase"] == "double" for r in rows])
+    width0 = col["l_sole_y"][0] - col["r_sole_y"][0]
+    for c in ("l_sole_y", "r_sole_y", "com_y"):
+        moved = col[c][-1] - col[c][0]
+        tol = SIDE_COM_TOL if c == "com_y" else SIDE_TOL
+        assert abs(moved - pairs * lateral) <= tol, f"{c} moved {moved:.5f} m, commanded {pairs * lateral} m"
+    for c in ("l_sole_x", "r_sole_x", "com_x"):
+        assert abs(col[c][-1] - col[c][0]) <= SIDE_COM_TOL, f"{c} moved forward: a side walk"
+    width = (col["l_sole_y"] - col["r_sole_y"])[double]
+    assert abs(width.min() - (width0 - abs(lateral))) <= SIDE_TOL, "the trailing foot closed in by |lateral|"
+    assert abs(width[-1] - width0) <= SIDE_TOL, "and the leading foot opened out again"
+    qw, qx, qy, qz = (col[f"base_q{a}"] for a in "wxyz")
+    yaw = np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+    # The soles keep yaw 0, so each hip_z turns by minus the pelvis yaw: both ranges bound it.
+    lo = {j: math.radians(P.model_range_deg(model, j)[0]) for j in ("l_hip_z", "r_hip_z")}
+    hi = {j: math.radians(P.model_range_deg(model, j)[1]) for j in ("l_hip_z", "r_hip_z")}
+    assert yaw.max() <= -max(lo.values()) and yaw.min() >= -min(hi.values()), f"pelvis yaw {np.degrees(yaw.max())}"
+    for j in lo:
+        assert lo[j] <= col[j].min() and col[j].max() <= hi[j], f"{j} outside its range"
 
 
 def _scenario(tmp_path, body: str) -> Path:

@@ -6,7 +6,8 @@
 3. a world-frame swing path per step (:mod:`poppy_ctrl.trajopt.world_swing`, CasADi);
 4. the whole-body tracker (:mod:`tracker`) at every control tick: stance soles fixed, swing sole on its
    path, CoM on its plan (horizontal) and on the height profile (vertical: constant, or higher in single
-   support), pelvis level and turning with the feet;
+   support), pelvis level and turning with the feet (side steps: yawed as well by the angle that closes each
+   double support narrower than the zero-pose width, :mod:`pelvis_yaw`);
 5. a second pass: the multibody ZMP of the first pass (the centroidal momentum rate of the tracked motion)
    minus the pendulum's is added to the pendulum model, the CoM is re-planned and re-tracked, so the ZMP the
    checker computes from the written trajectory is the one the plan kept inside the polygons.
@@ -33,6 +34,8 @@ from poppy_ctrl.walking.footsteps import Footstep, Phase, SolePose, Timing, supp
 from poppy_ctrl.walking.pelvis_yaw import ClosureSolver, offset_at, pelvis_yaw_offsets
 from poppy_ctrl.walking.tracker import TickTargets, TrackerWeights, WholeBodyTracker
 
+# Side steps: the pelvis yaws to the left (+) in the narrow double supports; the linkage closes as well with
+# the mirror image (-), the hip_z ranges being symmetric (pelvis_yaw.py).
 SIDE_STEP_YAW_SIGN = 1.0
 CLEARANCE_MARGIN = 1e-3  # [m] the swing path clears the requested height by this much (tracking error)
 
