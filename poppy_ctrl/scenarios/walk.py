@@ -12,7 +12,7 @@ Schema 1 (every key optional unless marked; units in the key names' comments; un
     [walk]                             # a walk command (or [[footsteps]], not both)
     steps = 6                          # number of steps, 1 .. 40
     length = 0.04                      # [m] forward per step, -0.08 .. 0.08
-    lateral = 0.0                      # [m] leftward per step, -0.04 .. 0.04
+    lateral = 0.0                      # [m] leftward per pair of steps (side steps), -0.04 .. 0.04
     turn_deg = 0.0                     # [deg] per step, -20 .. 20
     width = 0.142                      # [m] between the soles' centres; default: the model's zero-pose width
     first = "left" | "right"           # the first swing foot, default "left"
