@@ -105,7 +105,7 @@ def test_too_wide_or_too_narrow_a_double_support_is_a_named_error():
     with pytest.raises(TrajectoryInfeasible, match="wider than the zero-pose width"):
         paper.closure_yaw(paper.width(0.0) + 0.001)
     _, real = _solver("real")
-    # The real robot turns its toes out by at most 25 deg on hip_z: a 15 mm narrower stance needs ~31 deg.
+    # The real robot turns its toes out by at most 25 deg on hip_z: a 15 mm narrower stance needs ~27.5 deg.
     with pytest.raises(TrajectoryInfeasible, match="beyond the hip_z ranges") as e:
         real.closure_yaw(real.width(0.0) - 0.015)
     assert e.value.requirement == "pelvis_yaw"
