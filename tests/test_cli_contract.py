@@ -202,9 +202,14 @@ def test_ctrl_c_exits_130_with_no_output(files):
         stderr=subprocess.PIPE,
         text=True,
     )
-    time.sleep(3.0)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=30)
+    try:
+        time.sleep(3.0)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:  # never leave the command running
+            proc.kill()
+            proc.communicate()
     assert proc.returncode == 130, err
     assert err.strip() == "poppy-ctrl: interrupted"
     assert not (files / "o.csv").exists() and not [f for f in files.iterdir() if f.name.startswith(".")]
