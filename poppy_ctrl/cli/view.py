@@ -17,9 +17,12 @@ import signal
 import sys
 import time
 
+from poppy_ctrl.cli.common import check_files, check_range
 from poppy_ctrl.exceptions import InvalidInput
 
 POLL = 0.2  # [s] how often server mode checks that its server is alive
+SPEED_RANGE = (0.01, 100.0)  # playback speed, 1 = real time
+RATE_RANGE = (0.1, 1000.0)  # [Hz] display frame rate (a file's own rate is at most its control rate)
 
 
 def add_parser(sub) -> None:
@@ -65,7 +68,6 @@ def _on_sigterm(signum, frame):
 
 
 def run(args: argparse.Namespace) -> int:
-    from poppy_ctrl.io import check_output_path
     from poppy_ctrl.viewer import (
         MeshcatServer,
         ViewerServerError,
@@ -75,18 +77,17 @@ def run(args: argparse.Namespace) -> int:
         read_trajectory,
     )
 
-    if not (math.isfinite(args.speed) and args.speed > 0):
-        raise InvalidInput(f"--speed {args.speed!r} must be a positive number (1 = real time)")
+    check_range("--speed", args.speed, *SPEED_RANGE)
+    check_range("--rate (display rate)", args.rate, *RATE_RANGE, "Hz")
     if args.port is not None and not 1 <= args.port <= 65535:
         raise InvalidInput(f"--port {args.port} must be in 1..65535")
-    if args.html is not None:
-        if args.port is not None:
-            raise InvalidInput("--port applies to the live viewer; --html writes a file and starts no server")
-        check_output_path(args.html, "--html")
+    if args.html is not None and args.port is not None:
+        raise InvalidInput("--port applies to the live viewer; --html writes a file and starts no server")
     if not math.isfinite(args.offset):
         raise InvalidInput(f"--offset {args.offset!r} must be a finite number of metres")
     if args.plan is None and args.offset != 0.0:
         raise InvalidInput("--offset places the simulated robot beside its plan; give --plan WALK.csv too")
+    check_files({"trajectory": args.trajectory, "--plan": args.plan}, {"--html": args.html})
     traj = read_trajectory(args.trajectory, units=args.units, model=args.model)
     if args.plan is not None:
         if traj.kind != "sim":

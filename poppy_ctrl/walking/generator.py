@@ -6,7 +6,8 @@
 3. a world-frame swing path per step (:mod:`poppy_ctrl.trajopt.world_swing`, CasADi);
 4. the whole-body tracker (:mod:`tracker`) at every control tick: stance soles fixed, swing sole on its
    path, CoM on its plan (horizontal) and on the height profile (vertical: constant, or higher in single
-   support), pelvis level and turning with the feet;
+   support), pelvis level and turning with the feet (side steps: yawed as well by the angle that closes each
+   double support narrower than the zero-pose width, :mod:`pelvis_yaw`);
 5. a second pass: the multibody ZMP of the first pass (the centroidal momentum rate of the tracked motion)
    minus the pendulum's is added to the pendulum model, the CoM is re-planned and re-tracked, so the ZMP the
    checker computes from the written trajectory is the one the plan kept inside the polygons.
@@ -16,6 +17,7 @@ Units: SI; world frame x forward, y left, z up, ground z = 0.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -29,8 +31,12 @@ from poppy_ctrl.model import params as P
 from poppy_ctrl.trajopt.world_swing import FootPath, WorldSwingOptimizer
 from poppy_ctrl.walking.com_plan import GRAVITY, ComPlan, HeightProfile, height_profile, plan_com
 from poppy_ctrl.walking.footsteps import Footstep, Phase, SolePose, Timing, support_sequence
+from poppy_ctrl.walking.pelvis_yaw import ClosureSolver, offset_at, pelvis_yaw_offsets
 from poppy_ctrl.walking.tracker import TickTargets, TrackerWeights, WholeBodyTracker
 
+# Side steps: the pelvis yaws to the left (+) in the narrow double supports; the linkage closes as well with
+# the mirror image (-), the hip_z ranges being symmetric (pelvis_yaw.py).
+SIDE_STEP_YAW_SIGN = 1.0
 CLEARANCE_MARGIN = 1e-3  # [m] the swing path clears the requested height by this much (tracking error)
 
 
@@ -211,7 +217,14 @@ class WalkGenerator:
         q0[2] = -float(robot.frame_placement(q0, "l_sole").translation[2]) + q0[2]
         com0 = pin.centerOfMass(robot.model, robot.model.createData(), q0)
         z = float(com0[2]) if spec.com_height is None else float(spec.com_height)
+        # Side steps: the pelvis yaw that closes every double support narrower than the zero-pose width
+        # (None for every other walk: the pelvis keeps the feet's mean yaw).
+        yaw_offsets = pelvis_yaw_offsets(ClosureSolver(robot, posture), phases, SIDE_STEP_YAW_SIGN)
         start_targets = self._targets(0.0, phases, {}, np.array([*mid, z]))
+        if yaw_offsets is not None:
+            start_targets = dataclasses.replace(
+                start_targets, pelvis_rotation=_rz(offset_at(0.0, phases, yaw_offsets)) @ start_targets.pelvis_rotation
+            )
         q0 = tracker.settle(q0, start_targets)
         end = phases[-1]
         c_end = np.array([(end.left.x + end.right.x) / 2, (end.left.y + end.right.y) / 2])
@@ -240,6 +253,13 @@ class WalkGenerator:
         offset = None
         # The tick targets but the CoM (and posture), the same in every pass: computed once.
         ticks = [self._targets(float(t), phases, paths, None) for t in times]
+        if yaw_offsets is not None:
+            ticks = [
+                dataclasses.replace(
+                    tk, pelvis_rotation=_rz(offset_at(float(t), phases, yaw_offsets)) @ tk.pelvis_rotation
+                )
+                for t, tk in zip(times, ticks, strict=True)
+            ]
         for _pass in range(spec.correction_passes + 1):
             plan = plan_com(
                 phases, height, g.foot_length, g.foot_width, spec.zmp_margin, mid, c_end,
