@@ -14,6 +14,7 @@ import pytest
 
 DROP = 0.10  # [m] the documented fall criteria, restated
 TILT = math.radians(30.0)
+LATE = 0.1  # [s] the breach (with this test's slack) may come this much after the reported fall, not more
 SLIP_TOL = 1e-6  # [m] the report's slip against the one recomputed from the CSV (written with full precision)
 STANCE = {"double": "lr", "left": "l", "right": "r"}
 
@@ -48,6 +49,7 @@ def assert_report_truthful(sim_csv: str | Path, walk_csv: str | Path, report_jso
         assert all(r["fallen"] == "1" for r in sim if float(r["t"]) >= report["fall_time_s"]), "flag must latch"
         if report["fall_cause"] != "body contact":
             assert breach is not None and breach >= report["fall_time_s"] - 1e-9, "fall reported before any breach"
+            assert breach <= report["fall_time_s"] + LATE, f"breach at {breach} s, fall reported later"
         assert float(sim[-1]["base_z"]) < float(plan[-1]["base_z"]) - DROP, "reported fallen, but still up at the end"
     else:
         assert not fallen and breach is None, f"report says up, but the pelvis breached at {breach} s"
