@@ -125,7 +125,7 @@ def target_sets(chain: Chain, n: int, m: int, seed: int) -> dict[str, np.ndarray
 
 def paper_targets() -> np.ndarray:
     try:
-        from poppy_ctrl.tasks_file import load_task_file
+        from poppy_ctrl.scenarios.ik_targets import load_task_file
 
         task = load_task_file(PAPER_TASK)
         return np.array([t.position_m for t in task.targets])

@@ -39,8 +39,8 @@ if str(REPO) not in sys.path:  # runnable as a script from a checkout
 from poppy_ctrl.environment import environment as machine_environment  # noqa: E402
 from poppy_ctrl.exceptions import InvalidInput, PoppyCtrlError  # noqa: E402
 from poppy_ctrl.io import atomic_write, write_csv  # noqa: E402
+from poppy_ctrl.scenarios.swing_grid import DEFAULT_GRID, GridStep, load_grid  # noqa: E402
 from poppy_ctrl.trajopt.baseline import SwingCurve, Tracker, track, yaw_of  # noqa: E402
-from poppy_ctrl.trajopt.grid import DEFAULT_GRID, GridStep, load_grid  # noqa: E402
 from poppy_ctrl.trajopt.swing import SwingOptions, SwingPlanner  # noqa: E402
 from poppy_ctrl.trajopt.trajectory import SampledTrajectory  # noqa: E402
 from poppy_ctrl.trajopt.validate import validate_samples  # noqa: E402

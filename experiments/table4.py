@@ -33,7 +33,7 @@ from poppy_ctrl.ik.jacobian import PAPER_GAMMA  # noqa: E402
 from poppy_ctrl.io import atomic_write, write_csv  # noqa: E402
 from poppy_ctrl.kinematics.frames import M_PER_CM, pelvis_to_paper  # noqa: E402
 from poppy_ctrl.kinematics.robot import RobotModel  # noqa: E402
-from poppy_ctrl.tasks_file import TaskFile, load_task_file  # noqa: E402
+from poppy_ctrl.scenarios.ik_targets import TaskFile, load_task_file  # noqa: E402
 
 DEFAULT_TASK = REPO / "tasks" / "paper_targets.toml"
 FIGURE_TARGET = "T1"  # the paper's Figure 2 shows (17, -14, -27)

@@ -28,12 +28,12 @@ if str(REPO) not in sys.path:
 from poppy_ctrl.exceptions import PoppyCtrlError  # noqa: E402
 from poppy_ctrl.io import atomic_write  # noqa: E402
 from poppy_ctrl.kinematics.robot import RobotModel  # noqa: E402
+from poppy_ctrl.scenarios.ik_targets import load_task_file  # noqa: E402
 from poppy_ctrl.scenarios.walk import load_walk_scenario  # noqa: E402
 from poppy_ctrl.sim.model import default_model  # noqa: E402
 from poppy_ctrl.sim.replay import replay  # noqa: E402
 from poppy_ctrl.sim.report import write_sim_csv  # noqa: E402
 from poppy_ctrl.sim.walk_csv import read_walk  # noqa: E402
-from poppy_ctrl.tasks_file import load_task_file  # noqa: E402
 from poppy_ctrl.trajopt import SwingPlanner, SwingRequest, default_stance_sole  # noqa: E402
 from poppy_ctrl.viewer import build_scene, export_html, figure2_results, figure2_scene, overlay_scene, read_trajectory  # noqa: E402  # noqa: E402
 from poppy_ctrl.viewer.trajectory import write_ik_paths  # noqa: E402

@@ -13,8 +13,8 @@ import pytest
 from sim_truth import assert_report_truthful
 
 from poppy_ctrl.kinematics.robot import RobotModel
+from poppy_ctrl.scenarios.kinds import TaskFileError
 from poppy_ctrl.scenarios.walk import load_walk_scenario
-from poppy_ctrl.tasks_file import TaskFileError
 from poppy_ctrl.walking import WalkTrajectory, check_walk
 
 ROOT = Path(__file__).resolve().parents[1]

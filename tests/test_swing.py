@@ -18,8 +18,8 @@ from hypothesis import strategies as st
 from poppy_ctrl.exceptions import InvalidInput, TrajectoryInfeasible, UnknownName
 from poppy_ctrl.io import read_csv_columns
 from poppy_ctrl.robot_io.pypot_move import LEG_JOINTS, MAX_GAP_S
+from poppy_ctrl.scenarios.swing_grid import GridFileError, load_grid
 from poppy_ctrl.trajopt import Obstacle, SwingPlanner, SwingRequest, default_stance_sole, validate
-from poppy_ctrl.trajopt.grid import GridFileError, load_grid
 from poppy_ctrl.trajopt.pypot_move import swing_move, write_pypot_move
 from poppy_ctrl.trajopt.request import SOLE_HALF_LENGTH, SOLE_HALF_WIDTH
 from poppy_ctrl.trajopt.transcription import SwingNLP

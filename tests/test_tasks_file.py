@@ -12,7 +12,8 @@ import pytest
 from poppy_ctrl.exceptions import InvalidInput
 from poppy_ctrl.ik import SOLVERS, make_solver
 from poppy_ctrl.kinematics.frames import paper_to_pelvis
-from poppy_ctrl.tasks_file import TaskFileError, file_kind, load_any, load_task_file, parse_task
+from poppy_ctrl.scenarios.ik_targets import load_task_file, parse_task
+from poppy_ctrl.scenarios.kinds import TaskFileError, file_kind, load_any
 
 TASKS = Path(__file__).resolve().parents[1] / "tasks"
 PAPER = TASKS / "paper_targets.toml"

@@ -13,8 +13,8 @@ import pinocchio as pin
 import pytest
 
 from poppy_ctrl.kinematics.robot import RobotModel
+from poppy_ctrl.scenarios.kinds import TaskFileError
 from poppy_ctrl.scenarios.walk import load_walk_scenario
-from poppy_ctrl.tasks_file import TaskFileError
 from poppy_ctrl.walking import WalkTrajectory, check_walk
 from poppy_ctrl.walking.com_plan import HeightProfile, height_profile, plan_com
 from poppy_ctrl.walking.footsteps import Timing, support_sequence, walk_command

@@ -1,6 +1,7 @@
 """Declarative scenario files (``tasks/*.toml``), one schema per kind: loading and validation.
 
-Every file names its ``kind``; :data:`poppy_ctrl.tasks_file.KINDS` maps each kind to its loader. This
-package holds the walk scenarios (:mod:`poppy_ctrl.scenarios.walk`); the IK target and swing grid schemas
-are read by :mod:`poppy_ctrl.tasks_file` and :mod:`poppy_ctrl.trajopt.grid`.
+Every file names its ``kind``; :data:`poppy_ctrl.scenarios.kinds.KINDS` maps each kind to its loader:
+:mod:`~poppy_ctrl.scenarios.ik_targets` (IK targets, starts, stop rule and solver runs: the paper's Table 4),
+:mod:`~poppy_ctrl.scenarios.swing_grid` (the swing benchmark grid) and :mod:`~poppy_ctrl.scenarios.walk`
+(walks). :func:`~poppy_ctrl.scenarios.kinds.load_any` reads a file of any kind.
 """

@@ -44,7 +44,7 @@ Schema 1 (every key optional unless marked; units in the key names' comments; un
                                        # quintic, at rest at both ends: 0.05 .. min(1, timing.start,
                                        # timing.end, timing.double / 2)
 
-Errors are :class:`~poppy_ctrl.tasks_file.TaskFileError` naming the file, the key path and what is allowed.
+Errors are :class:`~poppy_ctrl.scenarios.kinds.TaskFileError` naming the file, the key path and what is allowed.
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from poppy_ctrl.model import params as P
-from poppy_ctrl.tasks_file import TaskFileError
+from poppy_ctrl.scenarios.kinds import TaskFileError
 from poppy_ctrl.walking.footsteps import Footstep, SolePose, Timing, walk_command
 from poppy_ctrl.walking.generator import WalkSpec
 

@@ -1,10 +1,10 @@
 """Declarative IK scenario files (``tasks/*.toml``): targets, start configurations, stop rule, solver runs.
 
-Every file in ``tasks/`` names its ``kind`` (which loader reads it, :data:`KINDS`). This module reads the
-``"ik_targets"`` kind. A scenario file is TOML with ``schema = 1``; :func:`load_task_file` reads and validates it into a
-:class:`TaskFile`, raising :class:`TaskFileError` (an :class:`~poppy_ctrl.exceptions.InvalidInput`)
-that names the file, the key and what is allowed. Unknown keys are errors, so a typo never passes
-silently. Schema 1::
+Every file in ``tasks/`` names its ``kind`` (which loader reads it: :data:`poppy_ctrl.scenarios.kinds.KINDS`).
+This module reads the ``"ik_targets"`` kind. A scenario file is TOML with ``schema = 1``;
+:func:`load_task_file` reads and validates it into a :class:`TaskFile`, raising :class:`TaskFileError` (an
+:class:`~poppy_ctrl.exceptions.InvalidInput`) that names the file, the key and what is allowed. Unknown keys
+are errors, so a typo never passes silently. Schema 1::
 
     kind = "ik_targets"
     schema = 1
@@ -31,24 +31,14 @@ from pathlib import Path
 
 import numpy as np
 
-from poppy_ctrl.exceptions import InvalidInput
 from poppy_ctrl.kinematics.frames import M_PER_CM, paper_to_pelvis
+from poppy_ctrl.scenarios.kinds import KINDS, TaskFileError
 
 SCHEMA = 1
 KIND = "ik_targets"
-# Every kind of file in tasks/ and the function that loads it ("module:function").
-KINDS = {
-    "ik_targets": "poppy_ctrl.tasks_file:load_task_file",
-    "swing_grid": "poppy_ctrl.trajopt.grid:load_grid",
-    "walk": "poppy_ctrl.scenarios.walk:load_walk_scenario",
-}
 FRAMES = ("paper", "base")
 UNITS = {"cm": M_PER_CM, "m": 1.0}
 SIDES = ("left", "right")
-
-
-class TaskFileError(InvalidInput):
-    """A scenario file is missing, is not TOML, or breaks the schema (the message names file and key)."""
 
 
 @dataclass(frozen=True)
@@ -341,24 +331,3 @@ def load_task_file(path: str | Path) -> TaskFile:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise TaskFileError(f'task file "{path}" is not valid TOML: {e}') from None
     return parse_task(data, str(path))
-
-
-def file_kind(path: str | Path) -> str:
-    """The ``kind`` of a task file (one of :data:`KINDS`), or :class:`TaskFileError`."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise TaskFileError(f'task file "{path}" cannot be read as TOML: {e}') from None
-    kind = data.get("kind")
-    if kind not in KINDS:
-        raise TaskFileError(f'task file "{path}": kind {kind!r} is not one of {sorted(KINDS)}')
-    return kind
-
-
-def load_any(path: str | Path):
-    """Load a task file of any kind with its kind's loader."""
-    import importlib
-
-    module, func = KINDS[file_kind(path)].split(":")
-    return getattr(importlib.import_module(module), func)(path)

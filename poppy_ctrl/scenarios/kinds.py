@@ -1,0 +1,44 @@
+"""Which loader reads a scenario file (``tasks/*.toml``): every file names its ``kind``, one schema per kind.
+
+:data:`KINDS` maps each kind to its loader (``"module:function"``, imported only when a file of that kind is
+loaded); :func:`load_any` reads a file of any kind. Errors are :class:`TaskFileError` (an
+:class:`~poppy_ctrl.exceptions.InvalidInput`) naming the file, the key and what is allowed.
+"""
+
+from __future__ import annotations
+
+import importlib
+import tomllib
+from pathlib import Path
+
+from poppy_ctrl.exceptions import InvalidInput
+
+# Every kind of file in tasks/ and the function that loads it ("module:function").
+KINDS = {
+    "ik_targets": "poppy_ctrl.scenarios.ik_targets:load_task_file",
+    "swing_grid": "poppy_ctrl.scenarios.swing_grid:load_grid",
+    "walk": "poppy_ctrl.scenarios.walk:load_walk_scenario",
+}
+
+
+class TaskFileError(InvalidInput):
+    """A scenario file is missing, is not TOML, or breaks the schema (the message names file and key)."""
+
+
+def file_kind(path: str | Path) -> str:
+    """The ``kind`` of a task file (one of :data:`KINDS`), or :class:`TaskFileError`."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise TaskFileError(f'task file "{path}" cannot be read as TOML: {e}') from None
+    kind = data.get("kind")
+    if kind not in KINDS:
+        raise TaskFileError(f'task file "{path}": kind {kind!r} is not one of {sorted(KINDS)}')
+    return kind
+
+
+def load_any(path: str | Path):
+    """Load a task file of any kind with its kind's loader."""
+    module, func = KINDS[file_kind(path)].split(":")
+    return getattr(importlib.import_module(module), func)(path)
