@@ -15,6 +15,7 @@ import pytest
 from sim_truth import assert_report_truthful
 
 from poppy_ctrl.cli import main
+from poppy_ctrl.exceptions import InvalidInput, PoppyCtrlError
 from poppy_ctrl.model import params as P
 from poppy_ctrl.sim.model import default_model
 from poppy_ctrl.sim.replay import Push, replay
@@ -156,3 +157,25 @@ def test_cli_closed_loop_without_feedforward_is_reported(tmp_path, in_place_pape
     a, b = json.loads(rep.read_text()), json.loads((tmp_path / "r2.json").read_text())
     assert a["closed_loop"]["servo_feedforward"] is True and b["closed_loop"]["servo_feedforward"] is False
     assert b["closed_loop"]["dcm"] == 0.2
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "needle"),
+    [
+        ({"direction": "up"}, "push direction"),
+        ({"support": 99}, "support 99 is outside"),
+        ({"push_max": 1.0}, "push_max 1.0 N"),
+        ({"resolution": 0.0}, "resolution 0.0 N"),
+    ],
+)
+def test_largest_push_refuses_bad_arguments(in_place_paper, kwargs, needle):
+    sm = default_model("paper", p_gain=float(P_GAIN))
+    walk = read_walk(in_place_paper, "paper")
+    args = {"direction": "forward", **kwargs}
+    with pytest.raises(PoppyCtrlError, match=needle):
+        largest_push(sm, walk, args.pop("direction"), **args)
+
+
+def test_pushes_apply_in_single_support_only():
+    with pytest.raises(InvalidInput, match="single support"):
+        push_vector("forward", "double", 5.0)

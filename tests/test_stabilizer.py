@@ -163,3 +163,12 @@ def test_bad_inputs_are_refused(plan):
         _stabilizer(plan, names=["l_hip_x"])
     with pytest.raises(InvalidInput, match="phase"):
         WalkStabilizer(robot, list(robot.model.names[2:]), ["flying"] * len(q), q, com, DT)
+
+
+def test_bad_plan_shapes_and_period_are_refused(plan):
+    _, robot, phase, q, com = plan
+    names = list(robot.model.names[2:])
+    with pytest.raises(InvalidInput, match="plan shapes"):
+        WalkStabilizer(robot, names, phase, q[:-1], com, DT)
+    with pytest.raises(InvalidInput, match="tick period"):
+        WalkStabilizer(robot, names, phase, q, com, 0.0)

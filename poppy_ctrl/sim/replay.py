@@ -8,7 +8,7 @@ the last goal is held for ``hold`` seconds. One record per goal tick.
 
 Open loop (``closed_loop=None``) sends the plan's joints. Closed loop (``closed_loop=StabilizerGains(...)``)
 sends the goals of :class:`poppy_ctrl.walking.stabilizer.WalkStabilizer`, fed every tick with the simulated
-CoM, CoM velocity and joint angles (DCM feedback and joint integral action, inside the joint limits).
+CoM and CoM velocity (DCM feedback and servo compensation, inside the joint limits).
 
 A fall is declared (and latched) at the first tick where the pelvis is more than ``FALL_HEIGHT_DROP`` below
 its planned height, or its z axis is more than ``FALL_TILT`` away from the planned pelvis z axis, or a body
@@ -160,7 +160,6 @@ def replay(
         stabilizer = _stabilizer(
             sm, walk, model, goal_period, t, t_file, plan_base, plan_quat, plan_com, phase, closed_loop
         )
-        stabilizer.reset()
 
     d = mujoco.MjData(m)
     root_q = sm.qpos_index(ROOT_JOINT)
@@ -295,10 +294,7 @@ def replay(
 def _stabilizer(sm, walk, model, period, t, t_file, plan_base, plan_quat, plan_com, phase, gains) -> WalkStabilizer:
     """The closed loop on the replay's tick grid (the plan interpolated at the ticks, in the model's order)."""
     robot = walk_robot(model)
-    names = list(robot.model.names[2:])
-    missing = [j for j in names if j not in walk.joint_names]
-    if missing:
-        raise InvalidInput(f"the walk has no column for joints {missing} of the {model} model")
+    names = list(robot.model.names[2:])  # the replay checked that the walk has exactly these joints
     q_joints = _interp(t, t_file, walk.q[:, [walk.joint_names.index(j) for j in names]])
     quat = plan_quat / np.linalg.norm(plan_quat, axis=1, keepdims=True)
     q_plan = np.hstack([plan_base, quat, q_joints])

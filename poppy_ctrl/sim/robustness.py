@@ -22,6 +22,7 @@ from poppy_ctrl.sim.model import SimModel
 from poppy_ctrl.sim.replay import Push, replay
 from poppy_ctrl.sim.walk_csv import PlannedWalk
 from poppy_ctrl.walking.stabilizer import StabilizerGains
+from poppy_ctrl.walking.trajectory import support_phases
 
 PUSH_DURATION = 0.1  # [s]
 PUSH_START = 2.0  # [N] first force of the scan
@@ -51,14 +52,8 @@ class PushResult:
 
 def single_support_middles(walk: PlannedWalk) -> list[tuple[str, float]]:
     """(phase, time [s] from the walk's start) of the middle of each single-support phase, in time order."""
-    out, start = [], 0
-    ph, t = walk.phase, walk.t - walk.t[0]
-    for k in range(1, len(ph) + 1):
-        if k == len(ph) or ph[k] != ph[start]:
-            if ph[start] != "double":
-                out.append((ph[start], 0.5 * (t[start] + t[k - 1])))
-            start = k
-    return out
+    t = walk.t - walk.t[0]
+    return [(p.kind, 0.5 * (t[p.start] + t[p.stop - 1])) for p in support_phases(walk.phase) if p.kind != "double"]
 
 
 def push_vector(direction: str, phase: str, force: float) -> tuple[float, float]:
