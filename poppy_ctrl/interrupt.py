@@ -19,6 +19,13 @@ returned ``GRACE`` seconds after the SIGINT, removes the temporary files registe
 prints the message and ends the process with the exit code. Without :func:`exit_promptly` (a library user,
 ``poppy-ctrl demo`` which writes its index on Ctrl-C) nothing is ended: the interruption is raised when the
 call returns.
+
+An import cannot be interrupted safely either. A KeyboardInterrupt raised while a native extension module
+initialises (ProxSuite's, for one) aborts the process (SIGABRT); one that unwinds through an extension's
+``PyRun_String`` leaves CPython's "unhandled KeyboardInterrupt" flag set, so that the interpreter, after
+the command has printed its message and returned 130, ends itself by SIGINT anyway. Inside
+:func:`exit_promptly` a SIGINT that lands inside an import therefore ends the process at once, the way the
+watchdog does, instead of raising into the import.
 """
 
 from __future__ import annotations
@@ -46,10 +53,47 @@ def exit_promptly(code: int, message: str) -> Iterator[None]:
     global _prompt_exit
     before = _prompt_exit
     _prompt_exit = (int(code), message.rstrip("\n") + "\n")
+    handler = None
+    if threading.current_thread() is threading.main_thread():
+        handler = signal.getsignal(signal.SIGINT)
+        if callable(handler):
+            signal.signal(signal.SIGINT, _import_safe(handler, *_prompt_exit))
     try:
         yield
     finally:
         _prompt_exit = before
+        if callable(handler):
+            signal.signal(signal.SIGINT, handler)
+
+
+def _inside_import(frame) -> bool:
+    """Whether the interrupted Python frame runs (directly or through native code) inside an import."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib._bootstrap"):
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _import_safe(handler, code: int, message: str):
+    """A SIGINT handler: ``handler`` as before, except inside an import, where the process ends at once."""
+
+    def on_sigint(signum, frame):
+        if _inside_import(frame):
+            _end_process(code, message.encode())
+        handler(signum, frame)
+
+    return on_sigint
+
+
+def _end_process(code: int, message: bytes) -> None:
+    """Remove the registered temporary files, write ``message`` and end the process without unwinding."""
+    for path in list(_temp_files):
+        with contextlib.suppress(OSError):
+            os.unlink(path)
+    with contextlib.suppress(OSError):
+        os.write(2, message)
+    os._exit(code)
 
 
 def track(path: str | Path) -> None:
@@ -92,12 +136,7 @@ class _Watchdog:
             with self._lock:
                 if self._done:
                     return
-                for path in list(_temp_files):
-                    with contextlib.suppress(OSError):
-                        os.unlink(path)
-                with contextlib.suppress(OSError):
-                    os.write(2, self.message)
-                os._exit(self.code)
+                _end_process(self.code, self.message)
 
     def stop(self) -> None:
         with self._lock:

@@ -117,6 +117,72 @@ def test_ctrl_c_during_the_normal_python_path_still_exits_130(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+IN_IMPORT = r"""
+import enum, os, signal, sys
+from poppy_ctrl import interrupt
+
+if sys.argv[1] == "probe":  # the removal probe: the import check taken out
+    interrupt._inside_import = lambda frame: False
+real_create = enum.EnumType._create_
+fired = False
+
+
+def create(cls, *args, **kwargs):  # ProxSuite's native module init creates its enums through this
+    global fired
+    frame = sys._getframe(1)
+    while frame is not None and not fired:
+        if frame.f_code.co_filename.endswith(os.path.join("proxsuite", "__init__.py")):
+            fired = True
+            print("SIGINT inside the proxsuite import", flush=True)
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(10000):  # the Python handler runs here, inside the native init
+                pass
+        frame = frame.f_back
+    return real_create(cls, *args, **kwargs)
+
+
+enum.EnumType._create_ = create
+from poppy_ctrl.cli import main
+
+sys.exit(main(sys.argv[2:]))
+"""
+
+
+@pytest.mark.parametrize("probe", [False, True])
+def test_ctrl_c_inside_a_native_import_exits_130(tmp_path, probe):
+    """A KeyboardInterrupt raised while ProxSuite's native module initialises aborts the process (nanobind:
+    "Critical nanobind error", SIGABRT). The CLI ends at once instead; the probe shows the abort is real."""
+    p = subprocess.run(
+        [sys.executable, "-c", IN_IMPORT, "probe" if probe else "fixed", *SWING],
+        cwd=tmp_path,
+        capture_output=True,
+        timeout=120,
+    )
+    assert p.stdout == b"SIGINT inside the proxsuite import\n", "the premise: the signal came inside the import"
+    if probe:
+        assert p.returncode == -signal.SIGABRT and b"nanobind" in p.stderr, (p.returncode, p.stderr[-500:])
+    else:
+        assert (p.returncode, p.stderr) == (130, b"poppy-ctrl: interrupted\n")
+        assert list(tmp_path.iterdir()) == []
+
+
+def test_ctrl_c_at_any_moment_of_the_start_exits_130(tmp_path):
+    """SIGINT at moments spread over the libraries' import and the first solves: always 130, one line,
+    nothing written (before, one moment in ~15 ended by SIGINT or SIGABRT, or with a traceback)."""
+    outcomes = []
+    for i, delay in enumerate(np.linspace(0.3, 1.8, 6)):
+        folder = tmp_path / str(i)
+        folder.mkdir()
+        p = subprocess.Popen(
+            [sys.executable, "-m", "poppy_ctrl", *SWING], cwd=folder, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+        )
+        time.sleep(delay)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+        outcomes.append((round(float(delay), 2), p.returncode, err, sorted(x.name for x in folder.iterdir())))
+    assert [o for o in outcomes if o[1:] != (130, b"poppy-ctrl: interrupted\n", [])] == [], outcomes
+
+
 @pytest.mark.parametrize("solver", ["ipopt", "fatrop"])
 def test_an_interrupted_solve_raises_instead_of_failing(solver):
     from poppy_ctrl.cli import get_argument_parser

@@ -16,12 +16,11 @@ import threading
 import warnings
 from contextlib import nullcontext
 
-import numpy as np
-
 from poppy_ctrl import __version__, interrupt
 from poppy_ctrl.exceptions import PoppyCtrlError
 
 PROG = "poppy-ctrl"
+INTERRUPTED = f"{PROG}: interrupted"
 # Sub-command modules, in the order --help lists them.
 COMMANDS = ("fk", "ik", "demo", "swing", "walk", "view", "simulate")
 
@@ -62,10 +61,13 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
-    try:  # Ctrl-C while the sub-commands' libraries are imported is an interruption too
-        args = get_argument_parser().parse_args(argv)
+    try:
+        # Ctrl-C while the sub-commands' libraries are imported ends the process at once (nothing to save yet)
+        with interrupt.exit_promptly(130, INTERRUPTED):
+            args = get_argument_parser().parse_args(argv)
+            import numpy as np  # imported here, not at the top: this module is what the entry point imports
         # Ctrl-C held up in native code ends the process at once; not in demo, which writes its index then
-        prompt = interrupt.exit_promptly(130, f"{PROG}: interrupted") if args.command != "demo" else nullcontext()
+        prompt = interrupt.exit_promptly(130, INTERRUPTED) if args.command != "demo" else nullcontext()
         with prompt, warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore", RuntimeWarning)  # numpy overflow noise: results are checked instead
             return int(args.func(args) or 0)
@@ -73,7 +75,7 @@ def _main(argv: list[str] | None) -> int:
         print(f"{PROG} {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"{PROG}: interrupted", file=sys.stderr)
+        print(INTERRUPTED, file=sys.stderr)
         return 130
 
 
