@@ -35,3 +35,12 @@ if [ ! -x /usr/bin/chromium ]; then
     echo "bootstrap: /usr/bin/chromium is missing (the viewer's browser tests skip); run: sudo apt-get install chromium" >&2
   fi
 fi
+# The walk tracker's Gauss-Newton step is compiled to C once per machine (poppy_ctrl/codegen.py); without a
+# C compiler CasADi's virtual machine evaluates it instead (the same walks, generated ~2x slower).
+if ! command -v "${CC:-cc}" >/dev/null; then
+  if command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
+    apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q gcc libc6-dev
+  else
+    echo "bootstrap: no C compiler (walks are generated more slowly); run: sudo apt-get install gcc" >&2
+  fi
+fi

@@ -382,7 +382,8 @@ def available_backends() -> list[str]:
 
 def make_backend(name: str, **settings) -> QPBackend:
     """The backend registered as ``name``; :class:`UnknownName` lists the available ones."""
-    if not isinstance(name, str) or name not in available_backends():
+    direct_ok = (name == "proxsuite" and _proxsuite_ok()) or (name == "daqp_direct" and _daqp_ok())
+    if not direct_ok and (not isinstance(name, str) or name not in available_backends()):  # qpsolvers: ~0.2 s
         raise UnknownName("QP backend", name, available_backends())
     if name == "proxsuite":
         return ProxSuiteBackend(**settings)

@@ -96,6 +96,16 @@ def _rz(yaw: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def _rz_many(yaw: np.ndarray) -> np.ndarray:
+    """Rotations about z (m, 3, 3) by ``yaw`` (m,) [rad]."""
+    R = np.zeros((len(yaw), 3, 3))
+    R[:, 0, 0] = R[:, 1, 1] = np.cos(yaw)
+    R[:, 1, 0] = np.sin(yaw)
+    R[:, 0, 1] = -R[:, 1, 0]
+    R[:, 2, 2] = 1.0
+    return R
+
+
 def _mean_yaw(a: float, b: float) -> float:
     return math.atan2(math.sin(a) + math.sin(b), math.cos(a) + math.cos(b))
 
@@ -174,32 +184,38 @@ class WalkGenerator:
         self.geometry = P.GEOMETRIES[model]
         self.swing = WorldSwingOptimizer()
 
-    def _targets(
-        self, t: float, phases: list[Phase], paths: dict[int, FootPath], com: np.ndarray, posture=None
-    ) -> TickTargets:
-        k = next(i for i, p in enumerate(phases) if t <= p.t1 + 1e-9)
-        ph = phases[k]
-        feet = {"left": ph.left.homogeneous(), "right": ph.right.homogeneous()}
-        contact = {"left": True, "right": True}
-        yaws = {"left": ph.left.yaw, "right": ph.right.yaw}
-        if ph.kind != "double":
-            side = ph.swing_side
-            (x, y, zs, yaw), _, _ = (a[0] for a in paths[k].at(t - ph.t0))
-            c, s = math.cos(yaw), math.sin(yaw)
-            T = np.eye(4)
-            T[:2, :2] = [[c, -s], [s, c]]
-            T[:3, 3] = (x, y, zs)
-            feet[side] = T  # FootPath.homogeneous, sharing the one evaluation with the yaw
-            yaws[side] = float(yaw)
-            contact[side] = False
-        return TickTargets(
-            feet["left"],
-            feet["right"],
-            (contact["left"], contact["right"]),
-            com,
-            _rz(_mean_yaw(yaws["left"], yaws["right"])),
-            posture,
-        )
+    @staticmethod
+    def _targets(times: np.ndarray, phases: list[Phase], paths: dict[int, FootPath], com=None) -> list[TickTargets]:
+        """The tick targets at ``times`` (m,): soles (the stance ones on the ground, a swinging one on its path),
+        contacts, the pelvis turning with the feet's mean yaw, and ``com`` (the same for every tick)."""
+        times = np.asarray(times, dtype=float)
+        m = len(times)
+        T = {"left": np.empty((m, 4, 4)), "right": np.empty((m, 4, 4))}
+        yaws = {"left": np.empty(m), "right": np.empty(m)}
+        contact = {"left": np.ones(m, dtype=bool), "right": np.ones(m, dtype=bool)}
+        k_of = np.searchsorted(np.array([p.t1 for p in phases]) + 1e-9, times, side="left")  # first t <= t1
+        for k in np.unique(k_of):
+            ph, idx = phases[k], np.flatnonzero(k_of == k)
+            for side, pose in (("left", ph.left), ("right", ph.right)):
+                T[side][idx] = pose.homogeneous()
+                yaws[side][idx] = pose.yaw
+            if ph.kind != "double":
+                side = ph.swing_side
+                (x, y, zs, yaw) = paths[k].at(times[idx] - ph.t0)[0].T
+                c, sn = np.cos(yaw), np.sin(yaw)
+                Ts = T[side][idx]
+                Ts[:, :2, :2] = np.stack([np.stack([c, -sn], -1), np.stack([sn, c], -1)], -2)
+                Ts[:, :3, 3] = np.stack([x, y, zs], -1)
+                T[side][idx] = Ts
+                yaws[side][idx] = yaw
+                contact[side][idx] = False
+        mean = np.arctan2(np.sin(yaws["left"]) + np.sin(yaws["right"]), np.cos(yaws["left"]) + np.cos(yaws["right"]))
+        pelvis = _rz_many(mean)
+        return [
+            TickTargets(T["left"][i], T["right"][i], (bool(contact["left"][i]), bool(contact["right"][i])), com,
+                        pelvis[i])
+            for i in range(m)
+        ]  # fmt: skip
 
     def generate(self, spec: WalkSpec) -> GeneratedWalk:
         t_start = time.perf_counter()
@@ -220,7 +236,7 @@ class WalkGenerator:
         # Side steps: the pelvis yaw that closes every double support narrower than the zero-pose width
         # (None for every other walk: the pelvis keeps the feet's mean yaw).
         yaw_offsets = pelvis_yaw_offsets(ClosureSolver(robot, posture), phases, SIDE_STEP_YAW_SIGN)
-        start_targets = self._targets(0.0, phases, {}, np.array([*mid, z]))
+        start_targets = self._targets(np.zeros(1), phases, {}, np.array([*mid, z]))[0]
         if yaw_offsets is not None:
             start_targets = dataclasses.replace(
                 start_targets, pelvis_rotation=_rz(offset_at(0.0, phases, yaw_offsets)) @ start_targets.pelvis_rotation
@@ -252,7 +268,7 @@ class WalkGenerator:
         times = np.arange(n) * dt
         offset = None
         # The tick targets but the CoM (and posture), the same in every pass: computed once.
-        ticks = [self._targets(float(t), phases, paths, None) for t in times]
+        ticks = self._targets(times, phases, paths)
         if yaw_offsets is not None:
             ticks = [
                 dataclasses.replace(
@@ -266,14 +282,11 @@ class WalkGenerator:
                 zmp_offset=offset, zmp_inward=spec.zmp_inward,
             )  # fmt: skip
             com = plan.com(times)
-            qs = np.empty((n, robot.model.nq))
-            q = q0
-            for i, tk in enumerate(ticks):
-                pose = None if postures is None else postures[i]
-                q = tracker.step(
-                    q, TickTargets(tk.left_sole, tk.right_sole, tk.contact, com[i], tk.pelvis_rotation, pose)
-                )
-                qs[i] = q
+            qs = tracker.track(q0, [
+                TickTargets(tk.left_sole, tk.right_sole, tk.contact, com[i], tk.pelvis_rotation,
+                            None if postures is None else postures[i])
+                for i, tk in enumerate(ticks)
+            ])  # fmt: skip
             if _pass < spec.correction_passes:
                 mb = multibody_zmp(robot, qs, dt)
                 diff = mb - plan.zmp(times)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import time
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -34,7 +35,7 @@ from poppy_ctrl.walking.checks import check_walk
 from poppy_ctrl.walking.com_plan import GRAVITY
 from poppy_ctrl.walking.footsteps import SolePose, support_sequence
 from poppy_ctrl.walking.generator import CLEARANCE_MARGIN, GeneratedWalk, WalkGenerator, WalkSpec, nominal_posture
-from poppy_ctrl.walking.tracker import FEET, TickTargets, TrackerWeights
+from poppy_ctrl.walking.tracker import FEET, TickTargets, TrackerWeights, track_by_steps
 from poppy_ctrl.walking.trajectory import WalkTrajectory
 
 PELVIS = "pelvis"
@@ -172,6 +173,10 @@ class PlacoTracker:
         q[3:7] /= np.linalg.norm(q[3:7])
         q[m.pin_q] = np.clip(q[m.pin_q], lo, hi)  # QP round-off only: the window is a hard constraint
         return q
+
+    def track(self, q0: np.ndarray, ticks: Sequence[TickTargets], speed_limited: bool = True) -> np.ndarray:
+        """The configurations (n, nq) of consecutive ticks from ``q0``, :meth:`step` tick after tick."""
+        return track_by_steps(self, q0, ticks, speed_limited)
 
     def settle(self, q0: np.ndarray, targets: TickTargets, iterations: int = 200) -> np.ndarray:
         """A converged pose for ``targets`` from ``q0`` without speed limits (the walk's start pose)."""
