@@ -70,12 +70,17 @@ def compiled(name: str, key: str, build: Callable[[], ca.Function]) -> ca.Functi
     library = cache_dir() / f"{name}_{digest}.so"
     f = None
     try:
+        if library.is_file():
+            try:
+                g = ca.external(name, str(library))
+            except RuntimeError:  # a library that does not load (a damaged cache): built again below
+                library.unlink()
         if not library.is_file():
             f = build()
             if f.name() != name:
                 raise ValueError(f"build() made {f.name()!r}, not {name!r}")
             _build(_source(f), name, compiler, library)
-        g = ca.external(name, str(library))
+            g = ca.external(name, str(library))
     except (OSError, RuntimeError, subprocess.SubprocessError) as e:
         why = str(e).strip().splitlines()
         _outcome[name] = f"virtual machine: {type(e).__name__}: {why[-1] if why else ''}"
@@ -104,5 +109,8 @@ def _build(source: str, name: str, compiler: str, library: Path) -> None:
         if p.returncode != 0:
             raise RuntimeError(f"{compiler} failed ({p.returncode}): {p.stderr.strip()[-500:]}")
         staged = library.with_name(f".{library.name}.{os.getpid()}.tmp")
-        shutil.copyfile(built, staged)
-        os.replace(staged, library)
+        try:
+            shutil.copyfile(built, staged)
+            os.replace(staged, library)
+        finally:
+            staged.unlink(missing_ok=True)

@@ -231,3 +231,19 @@ def test_without_a_working_compiler_the_virtual_machine_serves(tmp_path, monkeyp
     x = np.array([0.1, 0.2, -0.7])
     assert np.allclose(np.asarray(f(x)).ravel(), np.sin(x) * (x @ x), rtol=0, atol=1e-15)
     assert not list(tmp_path.rglob("*.so"))
+
+
+@needs_compiler
+def test_a_damaged_library_in_the_cache_is_built_again(tmp_path, monkeypatch):
+    monkeypatch.setenv("POPPY_CTRL_CACHE", str(tmp_path))
+    monkeypatch.setenv("POPPY_CTRL_CODEGEN", "1")
+    key = _key("damaged")
+    codegen.compiled("poppy_test_small", key, _small)
+    (library,) = tmp_path.glob("poppy_test_small_*.so")
+    library.unlink()  # a new file (the loaded one stays mapped in this process)
+    library.write_bytes(b"not a shared library")
+    codegen._loaded.clear()  # a new process, as far as the memory goes
+    f = codegen.compiled("poppy_test_small", key, _small)
+    assert codegen.last_outcome("poppy_test_small") == f"compiled: {library}"
+    assert library.read_bytes().startswith(b"\x7fELF")
+    assert abs(float(f(np.ones(3))[0]) - 3 * math.sin(1.0)) < 1e-14
