@@ -45,8 +45,12 @@ def checked_walk(spec: WalkSpec, stepper: str = "qp", generator: WalkGenerator |
         raise InvalidInput(f'stepper "{stepper}" is not one of {list(STEPPERS)}')
     reuse = generator is not None and generator.model == spec.model and generator.stepper == stepper
     gen = generator if reuse else WalkGenerator(spec.model, stepper=stepper)
-    walk = gen.generate(spec)
+    return check_generated(gen.generate(spec))
+
+
+def check_generated(walk: GeneratedWalk) -> CheckedWalk:
+    """Check a generated walk (ours, or Placo's pattern generator's) as :func:`checked_walk` does."""
     traj = WalkTrajectory(walk.t, tuple(walk.phase), walk.q, tuple(walk.robot.model.names[2:]), walk.zmp_plan,
-                          spec.clearance)  # fmt: skip
+                          walk.spec.clearance)  # fmt: skip
     report = check_walk(traj, walk.robot, zmp_margin=ZMP_MARGIN, torque_ratio_max=TORQUE_RATIO_MAX)
     return CheckedWalk(walk, traj, report)
