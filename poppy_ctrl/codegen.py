@@ -29,6 +29,7 @@ import casadi as ca
 FLAGS = ("-O1", "-fPIC", "-shared")  # -O2 compiles ~2x longer for ~5 % faster code
 COMPILE_TIMEOUT = 120.0  # [s]
 _loaded: dict[tuple[str, bool], ca.Function] = {}
+_served: dict[tuple[str, bool], str] = {}  # how each of them was served
 _outcome: dict[str, str] = {}
 
 
@@ -62,9 +63,10 @@ def compiled(name: str, key: str, build: Callable[[], ca.Function]) -> ca.Functi
     digest = hashlib.sha256("\0".join([name, key, compiler, *FLAGS, ca.__version__]).encode()).hexdigest()[:20]
     memo = (digest, use_compiler)
     if memo in _loaded:
+        _outcome[name] = _served[memo]
         return _loaded[memo]
     if not use_compiler:
-        _outcome[name] = "virtual machine: POPPY_CTRL_CODEGEN=0"
+        _outcome[name] = _served[memo] = "virtual machine: POPPY_CTRL_CODEGEN=0"
         f = _loaded[memo] = build()
         return f
     library = cache_dir() / f"{name}_{digest}.so"
@@ -87,7 +89,7 @@ def compiled(name: str, key: str, build: Callable[[], ca.Function]) -> ca.Functi
         g = build() if f is None else f
     else:
         _outcome[name] = f"compiled: {library}"
-    _loaded[memo] = g
+    _loaded[memo], _served[memo] = g, _outcome[name]
     return g
 
 

@@ -210,6 +210,12 @@ def test_a_cached_library_is_loaded_without_building(tmp_path, monkeypatch):
     assert outcome == f"compiled: {libraries[0]}"
     assert abs(float(value) - 3 * math.sin(1.0)) < 1e-14
     assert codegen.compiled("poppy_test_small", key, must_not_build) is f  # and in memory
+    monkeypatch.setenv("POPPY_CTRL_CODEGEN", "0")
+    codegen.compiled("poppy_test_small", key, _small)
+    assert codegen.last_outcome("poppy_test_small") == "virtual machine: POPPY_CTRL_CODEGEN=0"
+    monkeypatch.setenv("POPPY_CTRL_CODEGEN", "1")
+    codegen.compiled("poppy_test_small", key, must_not_build)
+    assert codegen.last_outcome("poppy_test_small") == f"compiled: {libraries[0]}", "the outcome of this call"
 
 
 @pytest.mark.parametrize("how", ["no compiler", "failing compiler", "unwritable cache"])
