@@ -8,6 +8,7 @@ both models, evaluated both ways (the compiled library and CasADi's virtual mach
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import shutil
@@ -20,8 +21,9 @@ import pinocchio as pin
 import pytest
 
 from poppy_ctrl import codegen
-from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.exceptions import InvalidInput, ModelLoadError
 from poppy_ctrl.kinematics.robot import RobotModel
+from poppy_ctrl.walking import tick_function
 from poppy_ctrl.walking.generator import nominal_posture
 from poppy_ctrl.walking.tracker import TickTargets, WholeBodyTracker
 
@@ -253,3 +255,59 @@ def test_a_damaged_library_in_the_cache_is_built_again(tmp_path, monkeypatch):
     assert codegen.last_outcome("poppy_test_small") == f"compiled: {library}"
     assert library.read_bytes().startswith(b"\x7fELF")
     assert abs(float(f(np.ones(3))[0]) - 3 * math.sin(1.0)) < 1e-14
+
+
+def _pose_with(T: np.ndarray, rows, value) -> np.ndarray:
+    out = T.copy()
+    out[rows] = value
+    return out
+
+
+@pytest.mark.parametrize(
+    ("field", "bad", "message"),
+    [
+        ("left_sole", lambda tk: _pose_with(tk.left_sole, (3, 0), 0.5), r"FramePoseTask\(l_sole\) target last row"),
+        ("left_sole", lambda tk: _pose_with(tk.left_sole, (1, 3), np.nan), r"FramePoseTask\(l_sole\) .* NaN or inf"),
+        ("left_sole", lambda tk: tk.left_sole[:3], r"FramePoseTask\(l_sole\) target has shape \(3, 4\)"),
+        ("right_sole", lambda tk: _pose_with(tk.right_sole, (0, 0), 2.0), r"FramePoseTask\(r_sole\) target rotation"),
+        ("posture", lambda tk: np.full(11, np.nan), r"PostureTask target = .* contains NaN or inf"),
+        ("posture", lambda tk: np.zeros(3), r"PostureTask target has shape \(3,\)"),
+    ],
+)
+@pytest.mark.parametrize("first_bad", [6, 0])  # one bad tick, or every tick bad (the stack has their shape)
+def test_track_checks_every_target_of_every_tick(monkeypatch, field, bad, message, first_bad):
+    """The walk's targets are checked at once (stacked), not one tick at a time: each check must still refuse
+    the first tick that breaks it, with the one-tick check's message."""
+    tracker = _tracker("real", True, monkeypatch)
+    rng = np.random.default_rng(4)
+    q0, _ = _random_tick(tracker, rng)
+    ticks = [_random_tick(tracker, rng)[1] for _ in range(8)]
+    ticks[first_bad:] = [dataclasses.replace(tk, **{field: bad(tk)}) for tk in ticks[first_bad:]]
+    with pytest.raises(InvalidInput, match=f"^tick {first_bad}: {message}"):
+        tracker.track(q0, ticks)
+
+
+def test_the_step_function_refuses_a_model_it_cannot_build(monkeypatch):
+    fixed = RobotModel.default("lumped", floating=False)
+    with pytest.raises(ModelLoadError, match=r"expected a free-flyer root and 5 revolute joints \(nq = nv \+ 1\)"):
+        tick_function.build_tick_function(fixed.model, [0, 0], 0, np.ones(5), 1e-6)
+    below = pin.Model()  # a free flyer, but under a revolute joint
+    hinge = below.addJoint(0, pin.JointModelRX(), pin.SE3.Identity(), "hinge")
+    below.addJoint(hinge, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "root")
+    with pytest.raises(ModelLoadError, match="needs one free-flyer root with every joint below it"):
+        tick_function.build_tick_function(below, [0, 0], 0, np.ones(1), 1e-6)
+    m = pin.Model()
+    root = m.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "root")
+    m.addJoint(root, pin.JointModelPX(), pin.SE3.Identity(), "slider")
+    with pytest.raises(ModelLoadError, match='joint "slider" has type JointModelPX'):
+        tick_function.build_tick_function(m, [0, 0], 0, np.ones(1), 1e-6)
+    floating = RobotModel.default("lumped", floating=True)
+    with pytest.raises(ModelLoadError, match="expected a free-flyer root and 11 revolute joints"):
+        tick_function.build_tick_function(floating.model, [0, 0], 0, np.ones(3), 1e-6)
+
+
+def test_a_build_of_another_name_is_refused(tmp_path, monkeypatch):
+    monkeypatch.setenv("POPPY_CTRL_CACHE", str(tmp_path))
+    monkeypatch.setenv("POPPY_CTRL_CODEGEN", "1")
+    with pytest.raises(ValueError, match="build\\(\\) made 'poppy_test_small', not 'poppy_other'"):
+        codegen.compiled("poppy_other", _key("other"), _small)

@@ -18,6 +18,12 @@ SIDES = ("left", "right")
 OTHER = {"left": "right", "right": "left"}
 
 
+def rz(yaw: float) -> np.ndarray:
+    """The rotation (3, 3) about z by ``yaw`` [rad]."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
 @dataclass(frozen=True)
 class SolePose:
     """A sole on the ground: centre (x, y) [m] and yaw [rad] in the world frame."""

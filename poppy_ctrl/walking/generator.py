@@ -30,7 +30,7 @@ from poppy_ctrl.kinematics.robot import RobotModel
 from poppy_ctrl.model import params as P
 from poppy_ctrl.trajopt.world_swing import FootPath, WorldSwingOptimizer
 from poppy_ctrl.walking.com_plan import GRAVITY, ComPlan, HeightProfile, height_profile, plan_com
-from poppy_ctrl.walking.footsteps import Footstep, Phase, SolePose, Timing, support_sequence
+from poppy_ctrl.walking.footsteps import Footstep, Phase, SolePose, Timing, rz, support_sequence
 from poppy_ctrl.walking.pelvis_yaw import ClosureSolver, offset_at, pelvis_yaw_offsets
 from poppy_ctrl.walking.tracker import TickTargets, TrackerWeights, WholeBodyTracker
 
@@ -89,11 +89,6 @@ class GeneratedWalk:
     com_plan: np.ndarray  # (m, 3) [m]
     phases: list[Phase]
     timings: dict[str, float] = field(default_factory=dict)
-
-
-def _rz(yaw: float) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def _rz_many(yaw: np.ndarray) -> np.ndarray:
@@ -229,7 +224,7 @@ class WalkGenerator:
         q0[7:] = posture
         mid = np.array([(spec.left.x + spec.right.x) / 2, (spec.left.y + spec.right.y) / 2])
         q0[:2] = mid
-        q0[3:7] = pin.Quaternion(_rz(_mean_yaw(spec.left.yaw, spec.right.yaw))).coeffs()
+        q0[3:7] = pin.Quaternion(rz(_mean_yaw(spec.left.yaw, spec.right.yaw))).coeffs()
         q0[2] = -float(robot.frame_placement(q0, "l_sole").translation[2]) + q0[2]
         com0 = pin.centerOfMass(robot.model, robot.model.createData(), q0)
         z = float(com0[2]) if spec.com_height is None else float(spec.com_height)
@@ -239,7 +234,7 @@ class WalkGenerator:
         start_targets = self._targets(np.zeros(1), phases, {}, np.array([*mid, z]))[0]
         if yaw_offsets is not None:
             start_targets = dataclasses.replace(
-                start_targets, pelvis_rotation=_rz(offset_at(0.0, phases, yaw_offsets)) @ start_targets.pelvis_rotation
+                start_targets, pelvis_rotation=rz(offset_at(0.0, phases, yaw_offsets)) @ start_targets.pelvis_rotation
             )
         q0 = tracker.settle(q0, start_targets)
         end = phases[-1]
@@ -272,7 +267,7 @@ class WalkGenerator:
         if yaw_offsets is not None:
             ticks = [
                 dataclasses.replace(
-                    tk, pelvis_rotation=_rz(offset_at(float(t), phases, yaw_offsets)) @ tk.pelvis_rotation
+                    tk, pelvis_rotation=rz(offset_at(float(t), phases, yaw_offsets)) @ tk.pelvis_rotation
                 )
                 for t, tk in zip(times, ticks, strict=True)
             ]

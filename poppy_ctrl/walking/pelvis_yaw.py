@@ -30,18 +30,13 @@ from scipy.optimize import brentq
 
 from poppy_ctrl.exceptions import InvalidInput, TrajectoryInfeasible
 from poppy_ctrl.kinematics.robot import RobotModel
-from poppy_ctrl.walking.footsteps import Phase
+from poppy_ctrl.walking.footsteps import Phase, rz
 
 HIP_YAW = ("l_hip_z", "r_hip_z")
 SOLES = ("l_sole", "r_sole")
 PARALLEL_TOL = 1e-9  # [rad] feet at the same yaw
 WIDTH_TOL = 1e-9  # [m] a double support this close to the zero-pose width needs no yaw
 LIMIT_MARGIN = math.radians(0.5)  # [rad] the closure yaw stays this far inside each hip_z range
-
-
-def _rz(yaw: float) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 class ClosureSolver:
@@ -83,7 +78,7 @@ class ClosureSolver:
         """Lateral distance [m] between the sole centres (left minus right, along the soles' y axis) with the
         pelvis level at yaw ``psi`` [rad] relative to the parallel soles."""
         q = self.q0.copy()
-        q[3:7] = pin.Quaternion(_rz(psi)).coeffs()
+        q[3:7] = pin.Quaternion(rz(psi)).coeffs()
         for i, h in zip(self.idx, self.hip_yaws(psi), strict=True):
             q[i] = h
         left, right = self._placements(q)

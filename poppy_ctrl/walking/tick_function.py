@@ -10,8 +10,8 @@ tracker uses), and evaluated by one call:
     (q, p) -> (q_next, dq, inside, H, g)
 
 * ``q`` (nq,): the configuration (free-flyer root first: position, unit quaternion x, y, z, w; then the
-  revolute joints); ``p``: the tick's parameters packed by :func:`pack` (target poses, CoM, posture, the
-  rows' square-root weights, the box ``lo <= q_j <= hi``).
+  revolute joints); ``p``: the tick's parameters as :class:`Layout` lays them out (target poses, CoM,
+  posture, the rows' square-root weights, the box ``lo <= q_j <= hi``).
 * ``H``, ``g``: the normal equations ``H = J^T W J + damping``, ``g = J^T W r`` in the tangent space at
   ``q`` (root twist in the root's frame, as Pinocchio's ``integrate`` takes it); ``dq = -H^-1 g`` by a
   Cholesky factorisation written out in the graph.
@@ -53,7 +53,7 @@ NEAR_PI = math.pi - 1e-3  # [rad] an orientation error this large is left to Pin
 
 @dataclass(frozen=True)
 class Layout:
-    """Offsets of the packed parameter vector (see :func:`pack`)."""
+    """Offsets of the packed parameter vector ``p`` (rotations column by column)."""
 
     nj: int
 
@@ -266,7 +266,7 @@ def build_tick_function(model, sole_fids, pelvis_fid, sqrt_posture: np.ndarray, 
     p = ca.SX.sym("p", Layout(nj).size)
 
     def mat(name):
-        return ca.reshape(p[lay[name]], 3, 3)  # packed column by column (pack: order="F")
+        return ca.reshape(p[lay[name]], 3, 3)  # packed column by column
 
     kin = _Kinematics(model, q)
     rows, res, thetas = [], [], []
@@ -310,22 +310,6 @@ def build_tick_function(model, sole_fids, pelvis_fid, sqrt_posture: np.ndarray, 
     q_next = _integrate(model, q, dq, lo, hi)
     outputs = [ca.densify(x) for x in (q_next, dq, inside, H, g)]  # the callers read dense buffers
     return ca.Function("poppy_tracker_step", [q, p], outputs, ["q", "p"], ["q_next", "dq", "inside", "H", "g"])
-
-
-def pack(out: np.ndarray, nj: int, sole_R, sole_p, pelvis_R, com, posture, sw, lo, hi) -> np.ndarray:
-    """Fill ``out`` (Layout(nj).size,) with one tick's parameters (rotations column by column)."""
-    lay = Layout(nj).slices()
-    out[lay["R_l"]] = np.ravel(sole_R[0], order="F")
-    out[lay["p_l"]] = sole_p[0]
-    out[lay["R_r"]] = np.ravel(sole_R[1], order="F")
-    out[lay["p_r"]] = sole_p[1]
-    out[lay["R_pelvis"]] = np.ravel(pelvis_R, order="F")
-    out[lay["com"]] = com
-    out[lay["posture"]] = posture
-    out[lay["sw"]] = sw
-    out[lay["lo"]] = lo
-    out[lay["hi"]] = hi
-    return out
 
 
 def model_fingerprint(model, frame_ids) -> str:
