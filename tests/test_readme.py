@@ -1,4 +1,4 @@
-"""The README's Python examples run as written (a docstring that drifts from the code is a bug)."""
+"""The README's and docs/' Python examples run as written (a docstring that drifts from the code is a bug)."""
 
 from __future__ import annotations
 
@@ -7,17 +7,35 @@ from pathlib import Path
 
 import pytest
 
-README = Path(__file__).resolve().parents[1] / "README.md"
-BLOCKS = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+BLOCKS = [
+    (page.relative_to(ROOT).as_posix(), i, block)
+    for page in PAGES
+    for i, block in enumerate(re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S))
+]
+LINK = re.compile(r"\]\(([^)#]+)(?:#[^)]*)?\)")
 
 
 def test_readme_has_python_examples():
-    assert len(BLOCKS) >= 2
+    assert any(page == "README.md" for page, _, _ in BLOCKS), "the landing page shows the API once"
+    assert len(BLOCKS) >= 4
 
 
-@pytest.mark.parametrize("index", range(len(BLOCKS)))
-def test_readme_example_runs(index):
+@pytest.mark.parametrize(("page", "index", "block"), BLOCKS, ids=[f"{p}:{i}" for p, i, _ in BLOCKS])
+def test_readme_example_runs(page, index, block):
     namespace: dict = {}
-    exec(compile(BLOCKS[index], f"README.md python block {index}", "exec"), namespace)
+    exec(compile(block, f"{page} python block {index}", "exec"), namespace)
     if "res" in namespace:
-        assert namespace["res"].converged, "the README's IK example converges"
+        assert namespace["res"].converged, f"the IK example of {page} converges"
+
+
+@pytest.mark.parametrize("page", PAGES, ids=[p.name for p in PAGES])
+def test_relative_links_resolve(page):
+    """Every relative link of the landing page and the reference pages points to a file of the repository."""
+    broken = [
+        target
+        for target in LINK.findall(page.read_text())
+        if "://" not in target and not (page.parent / target).exists()
+    ]
+    assert not broken, f"{page.name} links to missing files: {broken}"
