@@ -195,16 +195,27 @@ class ProxSuiteBackend(QPBackend):
 
 
 # --------------------------------------------------------------------------------------------- DAQP
+# Every exit flag DAQP defines (its include/constants.h, DAQP_EXIT_*; 3 is its hierarchical solver's "no degrees
+# of freedom left"). Only DAQP_SOLVED are solutions; any other flag, listed or not, raises SolverFailed.
 DAQP_EXITFLAGS = {
-    1: "optimal",
+    3: "no degrees of freedom left (hierarchical)",
     2: "soft optimal",
+    1: "optimal",
     -1: "primal infeasible",
     -2: "cycling",
     -3: "unbounded",
     -4: "iteration limit",
     -5: "nonconvex",
     -6: "initial working set overdetermined",
+    -7: "time limit",
+    -8: "unsupported problem",
 }
+DAQP_SOLVED = (1, 2)
+
+
+def daqp_status(flag: int) -> str:
+    """DAQP's name for exit ``flag`` (one it does not define: ``"unknown exitflag N"``)."""
+    return DAQP_EXITFLAGS.get(int(flag), f"unknown exitflag {int(flag)}")
 
 
 class DaqpBackend(QPBackend):
@@ -256,10 +267,10 @@ class DaqpBackend(QPBackend):
             msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise SolverFailed(f"QP backend {self.name} failed: {msg}", type(e).__name__) from e
         elapsed = time.perf_counter() - t0
-        if flag <= 0:
-            status = DAQP_EXITFLAGS.get(flag, f"exitflag {flag}")
-            raise SolverFailed(f"QP backend {self.name} did not solve the QP: {status}", status)
-        return self._checked(problem, x, DAQP_EXITFLAGS[flag], int(info.get("iterations", -1)), elapsed)
+        if flag not in DAQP_SOLVED:  # every other flag, known or not, is a failure (never a KeyError)
+            status = daqp_status(flag)
+            raise SolverFailed(f"QP backend {self.name} did not solve the QP: {status} (DAQP exitflag {flag})", status)
+        return self._checked(problem, x, daqp_status(flag), int(info.get("iterations", -1)), elapsed)
 
 
 # --------------------------------------------------------------------------------------------- qpsolvers

@@ -22,10 +22,12 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from poppy_ctrl import arguments as arg
 from poppy_ctrl.exceptions import InvalidInput
 from poppy_ctrl.sim.model import FLOOR, ROOT_JOINT, SimModel
 from poppy_ctrl.sim.walk_csv import PlannedWalk, walk_robot
@@ -52,6 +54,8 @@ class Push:
 
     def __post_init__(self):
         vals = (self.t, self.fx, self.fy, self.duration)
+        for name, v in zip(("t", "fx", "fy", "duration"), vals):
+            arg.real(f"Push.{name}", v)
         if not all(math.isfinite(v) for v in vals):
             raise InvalidInput(f"push {vals} contains NaN or inf")
         if self.t < 0 or self.duration <= 0:
@@ -116,6 +120,19 @@ def _z_axis_xyzw(q: np.ndarray) -> np.ndarray:
     return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=-1)
 
 
+def check_replay_args(sm: object, walk: object, closed_loop: object, model: object) -> None:
+    """Typed errors for the arguments :func:`replay` and the push search share."""
+    arg.instance("sm", sm, SimModel, "a SimModel (poppy_ctrl.sim.model.default_model(...))")
+    if isinstance(walk, str | Path):
+        raise InvalidInput(
+            f'walk must be a PlannedWalk; "{walk}" is a file name: read it with poppy_ctrl.sim.walk_csv.read_walk'
+        )
+    arg.instance("walk", walk, PlannedWalk, "a PlannedWalk (poppy_ctrl.sim.walk_csv.read_walk or planned_walk)")
+    if closed_loop is not None:
+        arg.instance("closed_loop", closed_loop, StabilizerGains, "StabilizerGains or None (open loop)")
+    arg.one_of("model", model, ("paper", "real"))
+
+
 def replay(
     sm: SimModel,
     walk: PlannedWalk,
@@ -128,6 +145,11 @@ def replay(
 ) -> SimResult:
     """Replay ``walk`` on ``sm``, open loop or (with ``closed_loop`` gains) closed loop; ``model`` names the
     walk's model variant (the closed loop's kinematics and joint bounds). See the module docstring."""
+    check_replay_args(sm, walk, closed_loop, model)
+    pushes = tuple(pushes)
+    arg.positive("goal_period", goal_period, "s")
+    arg.non_negative("settle", settle, "s")
+    arg.real("hold", hold, unit="s")
     m = sm.model
     missing = [j for j in sm.joint_names if j not in walk.joint_names]
     extra = [j for j in walk.joint_names if j not in sm.joint_names]
@@ -147,6 +169,14 @@ def replay(
     t_file = walk.t - t0
     n_ticks = math.floor((t_file[-1] + hold) / goal_period + 1e-9) + 1
     t = np.arange(n_ticks) * goal_period
+    for p in pushes:  # a push that starts after the last tick would be silently dropped
+        if not isinstance(p, Push):
+            raise InvalidInput(f"pushes must be Push(t, fx, fy, duration) values; got {p!r}")
+        if p.t >= t[-1]:
+            raise InvalidInput(
+                f"push at T = {p.t:g} s starts after the run ends: it lasts {t[-1]:.2f} s (the walk's "
+                f"{t_file[-1]:.2f} s + hold {hold:g} s); give T < {t[-1]:.2f} s or a longer hold"
+            )
     plan_q = _interp(t, t_file, plan_q_file)
     plan_base = _interp(t, t_file, walk.base[:, :3])
     plan_quat = _plan_quat(t, t_file, walk.base[:, 3:])

@@ -21,6 +21,7 @@ from poppy_ctrl.viewer.scene import COLOURS, Scene
 ROOT = "/poppy"
 CYLINDER_TO_Z = np.array([[1.0, 0, 0, 0], [0, 0, -1.0, 0], [0, 1.0, 0, 0], [0, 0, 0, 1.0]])  # three.js y -> z
 CAMERA_POSITION = (0.7, 0.5, 0.7)  # [m] in Meshcat's y-up camera frame: in front, to the right, above
+MAX_EXTENT = 1000.0  # [m] farthest point drawn from the origin (float32 keeps 0.1 mm there; 1e39 overflows)
 
 
 def _path(name: str) -> MeshcatPath:
@@ -67,6 +68,15 @@ def scene_commands(scene: Scene, speed: float = 1.0) -> list[dict]:
         from poppy_ctrl.exceptions import InvalidInput
 
         raise InvalidInput(f"speed {speed!r} must be a positive finite number (1 = real time)")
+    lo, hi = _extent(scene)
+    far = float(max(np.max(np.abs(lo)), np.max(np.abs(hi))))
+    if not far <= MAX_EXTENT:  # NaN too; e.g. view --offset 1e300
+        from poppy_ctrl.exceptions import InvalidInput
+
+        raise InvalidInput(
+            f"the scene reaches {far:.3g} m from the origin; the viewer draws within {MAX_EXTENT:g} m "
+            f"(a smaller --offset, at most {MAX_EXTENT / 2:g} m)"
+        )
     camera = MeshcatPath(("Cameras", "default", "rotated", "<object>"))
     cmds: list[dict] = [
         SetProperty("visible", False, MeshcatPath(("Axes",))).lower(),
@@ -74,7 +84,6 @@ def scene_commands(scene: Scene, speed: float = 1.0) -> list[dict]:
         SetProperty("position", list(CAMERA_POSITION), camera).lower(),
     ]
     if scene.ground:
-        lo, hi = _extent(scene)
         size = [float(hi[0] - lo[0]) + 0.6, float(hi[1] - lo[1]) + 0.6, 0.002]
         centre = np.eye(4)
         centre[:3, 3] = [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, -0.001]

@@ -108,6 +108,12 @@ class ClosureSolver:
             )
         if width >= w0 - WIDTH_TOL:
             return 0.0
+        closest = self.width(sign * math.pi / 2)
+        if not width > closest + WIDTH_TOL:  # no yaw closes it (crossed feet): brentq would have no bracket
+            raise InvalidInput(
+                f"width {1000 * width:.1f} mm: parallel soles must stand more than {1000 * closest:.1f} mm apart "
+                "(left sole left of the right one)"
+            )
         top = self.max_yaw(sign)
         if self.width(sign * top) > width:
             need = brentq(lambda p: self.width(sign * p) - width, 0.0, math.pi / 2, xtol=1e-12)
@@ -141,7 +147,7 @@ def pelvis_yaw_offsets(solver: ClosureSolver, phases: list[Phase], sign: float =
     w0 = solver.width(0.0)
     offsets: list[float] = []
     narrow = False
-    for ph in phases:
+    for k, ph in enumerate(phases):
         if ph.kind != "double":
             offsets.append(math.nan)
             continue
@@ -150,6 +156,9 @@ def pelvis_yaw_offsets(solver: ClosureSolver, phases: list[Phase], sign: float =
             offsets.append(0.0)
             continue
         narrow = True
+        closest = solver.width(sign * math.pi / 2)  # the narrowest stance any pelvis yaw closes
+        if width <= closest + WIDTH_TOL:
+            raise InvalidInput(_crossed(phases, k, width, closest))
         offsets.append(solver.closure_yaw(width, sign))
     if not narrow:
         return None
@@ -157,6 +166,22 @@ def pelvis_yaw_offsets(solver: ClosureSolver, phases: list[Phase], sign: float =
         if ph.kind != "double":
             offsets[k] = offsets[k + 1]
     return offsets
+
+
+def _crossed(phases: list[Phase], k: int, width: float, closest: float) -> str:
+    """The message for double support ``k`` whose left sole is not left of the right one by ``closest``."""
+    ph = phases[k]
+    prev = phases[k - 1] if k > 0 else None
+    side, pose = ("left", ph.left) if prev is None or prev.swing_side != "right" else ("right", ph.right)
+    return (
+        f"the {side} footstep at x = {pose.x:.3f} m, y = {pose.y:.3f} m (t = {ph.t0:.2f} s) puts the left sole "
+        f"{_beside(width)} the right sole (in the feet's frame); with parallel feet the legs reach no closer than "
+        f"{_beside(closest)} it (any pelvis yaw; the hip_z ranges allow less): move that footstep outward"
+    )
+
+
+def _beside(width: float) -> str:
+    return f"{abs(1000 * width):.1f} mm {'left' if width >= 0 else 'right'} of"
 
 
 def offset_at(t: float, phases: list[Phase], offsets: list[float]) -> float:
