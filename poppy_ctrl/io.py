@@ -39,6 +39,8 @@ def _kind(st: os.stat_result) -> str:
 
 def check_input_path(path: str | Path, label: str = "input file", error: type[Exception] = InvalidInput) -> Path:
     """``path`` as a Path if it is an existing regular file, else ``error`` saying what it is instead."""
+    if not isinstance(path, str | os.PathLike):
+        raise error(f"{label} must be a file path (str or pathlib.Path); got {type(path).__name__} {path!r}")
     if str(path) == "":
         raise error(f'{label} "" is not a file name; give a file path')
     path = Path(path)
@@ -279,11 +281,95 @@ def atomic_write(path: str | Path, mode: str = "w", newline: str | None = "") ->
         interrupt.untrack(tmp)
 
 
-def write_csv(path: str | Path, header: Sequence[str], rows: Sequence[Sequence[object]]) -> None:
-    """Write a CSV atomically. Floats are written with full precision (``repr``)."""
+# --------------------------------------------------------------------------------------- trajectory metadata
+# In a trajectory CSV the project writes (walk, simulate, swing, ik) the header is followed by one comment line
+# naming what the file is, the model it was made for, its joint units and its number of data rows, e.g.
+#     t,phase,base_x,...
+#     # poppy_ctrl: kind=walk model=real units=rad rows=251
+#     0.0,double,...
+# After the header (not before it), numpy reads the file with the same calls as a file without it:
+# np.loadtxt(f, delimiter=",", skiprows=1) and np.genfromtxt(f, delimiter=",", names=True) skip comment lines
+# (comments="#" is their default), pandas.read_csv(f, comment="#") too; csv.DictReader needs the line filtered
+# out (``csv.DictReader(r for r in f if not r.startswith("#"))``). The project's readers use it (no --model
+# needed, a conflicting one refused) and refuse a file with fewer or more data rows than it says (a file cut at
+# a line boundary). Files without the line (older ones) read as before.
+META_PREFIX = "# poppy_ctrl:"
+META_KEYS = ("kind", "model", "units", "rows")
+
+
+def meta_line(**meta: object) -> str:
+    """The metadata comment line (without newline) for ``meta`` (keys of ``META_KEYS``; ``None`` values left out)."""
+    bad = [k for k in meta if k not in META_KEYS]
+    if bad:
+        raise InvalidInput(f"metadata key(s) {bad} are not among {list(META_KEYS)}")
+    parts = []
+    for k, v in meta.items():
+        if v is None:
+            continue
+        text = str(v)
+        if not text or any(c.isspace() or c in "=#" for c in text):
+            raise InvalidInput(f"metadata {k}={text!r}: values are single words")
+        parts.append(f"{k}={text}")
+    return f"{META_PREFIX} {' '.join(parts)}"
+
+
+def split_meta(text: str, path: object = "<file>") -> tuple[dict[str, str], str]:
+    """The metadata of a CSV's ``# poppy_ctrl:`` line (the second line, after the header; {} without one) and
+    the text without that line."""
+    first_end = text.find("\n")
+    if first_end < 0 or not text.startswith(META_PREFIX, first_end + 1):
+        return {}, text
+    second = text[first_end + 1 :]
+    end = second.find("\n")
+    line, rest = (second, "") if end < 0 else (second[:end], second[end + 1 :])
+    meta: dict[str, str] = {}
+    for part in line[len(META_PREFIX) :].split():
+        key, sep, value = part.partition("=")
+        if not sep or key not in META_KEYS or not value:
+            raise InvalidInput(
+                f'{path}: line 2: "{part}" is not a metadata entry key=value with a key of {list(META_KEYS)}'
+            )
+        meta[key] = value
+    if "rows" in meta and not (meta["rows"].isdigit() and int(meta["rows"]) > 0):
+        raise InvalidInput(f"{path}: line 2: rows={meta['rows']} is not a positive row count")
+    return meta, text[: first_end + 1] + rest
+
+
+def file_meta(path: str | Path, label: str = "input file") -> dict[str, str]:
+    """The metadata of a trajectory CSV's ``# poppy_ctrl:`` line ({} for a file without one)."""
+    return split_meta(read_text(path, label), path)[0]
+
+
+def check_row_count(meta: dict[str, str], n: int, path: object, what: str = "file") -> None:
+    """:class:`InvalidInput` unless ``n`` data rows is what the metadata line says (a truncated or padded file)."""
+    if "rows" in meta and int(meta["rows"]) != n:
+        cut = "truncated" if n < int(meta["rows"]) else "longer than written"
+        raise InvalidInput(f'{what} "{path}" has {n} data rows; its line 2 says {meta["rows"]}: the file is {cut}')
+
+
+def resolve_meta(meta: dict[str, str], key: str, given: str | None, default: str, path: object, option: str) -> str:
+    """The value of ``key`` for a file: the file's own (a conflicting ``given`` is refused naming it), else
+    ``given``, else ``default``. ``option`` names the CLI option / argument in the message (``"--model"``)."""
+    own = meta.get(key)
+    if own is not None and given is not None and given != own:
+        raise InvalidInput(
+            f'{option} {given}: "{path}" was made for {key} {own} (another {key}, named in the file); '
+            f"leave {option} out or give {own}"
+        )
+    return own if own is not None else (given if given is not None else default)
+
+
+def write_csv(
+    path: str | Path, header: Sequence[str], rows: Sequence[Sequence[object]], meta: dict[str, object] | None = None
+) -> None:
+    """Write a CSV atomically. Floats are written with full precision (``repr``). With ``meta`` (kind, model,
+    units) the header is followed by the metadata comment line (see ``META_PREFIX``), its row count included."""
+    second = None if meta is None else meta_line(**meta, rows=len(rows))
     with atomic_write(path) as f:
         w = csv.writer(f)
         w.writerow(header)
+        if second is not None:
+            f.write(second + "\r\n")  # csv.writer's line terminator
         for row in rows:
             w.writerow([repr(float(v)) if isinstance(v, float | np.floating) else v for v in row])
 
@@ -298,7 +384,9 @@ def read_csv_columns(path: str | Path, columns: Sequence[str]) -> np.ndarray:
     text = read_text(path)
     if "\x00" in text:
         raise InvalidInput(f'input file "{path}" contains NUL bytes: it is not a CSV text file')
-    with io.StringIO(text, newline="") as f:
+    meta, body = split_meta(text, path)
+    skip = int(len(body) < len(text))  # lines are numbered in the file, its metadata line included
+    with io.StringIO(body, newline="") as f:
         reader = csv.reader(f)
         try:
             header = [h.strip() for h in next(reader)]
@@ -311,9 +399,11 @@ def read_csv_columns(path: str | Path, columns: Sequence[str]) -> np.ndarray:
             )
         idx = [header.index(c) for c in columns]
         out = []
-        for lineno, row in enumerate(reader, start=2):
+        for lineno, row in enumerate(reader, start=2 + skip):
             if not row or all(not c.strip() for c in row):
                 continue
+            if len(row) != len(header):
+                raise InvalidInput(f"{path}: line {lineno}: {len(row)} cells, expected {len(header)} (the header's)")
             vals = []
             for c, i in zip(columns, idx):
                 cell = row[i].strip() if i < len(row) else ""
@@ -327,4 +417,5 @@ def read_csv_columns(path: str | Path, columns: Sequence[str]) -> np.ndarray:
             out.append(vals)
     if not out:
         raise InvalidInput(f'input file "{path}" has a header but no data rows')
+    check_row_count(meta, len(out), path, "input file")
     return np.array(out, dtype=float)

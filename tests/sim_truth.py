@@ -21,7 +21,7 @@ STANCE = {"double": "lr", "left": "l", "right": "r"}
 
 def rows(path: str | Path) -> list[dict]:
     with open(path, newline="") as f:
-        return list(csv.DictReader(f))
+        return list(csv.DictReader(line for line in f if not line.startswith("#")))
 
 
 def _z_axis(r) -> np.ndarray:

@@ -179,7 +179,7 @@ def test_far_targets_give_unconverged_rows(files):
     for solver in ("qp", "placo"):
         p = run(["ik", "--targets", str(files / "far.csv"), "--out", "o.csv", "--solver", solver], files)
         assert p.returncode == 0, p.stderr
-        rows = list(csv.DictReader((files / "o.csv").open()))
+        rows = list(csv.DictReader(x for x in (files / "o.csv").open() if not x.startswith("#")))
         assert [r["converged"] for r in rows] == ["0", "0"]
         errors = [float(r["error_m"]) for r in rows]
         assert 100 < errors[0] < 150 and 1.7e20 < errors[1] < 1.74e20, errors

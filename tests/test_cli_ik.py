@@ -40,7 +40,7 @@ def write_targets(path: Path, points, header="x,y,z") -> Path:
 
 def read_rows(path: Path) -> tuple[list[str], list[dict[str, float]]]:
     with path.open(newline="") as f:
-        r = csv.DictReader(f)
+        r = csv.DictReader(line for line in f if not line.startswith("#"))
         return list(r.fieldnames), [{k: float(v) for k, v in row.items()} for row in r]
 
 

@@ -44,7 +44,7 @@ def test_happy_path_writes_csv_report_and_model(capsys, tmp_path, walks):
     assert "stayed up" in stdout and str(out) in stdout, stdout
     sm = default_model()
     with out.open() as f:
-        rows = list(csv.DictReader(f))
+        rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
     assert float(rows[-1]["t"]) == pytest.approx(2.0), "1 s walk + 1 s hold"
     assert len(rows) == 101, "one row per 20 ms tick"
     for name in sm.joint_names:
@@ -70,7 +70,7 @@ def test_lean_is_reported_fallen(capsys, tmp_path, walks):
     report = json.loads(rep.read_text())
     assert report["fell"] is True and report["fall_time_s"] > 0.5
     with out.open() as f:
-        rows = list(csv.DictReader(f))
+        rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
     assert rows[-1]["fallen"] == "1" and rows[0]["fallen"] == "0"
 
 
@@ -81,13 +81,13 @@ def test_degree_file_with_units_deg_and_a_push(capsys, tmp_path, walks):
     )
     assert code == 0, err
     with out.open() as f:
-        rows = list(csv.DictReader(f))
+        rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
     sm = default_model()
     assert all(abs(float(r[j])) < 20 for r in rows for j in sm.joint_names), "joints stay near 0 (in degrees)"
 
 
 def _corrupt(src, dst, fn):
-    rows = list(csv.reader(src.open()))
+    rows = [r for r in csv.reader(src.open()) if not r[0].startswith("#")]  # without the metadata line
     fn(rows)
     with dst.open("w", newline="") as f:
         csv.writer(f).writerows(rows)

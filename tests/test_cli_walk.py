@@ -93,7 +93,7 @@ def _assert_moves_sideways(scenario: Path, csv_path: Path, model: str) -> None:
     assert cmd["steps"] % 2 == 0 and cmd.get("length", 0.0) == 0.0 and cmd.get("turn_deg", 0.0) == 0.0
     lateral, pairs = cmd["lateral"], cmd["steps"] // 2
     with csv_path.open(newline="") as f:
-        rows = list(csv.DictReader(f))
+        rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
     col = {k: np.array([float(r[k]) for r in rows]) for k in rows[0] if k != "phase"}
     double = np.array([r["phase"] == "double" for r in rows])
     width0 = col["l_sole_y"][0] - col["r_sole_y"][0]

@@ -323,7 +323,7 @@ def test_cli_ik_qp_with_backend(leg, tmp_path, capsys):
     rc, _, err = _cli([*argv, "--tol", "1e-6", "--max-iter", "500"], capsys)
     assert rc == 0, err
     with out.open(newline="") as f:
-        reader = csv.DictReader(f)
+        reader = csv.DictReader(line for line in f if not line.startswith("#"))
         header, rows = reader.fieldnames, list(reader)
     expected = ["x", "y", "z", *leg.joint_names, "converged", "error_m", "iterations", "time_s"]
     assert header == expected, f"output columns {header} != documented {expected}"

@@ -38,7 +38,7 @@ def test_writes_csv_and_pypot_moves_inside_the_limits(tmp_path):
         chain = robot.chain("pelvis", f"{prefix}sole")
         lo, hi = np.degrees(chain.lower) - 1e-7, np.degrees(chain.upper) + 1e-7
         with (tmp_path / f"swing_{side}.csv").open(newline="") as f:
-            rows = list(csv.DictReader(f))
+            rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
         q = np.array([[float(r[n]) for n in chain.joint_names] for r in rows])
         assert np.all((q >= lo) & (q <= hi)), f"{side}: every CSV sample inside the limits (deg)"
         t = np.array([float(r["t"]) for r in rows])

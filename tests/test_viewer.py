@@ -53,7 +53,7 @@ def swing_csv(tmp_path_factory) -> Path:
 
 def _rows(path: Path) -> list[dict[str, str]]:
     with path.open(newline="") as f:
-        return list(csv.DictReader(f))
+        return list(csv.DictReader(line for line in f if not line.startswith("#")))
 
 
 def _visual_world(robot: RobotModel, q: np.ndarray, name: str) -> np.ndarray:
@@ -110,9 +110,14 @@ def test_swing_in_degrees_puts_the_start_sole_on_the_ground(swing_csv):
     assert any(p.name.endswith("_r_sole") for p in scene.patches)  # single support on the stance sole
 
 
-def test_swing_in_degrees_read_as_radians_is_refused_suggesting_degrees(swing_csv):
+def test_swing_in_degrees_read_as_radians_is_refused_suggesting_degrees(swing_csv, tmp_path):
+    with pytest.raises(InvalidInput, match=r"units rad: .* made for units deg"):  # the file names its units
+        read_trajectory(swing_csv, units="rad")
+    lines = swing_csv.read_text().splitlines()
+    old = tmp_path / "old.csv"  # a file without the metadata line: its degrees read as radians are refused
+    old.write_text("\n".join([lines[0], *lines[2:]]) + "\n")
     with pytest.raises(InvalidInput, match="--units deg"):
-        read_trajectory(swing_csv)
+        read_trajectory(old)
 
 
 def test_ik_csv_is_one_frame_per_target(tmp_path):

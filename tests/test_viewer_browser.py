@@ -107,7 +107,7 @@ def sim_pair(tmp_path_factory):
 
 def _rows(path: Path) -> list[dict[str, str]]:
     with path.open(newline="") as f:
-        return list(csv.DictReader(f))
+        return list(csv.DictReader(line for line in f if not line.startswith("#")))
 
 
 def _fk_visual(path: Path, t: float, name: str, t0: float = 0.0) -> np.ndarray:

@@ -42,7 +42,7 @@ def runs(tmp_path_factory) -> dict[str, Path]:
 
 def _rows(path: Path) -> list[dict[str, str]]:
     with path.open(newline="") as f:
-        return list(csv.DictReader(f))
+        return list(csv.DictReader(line for line in f if not line.startswith("#")))
 
 
 def _write(path: Path, rows: list[dict[str, str]], columns: list[str] | None = None) -> Path:
@@ -222,7 +222,7 @@ def _swap_sides(rows, cols):
     [
         ("plan_is_a_sim", "must be the walk CSV"),
         ("trajectory_is_a_walk", "--plan needs a sim CSV"),
-        ("plan_of_the_other_model", "another model"),
+        ("plan_of_the_other_model", "the plan for the real model"),
         ("sim_without_a_joint", "r_knee_y"),
         ("times_do_not_overlap", "do not overlap"),
         ("another_plan", "was not simulated from"),

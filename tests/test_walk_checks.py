@@ -284,7 +284,7 @@ def test_csv_round_trip(tmp_path, robot, one_leg, units):
     np.testing.assert_allclose(back.q, one_leg.q, atol=ROUND_TRIP_TOL, rtol=0)
     np.testing.assert_allclose(back.zmp_plan, one_leg.zmp_plan, atol=ROUND_TRIP_TOL, rtol=0)
     with path.open() as f:
-        header = next(csv.reader(f))
+        header = next(r for r in csv.reader(f) if not r[0].startswith("#"))  # after the metadata line
     assert header[:9] == ["t", "phase", "base_x", "base_y", "base_z", "base_qx", "base_qy", "base_qz", "base_qw"]
     assert header[-11:] == [
         *("com_x", "com_y", "com_z", "zmp_x", "zmp_y"),
@@ -296,7 +296,7 @@ def test_csv_round_trip(tmp_path, robot, one_leg, units):
 
 def _rewrite(path, edit):
     with path.open(newline="") as f:
-        rows = list(csv.reader(f))
+        rows = [r for r in csv.reader(f) if not r[0].startswith("#")]  # an old file: no metadata line
     edit(rows)
     with path.open("w", newline="") as f:
         csv.writer(f).writerows(rows)

@@ -146,7 +146,7 @@ def test_rising_walk_passes_the_checks_and_its_csv_com_follows_the_profile(tmp_p
     rep = check_walk(traj, robot, zmp_margin=0.005, torque_ratio_max=0.7, clearance=spec.clearance)
     assert rep.passed, [c.message() for c in rep.failed]
     with out.open(newline="") as f:
-        rows = list(csv.DictReader(f))
+        rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
     t = np.array([float(row["t"]) for row in rows])
     z = np.array([float(row["com_z"]) for row in rows])
     phases = support_sequence(spec.left, spec.right, list(spec.steps), spec.timing)

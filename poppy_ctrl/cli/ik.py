@@ -116,7 +116,8 @@ def run(args: argparse.Namespace) -> int:
         times.append(res.time_s)
         n_conv += int(res.converged)
     header = [*TARGET_COLUMNS, *chain.joint_names, "converged", "error_m", "iterations", "time_s"]
-    write_csv(args.out, header, rows)
+    model = None if getattr(args, "urdf", None) else (args.model or "paper")
+    write_csv(args.out, header, rows, meta={"kind": "ik", "model": model, "units": "rad"})
     if args.summary:
         print(
             f"ik ({args.solver}): {len(rows)} targets, {n_conv} converged, "

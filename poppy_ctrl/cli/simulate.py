@@ -40,8 +40,10 @@ def add_parser(sub) -> None:
     )
     p.add_argument("walk", metavar="WALK.csv", help="walk trajectory CSV (t, phase, base_*, joints, com, zmp, soles)")
     p.add_argument("--out", required=True, metavar="SIM.csv", help="simulated trajectory CSV")
-    p.add_argument("--model", choices=MODELS, default="paper", help="robot model variant (default: paper)")
-    p.add_argument("--units", choices=UNITS, default="rad", help="joint units of the walk CSV and of --out (rad)")
+    p.add_argument("--model", choices=MODELS, help="robot model variant (default: the walk file's, else paper)")
+    p.add_argument(
+        "--units", choices=UNITS, help="joint units of the walk CSV and of --out (default: the file's, else rad)"
+    )
     p.add_argument(
         "--push",
         action="append",
@@ -113,6 +115,11 @@ def run(args: argparse.Namespace) -> int:
     check_range("--hold", args.hold, 0.0, MAX_HOLD, "s")
     if not (math.isfinite(args.p_gain) and 1 <= args.p_gain <= P_GAIN_MAX):
         raise InvalidInput(f"--p-gain {args.p_gain} is outside [1, {P_GAIN_MAX}] (the MX firmware's P register)")
+    from poppy_ctrl.io import file_meta, resolve_meta
+
+    meta = file_meta(args.walk, "walk file")  # the file's own model and units: no --model needed
+    args.model = resolve_meta(meta, "model", args.model, "paper", args.walk, "--model")
+    args.units = resolve_meta(meta, "units", args.units, "rad", args.walk, "--units")
     pushes = [parse_push(s) for s in args.push]
     if args.loop == "open" and (args.dcm_gain is not None or args.no_servo_feedforward):
         raise InvalidInput("--dcm-gain and --no-servo-feedforward apply to --loop closed only")
@@ -135,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
     result = replay(sm, walk, pushes=pushes, hold=args.hold, closed_loop=gains, model=args.model)
     report = build_report(result, source=args.walk, model=args.model, p_gain=args.p_gain)
     with staged_outputs([args.out, args.report, args.save_model]) as (out, report_path, model_path):
-        write_sim_csv(out, result, args.units)  # every output or none
+        write_sim_csv(out, result, args.units, args.model)  # every output or none
         if report_path is not None:
             write_report(report_path, report)
         if model_path is not None:

@@ -135,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
     plan = planner.plan(request)
     move = swing_move(plan.trajectory, lead_in=args.lead_in) if args.pypot else None  # checked before any write
     with staged_outputs([args.out, args.pypot, start]) as (out, pypot, start_tmp):
-        plan.trajectory.to_csv(out, rate, args.units)
+        plan.trajectory.to_csv(out, rate, args.units, None if getattr(args, "urdf", None) else (args.model or "paper"))
         if move is not None:
             write_move(pypot, move, start_tmp, Path(args.pypot).name)
     r = plan.report

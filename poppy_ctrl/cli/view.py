@@ -48,8 +48,8 @@ def add_parser(sub) -> None:
         help="with --plan: move the simulated robot M metres along y (left) to stand beside the plan (default 0: "
         "overlaid)",
     )
-    p.add_argument("--model", choices=MODELS, default="paper", help="robot model the file is for (default: paper)")
-    p.add_argument("--units", choices=UNITS, default="rad", help="joint angle units of the file (default: rad)")
+    p.add_argument("--model", choices=MODELS, help="robot model the file is for (default: the file's own, else paper)")
+    p.add_argument("--units", choices=UNITS, help="joint angle units of the file (default: the file's own, else rad)")
     p.add_argument("--html", metavar="OUT.html", help="write a self-contained HTML animation and exit (no server)")
     p.add_argument("--port", type=int, metavar="N", help="web port of the live viewer (default: first free from 7000)")
     p.add_argument("--speed", type=float, default=1.0, metavar="X", help="playback speed, 1 = real time (default 1)")

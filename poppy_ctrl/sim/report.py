@@ -37,8 +37,9 @@ def sim_header(joint_names) -> list[str]:
     ]
 
 
-def write_sim_csv(path: str | Path, r: SimResult, units: str = "rad") -> None:
-    """One row per goal tick. zmp_x/zmp_y are empty when no sole touches the floor."""
+def write_sim_csv(path: str | Path, r: SimResult, units: str = "rad", model: str | None = None) -> None:
+    """One row per goal tick. zmp_x/zmp_y are empty when no sole touches the floor. The first line is the
+    metadata comment (``kind=sim``, ``model`` when given, ``units``; see :mod:`poppy_ctrl.io`)."""
     assert units in UNITS
     q = np.degrees(r.q) if units == "deg" else r.q
     rows = []
@@ -57,7 +58,7 @@ def write_sim_csv(path: str | Path, r: SimResult, units: str = "rad") -> None:
                 int(r.fallen[k]),
             ]
         )
-    write_csv(path, sim_header(r.joint_names), rows)
+    write_csv(path, sim_header(r.joint_names), rows, meta={"kind": "sim", "model": model, "units": units})
 
 
 def _segments(phase: list[str], n: int) -> list[tuple[str, int, int]]:

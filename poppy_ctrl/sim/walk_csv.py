@@ -13,7 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
+from poppy_ctrl.exceptions import UnknownName
+from poppy_ctrl.io import file_meta, resolve_meta
 from poppy_ctrl.kinematics.robot import RobotModel
+from poppy_ctrl.model.params import MODELS
 from poppy_ctrl.walking.trajectory import WalkTrajectory, forward_positions
 
 
@@ -35,6 +38,8 @@ class PlannedWalk:
 
 def walk_robot(model: str = "paper") -> RobotModel:
     """The model walks are made for: the lumped floating-base robot of ``model``."""
+    if model not in MODELS:
+        raise UnknownName("model", model, MODELS)
     return RobotModel.default("lumped", floating=True, model=model)
 
 
@@ -56,8 +61,15 @@ def planned_walk(walk: WalkTrajectory, robot: RobotModel) -> PlannedWalk:
     )
 
 
-def read_walk(path: str | Path, model: str = "paper", units: str = "rad") -> PlannedWalk:
-    """Read a walk CSV with the project's reader (checks columns, units, limits, FK consistency)."""
+def read_walk(path: str | Path, model: str | None = None, units: str | None = None) -> PlannedWalk:
+    """Read a walk CSV with the project's reader (checks columns, units, limits, FK consistency, row count).
+
+    ``model`` and ``units`` default to the file's own (its metadata line, :mod:`poppy_ctrl.io`), else "paper"
+    and "rad"; a value other than the file's is refused naming the file's.
+    """
+    if model is not None and model not in MODELS:
+        raise UnknownName("model", model, MODELS)
+    model = resolve_meta(file_meta(path, "walk file"), "model", model, "paper", path, "model")
     robot = walk_robot(model)
     return planned_walk(WalkTrajectory.read_csv(path, robot, units), robot)
 

@@ -95,10 +95,11 @@ class JointTrajectory:
         qs = self.evaluate(np.asarray(t, dtype=float))[0]
         return np.array([self.chain.fk(q) for q in qs])
 
-    def to_csv(self, path, rate: float, units: str = "rad") -> None:
+    def to_csv(self, path, rate: float, units: str = "rad", model: str | None = None) -> None:
         """Write ``t, foot_x, foot_y, foot_z, <joint>...`` at ``rate`` [Hz]; angles in ``units``.
 
-        The foot columns are the sole position [m, pelvis frame]. The file is written atomically.
+        The foot columns are the sole position [m, pelvis frame]. The file is written atomically, its first line
+        the metadata comment (``kind=swing``, ``model`` when given, ``units``; see :mod:`poppy_ctrl.io`).
         """
         if units not in UNITS:
             from poppy_ctrl.exceptions import UnknownName
@@ -109,7 +110,7 @@ class JointTrajectory:
         angles = np.degrees(s.q) if units == "deg" else s.q
         header = ["t", "foot_x", "foot_y", "foot_z", *self.joint_names]
         rows = [[float(t), *map(float, f), *map(float, a)] for t, f, a in zip(s.t, feet, angles)]
-        write_csv(path, header, rows)
+        write_csv(path, header, rows, meta={"kind": "swing", "model": model, "units": units})
 
 
 class PiecewiseJerkTrajectory(JointTrajectory):

@@ -35,7 +35,7 @@ import numpy as np
 import pinocchio as pin
 
 from poppy_ctrl.exceptions import InvalidInput, UnknownName
-from poppy_ctrl.io import read_text, write_csv
+from poppy_ctrl.io import check_row_count, read_text, resolve_meta, split_meta, write_csv
 from poppy_ctrl.kinematics.robot import RobotModel
 from poppy_ctrl.model.urdf_gen import MODELS
 
@@ -154,18 +154,26 @@ def _show(v: float, units: str) -> str:
 
 
 # ------------------------------------------------------------------------------------------------ CSV input
-def _read_table(path: Path) -> tuple[list[str], list[list[str]]]:
+def _read_table(path: Path) -> tuple[dict[str, str], list[str], list[list[str]], int]:
+    """The file's metadata ({} without its line), header, data rows and the file line of the first data row."""
     text = read_text(path, "trajectory file")  # a directory, a device, a missing or non-UTF-8 file: named
+    meta, body = split_meta(text, path)
+    first = 2 + int(len(body) < len(text))  # lines are numbered in the file, its metadata line included
     try:
-        rows = [r for r in csv.reader(io.StringIO(text, newline="")) if r and any(c.strip() for c in r)]
+        lines = [(k, r) for k, r in enumerate(csv.reader(io.StringIO(body, newline="")), start=first - 1)]
     except csv.Error as e:
         raise InvalidInput(f'trajectory file "{path}" cannot be read as CSV: {e}') from None
-    if not rows:
+    lines = [(k, r) for k, r in lines if r and any(c.strip() for c in r)]
+    if not lines:
         raise InvalidInput(f'trajectory file "{path}" is empty; expected a CSV header')
-    header = [h.strip() for h in rows[0]]
-    if len(rows) < 2:
+    header = [h.strip() for h in lines[0][1]]
+    if len(lines) < 2:
         raise InvalidInput(f'trajectory file "{path}" has a header but no data rows')
-    return header, rows[1:]
+    for k, r in lines[1:]:
+        if len(r) != len(header):
+            raise InvalidInput(f'trajectory file "{path}", line {k}: {len(r)} cells, expected {len(header)}')
+    check_row_count(meta, len(lines) - 1, path, "trajectory file")
+    return meta, header, [r for _, r in lines[1:]], first
 
 
 def detect_kind(header: Sequence[str], path: str = "<file>") -> str:
@@ -187,8 +195,9 @@ def detect_kind(header: Sequence[str], path: str = "<file>") -> str:
 class _Columns:
     """Numeric access to named columns of a CSV, with messages naming the file, line and column."""
 
-    def __init__(self, path: str, header: list[str], rows: list[list[str]]):
+    def __init__(self, path: str, header: list[str], rows: list[list[str]], first: int = 2):
         self.path, self.header, self.rows = path, header, rows
+        self.first = first  # the file line of rows[0]
 
     def require(self, names: Sequence[str], what: str) -> None:
         missing = [n for n in names if n not in self.header]
@@ -210,28 +219,41 @@ class _Columns:
                 try:
                     v = float(cell)
                 except ValueError:
-                    raise InvalidInput(f'{self.path}: line {r + 2}, column {name}: "{cell}" is not a number') from None
+                    where = f"{self.path}: line {r + self.first}, column {name}"
+                    raise InvalidInput(f'{where}: "{cell}" is not a number') from None
                 if not math.isfinite(v):
-                    raise InvalidInput(f'{self.path}: line {r + 2}, column {name}: "{cell}" is not finite')
+                    raise InvalidInput(f'{self.path}: line {r + self.first}, column {name}: "{cell}" is not finite')
                 out[r, k] = v
         return out
 
     def times(self) -> np.ndarray:
         t = self.numbers(["t"])[:, 0]
         if len(t) > 1 and not np.all(np.diff(t) > 0):
-            r = int(np.flatnonzero(np.diff(t) <= 0)[0]) + 3
+            r = int(np.flatnonzero(np.diff(t) <= 0)[0]) + 1 + self.first
             raise InvalidInput(f"{self.path}: line {r}, column t: times must increase")
         return t
 
 
-def read_trajectory(path: str | Path, units: str = "rad", model: str = "paper") -> Trajectory:
-    """Read any trajectory file the project writes (kind recognised by its columns); see the module doc."""
-    if units not in UNITS:
+def read_trajectory(path: str | Path, units: str | None = None, model: str | None = None) -> Trajectory:
+    """Read any trajectory file the project writes (kind recognised by its columns); see the module doc.
+
+    ``units`` and ``model`` default to the file's own (its metadata line, :mod:`poppy_ctrl.io`), else "rad"
+    and "paper"; a value other than the file's is refused naming the file's.
+    """
+    if units is not None and units not in UNITS:
         raise UnknownName("units", units, UNITS)
+    if model is not None and model not in MODELS:
+        raise UnknownName("model", model, MODELS)
+    if not isinstance(path, str | Path):
+        raise InvalidInput(f"path must be a file path (str or pathlib.Path); got {type(path).__name__}")
     path = Path(path)
-    header, rows = _read_table(path)
+    meta, header, rows, first = _read_table(path)
+    units = resolve_meta(meta, "units", units, "rad", path, "units")
+    model = resolve_meta(meta, "model", model, "paper", path, "model")
+    if units not in UNITS or model not in MODELS:
+        raise InvalidInput(f'"{path}": its metadata names units {units}, model {model}; expected {UNITS}, {MODELS}')
     kind = detect_kind(header, str(path))
-    cols = _Columns(str(path), header, rows)
+    cols = _Columns(str(path), header, rows, first)
     reader = {"sim": _sim, "walk": _walk, "swing": _swing, "ik": _ik, "ik_paths": _ik_paths, "figure2": _figure2}[kind]
     traj = reader(cols, units, model)
     traj.source = str(path)
@@ -253,12 +275,14 @@ def _walk(cols: _Columns, units: str, model: str, kind: str = "walk") -> Traject
     phase = cols.text("phase")
     bad = [(i, p) for i, p in enumerate(phase) if p not in PHASES]
     if bad:
-        raise InvalidInput(f'{cols.path}: line {bad[0][0] + 2}, column phase: "{bad[0][1]}" is not one of {PHASES}')
+        line = bad[0][0] + cols.first
+        raise InvalidInput(f'{cols.path}: line {line}, column phase: "{bad[0][1]}" is not one of {PHASES}')
     base = cols.numbers(WALK_BASE)
     norms = np.linalg.norm(base[:, 3:], axis=1)
     if np.any(np.abs(norms - 1.0) > 1e-3):
         r = int(np.argmax(np.abs(norms - 1.0)))
-        raise InvalidInput(f"{cols.path}: line {r + 2}: base quaternion has norm {norms[r]:.6g}; it must be a unit one")
+        line = r + cols.first
+        raise InvalidInput(f"{cols.path}: line {line}: base quaternion has norm {norms[r]:.6g}; it must be a unit one")
     q = np.tile(robot.neutral(), (len(t), 1))
     q[:, :3] = base[:, :3]
     q[:, 3:7] = base[:, 3:] / norms[:, None]
@@ -288,7 +312,7 @@ def _sim(cols: _Columns, units: str, model: str) -> Trajectory:
     flags = cols.text("fallen")
     bad = [(i, f) for i, f in enumerate(flags) if f not in ("0", "1")]
     if bad:
-        raise InvalidInput(f'{cols.path}: line {bad[0][0] + 2}, column fallen: "{bad[0][1]}" is not 0 or 1')
+        raise InvalidInput(f'{cols.path}: line {bad[0][0] + cols.first}, column fallen: "{bad[0][1]}" is not 0 or 1')
     traj.fallen = np.array([f == "1" for f in flags])
     traj.forces = cols.numbers(FORCES).reshape(-1, 2, 3)
     return traj

@@ -9,7 +9,10 @@ y left, z up, ground at z = 0; metres, radians), the joint names in model order 
 
 CSV columns: ``t, phase, base_x .. base_qw, <joints>, com_x, com_y, com_z, zmp_x, zmp_y, l_sole_x .. r_sole_z``
 (one row per sample; CoM and sole centres by forward kinematics when written). Joints are in radians, or in
-degrees with ``units="deg"``.
+degrees with ``units="deg"``. The header is followed by a comment line naming the model and the units, e.g.
+``# poppy_ctrl: kind=walk model=real units=rad rows=251`` (:mod:`poppy_ctrl.io`): numpy and pandas skip it
+(``comments="#"``, ``comment="#"``); the reader takes the units from it and refuses another model's robot or a
+file with another number of rows (a truncated file). Files without it read as before.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import numpy as np
 import pinocchio as pin
 
 from poppy_ctrl.exceptions import InvalidInput, JointLimitViolation
-from poppy_ctrl.io import read_text, write_csv
+from poppy_ctrl.io import check_row_count, read_text, resolve_meta, split_meta, write_csv
 from poppy_ctrl.kinematics.robot import RobotModel
 
 PHASES = ("double", "left", "right")
@@ -185,20 +188,34 @@ class WalkTrajectory:
             [float(self.t[k]), self.phase[k], *self.q[k, :7], *shown[k], *com[k], *self.zmp_plan[k], *soles[k]]
             for k in range(len(self))
         ]
-        write_csv(path, header, rows)
+        write_csv(path, header, rows, meta={"kind": "walk", "model": robot.model_name, "units": units})
 
     @classmethod
-    def read_csv(cls, path: str | Path, robot: RobotModel, units: str = "rad") -> WalkTrajectory:
-        """Read and validate a walk CSV for ``robot`` (the walk's floating-base model).
+    def read_csv(cls, path: str | Path, robot: RobotModel, units: str | None = None) -> WalkTrajectory:
+        """Read and validate a walk CSV for ``robot`` (the walk's floating-base model); ``units`` default: the
+        file's (its metadata line), else "rad".
 
         Raises :class:`InvalidInput` naming the file, line and column for: a missing or unknown column, a
-        non-numeric or non-finite cell, an unknown phase, a non-uniform time axis, a non-unit quaternion,
-        a joint outside the model's limits (suggesting the other unit), or com/sole columns that differ
-        from the forward kinematics of the configuration by more than ``FK_TOL`` (another model's file).
+        non-numeric or non-finite cell, a row of the wrong length, an unknown phase, a non-uniform time axis, a
+        non-unit quaternion, a joint outside the model's limits (suggesting the other unit), com/sole columns
+        that differ from the forward kinematics of the configuration by more than ``FK_TOL`` (another model's
+        file); with a metadata line also for another model than the file's, other ``units`` than the file's and
+        a row count other than the file's (a truncated file).
         """
-        _check_units(units)
+        if units is not None:
+            _check_units(units)
+        if not isinstance(robot, RobotModel):
+            got = type(robot).__name__
+            raise InvalidInput(f"robot must be a RobotModel (the walk's floating-base model); got {got}")
         path = Path(path)
         text = read_text(path, "walk file")  # a directory, a device, a missing or non-UTF-8 file: named
+        meta, body = split_meta(text, path)
+        skip = len(text) > len(body)  # lines are numbered in the file, its metadata line included
+        text = body
+        if robot.model_name is not None:
+            resolve_meta(meta, "model", robot.model_name, "paper", path, "model")
+        units = resolve_meta(meta, "units", units, "rad", path, "units")
+        _check_units(units)
         names = tuple(robot.model.names[2:])
         if not robot.floating:
             raise InvalidInput(f'model "{robot.source}" is fixed-base; a walk needs the floating-base model')
@@ -223,7 +240,7 @@ class WalkTrajectory:
             idx = [header.index(c) for c in numeric]
             iphase = header.index("phase")
             values, phases, lines = [], [], []
-            for lineno, row in enumerate(reader, start=2):
+            for lineno, row in enumerate(reader, start=2 + skip):
                 if not row or all(not c.strip() for c in row):
                     continue
                 if len(row) != len(header):
@@ -248,6 +265,7 @@ class WalkTrajectory:
                 values.append(vals)
                 phases.append(p)
                 lines.append(lineno)
+        check_row_count(meta, len(values), path, "walk file")
         if len(values) < 3:
             raise InvalidInput(f'walk file "{path}" has {len(values)} data rows; a walk needs at least 3')
         data = np.array(values)
