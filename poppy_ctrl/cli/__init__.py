@@ -23,6 +23,29 @@ PROG = "poppy-ctrl"
 INTERRUPTED = f"{PROG}: interrupted"
 # Sub-command modules, in the order --help lists them.
 COMMANDS = ("fk", "ik", "demo", "swing", "walk", "view", "simulate")
+# The optional dependencies (pyproject.toml's extras) by the top-level module a command imports from them.
+EXTRA_OF_MODULE = {
+    "mujoco": "sim",
+    "quadprog": "qp",
+    "osqp": "qp",
+    "pink": "bench",
+    "ikpy": "bench",
+    "pypot": "robot",
+    "serial": "robot",
+    "bottle": "robot",
+    "tornado": "robot",
+    "cv2": "robot",
+    "jupyterlab": "notebooks",
+}
+
+
+def missing_extra(error: ModuleNotFoundError) -> str | None:
+    """The one-line message for a missing optional dependency (naming its extra), or None for another module."""
+    root = (error.name or "").split(".")[0]
+    extra = EXTRA_OF_MODULE.get(root)
+    if extra is None:
+        return None
+    return f"this needs the '{extra}' extra ({root} is not installed): pip install 'poppy_ctrl[{extra}]'"
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -73,6 +96,12 @@ def _main(argv: list[str] | None) -> int:
             return int(args.func(args) or 0)
     except PoppyCtrlError as e:
         print(f"{PROG} {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as e:  # an optional dependency the command needs: name its extra, no traceback
+        message = missing_extra(e)
+        if message is None:
+            raise
+        print(f"{PROG} {args.command}: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(INTERRUPTED, file=sys.stderr)
