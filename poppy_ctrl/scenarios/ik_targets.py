@@ -323,7 +323,9 @@ def parse_task(data: dict, source: str = "<task>") -> TaskFile:
 
 def load_task_file(path: str | Path) -> TaskFile:
     """Read and validate a scenario file; :class:`TaskFileError` names the problem."""
-    path = Path(path)
+    from poppy_ctrl import arguments as arg
+
+    path = arg.path("path", path)
     if not path.is_file():
         raise TaskFileError(f'task file "{path}" does not exist')
     try:

@@ -27,7 +27,9 @@ class TaskFileError(InvalidInput):
 
 def file_kind(path: str | Path) -> str:
     """The ``kind`` of a task file (one of :data:`KINDS`), or :class:`TaskFileError`."""
-    path = Path(path)
+    from poppy_ctrl import arguments as arg
+
+    path = arg.path("path", path)
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as e:

@@ -117,7 +117,9 @@ def _numbers(path, where: str, value, n: int | None = None) -> tuple[float, ...]
 
 def load_grid(path: str | Path = DEFAULT_GRID) -> SwingGrid:
     """Read and validate a grid file; :class:`GridFileError` names the file and the bad key."""
-    path = Path(path)
+    from poppy_ctrl import arguments as arg
+
+    path = arg.path("path", path)
     if not path.is_file():
         raise GridFileError(f'grid file "{path}" does not exist')
     try:

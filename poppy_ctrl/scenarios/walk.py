@@ -122,7 +122,9 @@ def _choice(path, key: str, value, choices) -> str:
 
 def load_walk_scenario(path: str | Path) -> WalkScenario:
     """Read and validate a walk scenario file (schema in the module docstring)."""
-    path = Path(path)
+    from poppy_ctrl import arguments as arg
+
+    path = arg.path("path", path)
     if not path.is_file():
         raise TaskFileError(
             f'walk scenario "{path}" does not exist' if not path.exists() else f'"{path}" is not a file'

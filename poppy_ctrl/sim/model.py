@@ -18,6 +18,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from poppy_ctrl import arguments as arg
 from poppy_ctrl.exceptions import ModelLoadError, UnknownName
 from poppy_ctrl.io import atomic_write
 from poppy_ctrl.model import params as P
@@ -38,6 +39,8 @@ FLOOR = "floor"
 _FLOOR_BIT = 1
 
 MODELS = P.MODELS  # "paper", "real"
+MAX_TIMESTEP = 0.01  # [s] the largest physics step accepted from the API (the CLI allows 1-2 ms)
+P_GAIN_MAX = 254  # the MX firmware's P gain register is one byte
 SOLE_FRAMES = ("l_sole", "r_sole")
 
 
@@ -141,6 +144,14 @@ def build_model(
     voltage: float = SUPPLY_VOLTAGE,
 ) -> SimModel:
     """Generate the MuJoCo model from URDF text (a floating-base robot with ``l_sole``/``r_sole`` frames)."""
+    arg.instance("urdf", urdf, str, "the URDF's text (a str)")
+    if not (isinstance(sole_size, tuple | list) and len(sole_size) == 2):
+        raise arg.InvalidInput(f"sole_size = {sole_size!r} must be (length, width) [m]")
+    for name, v in zip(("sole length", "sole width"), sole_size):
+        arg.positive(name, v, "m")
+    arg.real("timestep", timestep, 0.0, MAX_TIMESTEP, lo_open=True, unit="s")
+    arg.real("p_gain", p_gain, 1.0, P_GAIN_MAX)
+    arg.positive("voltage", voltage, "V")
     names, effort, urdf_mass = _urdf_joints(urdf)
     try:
         spec = mujoco.MjSpec.from_string(_with_compiler_options(urdf))
@@ -266,6 +277,7 @@ def project_urdf(model: str = "paper") -> str:
 def default_model(model: str = "paper", timestep: float = TIMESTEP, p_gain: float = FIRMWARE_P_GAIN) -> SimModel:
     """The MuJoCo model generated from the project's lumped URDF of ``model``; ``p_gain`` = the servos' firmware
     P register (pypot's ``motor.pid`` Kp x 8)."""
+    arg.one_of("model", model, MODELS)
     return build_model(
         project_urdf(model), sole_size(model), source=f"poppy_ctrl:lumped:{model}", timestep=timestep, p_gain=p_gain
     )

@@ -84,6 +84,14 @@ def largest_push(
 ) -> PushResult:
     """The largest push in ``direction`` at the middle of the walk's single support number ``support``
     (0-based; default the second, once the walk is under way) that the robot survives (module docstring)."""
+    from poppy_ctrl import arguments as arg
+    from poppy_ctrl.sim.replay import check_replay_args
+
+    check_replay_args(sm, walk, closed_loop, model)
+    arg.one_of("push direction", direction, DIRECTIONS)
+    arg.integer("support", support)
+    arg.real("push_max", push_max, unit="N")
+    arg.real("resolution", resolution, unit="N")
     middles = single_support_middles(walk)
     if not middles:
         raise InvalidInput("the walk has no single-support phase to push in")

@@ -58,8 +58,12 @@ def _profiles(name: str, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def synthesize(sm: SimModel, name: str, duration: float = 5.0, rate: float = RATE) -> PlannedWalk:
     """The walk-format trajectory of scenario ``name`` for model ``sm``, ``duration`` [s] at ``rate`` [Hz]."""
-    if name not in SCENARIOS:
-        raise UnknownName("scenario", name, SCENARIOS)
+    from poppy_ctrl import arguments as arg
+
+    arg.instance("sm", sm, SimModel, "a SimModel (poppy_ctrl.sim.model.default_model(...))")
+    arg.one_of("scenario", name, SCENARIOS)
+    arg.positive("duration", duration, "s")
+    arg.positive("rate", rate, "Hz")
     m = sm.model
     d = mujoco.MjData(m)
     t = np.arange(round(duration * rate) + 1) / rate

@@ -100,6 +100,10 @@ def _meshcat_js() -> str:
 
 def scene_html(scene: Scene, speed: float = 1.0) -> str:
     """The self-contained HTML page of ``scene`` (animation at ``speed`` x real time, looping)."""
+    if not isinstance(scene, Scene):
+        from poppy_ctrl.exceptions import InvalidInput
+
+        raise InvalidInput(f"scene must be a Scene (build_scene, overlay_scene); got {type(scene).__name__}")
     cmds = [base64.b64encode(pack(c)).decode("ascii") for c in scene_commands(scene, speed)]
     duration = float(scene.times[-1] / speed) if len(scene.times) else 0.0
     status = [[t / speed, text, bool(alarm)] for t, text, alarm in scene.status]

@@ -97,6 +97,9 @@ def overlay_scene(
 
     ``offset`` [m] moves the simulated robot along world y (0 = overlaid). See the module doc.
     """
+    for name, traj in (("sim", sim), ("plan", plan)):
+        if not isinstance(traj, Trajectory):
+            raise InvalidInput(f"{name} must be a Trajectory (read_trajectory); got {type(traj).__name__}")
     if not (isinstance(offset, int | float) and math.isfinite(offset)):
         raise InvalidInput(f"offset {offset!r} must be a finite number of metres (0 = overlaid)")
     if not (isinstance(opacity, int | float) and 0 < opacity <= 1):

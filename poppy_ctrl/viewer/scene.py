@@ -123,7 +123,8 @@ class Scene:
 
 def display_indices(t: np.ndarray, rate: float) -> np.ndarray:
     """Indices of the frames nearest to a ``rate`` [Hz] grid over ``t`` (first and last always kept)."""
-    if rate <= 0 or not np.isfinite(rate):
+    number = isinstance(rate, int | float | np.floating) and not isinstance(rate, bool)
+    if not (number and rate > 0 and np.isfinite(rate)):
         raise InvalidInput(f"display rate {rate!r} must be a positive number of frames per second")
     if len(t) <= 1:
         return np.arange(len(t))
@@ -217,6 +218,10 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 def build_scene(traj: Trajectory, rate: float = DISPLAY_RATE, title: str | None = None) -> Scene:
     """The :class:`Scene` of ``traj`` with frames subsampled to ``rate`` [Hz]."""
+    from poppy_ctrl.viewer.trajectory import Trajectory
+
+    if not isinstance(traj, Trajectory):
+        raise InvalidInput(f"traj must be a Trajectory (poppy_ctrl.viewer.read_trajectory); got {type(traj).__name__}")
     keep = display_indices(traj.t, rate)
     if title is None:
         title = f"{traj.kind}: {traj.source}"

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from poppy_ctrl import arguments as arg
 from poppy_ctrl.exceptions import InvalidInput
 
 SIDES = ("left", "right")
@@ -31,6 +32,10 @@ class SolePose:
     x: float
     y: float
     yaw: float
+
+    def __post_init__(self) -> None:
+        for name in ("x", "y", "yaw"):
+            arg.real(f"SolePose.{name}", getattr(self, name), unit="rad" if name == "yaw" else "m")
 
     def homogeneous(self) -> np.ndarray:
         """4x4 pose of the sole frame (flat on the ground, z = 0)."""
@@ -54,6 +59,10 @@ class Footstep:
 
     side: str
     pose: SolePose
+
+    def __post_init__(self) -> None:
+        arg.one_of("Footstep.side", self.side, SIDES)
+        arg.instance("Footstep.pose", self.pose, SolePose, "a SolePose(x, y, yaw)")
 
 
 @dataclass(frozen=True)
@@ -95,6 +104,10 @@ class Timing:
     start: float
     end: float
 
+    def __post_init__(self) -> None:
+        for name in ("single", "double", "start", "end"):
+            arg.positive(f"Timing.{name}", getattr(self, name), "s")
+
 
 def walk_command(
     steps: int, length: float, width: float, turn: float = 0.0, lateral: float = 0.0, first: str = "left"
@@ -110,8 +123,11 @@ def walk_command(
     brings the trailing foot ``lateral`` closer, then moves the leading foot out; ``first`` is ignored and the
     trailing foot goes first. Returns (left start, right start, steps).
     """
-    if steps < 1:
-        raise InvalidInput(f"steps = {steps} must be >= 1")
+    arg.integer("steps", steps, 1)
+    arg.real("length", length, unit="m")
+    arg.positive("width", width, "m")
+    arg.real("turn", turn, -math.pi, math.pi, unit="rad")
+    arg.real("lateral", lateral, unit="m")
     if first not in SIDES:
         raise InvalidInput(f'first = "{first}" must be one of {list(SIDES)}')
     x = y = yaw = 0.0

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
+from poppy_ctrl import arguments as arg
 from poppy_ctrl.exceptions import InvalidInput, UnknownName
 from poppy_ctrl.kinematics.robot import RobotModel
 from poppy_ctrl.model import params as P
@@ -74,6 +75,31 @@ class WalkSpec:
     rate: float = 50.0
     model: str = "paper"
     correction_passes: int = 1
+
+    def __post_init__(self) -> None:
+        """Every field checked where it is given (:mod:`poppy_ctrl.arguments`): typed errors naming it."""
+        arg.instance("WalkSpec.left", self.left, SolePose, "a SolePose(x, y, yaw)")
+        arg.instance("WalkSpec.right", self.right, SolePose, "a SolePose(x, y, yaw)")
+        if isinstance(self.steps, str) or not hasattr(self.steps, "__iter__"):
+            raise InvalidInput(f"WalkSpec.steps must be a sequence of Footstep; got {type(self.steps).__name__}")
+        steps = tuple(self.steps)
+        if not steps:
+            raise InvalidInput("WalkSpec.steps is empty; give at least one Footstep")
+        for k, s in enumerate(steps):
+            arg.instance(f"WalkSpec.steps[{k}]", s, Footstep, "a Footstep(side, pose)")
+        object.__setattr__(self, "steps", steps)
+        arg.instance("WalkSpec.timing", self.timing, Timing, "a Timing(single, double, start, end)")
+        arg.positive("WalkSpec.clearance", self.clearance, "m")
+        if self.com_height is not None:
+            arg.positive("WalkSpec.com_height", self.com_height, "m")
+        arg.real("WalkSpec.com_single_rise", self.com_single_rise, unit="m")
+        arg.positive("WalkSpec.com_rise_time", self.com_rise_time, "s")
+        arg.real("WalkSpec.knee", self.knee, 0.0, math.pi, lo_open=True, unit="rad")
+        arg.non_negative("WalkSpec.zmp_margin", self.zmp_margin, "m")
+        arg.non_negative("WalkSpec.zmp_inward", self.zmp_inward, "m")
+        arg.positive("WalkSpec.rate", self.rate, "Hz")
+        arg.one_of("model", self.model, P.MODELS)
+        arg.integer("WalkSpec.correction_passes", self.correction_passes, 0)
 
 
 @dataclass
