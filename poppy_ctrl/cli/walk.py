@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     import dataclasses
 
     from poppy_ctrl.scenarios.walk import load_walk_scenario
-    from poppy_ctrl.walking.checked import checked_walk
+    from poppy_ctrl.walking.checked import walk_or_refuse
 
     start = _outputs(args)
     scenario = load_walk_scenario(args.scenario)
@@ -69,8 +69,7 @@ def run(args: argparse.Namespace) -> int:
     if args.model is not None and args.model != spec.model:
         spec = dataclasses.replace(spec, model=args.model)
     stepper = args.stepper or scenario.stepper
-    result = checked_walk(spec, stepper)
-    result.report.raise_if_failed()
+    result = walk_or_refuse(spec, stepper)  # or one line naming the parameter to change and its feasible limit
     walk, report = result.walk, result.report
     move = None
     if args.move:  # built (and checked against the real robot's range) before anything is written

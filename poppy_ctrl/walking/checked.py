@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
-from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.exceptions import InvalidInput, UnknownName
 from poppy_ctrl.walking.checks import WalkReport, check_walk
 from poppy_ctrl.walking.generator import GeneratedWalk, WalkGenerator, WalkSpec
 from poppy_ctrl.walking.trajectory import WalkTrajectory
@@ -41,8 +44,14 @@ class CheckedWalk:
 
 def checked_walk(spec: WalkSpec, stepper: str = "qp", generator: WalkGenerator | None = None) -> CheckedWalk:
     """Generate ``spec`` and check it; the report may have failed checks (``report.raise_if_failed()``)."""
-    if stepper not in STEPPERS:
-        raise InvalidInput(f'stepper "{stepper}" is not one of {list(STEPPERS)}')
+    if not isinstance(spec, WalkSpec):
+        what = "a file name: load it with poppy_ctrl.scenarios.walk.load_walk_scenario(path).spec" if isinstance(
+            spec, str | Path) else type(spec).__name__  # fmt: skip
+        raise InvalidInput(f"spec must be a WalkSpec; got {what}")
+    if not isinstance(stepper, str) or stepper not in STEPPERS:
+        raise UnknownName("stepper", stepper, STEPPERS)
+    if generator is not None and not isinstance(generator, WalkGenerator):
+        raise InvalidInput(f"generator must be a WalkGenerator or None; got {type(generator).__name__}")
     reuse = generator is not None and generator.model == spec.model and generator.stepper == stepper
     gen = generator if reuse else WalkGenerator(spec.model, stepper=stepper)
     return check_generated(gen.generate(spec))
@@ -54,3 +63,166 @@ def check_generated(walk: GeneratedWalk) -> CheckedWalk:
                           walk.spec.clearance)  # fmt: skip
     report = check_walk(traj, walk.robot, zmp_margin=ZMP_MARGIN, torque_ratio_max=TORQUE_RATIO_MAX)
     return CheckedWalk(walk, traj, report)
+
+
+# --------------------------------------------------------------------------------------------- honest refusals
+# A walk that cannot be made is refused with one line naming the parameter to change and the feasible limit
+# nearby, found by bisection on that parameter (each trial: generate + the gate's checks), or, when no
+# parameter of the request is found to help, the failed check with its time and joint/foot. Nothing is
+# advised that was not tried.
+BISECTION_TOL = {"com_height": 1e-3, "step": 1e-3, "zmp_margin": 1e-4}  # [m] the limits' grid (resolution)
+MAX_TRIALS = 12  # generations spent looking for a limit (each ~0.5-3 s)
+COM_HEIGHT_RANGE = (0.2, 0.7)  # [m] the scenario schema's range of motion.com_height
+ZMP_MARGIN_MAX = 0.02  # [m] the scenario schema's largest motion.zmp_margin
+SCHEMA_ZMP_MARGIN = 0.01  # [m] the scenario schema's default motion.zmp_margin
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One generation in the search: the walk if it passed every gate check, else the reason it did not."""
+
+    walk: CheckedWalk | None
+    reason: str
+    error: Exception | None = None
+
+    @property
+    def passed(self) -> bool:
+        return self.walk is not None
+
+
+def try_walk(spec: WalkSpec, stepper: str = "qp", generator: WalkGenerator | None = None) -> Trial:
+    """Generate and check ``spec``: a :class:`Trial` that passed, or why not (a failed check, an infeasible plan)."""
+    from poppy_ctrl.exceptions import SolverFailed
+
+    try:
+        result = checked_walk(spec, stepper, generator)
+    except SolverFailed as e:  # TrajectoryInfeasible (an infeasible CoM plan, a pelvis yaw beyond hip_z) or a QP
+        return Trial(None, str(e), e)
+    try:
+        result.report.raise_if_failed()
+    except SolverFailed as e:  # WalkInfeasible: a failed gate check
+        return Trial(None, str(e), e)
+    return Trial(result, "")
+
+
+def _bisect(make, good: float, bad: float, grid: float, trials: list[int]) -> float:
+    """The value nearest ``bad`` known to pass (``make(good)`` passes, ``make(bad)`` does not), searched on
+    multiples of ``grid`` (so that the value printed is the value tried) within ``MAX_TRIALS`` generations."""
+    while trials[0] < MAX_TRIALS:
+        mid = round(0.5 * (good + bad) / grid) * grid
+        if abs(mid - good) < 0.5 * grid or abs(mid - bad) < 0.5 * grid:
+            break
+        trials[0] += 1
+        if make(mid).passed:
+            good = mid
+        else:
+            bad = mid
+    return good
+
+
+def _scaled_steps(spec: WalkSpec, s: float) -> WalkSpec:
+    """``spec`` with every footstep's displacement from its foot's start pose scaled by ``s`` (0: in place)."""
+    from poppy_ctrl.walking.footsteps import Footstep, SolePose
+
+    start = {"left": spec.left, "right": spec.right}
+
+    def scaled(f: Footstep) -> Footstep:
+        a = start[f.side]
+        return Footstep(f.side, SolePose(a.x + s * (f.pose.x - a.x), a.y + s * (f.pose.y - a.y),
+                                         a.yaw + s * (f.pose.yaw - a.yaw)))  # fmt: skip
+
+    return dataclasses.replace(spec, steps=tuple(scaled(f) for f in spec.steps))
+
+
+def _stride(spec: WalkSpec) -> tuple[float, float, float]:
+    """The largest per-step advance forward [m], sideways [m] and turn [rad] between successive footsteps (in the
+    frame of the previous footstep, the start stance first); the widths between the feet are left out."""
+    poses = [(spec.left if spec.steps[0].side == "right" else spec.right), *(f.pose for f in spec.steps)]
+    fwd = side = turn = 0.0
+    for a, b in itertools.pairwise(poses):
+        c, s_ = math.cos(a.yaw), math.sin(a.yaw)
+        dx, dy = b.x - a.x, b.y - a.y
+        fwd = max(fwd, abs(c * dx + s_ * dy))
+        side = max(side, abs(abs(-s_ * dx + c * dy) - abs(spec.left.y - spec.right.y)))
+        turn = max(turn, abs(math.remainder(b.yaw - a.yaw, 2 * math.pi)))
+    return fwd, side, turn
+
+
+def refusal(spec: WalkSpec, stepper: str, failed: Trial, generator: WalkGenerator | None = None) -> str:
+    """The one-line refusal of ``spec`` (which ``failed``): the parameter to change and its feasible limit, found
+    by bisection, or the failed check when no parameter tried helps (see the section comment above)."""
+    gen = generator if generator is not None else WalkGenerator(spec.model, stepper=stepper)
+    trials = [0]
+
+    def run(s: WalkSpec) -> Trial:
+        return try_walk(s, stepper, gen)
+
+    tried = []
+    # 1. the CoM height, when one was asked for: bisect between it and the nominal stance's height
+    if spec.com_height is not None:
+        tried.append("com_height")
+        nominal = run(dataclasses.replace(spec, com_height=None))
+        trials[0] += 1
+        if nominal.passed:
+            h0 = float(nominal.walk.walk.com_plan[0, 2])
+            h = float(spec.com_height)
+            lim = _bisect(lambda z: run(dataclasses.replace(spec, com_height=z)), h0, h, BISECTION_TOL["com_height"],
+                          trials)  # fmt: skip
+            side = "lowest" if h < h0 else "highest"
+            return (
+                f"com_height {h:.3f} m: the {side} CoM height these steps and timings allow is {lim:.3f} m on the "
+                f"{spec.model} model (nominal {h0:.3f} m; found by bisection to {1000 * BISECTION_TOL['com_height']:g} "
+                f"mm). {failed.reason}"
+            )
+    # 2. the planner's ZMP margin, when the multibody ZMP is what failed and the margin is below the default
+    requirement = getattr(failed.error, "requirement", "")
+    if requirement == "zmp" and spec.zmp_margin < ZMP_MARGIN_MAX:
+        tried.append("zmp_margin")
+        hi = run(dataclasses.replace(spec, zmp_margin=ZMP_MARGIN_MAX if spec.zmp_margin >= SCHEMA_ZMP_MARGIN
+                                     else SCHEMA_ZMP_MARGIN))  # fmt: skip
+        trials[0] += 1
+        if hi.passed:
+            top = hi.walk.walk.spec.zmp_margin
+            lim = _bisect(lambda m: run(dataclasses.replace(spec, zmp_margin=m)), top, spec.zmp_margin,
+                          BISECTION_TOL["zmp_margin"], trials)  # fmt: skip
+            return (
+                f"zmp_margin {spec.zmp_margin:.4f} m: the smallest planned ZMP margin that passes is {lim:.4f} m "
+                f"(found by bisection to {1000 * BISECTION_TOL['zmp_margin']:g} mm). {failed.reason}"
+            )
+    # 3. the footsteps: scale their displacements towards stepping in place
+    fwd, side, turn = _stride(spec)
+    if max(abs(fwd), side) > BISECTION_TOL["step"] or turn > 1e-6:
+        tried.append("the step size")
+        in_place = run(_scaled_steps(spec, 0.0))
+        trials[0] += 1
+        if in_place.passed:
+            big = max(abs(fwd), side)
+            if big > BISECTION_TOL["step"]:  # bisect the largest advance itself, on a 1 mm grid
+                step = _bisect(lambda d: run(_scaled_steps(spec, d / big)), 0.0, big, BISECTION_TOL["step"], trials)
+                s = step / big
+            else:  # a turn on the spot: bisect the fraction of the turn
+                s = _bisect(lambda k: run(_scaled_steps(spec, k)), 0.0, 1.0, 0.01, trials)
+            if turn <= 1e-6 and side <= BISECTION_TOL["step"]:
+                return (
+                    f"length {abs(fwd):.3f} m: the longest step these timings allow is {s * abs(fwd):.3f} m on the "
+                    f"{spec.model} model (found by bisection to {1000 * BISECTION_TOL['step']:g} mm). {failed.reason}"
+                )
+            return (
+                f"steps of up to {abs(fwd):.3f} m forward, {side:.3f} m sideways and {math.degrees(turn):.1f} deg: "
+                f"these timings allow {s:.0%} of each footstep's displacement ({s * abs(fwd):.3f} m, "
+                f"{s * side:.3f} m, {math.degrees(s * turn):.1f} deg) on the {spec.model} model. {failed.reason}"
+            )
+    none = f" (changing {', '.join(tried)} alone does not make it pass)" if tried else ""
+    return f"{failed.reason}{none}"
+
+
+def walk_or_refuse(spec: WalkSpec, stepper: str = "qp", generator: WalkGenerator | None = None) -> CheckedWalk:
+    """:func:`checked_walk` that passed every check, else :class:`~poppy_ctrl.exceptions.WalkInfeasible` (or the
+    generation's :class:`~poppy_ctrl.exceptions.TrajectoryInfeasible`) with the one-line :func:`refusal`."""
+    trial = try_walk(spec, stepper, generator)
+    if trial.passed:
+        return trial.walk
+    message = refusal(spec, stepper, trial, generator)
+    e = trial.error
+    e.args = (message, *e.args[1:])
+    raise e

@@ -1,0 +1,112 @@
+"""Honest refusals (issue 17, section 3): the walk gate's own thresholds each have a walk that fails only that
+check, and an infeasible request is refused with one line naming the parameter to change and the feasible
+limit nearby, found by bisection (the limit passes; just beyond it does not).
+
+The gate (poppy_ctrl.walking.checked) sets two thresholds of its own, ZMP_MARGIN and TORQUE_RATIO_MAX; the
+other checks use check_walk's defaults, which tests/test_walk_checks.py breaks one by one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+
+import pytest
+
+from poppy_ctrl.cli import main
+from poppy_ctrl.exceptions import WalkInfeasible
+from poppy_ctrl.scenarios.walk import load_walk_scenario
+from poppy_ctrl.walking import checked
+from poppy_ctrl.walking.checked import BISECTION_TOL, try_walk, walk_or_refuse
+from poppy_ctrl.walking.generator import WalkGenerator
+
+# A planned ZMP on the polygon's edge (zmp_margin 0): the multibody ZMP comes 3.7 mm inside, between a tenth of
+# the gate's 5 mm and the 5 mm themselves.
+ZMP_EDGE = ("tasks/walk_in_place_paper.toml", {"zmp_margin": 0.0})
+# A CoM 16 mm below the real model's nominal stance: peak knee torque 0.80 of stall (gate: 0.7), all else passes.
+LOW_COM = ("tasks/walk_in_place_real.toml", {"com_height": 0.505})
+TORQUE_SLACK = 1.25  # the low-CoM walk's peak ratio stays below this many times the gate's (machine differences)
+
+
+def _spec(case):
+    path, changes = case
+    spec = load_walk_scenario(path).spec
+    return dataclasses.replace(spec, **changes)
+
+
+@pytest.fixture(scope="module")
+def generators():
+    return {m: WalkGenerator(m) for m in ("paper", "real")}
+
+
+def test_the_gate_refuses_a_walk_that_fails_only_its_zmp_margin(generators):
+    spec = _spec(ZMP_EDGE)
+    result = checked.checked_walk(spec, generator=generators[spec.model])
+    assert [c.name for c in result.report.failed] == ["zmp"]
+    margin = result.report.min_zmp_margin
+    assert checked.ZMP_MARGIN / 10 < margin < checked.ZMP_MARGIN, margin  # a tenfold looser gate would pass it
+
+
+def test_the_gate_refuses_a_walk_that_fails_only_its_torque_ratio(generators):
+    spec = _spec(LOW_COM)
+    result = checked.checked_walk(spec, generator=generators[spec.model])
+    assert [c.name for c in result.report.failed] == ["torque"]
+    peak = max(result.report.peak_torque_ratio.values())
+    assert checked.TORQUE_RATIO_MAX < peak < TORQUE_SLACK * checked.TORQUE_RATIO_MAX, peak
+
+
+def _limit(message: str, pattern: str) -> float:
+    m = re.search(pattern, message)
+    assert m, message
+    return float(m.group(1))
+
+
+def test_a_zmp_refusal_names_zmp_margin_and_the_smallest_margin_that_passes(generators):
+    spec = _spec(ZMP_EDGE)
+    gen = generators[spec.model]
+    with pytest.raises(WalkInfeasible) as e:
+        walk_or_refuse(spec, generator=gen)
+    message = str(e.value)
+    assert "\n" not in message and e.value.requirement == "zmp"
+    assert message.startswith("zmp_margin 0.0000 m: the smallest planned ZMP margin that passes is "), message
+    assert "walk check zmp FAILED" in message and ("l_sole" in message or "r_sole" in message), message
+    lim = _limit(message, r"passes is ([0-9.]+) m")
+    assert try_walk(dataclasses.replace(spec, zmp_margin=lim), generator=gen).passed
+    below = lim - BISECTION_TOL["zmp_margin"]  # the grid point below the limit was tried and failed
+    assert not try_walk(dataclasses.replace(spec, zmp_margin=below), generator=gen).passed
+
+
+def test_a_com_height_refusal_names_the_lowest_height_that_passes(capsys, tmp_path):
+    scenario = tmp_path / "low.toml"
+    scenario.write_text(
+        'kind = "walk"\nschema = 1\nname = "low"\nmodel = "real"\n[walk]\nsteps = 4\n[motion]\ncom_height = 0.45\n'
+    )
+    out = tmp_path / "walk.csv"
+    assert main(["walk", str(scenario), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and not out.exists(), err
+    assert "com_height 0.450 m: the lowest CoM height these steps and timings allow is " in err, err
+    assert "on the real model" in err and "lengthen the phases" not in err, err
+    lim = _limit(err, r"allow is ([0-9.]+) m")
+    spec = load_walk_scenario(scenario).spec
+    gen = WalkGenerator("real")
+    assert try_walk(dataclasses.replace(spec, com_height=lim), generator=gen).passed
+    assert not try_walk(dataclasses.replace(spec, com_height=lim - BISECTION_TOL["com_height"]), generator=gen).passed
+
+
+def test_a_step_length_refusal_names_the_longest_step_that_passes(generators, tmp_path):
+    scenario = tmp_path / "long.toml"
+    scenario.write_text(
+        'kind = "walk"\nschema = 1\nname = "long"\nmodel = "real"\n[walk]\nsteps = 4\nlength = 0.08\n'
+        "[timing]\nsingle = 0.3\ndouble = 0.1\n"
+    )
+    spec = load_walk_scenario(scenario).spec
+    with pytest.raises(WalkInfeasible) as e:
+        walk_or_refuse(spec, generator=generators["real"])
+    message = str(e.value)
+    assert message.startswith("length 0.080 m: the longest step these timings allow is "), message
+    lim = _limit(message, r"allow is ([0-9.]+) m")
+    assert 0.0 < lim < 0.08
+    assert try_walk(checked._scaled_steps(spec, lim / 0.08), generator=generators["real"]).passed
+    longer = (lim + BISECTION_TOL["step"]) / 0.08  # 1 mm longer steps fail
+    assert not try_walk(checked._scaled_steps(spec, longer), generator=generators["real"]).passed
