@@ -9,6 +9,7 @@ overlays are set once. Scene paths live under ``/poppy``.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import meshcat.geometry as g
 import numpy as np
@@ -16,7 +17,10 @@ import umsgpack
 from meshcat.commands import SetObject, SetProperty, SetTransform
 from meshcat.path import Path as MeshcatPath
 
-from poppy_ctrl.viewer.scene import COLOURS, Scene
+from poppy_ctrl.viewer.colours import COLOURS
+
+if TYPE_CHECKING:  # annotations only: the scene module is above this one (Scene.to_html imports html)
+    from poppy_ctrl.viewer.scene import Scene
 
 ROOT = "/poppy"
 CYLINDER_TO_Z = np.array([[1.0, 0, 0, 0], [0, 0, -1.0, 0], [0, 1.0, 0, 0], [0, 0, 0, 1.0]])  # three.js y -> z

@@ -13,12 +13,15 @@ import html as html_lib
 import json
 from functools import lru_cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import meshcat
 
 from poppy_ctrl.io import atomic_write, check_output_path
 from poppy_ctrl.viewer.commands import pack, scene_commands
-from poppy_ctrl.viewer.scene import Scene
+
+if TYPE_CHECKING:  # annotations only: the scene module is above this one (Scene.to_html imports html)
+    from poppy_ctrl.viewer.scene import Scene
 
 MESHCAT_JS = Path(meshcat.__file__).resolve().parent / "viewer" / "dist" / "main.min.js"
 

@@ -15,26 +15,14 @@ import numpy as np
 import pinocchio as pin
 
 from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.viewer.colours import COLOURS as COLOURS  # re-exported: where it was defined before
 from poppy_ctrl.viewer.trajectory import Trajectory, sole_frames
 
 DISPLAY_RATE = 25.0  # [Hz] frames kept for display
 MAX_LINE_POINTS = 2000  # a drawn path is decimated to at most this many points
 CONTACT_HEIGHT = 2e-3  # [m] a sole this close to the ground touches it
 LIFT = 1e-3  # [m] ground overlays float this much above z = 0 (no z-fighting)
-# Colours (r, g, b, a in 0..1) of the overlays; one per IK method in METHOD_COLOURS order.
-COLOURS = {
-    "ground": (0.93, 0.93, 0.90, 1.0),
-    "com": (0.95, 0.75, 0.1, 1.0),
-    "com_ground": (0.7, 0.55, 0.1, 1.0),
-    "zmp": (0.1, 0.7, 0.3, 1.0),
-    "support": (0.2, 0.7, 0.9, 0.35),
-    "footprint": (0.15, 0.15, 0.15, 1.0),
-    "target": (0.85, 0.1, 0.1, 1.0),
-    "target_missed": (0.5, 0.0, 0.5, 1.0),
-    "workspace": (0.55, 0.55, 0.6, 1.0),
-    "cop": (0.55, 0.1, 0.75, 1.0),
-    "fallen": (0.9, 0.05, 0.05, 1.0),
-}
+# Colours (r, g, b, a in 0..1); the overlays' COLOURS live in colours.py; one per IK method in METHOD_COLOURS order.
 SIM_COM_COLOURS = ((0.3, 0.6, 0.95, 1.0), (0.2, 0.4, 0.7, 1.0))  # the simulated CoM (trace, ground projection)
 FALLEN_MARKER_ABOVE = 0.08  # [m] the fallen marker floats this far above the robot's highest visual origin
 SOLE_COLOURS = ((0.2, 0.4, 0.9, 1.0), (0.9, 0.3, 0.2, 1.0))

@@ -168,7 +168,7 @@ class WalkGenerator:
         if stepper not in STEPPERS:
             raise UnknownName("stepper", stepper, STEPPERS)
         if stepper == "placo":
-            from poppy_ctrl.walking.placo_walk import PlacoTracker  # Placo loaded only when asked for
+            from poppy_ctrl.walking.placo_tracker import PlacoTracker  # Placo loaded only when asked for
 
             self.tracker_class = PlacoTracker
         else:
