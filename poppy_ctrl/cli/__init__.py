@@ -3,6 +3,48 @@
 A sub-command module defines ``add_parser(subparsers)`` (registering its arguments and setting
 ``func``) and a ``run(args) -> int``. Every :class:`~poppy_ctrl.exceptions.PoppyCtrlError` becomes
 exit code 2 with a one-line message on stderr and no traceback.
+
+Start-up stays light: :func:`get_argument_parser` imports every sub-command module, so ``poppy-ctrl --help``,
+``poppy-ctrl CMD --help`` and argument errors cost only what those modules import at their top.
+A command module therefore imports, at its top, only the standard library, :mod:`poppy_ctrl.exceptions`,
+:mod:`poppy_ctrl.model.params`, :mod:`poppy_ctrl.cli.common` and other light modules (none of which import
+numpy, scipy, Pinocchio, CasADi, Placo, MuJoCo, Meshcat, ...); everything numerical is imported inside
+``run()`` (and the helpers it calls). A new command module looks like this (``robot_io.player`` stands for
+whichever heavy module does the work)::
+
+    # poppy_ctrl/cli/play.py (the module docstring first, as in every command module)
+    from __future__ import annotations
+
+    import argparse
+    from typing import TYPE_CHECKING
+
+    from poppy_ctrl.cli.common import UNITS, check_files, check_range
+    from poppy_ctrl.exceptions import InvalidInput
+
+    if TYPE_CHECKING:  # for annotations only
+        import numpy as np
+
+    DEFAULT_RATE = 50.0  # [Hz] restated from poppy_ctrl.robot_io.player (imports numpy); checked by a test
+
+
+    def add_parser(sub) -> None:
+        p = sub.add_parser("play", help="...")
+        p.add_argument("--rate", type=float, default=DEFAULT_RATE, help=f"... (default {DEFAULT_RATE:g})")
+        p.set_defaults(func=run)
+
+
+    def run(args: argparse.Namespace) -> int:
+        import numpy as np
+
+        from poppy_ctrl.robot_io.player import play
+
+        ...
+
+A default or a list of choices that lives in a heavy module is restated in the command module (as above) and
+a test compares the two (tests/test_cli_startup.py). Add the module's name to :data:`COMMANDS`; the test there
+fails if ``--help`` or an argument error of any command imports a numerical library. The imports inside
+``run()`` happen inside :func:`poppy_ctrl.interrupt.exit_promptly` (see :func:`_main`; every command but
+``demo``), so a Ctrl-C during them still ends the command at once with exit 130 and one line.
 """
 
 from __future__ import annotations

@@ -1,18 +1,27 @@
-"""Arguments and helpers shared by the sub-commands."""
+"""Arguments and helpers shared by the sub-commands.
+
+Light at import (argparse, math and the project's light modules only, see :mod:`poppy_ctrl.cli`): the helpers
+import numpy and the kinematics when they are called, from a command's ``run``.
+"""
 
 from __future__ import annotations
 
 import argparse
 import math
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from poppy_ctrl.exceptions import InvalidInput
-from poppy_ctrl.io import check_input_path, check_outputs
-from poppy_ctrl.kinematics.robot import DEFAULT_BASE, DEFAULT_TIP, Chain, RobotModel
 from poppy_ctrl.model.params import MODELS
 
+if TYPE_CHECKING:
+    import numpy as np
+
+    from poppy_ctrl.kinematics.robot import Chain, RobotModel
+
 UNITS = ("rad", "deg")
+# Restated from poppy_ctrl.kinematics.robot (which imports Pinocchio); tests/test_cli_startup.py checks them.
+DEFAULT_BASE = "pelvis"
+DEFAULT_TIP = "l_ankle"
 
 
 def add_model_arg(parser) -> None:
@@ -35,6 +44,8 @@ def add_chain_args(parser: argparse.ArgumentParser) -> None:
 
 def robot_from_args(args: argparse.Namespace, variant: str = "legs", floating: bool = False) -> RobotModel:
     """The model named by ``--model`` (default paper) or the file given with ``--urdf`` (not both)."""
+    from poppy_ctrl.kinematics.robot import RobotModel
+
     urdf = getattr(args, "urdf", None)
     if urdf is not None:
         if args.model is not None:
@@ -49,6 +60,8 @@ def chain_from_args(args: argparse.Namespace) -> Chain:
 
 def parse_vector(text: str, name: str, n: int | None = None) -> np.ndarray:
     """``"1,2,3"`` -> array; :class:`InvalidInput` naming ``name`` on a bad or non-finite entry."""
+    import numpy as np
+
     parts = [p.strip() for p in str(text).split(",")]
     try:
         vals = [float(p) for p in parts]
@@ -79,6 +92,8 @@ def check_range(name: str, value, lo: float, hi: float, unit: str = "", lo_open:
 def check_files(inputs: dict[str, str | None], outputs: dict[str, str | None]) -> None:
     """Before any work: each input (``{"walk": path}``, named "walk file" in messages) an existing regular
     file, each output (``{"--out": path}``) writable and neither an input nor another output."""
+    from poppy_ctrl.io import check_input_path, check_outputs
+
     for name, path in inputs.items():
         if path is not None:
             check_input_path(path, f"{name} file")
@@ -93,8 +108,12 @@ def check_vector_ranges(name: str, values, ranges: list[tuple[str, float, float,
 
 
 def to_rad(values: np.ndarray, units: str) -> np.ndarray:
+    import numpy as np
+
     return np.radians(values) if units == "deg" else np.asarray(values, dtype=float)
 
 
 def from_rad(values: np.ndarray, units: str) -> np.ndarray:
+    import numpy as np
+
     return np.degrees(values) if units == "deg" else np.asarray(values, dtype=float)

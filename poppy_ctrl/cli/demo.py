@@ -27,7 +27,6 @@ from pathlib import Path
 
 import poppy_ctrl
 from poppy_ctrl.exceptions import PoppyCtrlError
-from poppy_ctrl.io import atomic_write, check_output_dir
 
 DEFAULT_OUT = "outputs/demo"
 MARKER = ".poppy-ctrl-demo"  # file inside every folder the demo wrote; only those are ever replaced
@@ -212,6 +211,8 @@ def _index(out: Path, results: list[StepResult], full: bool, total_s: float) -> 
 
 def run_demo(out: str | Path = DEFAULT_OUT, full: bool = False, steps: tuple[DemoStep, ...] | None = None) -> int:
     """Run ``steps`` (default :data:`DEMO_STEPS`) into ``out``; 0 if all succeeded, else 1."""
+    from poppy_ctrl.io import atomic_write
+
     steps = DEMO_STEPS if steps is None else tuple(steps)
     if not steps:
         raise DemoSetupError("no demo steps to run")
@@ -268,5 +269,7 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from poppy_ctrl.io import check_output_dir
+
     check_output_dir(args.out, "--out")
     return run_demo(args.out, args.full)

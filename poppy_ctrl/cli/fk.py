@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from poppy_ctrl.cli.common import UNITS, add_chain_args, chain_from_args, parse_vector, to_rad
 from poppy_ctrl.exceptions import InvalidInput
-from poppy_ctrl.io import check_outputs, read_csv_columns, write_csv
-from poppy_ctrl.kinematics.frames import pelvis_to_paper
+
+if TYPE_CHECKING:
+    import numpy as np
 
 
 def add_parser(sub) -> None:
@@ -34,6 +34,8 @@ def add_parser(sub) -> None:
 
 
 def _check_limits(chain, q: np.ndarray, where: str) -> None:
+    import numpy as np
+
     if not chain.within_limits(q, 1e-9):
         raise InvalidInput(
             f"{where}: {np.round(q, 6).tolist()} rad is outside the joint limits "
@@ -42,6 +44,9 @@ def _check_limits(chain, q: np.ndarray, where: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from poppy_ctrl.io import check_outputs, read_csv_columns, write_csv
+    from poppy_ctrl.kinematics.frames import pelvis_to_paper
+
     if args.q is not None and args.out is not None:
         raise InvalidInput(f'--out "{args.out}" applies only with --in (a batch); with --q the result is printed')
     if args.inp is not None and args.paper:

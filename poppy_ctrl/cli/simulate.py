@@ -18,7 +18,6 @@ import math
 
 from poppy_ctrl.cli.common import UNITS, check_files, check_range, check_vector_ranges, parse_vector
 from poppy_ctrl.exceptions import InvalidInput
-from poppy_ctrl.io import staged_outputs
 
 MODELS = ("paper", "real")
 TIMESTEP_RANGE = (0.001, 0.002)  # [s] the physics step the issue allows
@@ -125,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
             raise InvalidInput(f"--dcm-gain {k} is outside [0, {DCM_GAIN_MAX:g}] m/m")
         gains = StabilizerGains(dcm=k, servo_feedforward=not args.no_servo_feedforward)
 
+    from poppy_ctrl.io import staged_outputs
     from poppy_ctrl.sim.model import default_model
     from poppy_ctrl.sim.replay import replay
     from poppy_ctrl.sim.report import build_report, write_report, write_sim_csv

@@ -13,18 +13,22 @@ from __future__ import annotations
 import argparse
 import math
 from pathlib import Path
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from poppy_ctrl.cli.common import UNITS, add_model_arg, check_range, parse_vector, robot_from_args
 from poppy_ctrl.exceptions import InvalidInput
-from poppy_ctrl.io import check_outputs, staged_outputs
 from poppy_ctrl.model.params import SIDES
-from poppy_ctrl.robot_io.pypot_move import companion_path, write_move
-from poppy_ctrl.trajopt.pypot_move import LEAD_IN_POSES, swing_move
-from poppy_ctrl.trajopt.request import DEFAULT_TILT_TOL, Obstacle, SwingRequest, default_stance_sole
-from poppy_ctrl.trajopt.swing import SwingOptions, SwingPlanner
-from poppy_ctrl.trajopt.transcription import SOLVERS
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from poppy_ctrl.trajopt.request import SwingRequest
+
+# Restated from the trajopt modules (they import CasADi and numpy); tests/test_cli_startup.py checks them.
+LEAD_IN_POSES = ("stand", "stance")  # trajopt.pypot_move.LEAD_IN_POSES
+DEFAULT_TILT_TOL = math.radians(2.0)  # [rad] trajopt.request.DEFAULT_TILT_TOL
+SOLVERS = ("ipopt", "fatrop")  # trajopt.transcription.SOLVERS
+DEFAULT_SOLVER = "fatrop"  # trajopt.swing.SwingOptions.solver
 
 DEFAULT_STEP = 0.10  # [m] default step length through the stance
 DEFAULT_DURATION = 0.5  # [s]
@@ -82,7 +86,7 @@ def add_parser(sub) -> None:
         metavar="DEG",
         help="flatness: max angle between the sole normal and the pelvis z axis [deg] (2)",
     )
-    p.add_argument("--solver", choices=SOLVERS, default=SwingOptions.solver, help="NLP solver (fatrop)")
+    p.add_argument("--solver", choices=SOLVERS, default=DEFAULT_SOLVER, help="NLP solver (fatrop)")
     p.set_defaults(func=run)
 
 
@@ -94,6 +98,10 @@ def _point(text: str, name: str) -> np.ndarray:
 
 
 def request_from_args(args: argparse.Namespace) -> SwingRequest:
+    import numpy as np
+
+    from poppy_ctrl.trajopt.request import Obstacle, SwingRequest, default_stance_sole
+
     stance = default_stance_sole(args.side, args.model or "paper")
     half = np.array([DEFAULT_STEP / 2, 0.0, 0.0])
     start = stance - half if args.start is None else _point(args.start, "--from")
@@ -118,6 +126,12 @@ def request_from_args(args: argparse.Namespace) -> SwingRequest:
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from poppy_ctrl.io import check_outputs, staged_outputs
+    from poppy_ctrl.robot_io.pypot_move import companion_path, write_move
+    from poppy_ctrl.trajopt.pypot_move import swing_move
+    from poppy_ctrl.trajopt.swing import SwingOptions, SwingPlanner
     from poppy_ctrl.trajopt.trajectory import check_rate
 
     rate = check_rate(args.rate)

@@ -17,18 +17,17 @@ import signal
 import sys
 import time
 
-from poppy_ctrl.cli.common import check_files, check_range
+from poppy_ctrl.cli.common import UNITS, check_files, check_range
 from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.model.params import MODELS
 
 POLL = 0.2  # [s] how often server mode checks that its server is alive
 SPEED_RANGE = (0.01, 100.0)  # playback speed, 1 = real time
 RATE_RANGE = (0.1, 1000.0)  # [Hz] display frame rate (a file's own rate is at most its control rate)
+DISPLAY_RATE = 25.0  # [Hz] restated from poppy_ctrl.viewer.scene (Pinocchio); tests/test_cli_startup.py checks it
 
 
 def add_parser(sub) -> None:
-    from poppy_ctrl.viewer.scene import DISPLAY_RATE
-    from poppy_ctrl.viewer.trajectory import MODELS, UNITS
-
     p = sub.add_parser(
         "view",
         help="3-D view of a trajectory file (Meshcat): live on 127.0.0.1 or a self-contained HTML file",

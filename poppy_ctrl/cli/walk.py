@@ -15,7 +15,6 @@ from pathlib import Path
 
 from poppy_ctrl.cli.common import UNITS
 from poppy_ctrl.exceptions import InvalidInput
-from poppy_ctrl.io import atomic_write, check_outputs, staged_outputs
 from poppy_ctrl.model.params import MODELS
 
 
@@ -47,6 +46,7 @@ def add_parser(sub) -> None:
 
 def _outputs(args) -> Path | None:
     """Check every output before any work; the Move's start-pose file (or None)."""
+    from poppy_ctrl.io import check_outputs
     from poppy_ctrl.robot_io.pypot_move import companion_path
 
     start = companion_path(args.move) if args.move else None
@@ -60,6 +60,7 @@ def _outputs(args) -> Path | None:
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
+    from poppy_ctrl.io import atomic_write, staged_outputs
     from poppy_ctrl.scenarios.walk import load_walk_scenario
     from poppy_ctrl.walking.checked import checked_walk
 

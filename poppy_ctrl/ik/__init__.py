@@ -8,10 +8,13 @@ from __future__ import annotations
 
 import importlib
 import inspect
+from typing import TYPE_CHECKING
 
 from poppy_ctrl.exceptions import InvalidInput, UnknownName
-from poppy_ctrl.ik.base import IKResult, IKSolver
-from poppy_ctrl.kinematics.robot import Chain
+
+if TYPE_CHECKING:
+    from poppy_ctrl.ik.base import IKResult, IKSolver
+    from poppy_ctrl.kinematics.robot import Chain
 
 # name -> "module:Class"
 SOLVERS: dict[str, str] = {
@@ -41,6 +44,13 @@ def make_solver(name: str, chain: Chain, **options) -> IKSolver:
     if unknown:
         raise InvalidInput(f'solver "{name}" has no option(s) {unknown}; its options are {sorted(allowed)}')
     return cls(chain, **options)
+
+
+def __getattr__(name: str):
+    # IKResult and IKSolver on first use: the registry (SOLVERS, read by ``poppy-ctrl ik --help``) stays light.
+    if name in ("IKResult", "IKSolver"):
+        return getattr(importlib.import_module("poppy_ctrl.ik.base"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 __all__ = ["SOLVERS", "IKResult", "IKSolver", "make_solver", "solver_class"]
