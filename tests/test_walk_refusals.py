@@ -110,3 +110,28 @@ def test_a_step_length_refusal_names_the_longest_step_that_passes(generators, tm
     assert try_walk(checked._scaled_steps(spec, lim / 0.08), generator=generators["real"]).passed
     longer = (lim + BISECTION_TOL["step"]) / 0.08  # 1 mm longer steps fail
     assert not try_walk(checked._scaled_steps(spec, longer), generator=generators["real"]).passed
+
+
+def _blocks(text: str, lang: str) -> list[str]:
+    return re.findall(rf"^```{lang}\n(.*?)^```$", text, flags=re.M | re.S)
+
+
+def test_the_tasks_readme_example_walks_and_its_commands_run_as_written(tmp_path):
+    """tasks/README.md's example file and its commands, exactly as written, in a fresh folder."""
+    import shlex
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "tasks" / "README.md").read_text()
+    (example,) = _blocks(readme, "toml")  # the schema is a ```text block: only the example is a file
+    (commands,) = _blocks(readme, "sh")
+    (tmp_path / "my_walk.toml").write_text(example)
+    for line in commands.strip().splitlines():
+        argv = shlex.split(line)
+        assert argv[0] == "poppy-ctrl", line
+        p = subprocess.run([sys.executable, "-m", "poppy_ctrl", *argv[1:]], capture_output=True, text=True,
+                           cwd=tmp_path, timeout=600)  # fmt: skip
+        assert p.returncode == 0, (line, p.stderr)
+    for name in ("walk.csv", "walk.json", "sim.csv", "overlay.html"):
+        assert (tmp_path / name).is_file(), name

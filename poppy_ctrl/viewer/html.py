@@ -103,7 +103,7 @@ def _meshcat_js() -> str:
 
 def scene_html(scene: Scene, speed: float = 1.0) -> str:
     """The self-contained HTML page of ``scene`` (animation at ``speed`` x real time, looping)."""
-    if not isinstance(scene, Scene):
+    if not all(hasattr(scene, a) for a in ("title", "times", "solids", "status")):  # no import: scene is above
         from poppy_ctrl.exceptions import InvalidInput
 
         raise InvalidInput(f"scene must be a Scene (build_scene, overlay_scene); got {type(scene).__name__}")
