@@ -76,7 +76,7 @@ def test_a_zmp_refusal_names_zmp_margin_and_the_smallest_margin_that_passes(gene
     assert not try_walk(dataclasses.replace(spec, zmp_margin=below), generator=gen).passed
 
 
-def test_a_com_height_refusal_names_the_lowest_height_that_passes(capsys, tmp_path):
+def test_a_com_height_refusal_names_the_feasible_range(capsys, tmp_path):
     scenario = tmp_path / "low.toml"
     scenario.write_text(
         'kind = "walk"\nschema = 1\nname = "low"\nmodel = "real"\n[walk]\nsteps = 4\n[motion]\ncom_height = 0.45\n'
@@ -85,13 +85,15 @@ def test_a_com_height_refusal_names_the_lowest_height_that_passes(capsys, tmp_pa
     assert main(["walk", str(scenario), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and not out.exists(), err
-    assert "com_height 0.450 m: the lowest CoM height these steps and timings allow is " in err, err
-    assert "on the real model" in err and "lengthen the phases" not in err, err
-    lim = _limit(err, r"allow is ([0-9.]+) m")
+    m = re.search(r"com_height 0.450 m: feasible ([0-9.]+)-([0-9.]+) m on the real model with these steps", err)
+    assert m and "lengthen the phases" not in err, err
+    lo, hi = float(m.group(1)), float(m.group(2))
+    assert 0.45 < lo < hi < 0.7
     spec = load_walk_scenario(scenario).spec
     gen = WalkGenerator("real")
-    assert try_walk(dataclasses.replace(spec, com_height=lim), generator=gen).passed
-    assert not try_walk(dataclasses.replace(spec, com_height=lim - BISECTION_TOL["com_height"]), generator=gen).passed
+    grid = BISECTION_TOL["com_height"]
+    for z, passes in ((lo, True), (hi, True), (lo - grid, False), (hi + grid, False)):  # the limits and beyond
+        assert try_walk(dataclasses.replace(spec, com_height=z), generator=gen).passed == passes, z
 
 
 def test_a_step_length_refusal_names_the_longest_step_that_passes(generators, tmp_path):

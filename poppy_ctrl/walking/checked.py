@@ -158,6 +158,7 @@ def refusal(spec: WalkSpec, stepper: str, failed: Trial, generator: WalkGenerato
         return try_walk(s, stepper, gen)
 
     tried = []
+    reason = _untried_advice_removed(failed.reason)
     # 1. the CoM height, when one was asked for: bisect between it and the nominal stance's height
     if spec.com_height is not None:
         tried.append("com_height")
@@ -166,13 +167,19 @@ def refusal(spec: WalkSpec, stepper: str, failed: Trial, generator: WalkGenerato
         if nominal.passed:
             h0 = float(nominal.walk.walk.com_plan[0, 2])
             h = float(spec.com_height)
-            lim = _bisect(lambda z: run(dataclasses.replace(spec, com_height=z)), h0, h, BISECTION_TOL["com_height"],
-                          trials)  # fmt: skip
-            side = "lowest" if h < h0 else "highest"
+            grid = BISECTION_TOL["com_height"]
+
+            def at(z: float) -> Trial:
+                return run(dataclasses.replace(spec, com_height=z))
+
+            lim = _bisect(at, h0, h, grid, trials)
+            far = COM_HEIGHT_RANGE[1] if h < h0 else COM_HEIGHT_RANGE[0]  # the other end of the feasible range
+            trials = [1]  # its own budget
+            other = far if at(far).passed else _bisect(at, h0, far, grid, trials)
+            lo, hi = sorted((lim, other))
             return (
-                f"com_height {h:.3f} m: the {side} CoM height these steps and timings allow is {lim:.3f} m on the "
-                f"{spec.model} model (nominal {h0:.3f} m; found by bisection to {1000 * BISECTION_TOL['com_height']:g} "
-                f"mm). {failed.reason}"
+                f"com_height {h:.3f} m: feasible {lo:.3f}-{hi:.3f} m on the {spec.model} model with these steps and "
+                f"timings (nominal {h0:.3f} m; limits found by bisection to {1000 * grid:g} mm). {reason}"
             )
     # 2. the planner's ZMP margin, when the multibody ZMP is what failed and the margin is below the default
     requirement = getattr(failed.error, "requirement", "")
@@ -187,7 +194,7 @@ def refusal(spec: WalkSpec, stepper: str, failed: Trial, generator: WalkGenerato
                           BISECTION_TOL["zmp_margin"], trials)  # fmt: skip
             return (
                 f"zmp_margin {spec.zmp_margin:.4f} m: the smallest planned ZMP margin that passes is {lim:.4f} m "
-                f"(found by bisection to {1000 * BISECTION_TOL['zmp_margin']:g} mm). {failed.reason}"
+                f"(found by bisection to {1000 * BISECTION_TOL['zmp_margin']:g} mm). {reason}"
             )
     # 3. the footsteps: scale their displacements towards stepping in place
     fwd, side, turn = _stride(spec)
@@ -202,18 +209,33 @@ def refusal(spec: WalkSpec, stepper: str, failed: Trial, generator: WalkGenerato
                 s = step / big
             else:  # a turn on the spot: bisect the fraction of the turn
                 s = _bisect(lambda k: run(_scaled_steps(spec, k)), 0.0, 1.0, 0.01, trials)
+            what = f"steps of up to {abs(fwd):.3f} m forward, {side:.3f} m sideways and {math.degrees(turn):.1f} deg"
+            if s == 0.0:
+                return (
+                    f"{what}: with these timings only stepping in place passes on the {spec.model} model, no smaller "
+                    f"step of this shape (tried down to {1000 * BISECTION_TOL['step']:g} mm). {reason}"
+                )
             if turn <= 1e-6 and side <= BISECTION_TOL["step"]:
                 return (
                     f"length {abs(fwd):.3f} m: the longest step these timings allow is {s * abs(fwd):.3f} m on the "
-                    f"{spec.model} model (found by bisection to {1000 * BISECTION_TOL['step']:g} mm). {failed.reason}"
+                    f"{spec.model} model (found by bisection to {1000 * BISECTION_TOL['step']:g} mm). {reason}"
                 )
             return (
-                f"steps of up to {abs(fwd):.3f} m forward, {side:.3f} m sideways and {math.degrees(turn):.1f} deg: "
-                f"these timings allow {s:.0%} of each footstep's displacement ({s * abs(fwd):.3f} m, "
-                f"{s * side:.3f} m, {math.degrees(s * turn):.1f} deg) on the {spec.model} model. {failed.reason}"
+                f"{what}: these timings allow {s:.0%} of each footstep's displacement ({s * abs(fwd):.3f} m, "
+                f"{s * side:.3f} m, {math.degrees(s * turn):.1f} deg) on the {spec.model} model. {reason}"
             )
     none = f" (changing {', '.join(tried)} alone does not make it pass)" if tried else ""
-    return f"{failed.reason}{none}"
+    return f"{reason}{none}"
+
+
+UNTRIED_ADVICE = (": lengthen the phases or reduce the margin",)  # the CoM plan's advice, which often does not help
+
+
+def _untried_advice_removed(reason: str) -> str:
+    """``reason`` without advice nothing here tried (the CoM plan's; the refusal says what was tried)."""
+    for text in UNTRIED_ADVICE:
+        reason = reason.replace(text, "")
+    return reason
 
 
 def walk_or_refuse(spec: WalkSpec, stepper: str = "qp", generator: WalkGenerator | None = None) -> CheckedWalk:
