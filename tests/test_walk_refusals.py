@@ -9,6 +9,7 @@ other checks use check_walk's defaults, which tests/test_walk_checks.py breaks o
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 
 import pytest
@@ -26,6 +27,12 @@ ZMP_EDGE = ("tasks/walk_in_place_paper.toml", {"zmp_margin": 0.0})
 # A CoM 16 mm below the real model's nominal stance: peak knee torque 0.80 of stall (gate: 0.7), all else passes.
 LOW_COM = ("tasks/walk_in_place_real.toml", {"com_height": 0.505})
 TORQUE_SLACK = 1.25  # the low-CoM walk's peak ratio stays below this many times the gate's (machine differences)
+# check_walk's defaults the gate keeps: 6 cm steps in 0.3 s swings (paper) need more than the motors' no-load speed;
+# straight knees (5 deg, real model) let a stance sole slip 0.9 mm (allowed: 0.5 mm). Each fails only that check.
+FAST_STEPS = ("paper", {"steps": 4, "length": 0.06}, {"single": 0.3})
+STRAIGHT_KNEES = ("real", {"steps": 4}, {}, {"knee": math.radians(5.0)})
+SPEED_SLACK = 1.5  # the fast walk's peak speed ratio stays below this many times the limit
+SLIP_SLACK = 4.0  # the straight-knee walk's slip stays below this many times the allowed slip
 
 
 def _spec(case):
@@ -37,6 +44,29 @@ def _spec(case):
 @pytest.fixture(scope="module")
 def generators():
     return {m: WalkGenerator(m) for m in ("paper", "real")}
+
+
+def _command_spec(case):
+    """A WalkSpec from a walk command: (model, walk_command kwargs, Timing changes[, WalkSpec changes])."""
+    from poppy_ctrl.model import params as P
+    from poppy_ctrl.walking.footsteps import Timing, walk_command
+    from poppy_ctrl.walking.generator import WalkSpec
+
+    model, command, timing, *more = case
+    left, right, steps = walk_command(width=2 * P.GEOMETRIES[model].sole_lateral, **{"length": 0.0, **command})
+    t = Timing(**{"single": 0.6, "double": 0.3, "start": 0.8, "end": 0.8, **timing})
+    return WalkSpec(left, right, tuple(steps), t, model=model, **(more[0] if more else {}))
+
+
+@pytest.mark.parametrize(
+    "case, check, slack", [(FAST_STEPS, "joint_speed", SPEED_SLACK), (STRAIGHT_KNEES, "slip_position", SLIP_SLACK)]
+)
+def test_the_gate_refuses_a_walk_that_fails_only_one_of_the_checkers_defaults(generators, case, check, slack):
+    spec = _command_spec(case)
+    result = checked.checked_walk(spec, generator=generators[spec.model])
+    assert [c.name for c in result.report.failed] == [check]
+    worst, limit = result.report.check(check).worst, result.report.check(check).limit
+    assert limit < worst < slack * limit, (worst, limit)
 
 
 def test_the_gate_refuses_a_walk_that_fails_only_its_zmp_margin(generators):
@@ -112,6 +142,18 @@ def test_a_step_length_refusal_names_the_longest_step_that_passes(generators, tm
     assert try_walk(checked._scaled_steps(spec, lim / 0.08), generator=generators["real"]).passed
     longer = (lim + BISECTION_TOL["step"]) / 0.08  # 1 mm longer steps fail
     assert not try_walk(checked._scaled_steps(spec, longer), generator=generators["real"]).passed
+
+
+def test_a_knee_refusal_names_the_least_flexion_that_passes(generators):
+    spec = _command_spec(STRAIGHT_KNEES)
+    with pytest.raises(WalkInfeasible) as e:
+        walk_or_refuse(spec, generator=generators["real"])
+    message = str(e.value)
+    assert message.startswith("knee_deg 5.0: the least knee flexion these steps and timings allow is "), message
+    assert "slip_position FAILED" in message, message
+    lim = math.radians(_limit(message, r"allow is ([0-9]+) deg"))
+    assert try_walk(dataclasses.replace(spec, knee=lim), generator=generators["real"]).passed
+    assert not try_walk(dataclasses.replace(spec, knee=lim - math.radians(1)), generator=generators["real"]).passed
 
 
 def _blocks(text: str, lang: str) -> list[str]:

@@ -181,6 +181,21 @@ def refusal(spec: WalkSpec, stepper: str, failed: Trial, generator: WalkGenerato
                 f"com_height {h:.3f} m: feasible {lo:.3f}-{hi:.3f} m on the {spec.model} model with these steps and "
                 f"timings (nominal {h0:.3f} m; limits found by bisection to {1000 * grid:g} mm). {reason}"
             )
+    # 1b. the nominal knee flexion, when not the default: bisect (1 deg grid) between it and the default
+    default_knee = WalkSpec.__dataclass_fields__["knee"].default
+    if abs(spec.knee - default_knee) > 1e-9:
+        tried.append("knee_deg")
+        nominal = run(dataclasses.replace(spec, knee=default_knee))
+        trials[0] += 1
+        if nominal.passed:
+            lim = _bisect(lambda k: run(dataclasses.replace(spec, knee=k)), default_knee, spec.knee, math.radians(1),
+                          trials)  # fmt: skip
+            side = "least" if spec.knee < default_knee else "most"
+            return (
+                f"knee_deg {math.degrees(spec.knee):.1f}: the {side} knee flexion these steps and timings allow is "
+                f"{math.degrees(lim):.0f} deg on the {spec.model} model (default {math.degrees(default_knee):.0f} "
+                f"deg; found by bisection to 1 deg). {reason}"
+            )
     # 2. the planner's ZMP margin, when the multibody ZMP is what failed and the margin is below the default
     requirement = getattr(failed.error, "requirement", "")
     if requirement == "zmp" and spec.zmp_margin < ZMP_MARGIN_MAX:
