@@ -2,8 +2,8 @@
 with one line naming the extra.
 
 A fresh virtual environment gets a real base install of a copy of the project (pinned by constraints.txt; pip's
-cache and its find-links make it offline). Measured: 5 min wall (50 s CPU) on the loaded 2-core machine, so
-the test is ``slow``.
+cache and its find-links make it offline). Measured on the shared 2-core machine (load 10-14): the install alone
+5 min wall (50 s CPU), the whole test 7.5 min, so it is ``slow``.
 """
 
 from __future__ import annotations
