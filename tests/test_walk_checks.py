@@ -7,20 +7,23 @@ import csv
 import dataclasses
 import json
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pinocchio as pin
 import pytest
 import walk_scenarios as ws
 
-from poppy_ctrl.exceptions import InvalidInput, JointLimitViolation, WalkInfeasible
-from poppy_ctrl.walking import WalkTrajectory, check_walk, support_phases
-from poppy_ctrl.walking.checks import hull_margin, lie_derivatives, sole_rectangle
+from poppy_ctrl.exceptions import InvalidInput, JointLimitViolation, UnknownName, WalkInfeasible
+from poppy_ctrl.walking import WalkTrajectory, check_walk, checks, support_phases
+from poppy_ctrl.walking.checks import LIMIT_TOL, Check, hull_margin, lie_derivatives, sole_rectangle
+from poppy_ctrl.walking.trajectory import FEET, STANCE
 
 ROUND_TRIP_TOL = 1e-12  # [m, rad]
 STATIC_ZMP_TOL = 1e-9  # [m] a motionless robot's ZMP is its CoM projection
 SLIP_OK_TOL = 1e-6  # [m, rad] the synthetic walks keep the stance soles still to this
 TIME = 2.0  # [s] end of the single support in ws.one_leg
+CHECK_UNIT_TOL = 1e-12  # [m, rad, ratio] the check functions' worst values on hand-made series
 
 
 @pytest.fixture(scope="module", params=ws.MODELS)
@@ -430,3 +433,144 @@ def test_split_does_not_depend_on_the_qp_backend(robot):
     default = check_walk(traj, robot)
     prox = check_walk(traj, robot, backend="proxsuite")
     np.testing.assert_allclose(default.torque, prox.torque, atol=1e-4)  # [N m] solver tolerances
+
+
+# --------------------------------------------------------------------------------------------- one function per check
+# Each check function on hand-made series (no robot): it passes at its limit, fails past it, and locates the
+# worst value in time and joint/foot. The removal probes above break each one through check_walk.
+T5 = np.array([0.0, 0.1, 0.2, 0.3, 0.4])  # [s] five samples
+NAMES = ("a", "b")
+PHASES = ("double", "left", "left", "left", "double")  # the right sole swings over samples 1..3
+
+
+def _stance(phase=PHASES) -> np.ndarray:
+    return np.array([[f in STANCE[p] for f in FEET] for p in phase])
+
+
+def _located(check: Check, passed: bool, worst: float, time: float | None, where: str) -> None:
+    assert (check.passed, check.time, check.where) == (passed, time, where), check.message()
+    assert check.worst == pytest.approx(worst, abs=CHECK_UNIT_TOL), check.message()
+
+
+def test_check_joint_limits_locates_the_largest_excess():
+    joints = np.zeros((5, 2))
+    lo, hi = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    joints[1, 0] = 1.0 + 0.5 * LIMIT_TOL  # inside the slack
+    _located(checks.check_joint_limits(T5, joints, lo, hi, NAMES), True, 0.5 * LIMIT_TOL, 0.1, "a")
+    joints[3, 1] = -1.2
+    _located(checks.check_joint_limits(T5, joints, lo, hi, NAMES), False, 0.2, 0.3, "b")
+
+
+def test_check_real_range_bounds_only_the_named_joints():
+    joints = np.zeros((5, 2))
+    joints[:, 0] = 5.0  # [rad] joint "a" has no real range here
+    joints[2, 1] = 0.6
+    check = checks.check_real_range(T5, joints, {"b": (-0.5, 0.5)}, NAMES)
+    assert check.name == "real_range"
+    _located(check, False, 0.1, 0.2, "b")
+    _located(checks.check_real_range(T5, joints, {"b": (-0.7, 0.7)}, NAMES), True, -0.1, 0.2, "b")
+    with pytest.raises(UnknownName, match="c"):
+        checks.check_real_range(T5, joints, {"c": (0.0, 1.0)}, NAMES)
+
+
+def test_check_joint_speed_against_the_ratio():
+    ratio = np.full((5, 2), 0.5)
+    ratio[4, 1] = 1.0
+    _located(checks.check_joint_speed(T5, ratio, 1.0, NAMES), True, 1.0, 0.4, "b")
+    _located(checks.check_joint_speed(T5, ratio, 0.9, NAMES), False, 1.0, 0.4, "b")
+
+
+@pytest.mark.parametrize(("fn", "unit"), [("check_slip_position", "m"), ("check_slip_rotation", "rad")])
+def test_check_slip_per_foot(fn, unit):
+    slip = np.zeros((5, 2))
+    slip[2, 0] = 2e-3
+    check = getattr(checks, fn)(T5, slip, 1e-3)
+    assert check.unit == unit
+    _located(check, False, 2e-3, 0.2, "l_sole")
+    _located(getattr(checks, fn)(T5, slip, 2e-3), True, 2e-3, 0.2, "l_sole")
+
+
+def test_stance_slip_is_relative_to_the_start_of_each_contact():
+    stance = _stance(("double", "left", "double", "double", "right"))
+    pos = np.zeros((5, 2, 3))
+    pos[2:, 1, 0] = 0.01  # the right sole lands 1 cm further: a new contact, no slip
+    pos[3:, 1, 0] = 0.012  # then slides 2 mm
+    rot = np.tile(np.eye(3), (5, 2, 1, 1))
+    rot[4, 0] = pin.exp3(np.array([0.0, 0.0, 0.01]))  # the left sole turns 0.01 rad while swinging: no slip
+    samples = SimpleNamespace(t=T5, sole_position=pos, sole_rotation=rot)
+    runs = checks.contact_runs(stance)
+    assert runs == [(0, 4, 0), (0, 1, 1), (2, 5, 1)]  # (start, stop, foot), foot by foot
+    slip_p, slip_r = checks.stance_slip(samples, runs)
+    np.testing.assert_allclose(slip_p[:, 1], [0, 0, 0, 0.002, 0.002], atol=CHECK_UNIT_TOL)
+    np.testing.assert_allclose(slip_r, 0.0, atol=CHECK_UNIT_TOL)
+
+
+def test_check_clearance_takes_each_swing_peak_and_the_lowest_of_them():
+    corner_z = np.zeros((5, 2, 4))
+    corner_z[1:4, 1] = np.array([0.004, 0.006, 0.005])[:, None] + np.array([0.0, 0.001, 0.002, 0.003])
+    phases = support_phases(PHASES)
+    _located(checks.check_clearance(T5, corner_z, phases, 0.006), True, 0.006, 0.2, "r_sole")
+    _located(checks.check_clearance(T5, corner_z, phases, 0.0065), False, 0.006, 0.2, "r_sole")
+    standing = checks.check_clearance(T5, corner_z, support_phases(["double"] * 5), 0.02)
+    assert standing.passed and standing.worst == math.inf and standing.time is None
+
+
+def test_check_touchdown_tilt_reads_the_first_sample_of_each_contact():
+    stance = _stance()
+    rot = np.tile(np.eye(3), (5, 2, 1, 1))
+    rot[3, 1] = pin.exp3(np.array([0.0, 0.2, 0.0]))  # tilted in the air: not a touchdown
+    rot[4, 1] = pin.exp3(np.array([0.0, math.radians(2.0), 0.0]))  # the right sole lands 2 deg pitched
+    runs = checks.contact_runs(stance)
+    _located(checks.check_touchdown_tilt(T5, rot, runs, math.radians(1.0)), False, math.radians(2.0), 0.4, "r_sole")
+    _located(checks.check_touchdown_tilt(T5, rot, runs, math.radians(2.5)), True, math.radians(2.0), 0.4, "r_sole")
+
+
+def test_check_touchdown_height_reads_the_lowest_corner_at_touchdown():
+    corner_z = np.zeros((5, 2, 4))
+    corner_z[3, 1] = 0.01  # in the air
+    corner_z[4, 1] = [0.003, 0.002, 0.004, 0.005]  # lands hovering 2 mm above the ground
+    runs = checks.contact_runs(_stance())
+    _located(checks.check_touchdown_height(T5, corner_z, runs, 1e-3), False, 0.002, 0.4, "r_sole")
+    _located(checks.check_touchdown_height(T5, corner_z, runs, 3e-3), True, 0.002, 0.4, "r_sole")
+
+
+def test_check_ground_finds_the_deepest_corner():
+    corner_z = np.zeros((5, 2, 4))
+    corner_z[2, 0, 3] = -2e-4
+    _located(checks.check_ground(T5, corner_z, 1e-4), False, -2e-4, 0.2, "l_sole")
+    _located(checks.check_ground(T5, corner_z, 3e-4), True, -2e-4, 0.2, "l_sole")
+
+
+def test_check_zmp_names_the_support_and_a_missing_contact_force():
+    margin = np.array([0.02, 0.01, 0.015, 0.02, 0.03])
+    fz = np.full(5, 20.0)
+    label = np.array(["l_sole+r_sole", "l_sole", "l_sole", "l_sole", "l_sole+r_sole"])
+    _located(checks.check_zmp(T5, margin, fz, label, 0.005), True, 0.01, 0.1, "l_sole")
+    _located(checks.check_zmp(T5, margin, fz, label, 0.012), False, 0.01, 0.1, "l_sole")
+    margin[3], fz[3] = -np.inf, -1.0
+    falling = checks.check_zmp(T5, margin, fz, label, 0.0)
+    assert not falling.passed and falling.worst == -math.inf and falling.where == "l_sole: no contact force (-1 N)"
+
+
+def test_check_friction_reads_single_support_only():
+    stance = _stance()
+    label = np.array(["+".join(f for f, s in zip(FEET, row) if s) for row in stance])
+    friction = np.array([9.0, 0.1, 0.3, 0.2, 9.0])  # double-support values are not friction ratios
+    _located(checks.check_friction(T5, friction, stance, label, 0.3), True, 0.3, 0.2, "l_sole")
+    _located(checks.check_friction(T5, friction, stance, label, 0.25), False, 0.3, 0.2, "l_sole")
+    none = checks.check_friction(T5, friction, _stance(["double"] * 5), label, 0.5)
+    assert none.passed and none.worst == 0.0 and none.time is None
+
+
+def test_check_contact_split_counts_the_samples_without_one():
+    failed = np.array([False, False, True, False, True])
+    _located(checks.check_contact_split(T5, failed), False, 2.0, 0.2, "l_sole+r_sole")
+    _located(checks.check_contact_split(T5, np.zeros(5, dtype=bool)), True, 0.0, None, "")
+
+
+def test_check_torque_ignores_samples_without_torques():
+    ratio = np.full((5, 2), 0.2)
+    ratio[1] = np.nan  # no double-support split there
+    ratio[3, 0] = 0.6
+    _located(checks.check_torque(T5, ratio, 0.7, NAMES), True, 0.6, 0.3, "a")
+    _located(checks.check_torque(T5, ratio, 0.5, NAMES), False, 0.6, 0.3, "a")

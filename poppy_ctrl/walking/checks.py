@@ -1,7 +1,8 @@
 """Independent checks of a written walk, computed from its samples alone (Pinocchio multibody dynamics).
 
 Nothing here reads a generator's state: :func:`check_walk` takes a :class:`WalkTrajectory` (the CSV's
-samples) and the floating-base model, differentiates the configurations and checks every requirement:
+samples) and the floating-base model, differentiates the configurations and checks every requirement, one
+``check_<name>`` function per row below (each a function of series computed once, :func:`walk_samples`):
 
 ==================  ============================================================================  ==========
 check               passes when                                                                   where
@@ -59,7 +60,7 @@ from poppy_ctrl.exceptions import InvalidInput, ModelLoadError, SolverFailed, Un
 from poppy_ctrl.kinematics.robot import RobotModel
 from poppy_ctrl.qp import QPProblem, make_backend
 from poppy_ctrl.qp.backends import DaqpBackend, ProxSuiteBackend
-from poppy_ctrl.walking.trajectory import FEET, WalkTrajectory, support_phases
+from poppy_ctrl.walking.trajectory import FEET, SupportPhase, WalkTrajectory, support_phases
 
 LIMIT_TOL = 1e-9  # [rad] slack on joint limits
 ROBOTIS_RMS_ADVICE = 0.2  # Robotis: sustained load at most 1/5 of the stall torque (reported, not enforced)
@@ -366,7 +367,7 @@ def _joint_bounds(limits, names: tuple[str, ...], default_lo: np.ndarray, defaul
     return lo, hi
 
 
-# --------------------------------------------------------------------------------------------- the check
+# --------------------------------------------------------------------------------------------- contact split
 def _split_backend(name: str | None):
     """The QP backend of the double-support split: ``name``, or DAQP (an exact active-set solver, measured
     2x faster than ProxSuite on these 12-variable QPs; the ``qp`` extra) and else ProxSuite."""
@@ -443,6 +444,304 @@ class _SplitQP:
         return out
 
 
+# --------------------------------------------------------------------------------------------- shared samples
+@dataclass(frozen=True, eq=False)
+class WalkSamples:
+    """What the checks read, computed once per walk: Lie-group derivatives, forward kinematics and the inverse
+    dynamics of every sample (:func:`walk_samples`). m samples, world frame, SI units, feet in ``FEET`` order.
+
+    Attributes:
+        t: (m,) [s]; q: (m, nq) configurations; v, a: (m, nv) velocities and accelerations.
+        com: (m, 3) [m]; wrench: (m, 6) total contact wrench: force [N], moment about the CoM [N m].
+        tau_id: (m, nv) inverse dynamics without contacts (rnea) [N, N m].
+        sole_rotation: (m, 2, 3, 3); sole_position: (m, 2, 3) [m]; sole_jacobian: (m, 2, 6, nv)
+            (LOCAL_WORLD_ALIGNED); corner_z: (m, 2, 4) heights of the sole rectangles' corners [m];
+            sole_corners: (m, 2, 4, 3) those corners [m].
+        pelvis_roll: (m,) [rad]; phases: the support phases; stance: (m, 2) bool, the stance feet.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    com: np.ndarray
+    wrench: np.ndarray
+    tau_id: np.ndarray
+    sole_rotation: np.ndarray
+    sole_position: np.ndarray
+    sole_jacobian: np.ndarray
+    sole_corners: np.ndarray
+    corner_z: np.ndarray
+    pelvis_roll: np.ndarray
+    phases: list[SupportPhase]
+    stance: np.ndarray
+
+    @property
+    def stance_label(self) -> np.ndarray:
+        """(m,) the stance feet of each sample, e.g. "l_sole+r_sole"."""
+        return np.array(["+".join(f for f, s in zip(FEET, row) if s) for row in self.stance])
+
+
+def walk_samples(traj: WalkTrajectory, robot: RobotModel, rects: list[np.ndarray]) -> WalkSamples:
+    """The shared kinematics and dynamics of ``traj`` on ``robot`` with sole rectangles ``rects`` (FEET order,
+    :func:`sole_rectangle`): one pass of Pinocchio per sample."""
+    model = robot.model
+    data = model.createData()
+    corners = [np.array([[r[i], r[j], 0.0] for i, j in ((0, 2), (1, 2), (1, 3), (0, 3))]) for r in rects]
+    fids = [robot.frame_id(f) for f in FEET]
+    mass = sum(inertia.mass for inertia in model.inertias)
+    gravity = model.gravity.linear.copy()  # [m/s^2] world frame (Pinocchio default: -9.81 z)
+    t, q = traj.t, traj.q
+    m = len(traj)
+    v, a = lie_derivatives(model, q, traj.dt)
+    com = np.empty((m, 3))
+    wrench = np.empty((m, 6))
+    tau_id = np.empty((m, model.nv))
+    rot = np.empty((m, 2, 3, 3))
+    pos = np.empty((m, 2, 3))
+    jac = np.empty((m, 2, 6, model.nv))
+    roll = np.empty(m)
+    for k in range(m):
+        dhg = pin.computeCentroidalMomentumTimeVariation(model, data, q[k], v[k], a[k])
+        com[k] = data.com[0]
+        wrench[k, :3] = dhg.linear - mass * gravity
+        wrench[k, 3:] = dhg.angular
+        tau_id[k] = pin.rnea(model, data, q[k], v[k], a[k])
+        pin.computeJointJacobians(model, data, q[k])
+        for i, fid in enumerate(fids):
+            oMf = pin.updateFramePlacement(model, data, fid)
+            rot[k, i], pos[k, i] = oMf.rotation, oMf.translation
+            jac[k, i] = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
+        roll[k] = pin.rpy.matrixToRpy(pin.Quaternion(q[k, 6], q[k, 3], q[k, 4], q[k, 5]).matrix())[0]
+    world_corners = np.stack(
+        [np.einsum("kij,cj->kci", rot[:, i], corners[i]) + pos[:, i, None, :] for i in range(2)], axis=1
+    )  # (m, 2 feet, 4 corners, 3)
+    phases = support_phases(traj.phase)
+    stance = np.empty((m, 2), dtype=bool)
+    for ph in phases:
+        stance[ph.start : ph.stop] = [f in ph.stance for f in FEET]
+    return WalkSamples(
+        t, q, v, a, com, wrench, tau_id, rot, pos, jac, world_corners, world_corners[..., 2], roll, phases, stance
+    )
+
+
+# --------------------------------------------------------------------------------------------- derived series
+def ground_zmp(com: np.ndarray, wrench: np.ndarray) -> np.ndarray:
+    """The multibody ZMP on z = 0 (m, 2) [m] of the total contact wrench (m, 6) about the CoM (m, 3) (NaN or
+    inf where the vertical force is 0)."""
+    fz = wrench[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.stack(
+            [
+                com[:, 0] - (wrench[:, 4] + com[:, 2] * wrench[:, 0]) / fz,
+                com[:, 1] + (wrench[:, 3] - com[:, 2] * wrench[:, 1]) / fz,
+            ],
+            axis=1,
+        )
+
+
+def support_margin(zmp: np.ndarray, fz: np.ndarray, stance: np.ndarray, sole_corners: np.ndarray) -> np.ndarray:
+    """Signed distance (m,) [m] of the ZMP inside the support polygon (the convex hull of the stance soles'
+    corners on the ground); -inf where the vertical contact force ``fz`` is <= 0."""
+    margin = np.full(len(zmp), -np.inf)
+    for pattern in ((True, False), (False, True), (True, True)):
+        rows = np.flatnonzero((stance == pattern).all(axis=1) & (fz > 0))
+        if len(rows):
+            pts = sole_corners[rows][:, list(pattern)][..., :2].reshape(len(rows), -1, 2)
+            margin[rows] = hull_margin(pts, zmp[rows])
+    return margin
+
+
+def contact_runs(stance: np.ndarray) -> list[tuple[int, int, int]]:
+    """The contacts (start, stop, foot index): each foot's contiguous runs of stance samples, foot by foot."""
+    runs = []
+    m = len(stance)
+    for i in range(2):
+        k = 0
+        while k < m:
+            if not stance[k, i]:
+                k += 1
+                continue
+            start = k
+            while k < m and stance[k, i]:
+                k += 1
+            runs.append((start, k, i))
+    return runs
+
+
+def stance_slip(s: WalkSamples, runs: list[tuple[int, int, int]]) -> tuple[np.ndarray, np.ndarray]:
+    """Per sample and foot, the stance sole's distance [m] and rotation angle [rad] from its pose at the start
+    of its contact ``runs``, (m, 2) each (0 for a swing sole)."""
+    m = len(s.t)
+    slip_p = np.zeros((m, 2))
+    slip_r = np.zeros((m, 2))
+    pos, rot = s.sole_position, s.sole_rotation
+    for start, stop, i in runs:
+        R0T = rot[start, i].T
+        slip_p[start:stop, i] = np.linalg.norm(pos[start:stop, i] - pos[start, i], axis=1)
+        slip_r[start:stop, i] = [_rotation_angle(R0T @ R) for R in rot[start:stop, i]]
+    return slip_p, slip_r
+
+
+def contact_wrenches(
+    s: WalkSamples, rects: list[np.ndarray], effort: np.ndarray, mu: float, backend: str | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Contact wrenches (m, 2, 6) (module docstring; NaN for a swing sole or without a split), the stance sole's
+    friction ratio |tangential| / normal in single support (m,) (0 elsewhere, inf for a pulling sole), and
+    (m,) whether the double-support split failed."""
+    m = len(s.t)
+    contact = np.full((m, 2, 6), np.nan)
+    friction = np.zeros(m)
+    one_foot = s.stance.sum(axis=1) == 1
+    for k in np.flatnonzero(one_foot):
+        i = int(np.flatnonzero(s.stance[k])[0])
+        w = np.linalg.solve(s.sole_jacobian[k, i, :, :6].T, s.tau_id[k, :6])
+        contact[k, i] = w
+        f_local = s.sole_rotation[k, i].T @ w[:3]
+        friction[k] = math.hypot(f_local[0], f_local[1]) / f_local[2] if f_local[2] > 0 else np.inf
+    double = np.flatnonzero(~one_foot)
+    if len(double):
+        split = _SplitQP(rects, effort, mu, backend)
+        contact[double] = split.solve_all(s.tau_id[double], s.sole_jacobian[double], s.sole_rotation[double])
+    split_failed = ~one_foot & np.isnan(contact).any(axis=(1, 2))
+    return contact, friction, split_failed
+
+
+def joint_torques(s: WalkSamples, contact: np.ndarray, split_failed: np.ndarray) -> np.ndarray:
+    """Joint torques (m, nj) [N m]: ``tau = rnea - sum_c J_c^T w_c`` (a swing sole's NaN wrench left out;
+    NaN where the split failed)."""
+    applied = np.einsum("kcjv,kcj->kv", s.sole_jacobian, np.nan_to_num(contact))
+    torque = s.tau_id[:, 6:] - applied[:, 6:]
+    torque[split_failed] = np.nan
+    return torque
+
+
+def real_range_bounds(real_range: Mapping[str, tuple[float, float]], names: tuple[str, ...]):
+    """(lower, upper) per joint [rad] of ``real_range`` {joint: (lo, hi)} (unbounded for joints it omits)."""
+    nj = len(names)
+    rlo, rhi = np.full(nj, -np.inf), np.full(nj, np.inf)
+    for name, (rl, rh) in real_range.items():
+        if name not in names:
+            raise UnknownName("joint of real_range", name, names)
+        rlo[names.index(name)], rhi[names.index(name)] = float(rl), float(rh)
+    return rlo, rhi
+
+
+# --------------------------------------------------------------------------------------------- the checks
+def worst_of(name, t, values, limit, unit, sense, where_names=None) -> Check:
+    """The check of a series (m,) or (m, n) against ``limit``: its worst value over the samples (and columns,
+    named by ``where_names``; NaN ignored), located in time ``t`` (m,) [s] and column."""
+    vals = np.asarray(values, dtype=float)
+    vals2 = vals.reshape(len(t), -1)
+    if sense == "<=":
+        flat = np.where(np.isnan(vals2), -np.inf, vals2)
+        k, j = np.unravel_index(np.argmax(flat), flat.shape)
+        worst = float(flat[k, j])
+        ok = worst <= limit
+    else:
+        flat = np.where(np.isnan(vals2), np.inf, vals2)
+        k, j = np.unravel_index(np.argmin(flat), flat.shape)
+        worst = float(flat[k, j])
+        ok = worst >= limit
+    where = where_names[j] if where_names is not None else ""
+    return Check(name, bool(ok), worst, float(limit), unit, sense, float(t[k]), where)
+
+
+def check_joint_limits(t, joints, lower, upper, names, name: str = "joint_limits") -> Check:
+    """joint_limits: every joint (m, nj) [rad] within [lower, upper] + ``LIMIT_TOL``; worst = largest excess."""
+    return worst_of(name, t, np.maximum(lower - joints, joints - upper), LIMIT_TOL, "rad", "<=", names)
+
+
+def check_real_range(t, joints, real_range: Mapping[str, tuple[float, float]], names) -> Check:
+    """real_range: :func:`check_joint_limits` against the real robot's range {joint: (lo, hi)} [rad]."""
+    lower, upper = real_range_bounds(real_range, names)
+    return check_joint_limits(t, joints, lower, upper, names, name="real_range")
+
+
+def check_joint_speed(t, speed_ratio, speed_ratio_max: float, names) -> Check:
+    """joint_speed: |qd| / velocity limit (m, nj) <= ``speed_ratio_max`` at every sample."""
+    return worst_of("joint_speed", t, speed_ratio, speed_ratio_max, "ratio", "<=", names)
+
+
+def check_slip_position(t, slip_position, slip_pos: float) -> Check:
+    """slip_position: each stance sole within ``slip_pos`` [m] of where its contact started ((m, 2), FEET)."""
+    return worst_of("slip_position", t, slip_position, slip_pos, "m", "<=", FEET)
+
+
+def check_slip_rotation(t, slip_rotation, slip_rot: float) -> Check:
+    """slip_rotation: each stance sole within ``slip_rot`` [rad] of its orientation when its contact started."""
+    return worst_of("slip_rotation", t, slip_rotation, slip_rot, "rad", "<=", FEET)
+
+
+def check_clearance(t, corner_z, phases: list[SupportPhase], clearance: float) -> Check:
+    """clearance: in every single support the swing sole's lowest corner (``corner_z`` (m, 2, 4) [m]) reaches
+    ``clearance`` [m] at some sample; worst = the lowest such peak (passes with +inf without single supports)."""
+    single = [ph for ph in phases if len(ph.swing) == 1]
+    if not single:
+        return Check("clearance", True, math.inf, clearance, "m", ">=", None, "")
+    best = []
+    for ph in single:
+        i = FEET.index(ph.swing[0])
+        low = corner_z[ph.start : ph.stop, i].min(axis=1)
+        kk = int(np.argmax(low))
+        best.append((float(low[kk]), ph.start + kk, ph.swing[0]))
+    h, k, foot = min(best)
+    return Check("clearance", h >= clearance, h, clearance, "m", ">=", float(t[k]), foot)
+
+
+def check_touchdown_tilt(t, sole_rotation, runs: list[tuple[int, int, int]], touchdown_tilt: float) -> Check:
+    """touchdown_tilt: at the first sample of every contact, the angle between the sole's z and the world's
+    (``sole_rotation`` (m, 2, 3, 3)) <= ``touchdown_tilt`` [rad]."""
+    tilt, k, i = max((math.acos(min(1.0, sole_rotation[k, i, 2, 2])), k, i) for k, _, i in runs)
+    return Check("touchdown_tilt", tilt <= touchdown_tilt, tilt, touchdown_tilt, "rad", "<=", float(t[k]), FEET[i])
+
+
+def check_touchdown_height(t, corner_z, runs: list[tuple[int, int, int]], touchdown_height: float) -> Check:
+    """touchdown_height: at the first sample of every contact, the sole's lowest corner <= ``touchdown_height``
+    [m] (the sole lands on the ground, not above it)."""
+    h, k, i = max((float(corner_z[k, i].min()), k, i) for k, _, i in runs)
+    return Check("touchdown_height", h <= touchdown_height, h, touchdown_height, "m", "<=", float(t[k]), FEET[i])
+
+
+def check_ground(t, corner_z, ground_tol: float) -> Check:
+    """ground: every sole corner (``corner_z`` (m, 2, 4) [m]) at or above -``ground_tol`` at every sample."""
+    return worst_of("ground", t, corner_z.min(axis=2), -ground_tol, "m", ">=", FEET)
+
+
+def check_zmp(t, margin, fz, stance_label, zmp_margin: float) -> Check:
+    """zmp: the ZMP's signed distance inside the support polygon (``margin`` (m,) [m], -inf where the vertical
+    contact force ``fz`` (m,) [N] is <= 0) >= ``zmp_margin`` at every sample."""
+    k = int(np.argmin(margin))
+    where = stance_label[k] if fz[k] > 0 else f"{stance_label[k]}: no contact force ({fz[k]:.3g} N)"
+    return Check("zmp", bool(margin[k] >= zmp_margin), float(margin[k]), zmp_margin, "m", ">=", float(t[k]), where)
+
+
+def check_friction(t, friction, stance, stance_label, mu: float) -> Check:
+    """friction: the stance sole's |tangential| / normal force (``friction`` (m,)) <= ``mu`` in single support
+    (``stance`` (m, 2) bool); passes with 0 without single supports."""
+    ss = stance.sum(axis=1) == 1
+    if not ss.any():
+        return Check("friction", True, 0.0, mu, "ratio", "<=", None, "")
+    fr = np.where(ss, friction, -np.inf)
+    k = int(np.argmax(fr))
+    return Check("friction", bool(fr[k] <= mu), float(fr[k]), mu, "ratio", "<=", float(t[k]), stance_label[k])
+
+
+def check_contact_split(t, split_failed) -> Check:
+    """contact_split: a split of the contact wrench over both soles exists at every double-support sample
+    (``split_failed`` (m,) bool); worst = the number of samples without one, located at the first."""
+    n_failed = int(split_failed.sum())
+    first = float(t[int(np.argmax(split_failed))]) if n_failed else None
+    where = "l_sole+r_sole" if n_failed else ""
+    return Check("contact_split", n_failed == 0, float(n_failed), 0.0, "samples", "<=", first, where)
+
+
+def check_torque(t, torque_ratio, torque_ratio_max: float, names) -> Check:
+    """torque: |tau| / effort (m, nj) <= ``torque_ratio_max`` at every sample (NaN samples, no split, ignored)."""
+    return worst_of("torque", t, torque_ratio, torque_ratio_max, "ratio", "<=", names)
+
+
+# --------------------------------------------------------------------------------------------- the check
 def check_walk(
     traj: WalkTrajectory,
     robot: RobotModel,
@@ -464,6 +763,9 @@ def check_walk(
 ) -> WalkReport:
     """Check a written walk against every requirement (module docstring); returns the report, never raises
     for a failed check (call :meth:`WalkReport.raise_if_failed`). Units: m, rad, N, N m, s.
+
+    The kinematics and dynamics are computed once (:func:`walk_samples`, then the series the checks and the
+    report share); each requirement is one ``check_*`` function of them.
 
     Args:
         traj: the walk's samples; robot: its floating-base model (joints, limits, efforts, inertias).
@@ -491,7 +793,6 @@ def check_walk(
     clearance = _check_positive("clearance", clearance)
 
     model = robot.model
-    data = model.createData()
     names = traj.joint_names
     nj = len(names)
     effort = model.effortLimit[6:].copy()
@@ -504,190 +805,36 @@ def check_walk(
             )
     lo, hi = _joint_bounds(limits, names, model.lowerPositionLimit[7:], model.upperPositionLimit[7:])
     rects = [sole_rectangle(robot, f, sole_size) for f in FEET]
-    corners = [np.array([[r[i], r[j], 0.0] for i, j in ((0, 2), (1, 2), (1, 3), (0, 3))]) for r in rects]
-    fids = [robot.frame_id(f) for f in FEET]
-    mass = sum(inertia.mass for inertia in model.inertias)
-    gravity = model.gravity.linear.copy()  # [m/s^2] world frame (Pinocchio default: -9.81 z)
 
-    t, q = traj.t, traj.q
-    m = len(traj)
-    dt = traj.dt
-    v, a = lie_derivatives(model, q, dt)
-
-    # ---- per-sample dynamics and kinematics
-    com = np.empty((m, 3))
-    wrench = np.empty((m, 6))  # total contact wrench: force, moment about the CoM [world]
-    tau_id = np.empty((m, model.nv))
-    rot = np.empty((m, 2, 3, 3))
-    pos = np.empty((m, 2, 3))
-    jac = np.empty((m, 2, 6, model.nv))
-    roll = np.empty(m)
-    for k in range(m):
-        dhg = pin.computeCentroidalMomentumTimeVariation(model, data, q[k], v[k], a[k])
-        com[k] = data.com[0]
-        wrench[k, :3] = dhg.linear - mass * gravity
-        wrench[k, 3:] = dhg.angular
-        tau_id[k] = pin.rnea(model, data, q[k], v[k], a[k])
-        pin.computeJointJacobians(model, data, q[k])
-        for i, fid in enumerate(fids):
-            oMf = pin.updateFramePlacement(model, data, fid)
-            rot[k, i], pos[k, i] = oMf.rotation, oMf.translation
-            jac[k, i] = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
-        roll[k] = pin.rpy.matrixToRpy(pin.Quaternion(q[k, 6], q[k, 3], q[k, 4], q[k, 5]).matrix())[0]
-    world_corners = np.stack(
-        [np.einsum("kij,cj->kci", rot[:, i], corners[i]) + pos[:, i, None, :] for i in range(2)], axis=1
-    )  # (m, 2 feet, 4 corners, 3)
-    corner_z = world_corners[..., 2]
-
-    # ---- multibody ZMP on z = 0
-    fz = wrench[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        zmp = np.stack(
-            [
-                com[:, 0] - (wrench[:, 4] + com[:, 2] * wrench[:, 0]) / fz,
-                com[:, 1] + (wrench[:, 3] - com[:, 2] * wrench[:, 1]) / fz,
-            ],
-            axis=1,
-        )
-    phases = support_phases(traj.phase)
-    stance_of = np.empty((m, 2), dtype=bool)
-    for ph in phases:
-        stance_of[ph.start : ph.stop] = [f in ph.stance for f in FEET]
-    margin = np.full(m, -np.inf)
-    for pattern in ((True, False), (False, True), (True, True)):
-        rows = np.flatnonzero((stance_of == pattern).all(axis=1) & (fz > 0))
-        if len(rows):
-            pts = world_corners[rows][:, list(pattern)][..., :2].reshape(len(rows), -1, 2)
-            margin[rows] = hull_margin(pts, zmp[rows])
-
-    # ---- contact wrenches and joint torques
-    contact = np.full((m, 2, 6), np.nan)
-    friction = np.zeros(m)
-    one_foot = stance_of.sum(axis=1) == 1
-    for k in np.flatnonzero(one_foot):
-        i = int(np.flatnonzero(stance_of[k])[0])
-        w = np.linalg.solve(jac[k, i, :, :6].T, tau_id[k, :6])
-        contact[k, i] = w
-        f_local = rot[k, i].T @ w[:3]
-        friction[k] = math.hypot(f_local[0], f_local[1]) / f_local[2] if f_local[2] > 0 else np.inf
-    double = np.flatnonzero(~one_foot)
-    if len(double):
-        contact[double] = _SplitQP(rects, effort, mu, backend).solve_all(tau_id[double], jac[double], rot[double])
-    split_failed = ~one_foot & np.isnan(contact).any(axis=(1, 2))
-    # tau = rnea - sum_c J_c^T w_c (a swing sole's wrench is NaN: left out)
-    applied = np.einsum("kcjv,kcj->kv", jac, np.nan_to_num(contact))
-    torque = tau_id[:, 6:] - applied[:, 6:]
-    torque[split_failed] = np.nan
-
-    checks: list[Check] = []
-
-    def worst_of(name, values, limit, unit, sense, where_names=None):
-        """Check of a (m,) or (m, n) series: worst over samples (and columns), located in time and column."""
-        vals = np.asarray(values, dtype=float)
-        vals2 = vals.reshape(m, -1)
-        if sense == "<=":
-            flat = np.where(np.isnan(vals2), -np.inf, vals2)
-            k, j = np.unravel_index(np.argmax(flat), flat.shape)
-            worst = float(flat[k, j])
-            ok = worst <= limit
-        else:
-            flat = np.where(np.isnan(vals2), np.inf, vals2)
-            k, j = np.unravel_index(np.argmin(flat), flat.shape)
-            worst = float(flat[k, j])
-            ok = worst >= limit
-        where = where_names[j] if where_names is not None else ""
-        checks.append(Check(name, bool(ok), worst, float(limit), unit, sense, float(t[k]), where))
-
-    joints = q[:, 7:]
-    worst_of("joint_limits", np.maximum(lo - joints, joints - hi), LIMIT_TOL, "rad", "<=", names)
-    if real_range is not None:
-        rlo, rhi = np.full(nj, -np.inf), np.full(nj, np.inf)
-        for name, (rl, rh) in real_range.items():
-            if name not in names:
-                raise UnknownName("joint of real_range", name, names)
-            rlo[names.index(name)], rhi[names.index(name)] = float(rl), float(rh)
-        worst_of("real_range", np.maximum(rlo - joints, joints - rhi), LIMIT_TOL, "rad", "<=", names)
-    speed_ratio = np.abs(v[:, 6:]) / speed
-    worst_of("joint_speed", speed_ratio, speed_ratio_max, "ratio", "<=", names)
-
-    # ---- per contact: slip and touchdown (a contact = a foot's contiguous run of stance samples)
-    slip_p = np.zeros((m, 2))
-    slip_r = np.zeros((m, 2))
-    touchdowns = []  # (sample, foot)
-    for i in range(2):
-        k = 0
-        while k < m:
-            if not stance_of[k, i]:
-                k += 1
-                continue
-            start = k
-            while k < m and stance_of[k, i]:
-                k += 1
-            touchdowns.append((start, i))
-            R0T = rot[start, i].T
-            slip_p[start:k, i] = np.linalg.norm(pos[start:k, i] - pos[start, i], axis=1)
-            slip_r[start:k, i] = [_rotation_angle(R0T @ R) for R in rot[start:k, i]]
-    worst_of("slip_position", slip_p, slip_pos, "m", "<=", FEET)
-    worst_of("slip_rotation", slip_r, slip_rot, "rad", "<=", FEET)
-
-    # clearance: per single-support phase, the swing sole's highest lowest-corner height
-    single = [ph for ph in phases if len(ph.swing) == 1]
-    if single:
-        best = []
-        for ph in single:
-            i = FEET.index(ph.swing[0])
-            low = corner_z[ph.start : ph.stop, i].min(axis=1)
-            kk = int(np.argmax(low))
-            best.append((float(low[kk]), ph.start + kk, ph.swing[0]))
-        h, k, foot = min(best)
-        checks.append(Check("clearance", h >= clearance, h, clearance, "m", ">=", float(t[k]), foot))
-    else:
-        checks.append(Check("clearance", True, math.inf, clearance, "m", ">=", None, ""))
-
-    tilts = [(math.acos(min(1.0, rot[k, i, 2, 2])), k, i) for k, i in touchdowns]
-    tilt, k, i = max(tilts)
-    checks.append(
-        Check("touchdown_tilt", tilt <= touchdown_tilt, tilt, touchdown_tilt, "rad", "<=", float(t[k]), FEET[i])
-    )
-    heights = [(float(corner_z[k, i].min()), k, i) for k, i in touchdowns]
-    h, k, i = max(heights)
-    checks.append(
-        Check("touchdown_height", h <= touchdown_height, h, touchdown_height, "m", "<=", float(t[k]), FEET[i])
-    )
-    worst_of("ground", corner_z.min(axis=2), -ground_tol, "m", ">=", FEET)
-
-    # ---- balance
-    stance_label = np.array(["+".join(f for f, s in zip(FEET, row) if s) for row in stance_of])
-    k = int(np.argmin(margin))
-    where = stance_label[k] if fz[k] > 0 else f"{stance_label[k]}: no contact force ({fz[k]:.3g} N)"
-    ok = bool(margin[k] >= zmp_margin)
-    checks.append(Check("zmp", ok, float(margin[k]), zmp_margin, "m", ">=", float(t[k]), where))
-    ss = stance_of.sum(axis=1) == 1
-    if ss.any():
-        fr = np.where(ss, friction, -np.inf)
-        k = int(np.argmax(fr))
-        checks.append(
-            Check("friction", bool(fr[k] <= mu), float(fr[k]), mu, "ratio", "<=", float(t[k]), stance_label[k])
-        )
-    else:
-        checks.append(Check("friction", True, 0.0, mu, "ratio", "<=", None, ""))
-    n_failed = int(split_failed.sum())
-    first = float(t[int(np.argmax(split_failed))]) if n_failed else None
-    checks.append(
-        Check(
-            "contact_split",
-            n_failed == 0,
-            float(n_failed),
-            0.0,
-            "samples",
-            "<=",
-            first,
-            "l_sole+r_sole" if n_failed else "",
-        )
-    )
-
+    # ---- computed once, shared by the checks and the report
+    s = walk_samples(traj, robot, rects)
+    t, joints, stance_label = s.t, s.q[:, 7:], s.stance_label
+    fz = s.wrench[:, 2]
+    zmp = ground_zmp(s.com, s.wrench)
+    margin = support_margin(zmp, fz, s.stance, s.sole_corners)
+    contact, friction, split_failed = contact_wrenches(s, rects, effort, mu, backend)
+    torque = joint_torques(s, contact, split_failed)
+    runs = contact_runs(s.stance)
+    slip_p, slip_r = stance_slip(s, runs)
+    speed_ratio = np.abs(s.v[:, 6:]) / speed
     ratio = np.abs(torque) / effort
-    worst_of("torque", ratio, torque_ratio_max, "ratio", "<=", names)
+
+    checks = [check_joint_limits(t, joints, lo, hi, names)]
+    if real_range is not None:
+        checks.append(check_real_range(t, joints, real_range, names))
+    checks += [
+        check_joint_speed(t, speed_ratio, speed_ratio_max, names),
+        check_slip_position(t, slip_p, slip_pos),
+        check_slip_rotation(t, slip_r, slip_rot),
+        check_clearance(t, s.corner_z, s.phases, clearance),
+        check_touchdown_tilt(t, s.sole_rotation, runs, touchdown_tilt),
+        check_touchdown_height(t, s.corner_z, runs, touchdown_height),
+        check_ground(t, s.corner_z, ground_tol),
+        check_zmp(t, margin, fz, stance_label, zmp_margin),
+        check_friction(t, friction, s.stance, stance_label, mu),
+        check_contact_split(t, split_failed),
+        check_torque(t, ratio, torque_ratio_max, names),
+    ]
 
     valid = ~np.isnan(ratio).any(axis=1)
     rms = np.sqrt(np.mean(ratio[valid] ** 2, axis=0)) if valid.any() else np.full(nj, np.nan)
@@ -700,8 +847,9 @@ def check_walk(
             float(slip_p[ph.start : ph.stop].max()),
             float(slip_r[ph.start : ph.stop].max()),
         )
-        for ph in phases
+        for ph in s.phases
     )
+    roll = s.pelvis_roll
     kr = int(np.argmax(np.abs(roll)))
     plan_err = None
     if traj.zmp_plan is not None:
@@ -724,7 +872,7 @@ def check_walk(
         joint_names=names,
         t=t,
         zmp=zmp,
-        com=com,
+        com=s.com,
         zmp_margin=margin,
         torque=torque,
         contact_wrench=contact,
