@@ -574,3 +574,19 @@ def test_check_torque_ignores_samples_without_torques():
     ratio[3, 0] = 0.6
     _located(checks.check_torque(T5, ratio, 0.7, NAMES), True, 0.6, 0.3, "a")
     _located(checks.check_torque(T5, ratio, 0.5, NAMES), False, 0.6, 0.3, "a")
+
+
+def test_check_walk_runs_the_dynamics_once_per_sample(robot, one_leg, monkeypatch):
+    """The checks share one pass of forward kinematics and inverse dynamics (walk_samples)."""
+    calls = {"rnea": 0, "computeCentroidalMomentumTimeVariation": 0, "computeJointJacobians": 0}
+    for name in calls:
+        real = getattr(pin, name)
+
+        def counted(*args, _real=real, _name=name):
+            calls[_name] += 1
+            return _real(*args)
+
+        monkeypatch.setattr(pin, name, counted)
+    report = check_walk(one_leg, robot)
+    assert report.passed
+    assert calls == dict.fromkeys(calls, len(one_leg))

@@ -457,7 +457,8 @@ class WalkSamples:
         sole_rotation: (m, 2, 3, 3); sole_position: (m, 2, 3) [m]; sole_jacobian: (m, 2, 6, nv)
             (LOCAL_WORLD_ALIGNED); corner_z: (m, 2, 4) heights of the sole rectangles' corners [m];
             sole_corners: (m, 2, 4, 3) those corners [m].
-        pelvis_roll: (m,) [rad]; phases: the support phases; stance: (m, 2) bool, the stance feet.
+        pelvis_roll: (m,) [rad]; phases: the support phases; stance: (m, 2) bool, the stance feet;
+        stance_label: (m,) those feet's names, e.g. "l_sole+r_sole".
     """
 
     t: np.ndarray
@@ -475,11 +476,7 @@ class WalkSamples:
     pelvis_roll: np.ndarray
     phases: list[SupportPhase]
     stance: np.ndarray
-
-    @property
-    def stance_label(self) -> np.ndarray:
-        """(m,) the stance feet of each sample, e.g. "l_sole+r_sole"."""
-        return np.array(["+".join(f for f, s in zip(FEET, row) if s) for row in self.stance])
+    stance_label: np.ndarray
 
 
 def walk_samples(traj: WalkTrajectory, robot: RobotModel, rects: list[np.ndarray]) -> WalkSamples:
@@ -520,9 +517,12 @@ def walk_samples(traj: WalkTrajectory, robot: RobotModel, rects: list[np.ndarray
     stance = np.empty((m, 2), dtype=bool)
     for ph in phases:
         stance[ph.start : ph.stop] = [f in ph.stance for f in FEET]
+    label = np.array(["+".join(f for f, s in zip(FEET, row) if s) for row in stance])
     return WalkSamples(
-        t, q, v, a, com, wrench, tau_id, rot, pos, jac, world_corners, world_corners[..., 2], roll, phases, stance
-    )
+        t=t, q=q, v=v, a=a, com=com, wrench=wrench, tau_id=tau_id, sole_rotation=rot, sole_position=pos,
+        sole_jacobian=jac, sole_corners=world_corners, corner_z=world_corners[..., 2], pelvis_roll=roll,
+        phases=phases, stance=stance, stance_label=label,
+    )  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------- derived series
@@ -628,7 +628,7 @@ def real_range_bounds(real_range: Mapping[str, tuple[float, float]], names: tupl
 
 
 # --------------------------------------------------------------------------------------------- the checks
-def worst_of(name, t, values, limit, unit, sense, where_names=None) -> Check:
+def worst_of(name: str, t, values, limit: float, unit: str, sense: str, where_names=None) -> Check:
     """The check of a series (m,) or (m, n) against ``limit``: its worst value over the samples (and columns,
     named by ``where_names``; NaN ignored), located in time ``t`` (m,) [s] and column."""
     vals = np.asarray(values, dtype=float)
