@@ -26,7 +26,7 @@ PACKAGE = "poppy_ctrl"
 ROBOT_IO_CORE = frozenset({"poppy_ctrl.robot_io", "poppy_ctrl.robot_io.interface", "poppy_ctrl.robot_io.pypot_move"})
 LAYERS = (
     ("poppy_ctrl", "exceptions", "environment", "interrupt"),
-    ("io", "codegen"),
+    ("io", "codegen", "arguments"),
     ("model",),
     ("kinematics",),
     ("robot_io.core",),
