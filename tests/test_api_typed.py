@@ -251,3 +251,61 @@ def test_push_is_built_or_refused_naming_the_field(t, fx, duration):
     else:
         with pytest.raises(InvalidInput, match=r"push|Push"):
             Push(t, fx, 0.0, duration)
+
+
+# ------------------------------------------------------------------------------- the issue's tracebacks
+class _FakeDaqp:
+    """daqp.solve returning a chosen exit flag (and x = 0)."""
+
+    def __init__(self, flag: int):
+        self.flag = flag
+
+    def solve(self, H, f, A, bupper, blower, sense, **settings):
+        return np.zeros(len(f)), 0.0, self.flag, {"iterations": 1}
+
+
+@pytest.mark.parametrize("flag, status", [(4, "unknown exitflag 4"), (-7, "time limit"), (-8, "unsupported problem"),
+                                          (99, "unknown exitflag 99"), (0, "unknown exitflag 0")])  # fmt: skip
+def test_every_daqp_exit_flag_but_optimal_is_a_solver_failure(flag, status):
+    from poppy_ctrl.exceptions import SolverFailed
+    from poppy_ctrl.qp import QPProblem
+    from poppy_ctrl.qp.backends import DaqpBackend
+
+    backend = DaqpBackend()
+    backend._daqp = _FakeDaqp(flag)  # issue 17: flag 4 was a KeyError in the status table
+    problem = QPProblem(P=np.eye(2), q=np.zeros(2), lb=-np.ones(2), ub=np.ones(2))
+    with pytest.raises(SolverFailed, match=rf"{status} \(DAQP exitflag {flag}\)") as e:
+        backend.solve(problem)
+    assert e.value.status == status
+    backend._daqp = _FakeDaqp(1)
+    assert backend.solve(problem).vendor_status == "optimal"
+
+
+def test_a_left_footstep_right_of_the_right_foot_is_refused_naming_it():
+    from poppy_ctrl.walking.footsteps import support_sequence
+    from poppy_ctrl.walking.generator import nominal_posture
+    from poppy_ctrl.walking.pelvis_yaw import ClosureSolver, pelvis_yaw_offsets
+
+    robot = WalkGenerator("real").robot
+    solver = ClosureSolver(robot, nominal_posture(robot, math.radians(20)))
+    left, right = SolePose(0.0, 0.046, 0.0), SolePose(0.0, -0.046, 0.0)
+    steps = [Footstep("left", SolePose(0.04, -0.1, 0.0)), Footstep("right", SolePose(0.08, -0.066, 0.0))]
+    phases = support_sequence(left, right, steps, TIMING)
+    with pytest.raises(InvalidInput, match=r"the left footstep at x = 0.040 m, y = -0.100 m .* right of the right"):
+        pelvis_yaw_offsets(solver, phases)
+    with pytest.raises(InvalidInput, match="left sole left of the right one"):
+        solver.closure_yaw(-0.06)
+
+
+def test_a_scene_beyond_float32_reach_is_refused_not_an_overflow():
+    from poppy_ctrl.viewer.commands import MAX_EXTENT, scene_commands
+    from poppy_ctrl.viewer.scene import Scene, Solid
+
+    far = np.tile(np.eye(4), (2, 1, 1))
+    far[:, 1, 3] = 1e300  # view --offset 1e300
+    scene = Scene("far", np.array([0.0, 0.1]), ground=True)
+    scene.solids.append(Solid("box", "box", (0.1, 0.1, 0.1), (1.0, 0.0, 0.0, 1.0), far))
+    with pytest.raises(
+        InvalidInput, match=rf"reaches 1e\+300 m from the origin; the viewer draws within {MAX_EXTENT:g} m"
+    ):
+        scene_commands(scene)
