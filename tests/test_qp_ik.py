@@ -348,7 +348,7 @@ def test_cli_ik_qp_on_another_urdf(tmp_path, capsys):
     argv = ["ik", "--targets", str(src), "--out", str(out), "--solver", "qp", "--backend", "proxsuite"]
     rc, _, err = _cli([*argv, "--urdf", str(urdf), "--base", "base_link", "--tip", "tool"], capsys)
     assert rc == 0, err
-    lines = out.read_text().splitlines()
+    lines = [line for line in out.read_text().splitlines() if not line.startswith("#")]  # the metadata line
     assert lines[0].split(",")[3:10] == chain.joint_names and len(lines) == 5
     assert all(line.split(",")[10] == "1" for line in lines[1:]), "every FK target converges"
 
