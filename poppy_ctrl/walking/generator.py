@@ -31,13 +31,22 @@ from poppy_ctrl.model import params as P
 from poppy_ctrl.trajopt.world_swing import FootPath, WorldSwingOptimizer
 from poppy_ctrl.walking.com_plan import GRAVITY, ComPlan, HeightProfile, height_profile, plan_com
 from poppy_ctrl.walking.footsteps import Footstep, Phase, SolePose, Timing, rz, support_sequence
-from poppy_ctrl.walking.pelvis_yaw import ClosureSolver, offset_at, pelvis_yaw_offsets
+from poppy_ctrl.walking.pelvis_yaw import ClosureSolver, TurningClosure, offset_at, pelvis_yaw_offsets
 from poppy_ctrl.walking.tracker import TickTargets, TrackerWeights, WholeBodyTracker
 
 # Side steps: the pelvis yaws to the left (+) in the narrow double supports; the linkage closes as well with
 # the mirror image (-), the hip_z ranges being symmetric (pelvis_yaw.py).
 SIDE_STEP_YAW_SIGN = 1.0
 CLEARANCE_MARGIN = 1e-3  # [m] the swing path clears the requested height by this much (tracking error)
+# Turning double supports: the feet are fitted so that the legs close with this much lateral reach to spare
+# at the double support's widest instant (0 would need a pelvis yaw rate without bound there: the two
+# closing yaws meet), and no more (a narrower stance needs a larger pelvis yaw, cos(psi) ~ 1 - d / H).
+TURN_SLACK = 0.5e-3  # [m]
+TURN_FIT_ROUNDS = 4  # plan -> fit rounds at most (the CoM plan moves with the footsteps)
+TURN_FIT_TOL = 0.05e-3  # [m] a fitted double support's spare reach within this of TURN_SLACK
+PARALLEL_TOL = 1e-9  # [rad] feet at the same yaw (every walk without a turn: no fitting, mean yaw)
+HIP_MARGIN = math.radians(3.0)  # [rad] hip_z range both closing yaws must leave to be chosen by continuity
+WIDE_TOL = 1e-7  # [m] parallel feet this close to the zero-pose width keep the mean yaw
 
 
 @dataclass(frozen=True)
@@ -58,6 +67,10 @@ class WalkSpec:
         rate: control rate [Hz] (pypot: 50).
         model: "paper" or "real".
         correction_passes: multibody-ZMP re-planning passes (0 = pendulum only).
+        fit_turns: move each footstep of a turning double support (feet at different yaws) sideways, towards
+            or away from the other foot, until a level pelvis closes the legs all through that double support
+            (:func:`fit_turning_steps`); a walk command's footsteps (``[walk]``) are fitted, explicit
+            footsteps are walked as given.
     """
 
     left: SolePose
@@ -74,6 +87,7 @@ class WalkSpec:
     rate: float = 50.0
     model: str = "paper"
     correction_passes: int = 1
+    fit_turns: bool = False
 
 
 @dataclass
@@ -89,6 +103,126 @@ class GeneratedWalk:
     com_plan: np.ndarray  # (m, 3) [m]
     phases: list[Phase]
     timings: dict[str, float] = field(default_factory=dict)
+
+
+def _turning(phases: list[Phase]) -> bool:
+    """Whether some double support has its feet at different yaws."""
+    return any(
+        abs(math.remainder(p.left.yaw - p.right.yaw, 2 * math.pi)) > PARALLEL_TOL for p in phases if p.kind == "double"
+    )
+
+
+def _pelvis_forward(closure: TurningClosure, phase: Phase, com_xy: np.ndarray) -> np.ndarray:
+    """The pelvis position's component [m] (m,) along the phase's mean heading for planned CoM ``com_xy`` (m, 2)
+    (the CoM minus its offset from the pelvis at the nominal posture)."""
+    mean = closure.mean_yaw(phase.left, phase.right)
+    h = np.array([math.cos(mean), math.sin(mean)])
+    off = rz(mean)[:2, :2] @ closure.com_offset
+    return (com_xy - off) @ h
+
+
+def fit_turning_steps(
+    closure: TurningClosure, phases: list[Phase], steps: list[Footstep], com_xy_of, times_of
+) -> tuple[list[Footstep], float]:
+    """Move each footstep that starts a turning double support along its own lateral axis so that the legs
+    close (level pelvis) with ``TURN_SLACK`` of reach to spare at the double support's widest instant.
+
+    ``com_xy_of(t)`` (m,) -> (m, 2): the planned CoM; ``times_of(phase)``: the instants checked in a phase.
+    Returns (the fitted steps, the largest shift made [m]); the double supports are visited in order, so a
+    foot fitted as the new one is already in place when it is the old one of the next double support.
+    """
+    steps = list(steps)
+    shift_max = 0.0
+    closing = None  # the last step's pose in the frame of the one before, when it closes to parallel feet
+    if len(steps) >= 2:
+        a, b = steps[-2].pose, steps[-1].pose
+        if abs(math.remainder(a.yaw - b.yaw, 2 * math.pi)) <= PARALLEL_TOL:
+            c, sn = math.cos(a.yaw), math.sin(a.yaw)
+            dx, dy = b.x - a.x, b.y - a.y
+            closing = (c * dx + sn * dy, -sn * dx + c * dy, b.yaw - a.yaw)
+    k_step = 0
+    feet = {"left": phases[0].left, "right": phases[0].right}
+    for ph in phases[1:]:
+        if ph.kind != "double":
+            continue
+        if k_step >= len(steps):
+            break
+        step = steps[k_step]
+        feet[step.side] = step.pose
+        left, right = feet["left"], feet["right"]
+        if abs(math.remainder(left.yaw - right.yaw, 2 * math.pi)) > PARALLEL_TOL:
+            t = times_of(ph)
+            u = _pelvis_forward(closure, Phase("double", ph.t0, ph.t1, left, right), com_xy_of(t))
+            worst = max(closure.excess(left, right, float(v)) for v in u)
+            d = worst + TURN_SLACK  # > 0: move the new foot this much towards the other one
+            s = 1.0 if step.side == "left" else -1.0  # the new foot's outward direction is s * its y axis
+            pose = step.pose
+            n = np.array([-math.sin(pose.yaw), math.cos(pose.yaw)])
+            moved = SolePose(pose.x - s * d * n[0], pose.y - s * d * n[1], pose.yaw)
+            steps[k_step] = Footstep(step.side, moved)
+            feet[step.side] = moved
+            shift_max = max(shift_max, abs(d))
+        k_step += 1
+    if len(steps) >= 2 and closing is not None:  # the closing step keeps its place beside the (moved) other foot
+        other = steps[-2].pose
+        c, sn = math.cos(other.yaw), math.sin(other.yaw)
+        steps[-1] = Footstep(steps[-1].side, SolePose(other.x + c * closing[0] - sn * closing[1],
+                                                      other.y + sn * closing[0] + c * closing[1],
+                                                      other.yaw + closing[2]))  # fmt: skip
+    return steps, shift_max
+
+
+def turning_yaws(
+    closure: TurningClosure, times: np.ndarray, phases: list[Phase], com_xy: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The pelvis yaw of a turning walk per tick (m,): ``(yaw, offset)`` [rad].
+
+    In each double support ``yaw`` is one that closes the legs with the pelvis where the CoM plan ``com_xy``
+    (m, 2) puts it (of the two, the one leaving the hip_z joints the most range; where none closes, the yaw of
+    the most reach; feet at the same yaw: their yaw) and ``offset`` is NaN. In each single support ``yaw`` is
+    NaN and ``offset`` is the pelvis yaw's offset from the feet's mean yaw, a quintic rest-to-rest blend from
+    the previous double support's last offset to the next one's first."""
+    k_of = np.searchsorted(np.array([p.t1 for p in phases]) + 1e-9, times, side="left")
+    yaw = np.full(len(times), np.nan)
+    offset = np.full(len(times), np.nan)
+    for k, ph in enumerate(phases):
+        idx = np.flatnonzero(k_of == k)
+        if ph.kind != "double" or not len(idx):
+            continue
+        mean = closure.mean_yaw(ph.left, ph.right)
+        parallel = abs(math.remainder(ph.left.yaw - ph.right.yaw, 2 * math.pi)) <= PARALLEL_TOL
+        if parallel and closure.excess(ph.left, ph.right, 0.0) > -WIDE_TOL:  # at the zero-pose width
+            yaw[idx] = mean
+            continue
+        branches: list[list[float]] = [[], []]
+        for v in _pelvis_forward(closure, ph, com_xy[idx]):
+            r = closure.roots(ph.left, ph.right, float(v))
+            if len(r) >= 2:
+                branches[0].append(r[0])
+                branches[1].append(r[-1])
+            else:  # at (or past) the widest: the yaw of the most reach
+                g = mean + closure.GRID
+                best = float(g[int(np.argmax(closure.slack(ph.left, ph.right, float(v), g)))])
+                branches[0].append(best)
+                branches[1].append(best)
+        margins = [min(closure.hip_margin(ph.left, ph.right, p) for p in b) for b in branches]
+        choice = int(np.argmax(margins))
+        done = np.flatnonzero(np.isfinite(yaw))
+        if len(done) and min(margins) >= HIP_MARGIN:  # both leave range: the one nearest the last yaw
+            last = yaw[done[-1]]
+            choice = int(np.argmin([abs(math.remainder(b[0] - last, 2 * math.pi)) for b in branches]))
+        yaw[idx] = branches[choice]
+    for k, ph in enumerate(phases):
+        idx = np.flatnonzero(k_of == k)
+        if ph.kind == "double" or not len(idx):
+            continue
+        ia, ib = np.flatnonzero(k_of == k - 1), np.flatnonzero(k_of == k + 1)
+        prev, nxt = phases[k - 1], phases[k + 1]
+        a = math.remainder(yaw[ia[-1]] - closure.mean_yaw(prev.left, prev.right), 2 * math.pi) if len(ia) else 0.0
+        b = math.remainder(yaw[ib[0]] - closure.mean_yaw(nxt.left, nxt.right), 2 * math.pi) if len(ib) else 0.0
+        s = np.clip((times[idx] - ph.t0) / ph.duration, 0.0, 1.0)
+        offset[idx] = a + s**3 * (10 - 15 * s + 6 * s * s) * (b - a)
+    return yaw, offset
 
 
 def _rz_many(yaw: np.ndarray) -> np.ndarray:
@@ -212,6 +346,54 @@ class WalkGenerator:
             for i in range(m)
         ]  # fmt: skip
 
+    def _fit_turns(self, spec: WalkSpec, phases, closure: TurningClosure, z: float, mid: np.ndarray):
+        """The spec and phases with the turning double supports' footsteps fitted (:func:`fit_turning_steps`)
+        to the CoM plan, re-planned after each fit until no step moves more than ``TURN_FIT_TOL``."""
+        g = self.geometry
+        height = height_profile(phases, z, spec.com_single_rise, spec.com_rise_time)
+        steps = list(spec.steps)
+
+        def times_of(ph):
+            return np.arange(math.ceil(ph.t0 * spec.rate - 1e-9), math.floor(ph.t1 * spec.rate + 1e-9) + 1) / spec.rate
+
+        for _ in range(TURN_FIT_ROUNDS):
+            end = phases[-1]
+            c_end = np.array([(end.left.x + end.right.x) / 2, (end.left.y + end.right.y) / 2])
+            plan = plan_com(phases, height, g.foot_length, g.foot_width, spec.zmp_margin, mid, c_end,
+                            zmp_inward=spec.zmp_inward)  # fmt: skip
+            steps, shift = fit_turning_steps(closure, phases, steps, lambda t, p=plan: p.com(t)[:, :2], times_of)
+            phases = support_sequence(spec.left, spec.right, steps, spec.timing)
+            if shift <= TURN_FIT_TOL:
+                break
+        return dataclasses.replace(spec, steps=tuple(steps)), phases
+
+    @staticmethod
+    def _turning_ticks(ticks, times, phases, closure: TurningClosure, plan: ComPlan) -> list[TickTargets]:
+        """The ticks with the pelvis yaw of :func:`turning_yaws` (the closing yaw in each double support)."""
+        com_xy = plan.com(times)[:, :2]
+        yaw, offset = turning_yaws(closure, times, phases, com_xy)
+        out = []
+        for i, tk in enumerate(ticks):
+            if np.isfinite(yaw[i]):
+                out.append(dataclasses.replace(tk, pelvis_rotation=rz(float(yaw[i]))))
+                continue
+            R = rz(float(offset[i])) @ tk.pelvis_rotation
+            psi = math.atan2(R[1, 0], R[0, 0])
+            # The swing sole moved along its own y axis to where the legs close under this pelvis yaw (the
+            # stance leg places the pelvis; at lift-off and touchdown the move is 0: the double supports'
+            # yaws close the legs there).
+            i_sw = 0 if not tk.contact[0] else 1
+            soles = [tk.left_sole, tk.right_sole]
+            st, sw = soles[1 - i_sw], soles[i_sw]
+            mean = math.atan2(R[1, 0], R[0, 0]) - float(offset[i])
+            h = np.array([math.cos(mean), math.sin(mean)])
+            u = float((com_xy[i] - rz(mean)[:2, :2] @ closure.com_offset) @ h)
+            d = closure.swing_shift(st, sw, 1 - i_sw, u, psi)
+            T = sw.copy()
+            T[:2, 3] += d * T[:2, 1]
+            out.append(dataclasses.replace(tk, pelvis_rotation=R, **{("left_sole", "right_sole")[i_sw]: T}))
+        return out
+
     def generate(self, spec: WalkSpec) -> GeneratedWalk:
         t_start = time.perf_counter()
         robot, g = self.robot, self.geometry
@@ -228,9 +410,13 @@ class WalkGenerator:
         q0[2] = -float(robot.frame_placement(q0, "l_sole").translation[2]) + q0[2]
         com0 = pin.centerOfMass(robot.model, robot.model.createData(), q0)
         z = float(com0[2]) if spec.com_height is None else float(spec.com_height)
+        solver = ClosureSolver(robot, posture)
+        closure = TurningClosure(solver) if _turning(phases) else None
+        if closure is not None and spec.fit_turns:
+            spec, phases = self._fit_turns(spec, phases, closure, z, mid)
         # Side steps: the pelvis yaw that closes every double support narrower than the zero-pose width
-        # (None for every other walk: the pelvis keeps the feet's mean yaw).
-        yaw_offsets = pelvis_yaw_offsets(ClosureSolver(robot, posture), phases, SIDE_STEP_YAW_SIGN)
+        # (None for every other walk: the pelvis keeps the feet's mean yaw). Turning walks: turning_yaws.
+        yaw_offsets = None if closure is not None else pelvis_yaw_offsets(solver, phases, SIDE_STEP_YAW_SIGN)
         start_targets = self._targets(np.zeros(1), phases, {}, np.array([*mid, z]))[0]
         if yaw_offsets is not None:
             start_targets = dataclasses.replace(
@@ -262,6 +448,13 @@ class WalkGenerator:
         n = math.floor(phases[-1].t1 * spec.rate + 1e-9) + 1
         times = np.arange(n) * dt
         offset = None
+
+        def plan_args(offset):
+            return plan_com(
+                phases, height, g.foot_length, g.foot_width, spec.zmp_margin, mid, c_end,
+                zmp_offset=offset, zmp_inward=spec.zmp_inward,
+            )  # fmt: skip
+
         # The tick targets but the CoM (and posture), the same in every pass: computed once.
         ticks = self._targets(times, phases, paths)
         if yaw_offsets is not None:
@@ -271,11 +464,10 @@ class WalkGenerator:
                 )
                 for t, tk in zip(times, ticks, strict=True)
             ]
+        if closure is not None:
+            ticks = self._turning_ticks(ticks, times, phases, closure, plan_args(None))
         for _pass in range(spec.correction_passes + 1):
-            plan = plan_com(
-                phases, height, g.foot_length, g.foot_width, spec.zmp_margin, mid, c_end,
-                zmp_offset=offset, zmp_inward=spec.zmp_inward,
-            )  # fmt: skip
+            plan = plan_args(offset)
             com = plan.com(times)
             qs = tracker.track(q0, [
                 TickTargets(tk.left_sole, tk.right_sole, tk.contact, com[i], tk.pelvis_rotation,

@@ -170,4 +170,97 @@ def offset_at(t: float, phases: list[Phase], offsets: list[float]) -> float:
     return offsets[k - 1] + s * (offsets[k] - offsets[k - 1])
 
 
-__all__ = ["ClosureSolver", "offset_at", "pelvis_yaw_offsets"]
+class TurningClosure:
+    """The level-pelvis closure of a double support of feet at any yaws (turns, arcs), on one model.
+
+    With the pelvis level and both soles flat, each sole centre lies at a fixed lateral offset ``c_i`` (along
+    the sole's own y axis) from its ``hip_z`` axis, whose ground point is ``p + Rz(psi) o_i`` (``p``, ``psi``:
+    the pelvis position and yaw; ``o_i`` the axis' offset in the pelvis frame, both from the model's forward
+    kinematics at the walk's posture). For the soles' poses ``(s_i, a_i)`` that is two equations
+    ``n_i . (s_i - p - Rz(psi) o_i) = c_i`` (``n_i = (-sin a_i, cos a_i)``) in three unknowns: the pelvis of a
+    double support moves on a one-parameter family. Given its forward position ``u`` (along the feet's mean
+    heading; from the CoM plan) the remaining equation in ``psi`` is :meth:`slack` (the width the legs reach
+    minus the width they must span, ``H cos(psi) + 2c - W`` for parallel feet): minus its maximum over ``psi``
+    is how much too wide [m] the feet stand for a pelvis there (:meth:`excess`, > 0: the legs cannot close;
+    parallel feet at the zero-pose width: 0), and its roots are the pelvis yaws that close the legs (two, one either
+    side of the mean heading, when the feet stand narrower).
+    """
+
+    GRID = np.radians(np.arange(-45.0, 45.001, 0.5))  # [rad] yaw offsets from the mean searched for roots
+
+    def __init__(self, solver: ClosureSolver):
+        self.solver = solver
+        m, d = solver.robot.model, solver.data
+        pin.framesForwardKinematics(m, d, solver.q0)
+        self.o = [np.array(d.oMi[m.getJointId(j)].translation[:2]) for j in HIP_YAW]
+        self.c = [float(d.oMf[f].translation[1] - o[1]) for f, o in zip(solver.frames, self.o, strict=True)]
+        self.com_offset = np.array(pin.centerOfMass(m, d, solver.q0)[:2])  # CoM minus pelvis, pelvis axes
+
+    def slack(self, left, right, u: float, psi: np.ndarray) -> np.ndarray:
+        """The lateral reach [m] left over (< 0: missing) by the legs of a level pelvis at yaws ``psi`` (m,)
+        [rad], its position's component along the mean heading ``u`` [m], over soles ``left``, ``right``
+        (:class:`SolePose`)."""
+        psi = np.atleast_1d(np.asarray(psi, dtype=float))
+        mean = math.atan2(math.sin(left.yaw) + math.sin(right.yaw), math.cos(left.yaw) + math.cos(right.yaw))
+        mvec = np.array([math.cos(mean), math.sin(mean)])
+        c, s = np.cos(psi), np.sin(psi)
+
+        def rhs(sole, o, off):  # n . (s - Rz(psi) o) - c, per psi
+            n = np.array([-math.sin(sole.yaw), math.cos(sole.yaw)])
+            ro = np.stack([c * o[0] - s * o[1], s * o[0] + c * o[1]], -1)
+            return n, n @ np.array([sole.x, sole.y]) - ro @ n - off
+
+        nl, bl = rhs(left, self.o[0], self.c[0])
+        nr, br = rhs(right, self.o[1], self.c[1])
+        A = np.array([nl, mvec])
+        inv = np.linalg.inv(A)
+        p = np.stack([bl, np.full_like(bl, u)], -1) @ inv.T  # (m, 2) the pelvis of each yaw
+        return -(p @ nr - br)  # the right hip's distance short of its sole's line (the equation's residual)
+
+    def mean_yaw(self, left, right) -> float:
+        return math.atan2(math.sin(left.yaw) + math.sin(right.yaw), math.cos(left.yaw) + math.cos(right.yaw))
+
+    def excess(self, left, right, u: float) -> float:
+        """Minus the maximum over the pelvis yaw of :meth:`slack` [m] (> 0: no level pelvis closes the legs)."""
+        mean = self.mean_yaw(left, right)
+        f = self.slack(left, right, u, mean + self.GRID)
+        k = int(np.argmax(f))
+        lo, hi = max(k - 1, 0), min(k + 1, len(f) - 1)
+        fine = np.linspace(self.GRID[lo], self.GRID[hi], 41)
+        return -float(self.slack(left, right, u, mean + fine).max())
+
+    def roots(self, left, right, u: float) -> list[float]:
+        """The pelvis yaws [rad] (absolute) that close the legs with the pelvis at ``u``, ascending."""
+        mean = self.mean_yaw(left, right)
+        g = mean + self.GRID
+        f = self.slack(left, right, u, g)
+        out = []
+        for k in np.flatnonzero(np.sign(f[:-1]) != np.sign(f[1:])):
+            out.append(brentq(lambda p: float(self.slack(left, right, u, p)[0]), g[k], g[k + 1], xtol=1e-12))
+        return out
+
+    def swing_shift(self, stance: np.ndarray, swing: np.ndarray, i_stance: int, u: float, psi: float) -> float:
+        """How far [m] the swing sole (pose (4, 4), flat) must move along its own y axis for the legs to
+        close with a level pelvis at yaw ``psi`` [rad], its position's component along the soles' mean
+        heading ``u`` [m], the stance sole (4, 4) on leg ``i_stance`` (0: left) placing it."""
+        i_sw = 1 - i_stance
+        a_st, a_sw = (math.atan2(T[1, 0], T[0, 0]) for T in (stance, swing))
+        mean = math.atan2(math.sin(a_st) + math.sin(a_sw), math.cos(a_st) + math.cos(a_sw))
+        Rp = np.array([[math.cos(psi), -math.sin(psi)], [math.sin(psi), math.cos(psi)]])
+        n_st = np.array([-math.sin(a_st), math.cos(a_st)])
+        A = np.array([n_st, [math.cos(mean), math.sin(mean)]])
+        p = np.linalg.solve(A, [n_st @ (stance[:2, 3] - Rp @ self.o[i_stance]) - self.c[i_stance], u])
+        n_sw = np.array([-math.sin(a_sw), math.cos(a_sw)])
+        return float(self.c[i_sw] - n_sw @ (swing[:2, 3] - p - Rp @ self.o[i_sw]))
+
+    def hip_yaws(self, left, right, psi: float) -> list[float]:
+        """Both ``hip_z`` angles [rad] of soles ``left``, ``right`` under a pelvis at yaw ``psi``."""
+        return [a * (sole.yaw - psi) for a, sole in zip(self.solver.axis, (left, right), strict=True)]
+
+    def hip_margin(self, left, right, psi: float) -> float:
+        """The smallest distance [rad] of the two ``hip_z`` angles inside their ranges (< 0: outside)."""
+        hips = self.hip_yaws(left, right, psi)
+        return min(min(h - lo, hi - h) for h, lo, hi in zip(hips, self.solver.lower, self.solver.upper, strict=True))
+
+
+__all__ = ["ClosureSolver", "TurningClosure", "offset_at", "pelvis_yaw_offsets"]
