@@ -57,17 +57,32 @@ def _outputs(args) -> Path | None:
     return start
 
 
-def run(args: argparse.Namespace) -> int:
-    import dataclasses
+def walk_displacement(phases) -> dict[str, float]:
+    """The signed displacement of the feet's middle from the first stand to the last, in the start frame (x
+    forward, y left) [m], and the total turn [deg] (the feet's mean yaw, last stand minus first)."""
+    import math
 
+    def frame(ph):
+        yaw = math.atan2(math.sin(ph.left.yaw) + math.sin(ph.right.yaw), math.cos(ph.left.yaw) + math.cos(ph.right.yaw))
+        return (ph.left.x + ph.right.x) / 2, (ph.left.y + ph.right.y) / 2, yaw
+
+    (x0, y0, a0), (x1, y1, a1) = frame(phases[0]), frame(phases[-1])
+    c, s = math.cos(a0), math.sin(a0)
+    dx, dy = x1 - x0, y1 - y0
+    return {
+        "distance_x_m": c * dx + s * dy,
+        "distance_y_m": -s * dx + c * dy,
+        "turn_deg": math.degrees(math.remainder(a1 - a0, 2 * math.pi)),
+    }
+
+
+def run(args: argparse.Namespace) -> int:
     from poppy_ctrl.scenarios.walk import load_walk_scenario
     from poppy_ctrl.walking.checked import checked_walk
 
     start = _outputs(args)
-    scenario = load_walk_scenario(args.scenario)
+    scenario = load_walk_scenario(args.scenario, model=args.model)  # every model-dependent quantity re-derived
     spec = scenario.spec
-    if args.model is not None and args.model != spec.model:
-        spec = dataclasses.replace(spec, model=args.model)
     stepper = args.stepper or scenario.stepper
     result = checked_walk(spec, stepper)
     result.report.raise_if_failed()
@@ -78,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
 
         move = walk_move(result.trajectory, walk.robot, args.lead_in)
     summary = result.summary(scenario.name, stepper)
+    summary.update(walk_displacement(walk.phases))
     paths = [args.out, args.report, args.move, start]
     with staged_outputs(paths) as (out, report_path, move_path, start_path):  # every output or none
         result.trajectory.to_csv(out, walk.robot, units=args.units)
@@ -91,8 +107,9 @@ def run(args: argparse.Namespace) -> int:
                 f.write("\n")
     peak = max(report.peak_torque_ratio.items(), key=lambda kv: kv[1])
     print(
-        f"walk {scenario.name} ({spec.model}, {stepper}): {summary['steps']} steps, {summary['distance_m']:.3f} m in "
-        f"{walk.t[-1]:.2f} s; min ZMP margin {1000 * report.min_zmp_margin:.1f} mm, peak torque "
+        f"walk {scenario.name} ({spec.model}, {stepper}): {summary['steps']} steps, "
+        f"x {summary['distance_x_m']:+.3f} m, y {summary['distance_y_m']:+.3f} m, turn {summary['turn_deg']:+.1f} deg "
+        f"in {walk.t[-1]:.2f} s; min ZMP margin {1000 * report.min_zmp_margin:.1f} mm, peak torque "
         f"{peak[1]:.2f} of stall ({peak[0]}), generated in {walk.timings['total']:.1f} s; wrote {args.out}"
         + (f", {args.report}" if args.report else "")
         + (f", {args.move} (start pose in its .start.json)" if args.move else "")

@@ -120,8 +120,15 @@ def _choice(path, key: str, value, choices) -> str:
     return value
 
 
-def load_walk_scenario(path: str | Path) -> WalkScenario:
-    """Read and validate a walk scenario file (schema in the module docstring)."""
+def load_walk_scenario(path: str | Path, model: str | None = None) -> WalkScenario:
+    """Read and validate a walk scenario file (schema in the module docstring).
+
+    ``model``: walk it on this model instead of the file's; every model-dependent quantity is derived for
+    it (a walk command's stance width, the start stance, the CoM height when the file does not set it).
+    Explicit ``[[footsteps]]`` are world positions for the file's model: overriding their model is an error.
+    """
+    if model is not None and model not in P.MODELS:
+        raise TaskFileError(f'model "{model}" is not one of {list(P.MODELS)}')
     path = Path(path)
     if not path.is_file():
         raise TaskFileError(
@@ -144,7 +151,12 @@ def load_walk_scenario(path: str | Path) -> WalkScenario:
     description = data.get("description", "")
     if not isinstance(description, str):
         _fail(path, "description", "must be a string")
-    model = _choice(path, "model", data.get("model", "paper"), P.MODELS)
+    file_model = _choice(path, "model", data.get("model", "paper"), P.MODELS)
+    model = file_model if model is None else model
+    if model != file_model and "footsteps" in data:
+        _fail(path, "footsteps", f'are world positions for the file\'s model "{file_model}" (stance width '
+              f'{1000 * 2 * P.GEOMETRIES[file_model].sole_lateral:.1f} mm); walking them on "{model}" '
+              f'({1000 * 2 * P.GEOMETRIES[model].sole_lateral:.1f} mm) needs footsteps written for it')  # fmt: skip
     stepper = _choice(path, "stepper", data.get("stepper", "qp"), STEPPERS)
     natural = 2 * P.GEOMETRIES[model].sole_lateral
     if ("walk" in data) == ("footsteps" in data):
@@ -215,5 +227,6 @@ def load_walk_scenario(path: str | Path) -> WalkScenario:
         zmp_inward=motion["zmp_inward"],
         rate=motion["rate"],
         model=model,
+        fit_turns="walk" in data,
     )
     return WalkScenario(str(path), name.strip(), description, stepper, spec)

@@ -42,6 +42,7 @@ CLEARANCE_MARGIN = 1e-3  # [m] the swing path clears the requested height by thi
 # at the double support's widest instant (0 would need a pelvis yaw rate without bound there: the two
 # closing yaws meet), and no more (a narrower stance needs a larger pelvis yaw, cos(psi) ~ 1 - d / H).
 TURN_SLACK = 0.5e-3  # [m]
+KNEE_RANGE = (math.radians(2.0), math.radians(90.0))  # [rad] the stance knee flexions a com_height may ask for
 TURN_FIT_ROUNDS = 4  # plan -> fit rounds at most (the CoM plan moves with the footsteps)
 TURN_FIT_TOL = 0.05e-3  # [m] a fitted double support's spare reach within this of TURN_SLACK
 PARALLEL_TOL = 1e-9  # [rad] feet at the same yaw (every walk without a turn: no fitting, mean yaw)
@@ -313,6 +314,33 @@ class WalkGenerator:
         self.geometry = P.GEOMETRIES[model]
         self.swing = WorldSwingOptimizer()
 
+    def stance_com_height(self, knee: float) -> float:
+        """The CoM height [m] of the nominal posture with knee flexion ``knee`` [rad], soles on the ground."""
+        robot = self.robot
+        q = robot.neutral()
+        q[7:] = nominal_posture(robot, knee)
+        q[2] -= float(robot.frame_placement(q, "l_sole").translation[2])
+        return float(pin.centerOfMass(robot.model, robot.model.createData(), q)[2])
+
+    def knee_for_height(self, z: float) -> float:
+        """The nominal knee flexion [rad] whose stance has its CoM at ``z`` [m] (bisection on
+        :meth:`stance_com_height`, which falls as the knees bend). Raises :class:`InvalidInput` outside
+        ``KNEE_RANGE``'s heights."""
+        lo, hi = KNEE_RANGE
+        z_hi, z_lo = self.stance_com_height(lo), self.stance_com_height(hi)
+        if not z_lo <= z <= z_hi:
+            raise InvalidInput(
+                f"com_height = {z:.3f} m: the {self.model} model's stance reaches {z_lo:.3f}-{z_hi:.3f} m "
+                f"(knees {math.degrees(lo):.0f}-{math.degrees(hi):.0f} deg)"
+            )
+        for _ in range(60):
+            mid = (lo + hi) / 2
+            if self.stance_com_height(mid) > z:
+                lo = mid
+            else:
+                hi = mid
+        return (lo + hi) / 2
+
     @staticmethod
     def _targets(times: np.ndarray, phases: list[Phase], paths: dict[int, FootPath], com=None) -> list[TickTargets]:
         """The tick targets at ``times`` (m,): soles (the stance ones on the ground, a swinging one on its path),
@@ -399,7 +427,8 @@ class WalkGenerator:
         robot, g = self.robot, self.geometry
         dt = 1.0 / spec.rate
         phases = support_sequence(spec.left, spec.right, list(spec.steps), spec.timing)
-        posture = nominal_posture(robot, spec.knee)
+        knee = spec.knee if spec.com_height is None else self.knee_for_height(float(spec.com_height))
+        posture = nominal_posture(robot, knee)
         tracker = self.tracker_class(robot, dt, posture, TrackerWeights())
         # Start pose: the nominal posture, pelvis above the feet's middle, settled onto the start soles.
         q0 = robot.neutral()
@@ -431,7 +460,7 @@ class WalkGenerator:
         postures = None
         if not height.is_constant:
             rise = spec.com_single_rise
-            straight = nominal_posture(robot, knee_for_rise(spec.knee, rise, g.thigh_length + g.shin_length))
+            straight = nominal_posture(robot, knee_for_rise(knee, rise, g.thigh_length + g.shin_length))
             zt = height.at(np.arange(math.floor(phases[-1].t1 * spec.rate + 1e-9) + 1) / spec.rate)[0]
             postures = posture + ((zt - z) / rise)[:, None] * (straight - posture)
         t_plan = time.perf_counter()
