@@ -160,12 +160,13 @@ def test_a_walk_failing_a_check_exits_2_naming_it_and_writes_nothing(tmp_path):
 
 
 def test_a_side_step_beyond_the_hip_yaw_range_exits_2_naming_it(tmp_path):
-    # The real robot turns its toes out by at most 25 deg: a 15 mm narrower double support needs ~27.5 deg.
+    # The real robot turns its toes out by at most 25 deg: a 15 mm narrower double support needs ~27.5 deg;
+    # the schema's range (11 mm per pair) says so.
     p = _scenario(tmp_path, 'model = "real"\n[walk]\nsteps = 2\nlateral = 0.015\n')
     out = tmp_path / "w.csv"
     r = run("walk", str(p), "--out", str(out))
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
-    assert "pelvis yaw" in r.stderr and "hip_z" in r.stderr and not out.exists()
+    assert "walk.lateral" in r.stderr and "[-0.011, 0.011]" in r.stderr and not out.exists()
 
 
 def test_outputs_are_checked_before_any_work(tmp_path):

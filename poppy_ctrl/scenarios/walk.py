@@ -75,6 +75,15 @@ MOTION = {
     "zmp_inward": (0.01, 0.0, 0.02),
     "rate": (50.0, 10.0, 500.0),
 }
+# The walk command's ranges: each walks on its model, in combination with the others, at the default timing
+# (tests/test_walk_arcs.py; docs/walking.md has the table of what was measured).
+LENGTH = (-0.08, 0.08)  # [m] per step, straight ahead or back
+TURN_DEG = (-10.0, 10.0)  # [deg] per step
+COMBINED_LENGTH = 0.04  # [m] |length| at most with a turn or a side step
+LATERAL = {"paper": (-0.02, 0.02), "real": (-0.011, 0.011)}  # [m] per pair of steps (the hip_z ranges)
+# [m] the CoM heights that walk (the 6 x 4 cm forward walk at the default timing): lower bends the knees past
+# 0.7 of the stall torque, higher straightens them until the stance soles slip (the real legs end at 0.529 m).
+COM_HEIGHT = {"paper": (0.52, 0.528), "real": (0.515, 0.528)}
 PROFILE = "com_profile"  # the [motion.com_profile] table
 PROFILE_KEYS = {"single_rise", "rise_time"}
 SINGLE_RISE = (-0.01, 0.01)  # [m]
@@ -166,12 +175,21 @@ def load_walk_scenario(path: str | Path, model: str | None = None) -> WalkScenar
         steps = w.get("steps", 4)
         if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= 40:
             _fail(path, "walk.steps", f"= {steps!r} must be an integer in [1, 40]")
+        length = _number(path, "walk.length", w.get("length", 0.0), *LENGTH)
+        turn = _number(path, "walk.turn_deg", w.get("turn_deg", 0.0), *TURN_DEG)
+        lat_lo, lat_hi = LATERAL[model]
+        lateral = _number(path, "walk.lateral", w.get("lateral", 0.0), lat_lo, lat_hi)
+        if (turn != 0.0 or lateral != 0.0) and abs(length) > COMBINED_LENGTH:
+            other = f"turn_deg = {turn!r}" if turn != 0.0 else f"lateral = {lateral!r}"
+            lim = COMBINED_LENGTH
+            _fail(path, "walk.length", f"= {length!r} with {other}: a walk that turns or steps sideways steps "
+                  f"at most {lim} m forward or backward ([-{lim}, {lim}])")  # fmt: skip
         left, right, footsteps = walk_command(
             steps,
-            _number(path, "walk.length", w.get("length", 0.0), -0.08, 0.08),
+            length,
             _number(path, "walk.width", w.get("width", natural), 0.05, 0.2),
-            math.radians(_number(path, "walk.turn_deg", w.get("turn_deg", 0.0), -20.0, 20.0)),
-            _number(path, "walk.lateral", w.get("lateral", 0.0), -0.04, 0.04),
+            math.radians(turn),
+            lateral,
             _choice(path, "walk.first", w.get("first", "left"), ("left", "right")),
         )
     else:
@@ -200,7 +218,11 @@ def load_walk_scenario(path: str | Path, model: str | None = None) -> WalkScenar
     motion = {}
     for k, (d, lo, hi) in MOTION.items():
         v = m.get(k, d)
+        if k == "com_height":
+            lo, hi = COM_HEIGHT[model]
         motion[k] = None if v is None else _number(path, f"motion.{k}", v, lo, hi)
+    if "com_height" in m and "knee_deg" in m:
+        _fail(path, "motion.knee_deg", "and motion.com_height both set the stance: give one of them")
     rise, rise_time = 0.0, RISE_TIME[0]
     if PROFILE in m:
         key = f"motion.{PROFILE}"
