@@ -10,10 +10,10 @@ Schema 1 (every key optional unless marked; units in the key names' comments; un
     stepper = "qp" | "placo"           # whole-body tracker, default "qp"
 
     [walk]                             # a walk command (or [[footsteps]], not both)
-    steps = 6                          # number of steps, 1 .. 40
-    length = 0.04                      # [m] forward per step, -0.08 .. 0.08
-    lateral = 0.0                      # [m] leftward per pair of steps (side steps), -0.04 .. 0.04
-    turn_deg = 0.0                     # [deg] per step, -20 .. 20
+    steps = 6                          # number of footsteps, 1 .. 40 (the last one closes the stance)
+    length = 0.04                      # [m] per step, -0.08 .. 0.08; -0.04 .. 0.04 with a turn or a side step
+    lateral = 0.0                      # [m] leftward per pair of steps: paper -0.02 .. 0.02, real -0.011 .. 0.011
+    turn_deg = 0.0                     # [deg] per step, -10 .. 10
     width = 0.142                      # [m] between the soles' centres; default: the model's zero-pose width
     first = "left" | "right"           # the first swing foot, default "left"
 
@@ -31,7 +31,8 @@ Schema 1 (every key optional unless marked; units in the key names' comments; un
 
     [motion]
     clearance = 0.02                   # [m] swing sole height at mid-swing, 0.005 .. 0.05
-    com_height = 0.5                   # [m] CoM above the ground; default: the nominal stance's
+    com_height = 0.52                  # [m] CoM above the ground: paper 0.52 .. 0.528, real 0.515 .. 0.528;
+                                       # sets the stance's knee flexion (not with knee_deg); default: 20 deg knees
     knee_deg = 20.0                    # [deg] nominal knee flexion, 5 .. 60
     zmp_margin = 0.01                  # [m] ZMP inside the support polygons, 0 .. 0.02
     zmp_inward = 0.01                  # [m] single-support ZMP reference towards the other foot, 0 .. 0.02
