@@ -264,12 +264,23 @@ def _one_blas_thread():
     return _BLAS[0].limit(limits=1, user_api="blas")
 
 
+def _start_state(c_start) -> np.ndarray:
+    """The start state (2, 3) per axis (c, c', c''): ``c_start`` (2,) at rest, or (2, 3) as given."""
+    c = np.asarray(c_start, dtype=float)
+    if c.shape == (2,):
+        return np.column_stack([c, np.zeros(2), np.zeros(2)])
+    if c.shape != (2, 3) or not np.isfinite(c).all():
+        raise InvalidInput(f"c_start must be (2,) or (2, 3) finite [m, m/s, m/s^2], got shape {c.shape}")
+    return c
+
+
 def _key(phases, height: HeightProfile, foot_length, foot_width, margin, c_start, c_end, h, zmp_inward, w_jerk, w_zmp):
     return (
         tuple(phases),
         height.times.tobytes(),
         height.heights.tobytes(),
-        *(float(v) for v in (foot_length, foot_width, margin, c_start[0], c_start[1], c_end[0], c_end[1])),
+        np.asarray(c_start, dtype=float).tobytes(),
+        *(float(v) for v in (foot_length, foot_width, margin, c_end[0], c_end[1])),
         *(float(v) for v in (h, zmp_inward, w_jerk, w_zmp)),
     )
 
@@ -300,7 +311,7 @@ def _structure(phases, height, foot_length, foot_width, margin, c_start, c_end, 
     refs = np.column_stack([np.convolve(padded[:, i], kernel, mode="valid") for i in range(2)])
     Sx_all, Su_all = _response(t_all, tk)
     Sx, Su = Sx_all[: N + 1], Su_all[: N + 1]
-    s0 = (np.array([c_start[0], 0.0, 0.0]), np.array([c_start[1], 0.0, 0.0]))
+    s0 = tuple(_start_state(c_start))
     # ZMP per constrained instant and axis: p = Zx s0 + Zu u  (Zu (2N+1, N)), p = c - z / (g + z'') c''.
     zk, _, zddk = height.at(t_all)
     if np.any(GRAVITY + zddk <= 0):
@@ -402,6 +413,8 @@ def plan_com(
     """The CoM plan of the module docstring over ``phases`` (see :mod:`footsteps`).
 
     ``z``: the CoM height [m], a number (constant) or a :class:`HeightProfile`.
+    ``c_start``: the start CoM (2,) [m] at rest, or the start state (2, 3) per axis (c, c', c'') [m, m/s,
+    m/s^2] (a receding-horizon replan from a moving CoM: :mod:`poppy_ctrl.walking.engine`).
     ``zmp_offset``: a callable t -> (m, 2) offset added to the pendulum ZMP in the constraints and the cost.
     Raises :class:`TrajectoryInfeasible` (requirement ``"zmp"``) when no CoM motion keeps the ZMP inside.
 

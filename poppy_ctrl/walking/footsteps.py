@@ -114,33 +114,55 @@ def walk_command(
         raise InvalidInput(f"steps = {steps} must be >= 1")
     if first not in SIDES:
         raise InvalidInput(f'first = "{first}" must be one of {list(SIDES)}')
-    x = y = yaw = 0.0
     half = width / 2
-
-    def place(side: str, fx: float, fy: float, fyaw: float, shift: float = 0.0) -> SolePose:
-        s = 1.0 if side == "left" else -1.0
-        c, sn = math.cos(fyaw), math.sin(fyaw)
-        off = s * half + shift  # along the frame's y axis
-        return SolePose(fx - sn * off, fy + c * off, fyaw)
-
-    left0, right0 = place("left", x, y, yaw), place("right", x, y, yaw)
+    frame = (0.0, 0.0, 0.0)
+    left0, right0 = place_beside(frame, "left", half), place_beside(frame, "right", half)
     out = []
     side = first if lateral == 0.0 else ("right" if lateral > 0 else "left")
     trailing = side
     for k in range(steps):
-        shift = 0.0
-        if lateral != 0.0:
-            if side == trailing:
-                shift = lateral  # the trailing foot closes in by |lateral|
-            else:
-                c, s = math.cos(yaw), math.sin(yaw)
-                x, y = x - s * lateral, y + c * lateral  # the leading foot opens out: the frame moves
-        if k < steps - 1:
-            c, s = math.cos(yaw), math.sin(yaw)
-            x, y, yaw = x + c * length, y + s * length, yaw + turn
-        out.append(Footstep(side, place(side, x, y, yaw, shift)))
+        frame, pose = next_step(frame, side, length, turn, lateral, trailing, half, closing=k == steps - 1)
+        out.append(Footstep(side, pose))
         side = OTHER[side]
     return left0, right0, out
+
+
+def place_beside(frame: tuple[float, float, float], side: str, half: float, shift: float = 0.0) -> SolePose:
+    """The ``side`` sole beside the walk frame ``(x, y, yaw)`` [m, m, rad], ``half`` [m] out from its middle
+    and then ``shift`` [m] further along the frame's y axis."""
+    fx, fy, fyaw = frame
+    s = 1.0 if side == "left" else -1.0
+    c, sn = math.cos(fyaw), math.sin(fyaw)
+    off = s * half + shift  # along the frame's y axis
+    return SolePose(fx - sn * off, fy + c * off, fyaw)
+
+
+def next_step(
+    frame: tuple[float, float, float],
+    side: str,
+    length: float,
+    turn: float,
+    lateral: float,
+    trailing: str,
+    half: float,
+    closing: bool = False,
+) -> tuple[tuple[float, float, float], SolePose]:
+    """One step of a walk command (:func:`walk_command`): the walk frame ``(x, y, yaw)`` after it and the
+    ``side`` foot's footstep. The frame moves ``length`` [m] along its heading and turns ``turn`` [rad]
+    (``closing``: it stays, the step brings the feet side by side); sideways (``lateral`` [m] per pair of steps)
+    the ``trailing`` foot closes in by ``lateral`` and the other foot's step moves the frame by it."""
+    x, y, yaw = frame
+    shift = 0.0
+    if lateral != 0.0:
+        if side == trailing:
+            shift = lateral  # the trailing foot closes in by |lateral|
+        else:
+            c, s = math.cos(yaw), math.sin(yaw)
+            x, y = x - s * lateral, y + c * lateral  # the leading foot opens out: the frame moves
+    if not closing:
+        c, s = math.cos(yaw), math.sin(yaw)
+        x, y, yaw = x + c * length, y + s * length, yaw + turn
+    return (x, y, yaw), place_beside((x, y, yaw), side, half, shift)
 
 
 def support_sequence(left: SolePose, right: SolePose, steps: list[Footstep], timing: Timing) -> list[Phase]:

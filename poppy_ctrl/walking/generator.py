@@ -174,7 +174,7 @@ def fit_turning_steps(
 
 
 def turning_yaws(
-    closure: TurningClosure, times: np.ndarray, phases: list[Phase], com_xy: np.ndarray
+    closure: TurningClosure, times: np.ndarray, phases: list[Phase], com_xy: np.ndarray, last_yaw: float | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """The pelvis yaw of a turning walk per tick (m,): ``(yaw, offset)`` [rad].
 
@@ -182,7 +182,8 @@ def turning_yaws(
     (m, 2) puts it (of the two, the one leaving the hip_z joints the most range; where none closes, the yaw of
     the most reach; feet at the same yaw: their yaw) and ``offset`` is NaN. In each single support ``yaw`` is
     NaN and ``offset`` is the pelvis yaw's offset from the feet's mean yaw, a quintic rest-to-rest blend from
-    the previous double support's last offset to the next one's first."""
+    the previous double support's last offset to the next one's first. ``last_yaw`` [rad]: the pelvis yaw
+    before ``times`` (a replan's), which the first double support's choice continues."""
     k_of = np.searchsorted(np.array([p.t1 for p in phases]) + 1e-9, times, side="left")
     yaw = np.full(len(times), np.nan)
     offset = np.full(len(times), np.nan)
@@ -209,9 +210,11 @@ def turning_yaws(
         margins = [min(closure.hip_margin(ph.left, ph.right, p) for p in b) for b in branches]
         choice = int(np.argmax(margins))
         done = np.flatnonzero(np.isfinite(yaw))
-        if len(done) and min(margins) >= HIP_MARGIN:  # both leave range: the one nearest the last yaw
-            last = yaw[done[-1]]
-            choice = int(np.argmin([abs(math.remainder(b[0] - last, 2 * math.pi)) for b in branches]))
+        last = yaw[done[-1]] if len(done) else last_yaw
+        if last is not None:  # the one nearest the last yaw, if it leaves the hip_z joints some range
+            near = int(np.argmin([abs(math.remainder(b[0] - last, 2 * math.pi)) for b in branches]))
+            if margins[near] >= HIP_MARGIN or margins[near] >= margins[choice]:
+                choice = near
         yaw[idx] = branches[choice]
     for k, ph in enumerate(phases):
         idx = np.flatnonzero(k_of == k)
@@ -396,10 +399,12 @@ class WalkGenerator:
         return dataclasses.replace(spec, steps=tuple(steps)), phases
 
     @staticmethod
-    def _turning_ticks(ticks, times, phases, closure: TurningClosure, plan: ComPlan) -> list[TickTargets]:
+    def _turning_ticks(
+        ticks, times, phases, closure: TurningClosure, plan: ComPlan, last_yaw: float | None = None
+    ) -> list[TickTargets]:
         """The ticks with the pelvis yaw of :func:`turning_yaws` (the closing yaw in each double support)."""
         com_xy = plan.com(times)[:, :2]
-        yaw, offset = turning_yaws(closure, times, phases, com_xy)
+        yaw, offset = turning_yaws(closure, times, phases, com_xy, last_yaw)
         out = []
         for i, tk in enumerate(ticks):
             if np.isfinite(yaw[i]):
