@@ -24,7 +24,16 @@ def add_parser(sub) -> None:
         help="whole lower-body walk from a scenario file (CSV, JSON report), independently checked",
         description=__doc__.split("\n\n")[1].replace("\n", " "),
     )
-    p.add_argument("scenario", metavar="SCENARIO.toml", help="walk scenario (tasks/walk_*.toml; tasks/README.md)")
+    p.add_argument(
+        "scenario", nargs="?", metavar="SCENARIO.toml", help="walk scenario (tasks/walk_*.toml; tasks/README.md)"
+    )
+    p.add_argument(
+        "--command",
+        metavar="T:VX,VY,YAW_RATE;...",
+        help="instead of a scenario: velocity commands for the walk engine (T [s], VX VY [m/s], yaw rate [deg/s]), "
+        'e.g. "0:0.05,0,0;4:0.05,0,10;8:0,0,0"; the engine is stopped at --duration and comes to rest',
+    )
+    p.add_argument("--duration", type=float, metavar="S", help="with --command: seconds of commands [s]")
     p.add_argument("--out", required=True, metavar="WALK.csv", help="output CSV, one row per control tick")
     p.add_argument("--report", metavar="REPORT.json", help="also write the checker's report as JSON")
     p.add_argument(
@@ -38,7 +47,7 @@ def add_parser(sub) -> None:
         help="with --move: start the Move in pypot's stand_position or the project's stance and move smoothly "
         "to the walk's first pose",
     )
-    p.add_argument("--model", choices=MODELS, help="override the scenario's model")
+    p.add_argument("--model", choices=MODELS, help="override the scenario's model (--command: default paper)")
     p.add_argument("--stepper", choices=("qp", "placo"), help="override the scenario's whole-body tracker")
     p.add_argument("--units", choices=UNITS, default="rad", help="joint angle units of the CSV (default: rad)")
     p.set_defaults(func=run)
@@ -53,7 +62,15 @@ def _outputs(args) -> Path | None:
     if args.lead_in and not args.move:
         raise InvalidInput(f"--lead-in {args.lead_in} shapes the pypot Move; give --move MOVE.json too")
     outputs = {"--out": args.out, "--report": args.report, "--move": args.move, "--move start file": start}
-    check_outputs(outputs, {"scenario": args.scenario})
+    if (args.scenario is None) == (args.command is None):
+        raise InvalidInput("give a SCENARIO.toml or --command (and --duration), not both")
+    if args.command is not None and args.duration is None:
+        raise InvalidInput("--command needs --duration S [s]")
+    if args.command is None and args.duration is not None:
+        raise InvalidInput("--duration goes with --command")
+    if args.command is not None and args.stepper not in (None, "qp"):
+        raise InvalidInput(f"--stepper {args.stepper}: the walk engine (--command) tracks with the qp stepper only")
+    check_outputs(outputs, {} if args.scenario is None else {"scenario": args.scenario})
     return start
 
 
@@ -82,10 +99,26 @@ def run(args: argparse.Namespace) -> int:
     from poppy_ctrl.walking.checked import checked_walk
 
     start = _outputs(args)
-    scenario = load_walk_scenario(args.scenario, model=args.model)  # every model-dependent quantity re-derived
-    spec = scenario.spec
-    stepper = args.stepper or scenario.stepper
-    result = checked_walk(spec, stepper)
+    engine_times = None
+    if args.command is not None:
+        import numpy as np
+
+        from poppy_ctrl.walking.checked import check_generated
+        from poppy_ctrl.walking.engine import WalkEngine, parse_commands, run_commands
+
+        commands = parse_commands(args.command)
+        engine = WalkEngine(model=args.model or "paper")
+        ticks = run_commands(engine, commands, args.duration)
+        result = check_generated(engine.walk(ticks))
+        ms = 1000 * np.array([tk.compute_s for tk in ticks])
+        engine_times = {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99)), "max": float(ms.max())}
+        name, stepper = "command", "qp"
+    else:
+        scenario = load_walk_scenario(args.scenario, model=args.model)  # every model-dependent quantity re-derived
+        stepper = args.stepper or scenario.stepper
+        result = checked_walk(scenario.spec, stepper)
+        name = scenario.name
+    spec = result.walk.spec
     result.report.raise_if_failed()
     walk, report = result.walk, result.report
     move = None
@@ -93,8 +126,10 @@ def run(args: argparse.Namespace) -> int:
         from poppy_ctrl.walking.move import walk_move
 
         move = walk_move(result.trajectory, walk.robot, args.lead_in)
-    summary = result.summary(scenario.name, stepper)
+    summary = result.summary(name, stepper)
     summary.update(walk_displacement(walk.phases))
+    if engine_times is not None:
+        summary["engine_tick_ms"] = engine_times  # the engine's compute time per tick (replans included)
     paths = [args.out, args.report, args.move, start]
     with staged_outputs(paths) as (out, report_path, move_path, start_path):  # every output or none
         result.trajectory.to_csv(out, walk.robot, units=args.units)
@@ -108,11 +143,17 @@ def run(args: argparse.Namespace) -> int:
                 f.write("\n")
     peak = max(report.peak_torque_ratio.items(), key=lambda kv: kv[1])
     print(
-        f"walk {scenario.name} ({spec.model}, {stepper}): {summary['steps']} steps, "
+        f"walk {name} ({spec.model}, {stepper}): {summary['steps']} steps, "
         f"x {summary['distance_x_m']:+.3f} m, y {summary['distance_y_m']:+.3f} m, turn {summary['turn_deg']:+.1f} deg "
         f"in {walk.t[-1]:.2f} s; min ZMP margin {1000 * report.min_zmp_margin:.1f} mm, peak torque "
         f"{peak[1]:.2f} of stall ({peak[0]}), generated in {walk.timings['total']:.1f} s; wrote {args.out}"
         + (f", {args.report}" if args.report else "")
         + (f", {args.move} (start pose in its .start.json)" if args.move else "")
+        + (
+            f"; engine per tick: median {engine_times['median']:.2f} ms, p99 {engine_times['p99']:.1f} ms, "
+            f"max {engine_times['max']:.1f} ms"
+            if engine_times
+            else ""
+        )
     )
     return 0

@@ -154,7 +154,7 @@ def fit_turning_steps(
         if abs(math.remainder(left.yaw - right.yaw, 2 * math.pi)) > PARALLEL_TOL:
             t = times_of(ph)
             u = _pelvis_forward(closure, Phase("double", ph.t0, ph.t1, left, right), com_xy_of(t))
-            worst = max(closure.excess(left, right, float(v)) for v in u)
+            worst = float(closure.excess_many(left, right, u).max())
             d = worst + TURN_SLACK  # > 0: move the new foot this much towards the other one
             s = 1.0 if step.side == "left" else -1.0  # the new foot's outward direction is s * its y axis
             pose = step.pose
@@ -196,17 +196,12 @@ def turning_yaws(
         if parallel and closure.excess(ph.left, ph.right, 0.0) > -WIDE_TOL:  # at the zero-pose width
             yaw[idx] = mean
             continue
-        branches: list[list[float]] = [[], []]
-        for v in _pelvis_forward(closure, ph, com_xy[idx]):
-            r = closure.roots(ph.left, ph.right, float(v))
-            if len(r) >= 2:
-                branches[0].append(r[0])
-                branches[1].append(r[-1])
-            else:  # at (or past) the widest: the yaw of the most reach
-                g = mean + closure.GRID
-                best = float(g[int(np.argmax(closure.slack(ph.left, ph.right, float(v), g)))])
-                branches[0].append(best)
-                branches[1].append(best)
+        u = _pelvis_forward(closure, ph, com_xy[idx])
+        lo, hi = closure.roots_many(ph.left, ph.right, u)
+        g = mean + closure.GRID
+        best = g[np.argmax(closure.slack(ph.left, ph.right, u[:, None], g[None, :]), axis=1)]  # the most reach
+        two = np.isfinite(lo) & np.isfinite(hi) & (hi > lo)
+        branches = [np.where(two, lo, best).tolist(), np.where(two, hi, best).tolist()]
         margins = [min(closure.hip_margin(ph.left, ph.right, p) for p in b) for b in branches]
         choice = int(np.argmax(margins))
         done = np.flatnonzero(np.isfinite(yaw))

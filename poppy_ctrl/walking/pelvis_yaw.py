@@ -201,21 +201,20 @@ class TurningClosure:
         [rad], its position's component along the mean heading ``u`` [m], over soles ``left``, ``right``
         (:class:`SolePose`)."""
         psi = np.atleast_1d(np.asarray(psi, dtype=float))
+        u = np.asarray(u, dtype=float)  # broadcast against psi
         mean = math.atan2(math.sin(left.yaw) + math.sin(right.yaw), math.cos(left.yaw) + math.cos(right.yaw))
         mvec = np.array([math.cos(mean), math.sin(mean)])
         c, s = np.cos(psi), np.sin(psi)
 
         def rhs(sole, o, off):  # n . (s - Rz(psi) o) - c, per psi
             n = np.array([-math.sin(sole.yaw), math.cos(sole.yaw)])
-            ro = np.stack([c * o[0] - s * o[1], s * o[0] + c * o[1]], -1)
-            return n, n @ np.array([sole.x, sole.y]) - ro @ n - off
+            return n, n @ np.array([sole.x, sole.y]) - (c * o[0] - s * o[1]) * n[0] - (s * o[0] + c * o[1]) * n[1] - off
 
         nl, bl = rhs(left, self.o[0], self.c[0])
         nr, br = rhs(right, self.o[1], self.c[1])
-        A = np.array([nl, mvec])
-        inv = np.linalg.inv(A)
-        p = np.stack([bl, np.full_like(bl, u)], -1) @ inv.T  # (m, 2) the pelvis of each yaw
-        return -(p @ nr - br)  # the right hip's distance short of its sole's line (the equation's residual)
+        inv = np.linalg.inv(np.array([nl, mvec]))
+        px, py = inv[0, 0] * bl + inv[0, 1] * u, inv[1, 0] * bl + inv[1, 1] * u  # the pelvis of each yaw
+        return -(nr[0] * px + nr[1] * py - br)  # the right hip's distance short of its sole's line
 
     def mean_yaw(self, left, right) -> float:
         return math.atan2(math.sin(left.yaw) + math.sin(right.yaw), math.cos(left.yaw) + math.cos(right.yaw))
@@ -228,6 +227,34 @@ class TurningClosure:
         lo, hi = max(k - 1, 0), min(k + 1, len(f) - 1)
         fine = np.linspace(self.GRID[lo], self.GRID[hi], 41)
         return -float(self.slack(left, right, u, mean + fine).max())
+
+    def excess_many(self, left, right, u: np.ndarray) -> np.ndarray:
+        """:meth:`excess` for every pelvis position ``u`` (m,) [m] at once: (m,) [m]."""
+        u = np.asarray(u, dtype=float)[:, None]
+        mean = self.mean_yaw(left, right)
+        k = np.clip(np.argmax(self.slack(left, right, u, mean + self.GRID[None, :]), axis=1), 1, len(self.GRID) - 2)
+        fine = self.GRID[k - 1][:, None] + (self.GRID[k + 1] - self.GRID[k - 1])[:, None] * np.linspace(0, 1, 41)
+        return -self.slack(left, right, u, mean + fine).max(axis=1)
+
+    def roots_many(self, left, right, u: np.ndarray, iterations: int = 50) -> tuple[np.ndarray, np.ndarray]:
+        """The lowest and the highest closing yaw [rad] (absolute) for every pelvis position ``u`` (m,) [m]
+        (NaN where the legs do not close), by bisection from the grid's sign changes."""
+        u = np.asarray(u, dtype=float)
+        mean = self.mean_yaw(left, right)
+        g = mean + self.GRID
+        f = self.slack(left, right, u[:, None], g[None, :])
+        change = np.sign(f[:, :-1]) != np.sign(f[:, 1:])
+        out = []
+        for k in (np.argmax(change, axis=1), change.shape[1] - 1 - np.argmax(change[:, ::-1], axis=1)):
+            a, b = g[k], g[k + 1]
+            fa = self.slack(left, right, u, a)
+            for _ in range(iterations):
+                mid = (a + b) / 2
+                fm = self.slack(left, right, u, mid)
+                same = np.sign(fm) == np.sign(fa)
+                a, fa, b = np.where(same, mid, a), np.where(same, fm, fa), np.where(same, b, mid)
+            out.append(np.where(change.any(axis=1), (a + b) / 2, np.nan))
+        return out[0], out[1]
 
     def roots(self, left, right, u: float) -> list[float]:
         """The pelvis yaws [rad] (absolute) that close the legs with the pelvis at ``u``, ascending."""
