@@ -24,6 +24,7 @@ POPPY = str(Path(sys.executable).with_name("poppy-ctrl"))
 CHANGING = "0:0.05,0,0;1:0.05,0,10;2:0,0,0;3:0,0,-10;4:-0.04,0,0"
 TOUCHDOWN_TOL = 0.2e-3  # [m] a sole lands this close to the footstep the engine planned for it
 TOUCHDOWN_YAW_TOL = math.radians(0.05)  # [rad]
+SAME_TOL = 1e-9  # [rad, m] the two planners' configurations
 REST_TOL = 1e-4  # [m/s] the CoM plan's speed over the last tick (at rest in double support)
 
 
@@ -95,3 +96,15 @@ def test_walk_command_on_the_command_line(tmp_path):
                          capture_output=True, text=True, timeout=600, cwd=ROOT)  # fmt: skip
     assert bad.returncode == 2 and "--duration" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_the_planner_process_walks_the_same_walk_as_the_inline_planner():
+    """The planner process (``planner="process"``, for a live loop) plans the same windows from the same
+    states and commands as the inline planner: the same ticks to rounding."""
+    walks = {}
+    for planner in ("inline", "process"):
+        with WalkEngine(model="real", planner=planner) as engine:
+            ticks = run_commands(engine, parse_commands("0:0.05,0,0;1.5:0.03,0,10"), 3.0)
+            walks[planner] = (np.array([tk.q for tk in ticks]), [s for _, s in engine.touchdowns])
+    assert walks["inline"][1] == walks["process"][1]
+    assert np.abs(walks["inline"][0] - walks["process"][0]).max() <= SAME_TOL

@@ -34,6 +34,12 @@ def add_parser(sub) -> None:
         'e.g. "0:0.05,0,0;4:0.05,0,10;8:0,0,0"; the engine is stopped at --duration and comes to rest',
     )
     p.add_argument("--duration", type=float, metavar="S", help="with --command: seconds of commands [s]")
+    p.add_argument(
+        "--live",
+        action="store_true",
+        help="with --command: run as a robot's loop would, one tick per control period of the wall clock, the "
+        "engine's planner in a process of its own (the report's per-tick times are then the loop's)",
+    )
     p.add_argument("--out", required=True, metavar="WALK.csv", help="output CSV, one row per control tick")
     p.add_argument("--report", metavar="REPORT.json", help="also write the checker's report as JSON")
     p.add_argument(
@@ -66,8 +72,8 @@ def _outputs(args) -> Path | None:
         raise InvalidInput("give a SCENARIO.toml or --command (and --duration), not both")
     if args.command is not None and args.duration is None:
         raise InvalidInput("--command needs --duration S [s]")
-    if args.command is None and args.duration is not None:
-        raise InvalidInput("--duration goes with --command")
+    if args.command is None and (args.duration is not None or args.live):
+        raise InvalidInput("--duration and --live go with --command")
     if args.command is not None and args.stepper not in (None, "qp"):
         raise InvalidInput(f"--stepper {args.stepper}: the walk engine (--command) tracks with the qp stepper only")
     check_outputs(outputs, {} if args.scenario is None else {"scenario": args.scenario})
@@ -107,11 +113,14 @@ def run(args: argparse.Namespace) -> int:
         from poppy_ctrl.walking.engine import WalkEngine, parse_commands, run_commands
 
         commands = parse_commands(args.command)
-        engine = WalkEngine(model=args.model or "paper")
-        ticks = run_commands(engine, commands, args.duration)
+        with WalkEngine(model=args.model or "paper", planner="process" if args.live else "inline") as engine:
+            ticks = run_commands(engine, commands, args.duration, realtime=args.live)
         result = check_generated(engine.walk(ticks))
         ms = 1000 * np.array([tk.compute_s for tk in ticks])
-        engine_times = {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99)), "max": float(ms.max())}
+        plan = 1000 * np.array(engine.plan_times)
+        engine_times = {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99)), "max": float(ms.max()),
+                        "live": bool(args.live), "plan_per_step_median": float(np.median(plan)),
+                        "plan_per_step_max": float(plan.max())}  # fmt: skip
         name, stepper = "command", "qp"
     else:
         scenario = load_walk_scenario(args.scenario, model=args.model)  # every model-dependent quantity re-derived
@@ -150,8 +159,9 @@ def run(args: argparse.Namespace) -> int:
         + (f", {args.report}" if args.report else "")
         + (f", {args.move} (start pose in its .start.json)" if args.move else "")
         + (
-            f"; engine per tick: median {engine_times['median']:.2f} ms, p99 {engine_times['p99']:.1f} ms, "
-            f"max {engine_times['max']:.1f} ms"
+            f"; engine per tick{' (live)' if args.live else ''}: median {engine_times['median']:.2f} ms, "
+            f"p99 {engine_times['p99']:.1f} ms, max {engine_times['max']:.1f} ms; planning per step: median "
+            f"{engine_times['plan_per_step_median']:.0f} ms"
             if engine_times
             else ""
         )

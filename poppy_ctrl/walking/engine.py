@@ -70,6 +70,7 @@ LATERAL = {"paper": 0.02, "real": 0.011}  # [m] per pair of steps
 MAX_ACCEL = (0.05, 0.02, math.radians(10.0))  # [m/s^2, m/s^2, rad/s^2] default command acceleration limits
 FIT_ROUNDS = 2  # plan -> fit rounds per replan (turning steps)
 ZERO = 1e-9  # a command component this small is zero
+PLANNERS = ("inline", "process")  # where the windows are planned: in tick(), or in a process of their own
 
 
 @dataclass(frozen=True)
@@ -125,7 +126,10 @@ class WalkEngine:
         max_accel: tuple[float, float, float] = MAX_ACCEL,
         zmp_margin: float = 0.01,
         zmp_inward: float = 0.01,
+        planner: str = "inline",
     ):
+        if planner not in PLANNERS:
+            raise InvalidInput(f'planner "{planner}" is not one of {list(PLANNERS)}')
         if model not in P.MODELS:
             raise InvalidInput(f'model "{model}" is not one of {list(P.MODELS)}')
         self.timing = DEFAULT_TIMING if timing is None else timing
@@ -178,6 +182,16 @@ class WalkEngine:
         self.phases: list[Phase] = []  # the walked support phases (absolute times)
         self.preview: list[Footstep] = []  # the last replan's preview footsteps
         self.last_yaw = 0.0  # [rad] the pelvis yaw target of the last tick queued
+        self.plan_t = 0.0  # [s] where the next window planned starts (the planner runs a window ahead)
+        self._starts: deque = deque()  # [s] the start of each window queued after the current one
+        self._inflight = False  # a window requested from the planner process, not yet received
+        self._worker = None
+        self.plan_times: list[float] = []  # [s] the compute time of each window planned
+        if planner == "process":
+            kwargs = {"model": model, "timing": self.timing, "clearance": self.clearance, "rate": self.rate,
+                      "horizon": horizon, "max_accel": self.max_accel, "zmp_margin": self.zmp_margin,
+                      "zmp_inward": self.zmp_inward}  # fmt: skip
+            self._worker = _PlannerProcess(kwargs)
 
     # ------------------------------------------------------------------ commands
     def set_command(self, vx: float, vy: float, yaw_rate: float) -> None:
@@ -191,19 +205,82 @@ class WalkEngine:
     @property
     def at_rest(self) -> bool:
         """Standing, the CoM at rest, and no walking under way."""
-        return not self.walking and not self.queue
+        return not self.walking and not self.queue and not self._inflight
+
+    def close(self) -> None:
+        """End the planner process (``planner="process"``); the engine is done."""
+        if self._worker is not None:
+            self._worker.close()
+            self._worker = None
+
+    def __enter__(self) -> WalkEngine:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     # ------------------------------------------------------------------ ticks
     def tick(self) -> EngineTick:
-        """The next control tick (``1 / rate`` after the previous one)."""
+        """The next control tick (``1 / rate`` after the previous one).
+
+        The planner runs one window (a step) ahead: when a window starts (a touchdown), the next one is
+        planned from the state at its start with the command set then (``planner="process"``: in a process of
+        its own while this one ticks; ``"inline"``: in this call). Starting from rest plans in the call."""
         t0 = time.perf_counter()
         if not self.queue:
-            self._replan()
+            self._fill()
+        if self._starts and abs(self._starts[0] - self.t) < 1e-9:  # a window starts: plan the next
+            self._starts.popleft()
+            if self.walking and not self._starts and not self._inflight:
+                self._request()
         targets, kind, com, zmp = self.queue.popleft()
         self.q = self.tracker.step(self.q, targets)
         out = EngineTick(self.t, kind, self.q.copy(), com, zmp, 0.0)
         self.t = round((self.t + self.dt) * self.rate) / self.rate
         return EngineTick(out.t, out.phase, out.q, out.com, out.zmp, time.perf_counter() - t0)
+
+    def _fill(self) -> None:
+        """The queue ran dry: take the window in flight, or plan one from rest if a command asks, else stand."""
+        if self._inflight:
+            self._receive()
+        elif not self.walking and np.any(self.target):
+            self.plan_t = self.t
+            self._request()
+            if self._inflight:
+                self._receive()
+        if not self.queue:
+            self.plan_t = self.t + self.dt
+            self.queue.append(self._stand_tick())
+
+    def _request(self) -> None:
+        """Plan the window that starts at ``plan_t`` (inline: now; process: asynchronously)."""
+        if self._worker is None:
+            n = len(self.queue)
+            t0 = time.perf_counter()
+            self._replan()
+            self.plan_times.append(time.perf_counter() - t0)
+            if len(self.queue) > n:
+                self._starts.append(round((self.t + n * self.dt) * self.rate) / self.rate)
+            return
+        self._worker.send((self.target.copy(), self.plan_t))
+        self._inflight = True
+
+    def _receive(self) -> None:
+        """Queue the window the planner process sent (waiting for it if needed) and take its state."""
+        res = self._worker.recv()
+        self._inflight = False
+        n = len(self.queue)
+        for i in range(len(res["kind"])):
+            tk = TickTargets(res["l"][i], res["r"][i], tuple(res["contact"][i]), res["com"][i], res["pelvis"][i])
+            self.queue.append((tk, res["kind"][i], res["com"][i], res["zmp"][i]))
+        if len(self.queue) > n:
+            self._starts.append(round((self.t + n * self.dt) * self.rate) / self.rate)
+        self.phases.extend(res["phases"])
+        self.touchdowns.extend(res["touchdowns"])
+        self.steps.extend(s for _, s in res["touchdowns"])
+        for k in ("feet", "com_state", "walking", "preview", "plan_t", "applied"):
+            setattr(self, k, res[k])
+        self.plan_times.append(res["plan_s"])
 
     def _stand_targets(self) -> TickTargets:
         left, right = self.feet["left"], self.feet["right"]
@@ -321,7 +398,8 @@ class WalkEngine:
             self.queue.append((TickTargets(tk.left_sole, tk.right_sole, tk.contact, com[i], tk.pelvis_rotation),
                                kind, com[i], zmp[i]))  # fmt: skip
         # The state after this step's touchdown: the next replan starts there.
-        t_r = self.t
+        t_r = self.plan_t
+        self.plan_t = t_r + n * self.dt
         self.phases.extend(Phase(p.kind, p.t0 + t_r, p.t1 + t_r, p.left, p.right, p.swing_to) for p in phases[:2])
         c, v, a = plan.at(np.array([ss.t1]))
         self.com_state = np.column_stack([c[0], v[0], a[0]])
@@ -346,6 +424,7 @@ class WalkEngine:
                 tk = TickTargets(stand.left_sole, stand.right_sole, (True, True), com_e[i], stand.pelvis_rotation)
                 self.queue.append((tk, "double", com_e[i], zmp_e[i]))
             self.phases.append(Phase("double", end.t0 + t_r, end.t1 + t_r, end.left, end.right))
+            self.plan_t = t_r + ss.t1 + n_end * self.dt
             c, v, a = plan.at(np.array([end.t1]))
             self.com_state = np.column_stack([c[0], np.zeros(2), np.zeros(2)])
             self.walking = False
@@ -371,6 +450,66 @@ class WalkEngine:
             np.array([tk.zmp for tk in ticks]), np.array([tk.com for tk in ticks]), phases,
             {"total": float(sum(tk.compute_s for tk in ticks))},
         )  # fmt: skip
+
+
+def _planner_main(conn, kwargs: dict) -> None:
+    """The planner process: an inline engine that only plans, one window per request."""
+    engine = WalkEngine(**kwargs)
+    while True:
+        msg = conn.recv()
+        if msg is None:
+            break
+        engine.target, engine.plan_t = msg
+        n_ph, n_td = len(engine.phases), len(engine.touchdowns)
+        engine.queue.clear()
+        t0 = time.perf_counter()
+        engine._replan()
+        plan_s = time.perf_counter() - t0
+        entries = list(engine.queue)
+        engine.queue.clear()
+        conn.send({
+            "l": np.array([e[0].left_sole for e in entries]), "r": np.array([e[0].right_sole for e in entries]),
+            "contact": np.array([e[0].contact for e in entries]),
+            "pelvis": np.array([e[0].pelvis_rotation for e in entries]),
+            "com": np.array([e[2] for e in entries]), "zmp": np.array([e[3] for e in entries]),
+            "kind": [e[1] for e in entries], "phases": engine.phases[n_ph:], "touchdowns": engine.touchdowns[n_td:],
+            "feet": dict(engine.feet), "com_state": engine.com_state.copy(), "walking": engine.walking,
+            "preview": list(engine.preview), "plan_t": engine.plan_t, "applied": engine.applied.copy(),
+            "plan_s": plan_s,
+        })  # fmt: skip
+
+
+class _PlannerProcess:
+    """A planner in a process of its own (spawned: nothing shared but the pipe), so that planning a window
+    never holds up a tick."""
+
+    def __init__(self, kwargs: dict):
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_planner_main, args=(child, kwargs), daemon=True)
+        self.proc.start()
+        child.close()
+
+    def send(self, msg) -> None:
+        self.conn.send(msg)
+
+    def recv(self):
+        try:
+            return self.conn.recv()
+        except EOFError:
+            raise InvalidInput(f"the walk engine's planner process ended (exit code {self.proc.exitcode})") from None
+
+    def close(self) -> None:
+        try:
+            self.conn.send(None)
+        except (BrokenPipeError, OSError):
+            pass
+        self.proc.join(timeout=5)
+        if self.proc.is_alive():
+            self.proc.terminate()
+            self.proc.join()
 
 
 def _frame_of(pose: SolePose, side: str, half: float) -> tuple[float, float, float]:
@@ -432,9 +571,19 @@ def parse_commands(text: str) -> list[tuple[float, float, float, float]]:
     return out
 
 
-def run_commands(engine: WalkEngine, commands, duration: float) -> list[EngineTick]:
+def run_commands(engine: WalkEngine, commands, duration: float, realtime: bool = False) -> list[EngineTick]:
     """Tick ``engine`` for ``duration`` [s] with the timed ``commands`` (:func:`parse_commands`), then stop it
-    and tick on until it rests in double support. Returns every tick."""
+    and tick on until it rests in double support. Returns every tick. ``realtime``: one tick per control
+    period of the wall clock, as a robot's loop calls it (a planner process then plans while the loop
+    waits, and a tick's compute time shows what the loop would wait for)."""
+    clock = time.perf_counter()
+
+    def pace():
+        nonlocal clock
+        if realtime:
+            clock += engine.dt
+            time.sleep(max(0.0, clock - time.perf_counter()))
+
     duration = _finite("duration", duration)
     if not duration > 0:
         raise InvalidInput(f"duration = {duration!r} must be > 0 [s]")
@@ -444,10 +593,12 @@ def run_commands(engine: WalkEngine, commands, duration: float) -> list[EngineTi
             engine.set_command(*commands[k][1:])
             k += 1
         ticks.append(engine.tick())
+        pace()
     engine.stop()
     limit = engine.t + 60.0
     while not engine.at_rest and engine.t < limit:
         ticks.append(engine.tick())
+        pace()
     ticks.append(engine.tick())  # one standing tick: at rest
     return ticks
 
