@@ -102,6 +102,8 @@ def test_an_arc_s_turning_double_supports_are_fitted_to_close(tmp_path, model):
         ("[walk]\nsteps = 4\nlength = -0.06\nlateral = 0.01\n", "at most 0.04 m forward or backward"),
         ('model = "real"\n[walk]\nsteps = 4\nlateral = 0.015\n', "[-0.011, 0.011]"),
         ("[walk]\nsteps = 4\nlateral = 0.025\n", "[-0.02, 0.02]"),
+        ('model = "real"\n[walk]\nsteps = 4\n[motion]\ncom_height = 0.45\n', "[0.515, 0.528]"),
+        ("[walk]\nsteps = 4\n[motion]\ncom_height = 0.52\nknee_deg = 20.0\n", "give one of them"),
     ],
 )
 def test_combinations_outside_the_ranges_are_refused_naming_the_limit(tmp_path, body, needle):
