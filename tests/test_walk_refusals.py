@@ -14,7 +14,6 @@ import re
 
 import pytest
 
-from poppy_ctrl.cli import main
 from poppy_ctrl.exceptions import WalkInfeasible
 from poppy_ctrl.scenarios.walk import load_walk_scenario
 from poppy_ctrl.walking import checked
@@ -85,6 +84,16 @@ def test_the_gate_refuses_a_walk_that_fails_only_its_torque_ratio(generators):
     assert checked.TORQUE_RATIO_MAX < peak < TORQUE_SLACK * checked.TORQUE_RATIO_MAX, peak
 
 
+def _passes(spec, gen) -> bool:
+    """Whether ``spec`` walks; a value the model cannot take at all (InvalidInput) does not."""
+    from poppy_ctrl.exceptions import InvalidInput
+
+    try:
+        return try_walk(spec, generator=gen).passed
+    except InvalidInput:
+        return False
+
+
 def _limit(message: str, pattern: str) -> float:
     m = re.search(pattern, message)
     assert m, message
@@ -106,24 +115,20 @@ def test_a_zmp_refusal_names_zmp_margin_and_the_smallest_margin_that_passes(gene
     assert not try_walk(dataclasses.replace(spec, zmp_margin=below), generator=gen).passed
 
 
-def test_a_com_height_refusal_names_the_feasible_range(capsys, tmp_path):
-    scenario = tmp_path / "low.toml"
-    scenario.write_text(
-        'kind = "walk"\nschema = 1\nname = "low"\nmodel = "real"\n[walk]\nsteps = 4\n[motion]\ncom_height = 0.45\n'
-    )
-    out = tmp_path / "walk.csv"
-    assert main(["walk", str(scenario), "--out", str(out)]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and not out.exists(), err
+def test_a_com_height_refusal_names_the_feasible_range(generators):
+    # The scenario loader refuses a com_height outside the model's walking range; the API bisects it per request.
+    spec = dataclasses.replace(load_walk_scenario("tasks/walk_in_place_real.toml").spec, com_height=0.45)
+    with pytest.raises(WalkInfeasible) as e:
+        walk_or_refuse(spec, generator=generators["real"])
+    err = str(e.value)
     m = re.search(r"com_height 0.450 m: feasible ([0-9.]+)-([0-9.]+) m on the real model with these steps", err)
-    assert m and "lengthen the phases" not in err, err
+    assert m and "\n" not in err and "lengthen the phases" not in err, err
     lo, hi = float(m.group(1)), float(m.group(2))
     assert 0.45 < lo < hi < 0.7
-    spec = load_walk_scenario(scenario).spec
-    gen = WalkGenerator("real")
+    gen = generators["real"]
     grid = BISECTION_TOL["com_height"]
     for z, passes in ((lo, True), (hi, True), (lo - grid, False), (hi + grid, False)):  # the limits and beyond
-        assert try_walk(dataclasses.replace(spec, com_height=z), generator=gen).passed == passes, z
+        assert _passes(dataclasses.replace(spec, com_height=z), gen) == passes, z
 
 
 def test_a_step_length_refusal_names_the_longest_step_that_passes(generators, tmp_path):
@@ -160,18 +165,26 @@ def _blocks(text: str, lang: str) -> list[str]:
     return re.findall(rf"^```{lang}\n(.*?)^```$", text, flags=re.M | re.S)
 
 
-def test_the_tasks_readme_example_walks_and_its_commands_run_as_written(tmp_path):
-    """tasks/README.md's example file and its commands, exactly as written, in a fresh folder."""
+def test_the_tasks_readme_examples_walk_and_its_commands_run_as_written(tmp_path):
+    """tasks/README.md's example files (each walked, saved as NAME.toml) and its commands, exactly as written."""
     import shlex
     import subprocess
     import sys
+    import tomllib
     from pathlib import Path
 
     readme = (Path(__file__).resolve().parents[1] / "tasks" / "README.md").read_text()
-    (example,) = _blocks(readme, "toml")  # the schema is a ```text block: only the example is a file
-    (commands,) = _blocks(readme, "sh")
-    (tmp_path / "my_walk.toml").write_text(example)
-    for line in commands.strip().splitlines():
+    examples = _blocks(readme, "toml")  # the schema is a ```text block: every ```toml block is a file
+    assert len(examples) >= 1
+    names = []
+    for text in examples:
+        name = tomllib.loads(text)["name"]
+        (tmp_path / f"{name}.toml").write_text(text)
+        names.append(name)
+    commands = [line for block in _blocks(readme, "sh") for line in block.strip().splitlines()]
+    walked = {shlex.split(c)[2].removesuffix(".toml") for c in commands if shlex.split(c)[1] == "walk"}
+    commands += [f"poppy-ctrl walk {n}.toml --out {n}.csv" for n in names if n not in walked]
+    for line in commands:
         argv = shlex.split(line)
         assert argv[0] == "poppy-ctrl", line
         p = subprocess.run([sys.executable, "-m", "poppy_ctrl", *argv[1:]], capture_output=True, text=True,

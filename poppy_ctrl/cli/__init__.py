@@ -109,7 +109,7 @@ class OneLineParser(argparse.ArgumentParser):
 def get_argument_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(prog=PROG, description="Optimisation-based control of the Poppy humanoid's legs.")
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
+    sub = parser.add_subparsers(dest="subcommand", required=True, parser_class=OneLineParser)  # walk has --command
     for name in COMMANDS:
         importlib.import_module(f"poppy_ctrl.cli.{name}").add_parser(sub)
     return parser
@@ -132,18 +132,18 @@ def _main(argv: list[str] | None) -> int:
             args = get_argument_parser().parse_args(argv)
             import numpy as np  # imported here, not at the top: this module is what the entry point imports
         # Ctrl-C held up in native code ends the process at once; not in demo, which writes its index then
-        prompt = interrupt.exit_promptly(130, INTERRUPTED) if args.command != "demo" else nullcontext()
+        prompt = interrupt.exit_promptly(130, INTERRUPTED) if args.subcommand != "demo" else nullcontext()
         with prompt, warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore", RuntimeWarning)  # numpy overflow noise: results are checked instead
             return int(args.func(args) or 0)
     except PoppyCtrlError as e:
-        print(f"{PROG} {args.command}: error: {e}", file=sys.stderr)
+        print(f"{PROG} {args.subcommand}: error: {e}", file=sys.stderr)
         return 2
     except ModuleNotFoundError as e:  # an optional dependency the command needs: name its extra, no traceback
         message = missing_extra(e)
         if message is None:
             raise
-        print(f"{PROG} {args.command}: error: {message}", file=sys.stderr)
+        print(f"{PROG} {args.subcommand}: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(INTERRUPTED, file=sys.stderr)

@@ -155,7 +155,10 @@ def refusal(spec: WalkSpec, stepper: str, failed: Trial, generator: WalkGenerato
     trials = [0]
 
     def run(s: WalkSpec) -> Trial:
-        return try_walk(s, stepper, gen)
+        try:
+            return try_walk(s, stepper, gen)
+        except InvalidInput as e:  # a trial value the model cannot take at all (e.g. a CoM out of the legs' reach)
+            return Trial(None, str(e), e)
 
     tried = []
     reason = _untried_advice_removed(failed.reason)
