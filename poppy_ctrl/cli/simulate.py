@@ -37,7 +37,15 @@ def add_parser(sub) -> None:
         help="replay a walk CSV in MuJoCo, open or closed loop (simulated CSV + report)",
         description=__doc__.split("\n\n")[1].replace("\n", " "),
     )
-    p.add_argument("walk", metavar="WALK.csv", help="walk trajectory CSV (t, phase, base_*, joints, com, zmp, soles)")
+    p.add_argument(
+        "walk", nargs="?", metavar="WALK.csv", help="walk trajectory CSV (t, phase, base_*, joints, com, zmp, soles)"
+    )
+    p.add_argument(
+        "--goals",
+        metavar="GOALS.csv",
+        help="instead of a walk: a goal stream (t [s] and a column per pypot joint name, held between rows); "
+        "--out then has t, the base pose, every joint and fallen at each row (poppy_ctrl/sim/goal_stream.py)",
+    )
     p.add_argument("--out", required=True, metavar="SIM.csv", help="simulated trajectory CSV")
     p.add_argument("--model", choices=MODELS, default="paper", help="robot model variant (default: paper)")
     p.add_argument("--units", choices=UNITS, default="rad", help="joint units of the walk CSV and of --out (rad)")
@@ -105,6 +113,10 @@ def parse_push(text: str):
 
 
 def run(args: argparse.Namespace) -> int:
+    if (args.walk is None) == (args.goals is None):
+        raise InvalidInput("give either a walk file (WALK.csv) or --goals GOALS.csv, not both or neither")
+    if args.goals is not None:
+        return run_goals(args)
     check_files({"walk": args.walk}, {"--out": args.out, "--save-model": args.save_model, "--report": args.report})
     lo, hi = TIMESTEP_RANGE
     if not (math.isfinite(args.timestep) and lo - 1e-12 <= args.timestep <= hi + 1e-12):
@@ -148,4 +160,35 @@ def run(args: argparse.Namespace) -> int:
         f"{report['real_time_factor']:.0f}x real time): {fell}; max tracking error "
         f"{math.degrees(report['max_tracking_error_rad']):.1f} deg; wrote {args.out}"
     )
+    return 0
+
+
+def run_goals(args: argparse.Namespace) -> int:
+    """``simulate --goals``: replay a goal stream (:mod:`poppy_ctrl.sim.goal_stream`)."""
+    import sys
+
+    check_files({"goals": args.goals}, {"--out": args.out, "--save-model": args.save_model})
+    unused = [
+        o for o, v in (("--push", args.push), ("--report", args.report), ("--loop closed", args.loop != "open")) if v
+    ]
+    if unused:
+        raise InvalidInput(f"{', '.join(unused)} apply to a walk, not to --goals")
+    lo, hi = TIMESTEP_RANGE
+    if not (math.isfinite(args.timestep) and lo - 1e-12 <= args.timestep <= hi + 1e-12):
+        raise InvalidInput(f"--timestep {args.timestep} s is outside [{lo}, {hi}] s")
+    if not (math.isfinite(args.p_gain) and 1 <= args.p_gain <= P_GAIN_MAX):
+        raise InvalidInput(f"--p-gain {args.p_gain} is outside [1, {P_GAIN_MAX}] (the MX firmware's P register)")
+    from poppy_ctrl.sim.goal_stream import simulate_goals_file
+    from poppy_ctrl.sim.model import default_model
+
+    sm = default_model(args.model, timestep=args.timestep, p_gain=args.p_gain)
+    result, summary = simulate_goals_file(args.goals, args.out, sm, args.units, args.save_model)
+    if result.stream.ignored:
+        print(
+            f"{args.goals}: ignored (not in the {args.model} model): {', '.join(result.stream.ignored)}",
+            file=sys.stderr,
+        )
+    if result.stream.held:
+        print(f"{args.goals}: not in the file, held at 0: {', '.join(result.stream.held)}", file=sys.stderr)
+    print(summary)
     return 0
