@@ -222,3 +222,106 @@ def write_goals_csv(path: str | Path, t: np.ndarray, columns: dict[str, np.ndarr
 
     names = list(columns)
     write_csv(path, ["t", *names], [[float(t[k]), *(float(columns[n][k]) for n in names)] for k in range(len(t))])
+
+
+# ============================================================================ the comparison with a simulation
+FIRST_HALF_END = 30  # moves 1-30 (0-based 0..29) are the first half, 31-61 the second (the issue's split)
+COMPARED_JOINTS = (*P.leg_joint_names("left"), *P.leg_joint_names("right"), P.TORSO_JOINT)
+RECORDING_P_GAIN = 160  # pypot Kp 20 (poppy-muffin's walkscratch.py sets pid (20, 0, 0)); the register is 8 Kp
+TARGET_RATIO = 0.6  # the issue: sim RMS <= 0.6 x the perfect-servo RMS on knees and ankles ...
+TARGET_MIN_LAG_DEG = 1.0  # ... whose real lag in the second half is over 1 deg RMS
+SAMPLE_TOL = 1e-6  # [s] a simulated row is at a sample's time within this
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if x.size else math.nan
+
+
+def _corr(a: np.ndarray, b: np.ndarray) -> float:
+    if a.size < 3 or np.std(a) == 0 or np.std(b) == 0:
+        return math.nan
+    return float(np.corrcoef(a, b)[0, 1])
+
+
+def load_sign(joint: str) -> float:
+    """ASSUMED: pypot reports ``present_load`` in the motor's raw direction (it flips positions and speeds of
+    ``indirect`` motors, not the load), so the load in the joint's user direction is this sign x the register."""
+    cfg = P.REAL_MOTOR_CONFIG.get(joint)
+    return -1.0 if cfg is not None and cfg.orientation == "indirect" else 1.0
+
+
+def sample_index(sim_t: np.ndarray, rec_t: np.ndarray) -> np.ndarray:
+    """Index of the simulated row at each sample time (every sample must be a row: the goal streams of
+    :func:`goal_columns` contain the sample times)."""
+    i = np.clip(np.searchsorted(sim_t, rec_t - SAMPLE_TOL), 0, len(sim_t) - 1)
+    if not np.all(np.abs(sim_t[i] - rec_t) <= SAMPLE_TOL):
+        raise InvalidInput("the simulation has no row at some sample times; simulate a stream from goal_columns")
+    return i
+
+
+def compare(rec: Recording, sim_t, sim_q_deg, sim_tau_frac, sim_fallen, joint_names, first_move: int = 0) -> dict:
+    """Per half and joint: the RMS [deg] of the simulated position against the measured one, of the recorded
+    target against the measured one (what a perfect servo predicts), of the firmware ramp against the measured
+    one, their ratio, whether the simulation was up during the whole half; and per joint, over the samples
+    before the simulated fall, the correlation of the recorded load [% of max] with the simulated actuator
+    torque over stall [%]. Arrays: sim_t (N,) [s], sim_q_deg (N, n), sim_tau_frac (N, n) torque / stall,
+    sim_fallen (N,), columns in ``joint_names`` order."""
+    sim_t = np.asarray(sim_t, dtype=float)
+    sel = rec.move >= first_move
+    ti = sample_index(sim_t, rec.t[sel])
+    moves = rec.move[sel]
+    fallen = np.asarray(sim_fallen, dtype=bool)[ti]
+    ramp_t, ramp = goal_columns(rec, list(COMPARED_JOINTS), "ramp", first_move)
+    halves = [("first", max(first_move, 0), FIRST_HALF_END), ("second", FIRST_HALF_END, rec.n_moves)]
+    rows, loads = [], []
+    for j in COMPARED_JOINTS:
+        c = list(joint_names).index(j)
+        meas = rec.column("position", j)[sel]
+        target = rec.column("target", j)[sel]
+        ramp_at = np.interp(rec.t[sel], ramp_t, ramp[j])
+        simq = np.asarray(sim_q_deg)[ti, c]
+        for half, a, b in halves:
+            h = (moves >= a) & (moves < b)
+            real = _rms(target[h] - meas[h])
+            simr = _rms(simq[h] - meas[h])
+            rows.append(
+                {
+                    "half": half,
+                    "moves": f"{a + 1}-{b}",
+                    "joint": j,
+                    "samples": int(h.sum()),
+                    "perfect_servo_rms_deg": real,
+                    "ramp_rms_deg": _rms(ramp_at[h] - meas[h]),
+                    "sim_rms_deg": simr,
+                    "ratio": simr / real if real > 0 else math.nan,
+                    "sim_up": bool(h.any() and not fallen[h].any()),
+                }
+            )
+        up = ~fallen
+        load = load_sign(j) * rec.column("load", j)[sel][up]
+        tau = 100.0 * np.asarray(sim_tau_frac)[ti, c][up]
+        loads.append(
+            {
+                "joint": j,
+                "samples": int(up.sum()),
+                "load_rms_pct": _rms(load),
+                "sim_torque_rms_pct": _rms(tau),
+                "corr_signed": _corr(load, tau),
+                "corr_abs": _corr(np.abs(load), np.abs(tau)),
+            }
+        )
+    return {"joints": rows, "loads": loads}
+
+
+def meets_target(rows: list[dict]) -> dict[str, bool | None]:
+    """Per knee and ankle: True/False where the issue's target applies (second half, real lag over 1 deg RMS:
+    sim RMS <= 0.6 x the perfect-servo RMS and the simulated robot up), None where it does not apply."""
+    out = {}
+    for r in rows:
+        if r["half"] != "second" or not r["joint"].endswith(("knee_y", "ankle_y")):
+            continue
+        if not r["perfect_servo_rms_deg"] > TARGET_MIN_LAG_DEG:
+            out[r["joint"]] = None
+        else:
+            out[r["joint"]] = bool(r["sim_up"] and r["ratio"] <= TARGET_RATIO)
+    return out
