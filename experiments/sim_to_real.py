@@ -31,8 +31,15 @@ from poppy_ctrl.sim.model import default_model
 
 # (name, goal profile, first move simulated, 0-based). Move 1 lifts the robot from a 72-79 deg knee crouch to
 # the walk's start pose (walkscratch.py prompts "may want to hold up by strap" there), so the main variants start
-# at move 2 in the pose measured then; "ramp_from_move1" shows what the crouch start does.
-VARIANTS = (("ramp", "ramp", 1), ("step", "step", 1), ("ramp_from_move1", "ramp", 0))
+# at move 2 in the pose measured then; "ramp_from_move1" shows what the crouch start does; the "_from_move31"
+# variants start the second half afresh in the pose measured at its start (the others have fallen by then).
+VARIANTS = (
+    ("ramp", "ramp", 1),
+    ("step", "step", 1),
+    ("ramp_from_move31", "ramp", 30),
+    ("step_from_move31", "step", 30),
+    ("ramp_from_move1", "ramp", 0),
+)
 PLOT_JOINTS = ("l_knee_y", "l_ankle_y", "r_knee_y", "r_ankle_y")
 
 
@@ -71,7 +78,9 @@ def markdown(rec, runs, args) -> str:
             "| half | joint | samples | perfect | ramp | sim | ratio | up |",
             "|---|---|---|---|---|---|---|---|",
         ]
-        for row in run["cmp"]["joints"]:
+        for row in sorted(run["cmp"]["joints"], key=lambda x: x["half"] != "first"):
+            if not row["samples"]:
+                continue
             lines.append(
                 f"| {row['half']} ({row['moves']}) | {row['joint']} | {row['samples']} | "
                 f"{_fmt(row['perfect_servo_rms_deg'])} | {_fmt(row['ramp_rms_deg'])} | {_fmt(row['sim_rms_deg'])} | "
