@@ -203,3 +203,35 @@ def test_experiment_without_the_recording_exits_2_naming_where_to_get_it(tmp_pat
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "garrettkatz/poppy-muffin" in err and "MIT" in err
     assert not (tmp_path / "out").exists()
+
+
+# The real recording cannot be committed (nothing fetched is): give your copy's path in this variable to run
+# the figures' pin; without it the test is skipped with that reason.
+RECORDING_ENV = "POPPY_MUFFIN_RECORDING"
+# Second half simulated from move 31 with the ramp goals, --model real, P 160 (docs/sim_to_real.md). One-sided:
+# a change that makes the simulator less real (larger error, earlier fall) fails.
+PINNED_SECOND_HALF_SIM_RMS_DEG = {"l_knee_y": 1.06, "l_ankle_y": 0.62, "r_knee_y": 0.28, "r_ankle_y": 0.28}
+PINNED_FALL_TIME_S = 22.31  # None once the simulated robot stays up
+RMS_TOL_DEG = 0.15  # [deg] servo-model changes move these by ~0.05 deg (m1/m6 of the physics issue)
+FALL_TOL_S = 0.3  # [s]
+
+
+def test_real_recording_second_half_figures_do_not_get_worse():
+    import os
+
+    path = os.environ.get(RECORDING_ENV)
+    if not path:
+        pytest.skip(f"set {RECORDING_ENV} to your copy of {R.SOURCE}")
+    from poppy_ctrl.sim.goal_stream import goal_stream, replay_goals
+    from poppy_ctrl.sim.model import default_model
+
+    rec = R.load_recording(path)
+    sm = default_model("real", p_gain=R.RECORDING_P_GAIN)
+    t, cols = R.goal_columns(rec, rec.motor_names, "ramp", first_move=R.FIRST_HALF_END)
+    r = replay_goals(sm, goal_stream(sm, t, cols, "deg"))
+    out = R.compare(rec, r.t, np.degrees(r.q), r.torque / r.stall_torque, r.fallen, r.joint_names, R.FIRST_HALF_END)
+    second = {x["joint"]: x for x in out["joints"] if x["half"] == "second"}
+    for j, pinned in PINNED_SECOND_HALF_SIM_RMS_DEG.items():
+        assert second[j]["sim_rms_deg"] <= pinned + RMS_TOL_DEG, f"{j}: {second[j]['sim_rms_deg']:.2f} deg"
+    if r.fall_time is not None:
+        assert r.fall_time >= PINNED_FALL_TIME_S - FALL_TOL_S, f"falls earlier: {r.fall_time:.2f} s"
