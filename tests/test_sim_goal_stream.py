@@ -146,6 +146,7 @@ def _good(tmp_path):
 BAD = {
     "no_t": (lambda t, c: (None, c), 'no column "t"'),
     "t_not_increasing": (lambda t, c: (np.r_[t[:3], t[2], t[4:]], c), "is not after the previous row"),
+    "too_long": (lambda t, c: (np.r_[t[:-1], 4000.0], c), "at most 3600 s"),
     "nan": (lambda t, c: (t, {**c, "l_knee_y": np.r_[np.nan, c["l_knee_y"][1:]]}), "l_knee_y"),
     "no_known_joint": (lambda t, c: (t, {"head_z": c["head_z"]}), "no column names a joint"),
     "above_limit": (lambda t, c: (t, {**c, "l_knee_y": np.full_like(t, 140.0)}), "l_knee_y = 140 deg is outside"),

@@ -42,6 +42,7 @@ from poppy_ctrl.walking.trajectory import BASE_COLUMNS, UNITS
 FALL_HEIGHT_FRACTION = 0.5  # pelvis below this fraction of its starting height = fallen
 LIMIT_TOL = 1e-9  # [rad] a goal this close outside a joint limit is on it (round-off of a degree file)
 TIME_COL = "t"
+MAX_DURATION = 3600.0  # [s] longest stream simulated (an hour of goals; the recording of docs/sim_to_real.md is 37 s)
 
 
 @dataclass
@@ -103,6 +104,10 @@ def goal_stream(sm: SimModel, t, columns: dict[str, object], units: str = "rad",
     if dec.size:
         k = dec[0]
         raise InvalidInput(f"{source}: row {k + 2}: t = {t[k + 1]!r} s is not after the previous row's {t[k]!r} s")
+    if t[-1] - t[0] > MAX_DURATION:
+        raise InvalidInput(
+            f"{source}: the stream lasts {t[-1] - t[0]:g} s (t from {t[0]!r} to {t[-1]!r}); at most {MAX_DURATION:g} s"
+        )
     known = [j for j in sm.joint_names if j in columns]
     ignored = [c for c in columns if c not in sm.joint_names]
     if not known:
