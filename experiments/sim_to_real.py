@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from poppy_ctrl.environment import environment as machine_environment
-from poppy_ctrl.exceptions import PoppyCtrlError
+from poppy_ctrl.exceptions import InvalidInput, PoppyCtrlError
 from poppy_ctrl.io import atomic_write, write_csv
 from poppy_ctrl.sim import recording as R
 from poppy_ctrl.sim.goal_stream import goal_stream, replay_goals
@@ -57,7 +57,7 @@ def _fmt(v, nd=2):
     return "" if v is None or (isinstance(v, float) and np.isnan(v)) else f"{v:.{nd}f}"
 
 
-def markdown(rec, runs, args) -> str:
+def markdown(rec, runs, args, skipped=()) -> str:
     lines = [
         "# Sim-to-real: poppy-muffin's scratchbuf.real.pkl replayed in MuJoCo",
         "",
@@ -99,6 +99,7 @@ def markdown(rec, runs, args) -> str:
                 f"{_fmt(row['sim_torque_rms_pct'], 1)} | {_fmt(row['corr_signed'])} | {_fmt(row['corr_abs'])} |"
             )
         lines.append("")
+    lines += [f"Variant `{n}` not simulated: {why}" for n, why in skipped] + [""] * bool(skipped)
     env = machine_environment(["mujoco", "numpy"])
     lines += ["## Machine", "", "| item | value |", "|---|---|", *(f"| {k} | {v} |" for k, v in env), ""]
     return "\n".join(lines)
@@ -160,9 +161,17 @@ def main(argv=None) -> int:
         rec = R.load_recording(args.recording)
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        runs = [run_variant(rec, n, p, f, args, out) for n, p, f in VARIANTS]
     except PoppyCtrlError as e:
         print(f"sim_to_real: error: {e}", file=sys.stderr)
+        return 2
+    runs, skipped = [], []
+    for n, p, f in VARIANTS:
+        try:
+            runs.append(run_variant(rec, n, p, f, args, out))
+        except InvalidInput as e:  # e.g. the crouch of move 1 is outside the paper model's ankle range
+            skipped.append((n, str(e)))
+    if not runs:
+        print(f"sim_to_real: error: no variant could be simulated: {skipped[0][1]}", file=sys.stderr)
         return 2
     names = list(R.COMPARED_JOINTS)
     write_csv(
@@ -186,8 +195,10 @@ def main(argv=None) -> int:
         [[r["name"], *(x[k] for k in lkeys)] for r in runs for x in r["cmp"]["loads"]],
     )
     with atomic_write(out / "sim_to_real.md") as f:
-        f.write(markdown(rec, runs, args))
+        f.write(markdown(rec, runs, args, skipped))
     plots(rec, runs, out)
+    for n, why in skipped:
+        print(f"{n}: not simulated: {why}")
     for run in runs:
         r = run["result"]
         print(
