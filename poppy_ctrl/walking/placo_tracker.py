@@ -23,7 +23,7 @@ import placo
 from poppy_ctrl.exceptions import InvalidInput, SolverFailed
 from poppy_ctrl.ik.placo_ik import load_placo_robot
 from poppy_ctrl.kinematics.robot import RobotModel
-from poppy_ctrl.walking.tracker import FEET, TickTargets, TrackerWeights, track_by_steps
+from poppy_ctrl.walking.tracker import FEET, TickTargets, TrackerWeights, settle_by_steps, track_by_steps
 
 PELVIS = "pelvis"
 AXES = "xyz"
@@ -167,11 +167,4 @@ class PlacoTracker:
 
     def settle(self, q0: np.ndarray, targets: TickTargets, iterations: int = 200) -> np.ndarray:
         """A converged pose for ``targets`` from ``q0`` without speed limits (the walk's start pose)."""
-        q = q0.copy()
-        for _ in range(iterations):
-            q_next = self.step(q, targets, speed_limited=False)
-            moved = float(np.abs(q_next - q).max())
-            q = q_next
-            if moved < 1e-10:
-                break
-        return q
+        return settle_by_steps(self, q0, targets, iterations)

@@ -90,6 +90,19 @@ def track_by_steps(tracker, q0: np.ndarray, ticks: Sequence[TickTargets], speed_
     return qs
 
 
+def settle_by_steps(tracker, q0: np.ndarray, targets: TickTargets, iterations: int = 200) -> np.ndarray:
+    """``tracker.step`` on the same ``targets`` without speed limits from ``q0`` until no coordinate moves
+    more than 1e-10 [m or rad] or ``iterations`` steps: the converged pose (nq,)."""
+    q = q0.copy()
+    for _ in range(iterations):
+        q_next = tracker.step(q, targets, speed_limited=False)
+        moved = float(np.abs(q_next - q).max())
+        q = q_next
+        if moved < 1e-10:
+            break
+    return q
+
+
 def _stack(ticks: Sequence[TickTargets], posture_ref: np.ndarray) -> dict[str, np.ndarray]:
     """The ticks' targets as arrays: "l", "r" (n, 4, 4), "pelvis" (n, 3, 3), "com" (n, 3), "posture" (n, nj),
     "contact" (n, 2) bool."""
@@ -421,11 +434,4 @@ class WholeBodyTracker:
 
     def settle(self, q0: np.ndarray, targets: TickTargets, iterations: int = 200) -> np.ndarray:
         """A converged pose for ``targets`` from ``q0`` without speed limits (the walk's start pose)."""
-        q = q0.copy()
-        for _ in range(iterations):
-            q_next = self.step(q, targets, speed_limited=False)
-            moved = float(np.abs(q_next - q).max())
-            q = q_next
-            if moved < 1e-10:
-                break
-        return q
+        return settle_by_steps(self, q0, targets, iterations)
