@@ -6,6 +6,8 @@ import csv
 import importlib.util
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -43,3 +45,14 @@ def test_a_refused_walk_is_listed_not_fatal(tmp_path):
     with (tmp_path / "walk_benchmark.csv").open(newline="") as f:
         assert list(csv.DictReader(f)) == []
     assert "placo_wpg refused forward_rising_real: com_single_rise" in (tmp_path / "walk_benchmark.md").read_text()
+
+
+def test_every_shipped_walk_is_benchmarked(tmp_path, capsys):
+    """The scenarios are read from tasks/ (no list to forget a new walk in): an unknown name lists them all."""
+    with pytest.raises(SystemExit) as e:
+        _bench().main(["--out", str(tmp_path), "--scenario", "no_such_walk"])
+    assert e.value.code == 2
+    shipped = sorted(p.stem.removeprefix("walk_") for p in (REPO / "tasks").glob("walk_*.toml"))
+    assert len(shipped) >= 15 and "arc_paper" in shipped and "turn_right_real" in shipped
+    assert f"shipped: {shipped}" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())  # refused before anything is written
