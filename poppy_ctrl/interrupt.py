@@ -52,13 +52,13 @@ def exit_promptly(code: int, message: str) -> Iterator[None]:
     ``GRACE`` seconds ends the process with ``code`` after writing ``message`` (one line) on stderr."""
     global _prompt_exit
     before = _prompt_exit
-    _prompt_exit = (int(code), message.rstrip("\n") + "\n")
     handler = None
-    if threading.current_thread() is threading.main_thread():
-        handler = signal.getsignal(signal.SIGINT)
-        if callable(handler):
-            signal.signal(signal.SIGINT, _import_safe(handler, *_prompt_exit))
-    try:
+    try:  # set up inside the try: a SIGINT at any moment of it leaves nothing behind
+        _prompt_exit = (int(code), message.rstrip("\n") + "\n")
+        if threading.current_thread() is threading.main_thread():
+            handler = signal.getsignal(signal.SIGINT)
+            if callable(handler):
+                signal.signal(signal.SIGINT, _import_safe(handler, *_prompt_exit))
         yield
     finally:
         _prompt_exit = before
@@ -106,7 +106,12 @@ def untrack(path: str | Path) -> None:
 
 
 class _Watchdog:
-    """A thread woken by the C-level signal handler (through the wakeup fd), not by the Python handler."""
+    """A thread woken by the C-level signal handler (through the wakeup fd), not by the Python handler.
+
+    :meth:`stop` undoes whatever part of :meth:`start` was done (also after a failed start).
+    """
+
+    NAME = "poppy-ctrl interrupt watchdog"
 
     def __init__(self, code: int, message: str):
         self.code, self.message = code, message.encode()
@@ -115,8 +120,13 @@ class _Watchdog:
         self._stop_r, self._stop_w = os.pipe()
         self._lock = threading.Lock()
         self._done = False
+        self._previous_fd = -1  # the wakeup fd before start
+        self._replaced = False  # whether start set the wakeup fd
+        self._thread = threading.Thread(target=self._run, name=self.NAME, daemon=True)
+
+    def start(self) -> None:
         self._previous_fd = signal.set_wakeup_fd(self._sig_w, warn_on_full_buffer=False)
-        self._thread = threading.Thread(target=self._run, name="poppy-ctrl interrupt watchdog", daemon=True)
+        self._replaced = True
         self._thread.start()
 
     def _run(self) -> None:
@@ -142,8 +152,10 @@ class _Watchdog:
         with self._lock:
             self._done = True
         os.write(self._stop_w, b"x")
-        signal.set_wakeup_fd(self._previous_fd)
-        self._thread.join()
+        if self._replaced:
+            signal.set_wakeup_fd(self._previous_fd)
+        if self._thread.ident is not None:  # started
+            self._thread.join()
         for fd in (self._sig_r, self._sig_w, self._stop_r, self._stop_w):
             os.close(fd)
 
@@ -168,6 +180,10 @@ def interruptible() -> Iterator[None]:
     Only in the main thread (the only one Python runs signal handlers in) and only if SIGINT has a Python
     handler (not ignored, as in a background job started with SIGINT ignored): the handler still runs as
     before, this only remembers that it ran. Nested blocks each remember it.
+
+    A SIGINT while the block is set up (``sys.stderr`` swapped, the watchdog started) or torn down is held
+    until that is complete, then passed to the handler: it never leaves ``sys.stderr`` silenced, the
+    handler replaced or the watchdog running.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -178,18 +194,33 @@ def interruptible() -> Iterator[None]:
         return
     global _depth
     hit = False
+    live = False  # the block's body runs: a SIGINT goes to the previous handler at once
+    held: list[tuple] = []  # a SIGINT during set-up or tear-down, passed on when that is complete
 
     def note(signum, frame):
         nonlocal hit
         hit = True
-        previous(signum, frame)  # Python's default raises KeyboardInterrupt (CasADi may swallow it)
+        if live:
+            previous(signum, frame)  # Python's default raises KeyboardInterrupt (CasADi may swallow it)
+        else:
+            held.append((signum, frame))
 
     stderr = sys.stderr
-    signal.signal(signal.SIGINT, note)
-    sys.stderr = _QuietAfterInterrupt(stderr, lambda: hit)
-    watchdog = _Watchdog(*_prompt_exit) if _prompt_exit is not None and _depth == 0 else None
-    _depth += 1
+    watchdog = None
+    counted = False
     try:
+        signal.signal(signal.SIGINT, note)
+        sys.stderr = _QuietAfterInterrupt(stderr, lambda: hit)
+        if _prompt_exit is not None and _depth == 0:
+            watchdog = _Watchdog(*_prompt_exit)
+            watchdog.start()
+        _depth += 1
+        counted = True
+        live = True
+        if held:
+            signum, frame = held[-1]
+            held.clear()
+            previous(signum, frame)
         yield
     except KeyboardInterrupt:
         raise
@@ -198,10 +229,16 @@ def interruptible() -> Iterator[None]:
             raise KeyboardInterrupt from None
         raise
     finally:
-        _depth -= 1
+        live = False
+        if counted:
+            _depth -= 1
         if watchdog is not None:
             watchdog.stop()
-        signal.signal(signal.SIGINT, previous)
         sys.stderr = stderr
+        signal.signal(signal.SIGINT, previous)  # from here on a SIGINT finds everything restored
+        if held:  # came during the tear-down
+            signum, frame = held[-1]
+            held.clear()
+            previous(signum, frame)
     if hit:
         raise KeyboardInterrupt

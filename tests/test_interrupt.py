@@ -256,3 +256,99 @@ def test_a_native_call_deaf_to_sigint(prompt):
     else:
         assert (p.returncode, out, err) == (7, "KeyboardInterrupt\n", ""), "raised as soon as the call returned"
         assert took > 2.0, "the call ran to its end"
+
+
+def _sigint_on_call(real, nth: int, only=lambda *args: True):
+    """``real`` wrapped: its ``nth`` call (among those ``only`` accepts) raises SIGINT first. The Python handler
+    runs inside ``signal.raise_signal`` itself, so the interruption lands inside this call, every time."""
+    calls = 0
+
+    def wrapper(*args, **kwargs):
+        nonlocal calls
+        if only(*args):
+            calls += 1
+            if calls == nth:
+                signal.raise_signal(signal.SIGINT)
+        return real(*args, **kwargs)
+
+    return wrapper
+
+
+def _watchdog_thread(thread, *args) -> bool:
+    from poppy_ctrl.interrupt import _Watchdog
+
+    return thread.name == _Watchdog.NAME
+
+
+# Moments of interruptible()'s set-up and tear-down: (object, attribute, which call, whether the body runs)
+SETUP_MOMENTS = {
+    "watchdog Thread.start": (threading.Thread, "start", 1, False),
+    "set_wakeup_fd (set-up)": (signal, "set_wakeup_fd", 1, False),
+    "watchdog Thread.join": (threading.Thread, "join", 1, True),
+    "set_wakeup_fd (tear-down)": (signal, "set_wakeup_fd", 2, True),
+}
+
+
+@pytest.mark.parametrize("moment", list(SETUP_MOMENTS))
+def test_sigint_while_a_block_is_set_up_or_torn_down_restores_everything(monkeypatch, capsys, moment):
+    """The race of issue 18: a SIGINT inside the watchdog's Thread.start() left sys.stderr silenced (the CLI's
+    one-line message lost), the handler replaced and the wakeup fd set. Sent at each moment of the set-up and
+    tear-down, it is raised once everything is restored."""
+    from poppy_ctrl import interrupt
+
+    owner, name, nth, body_runs = SETUP_MOMENTS[moment]
+    stderr, handler = sys.stderr, signal.getsignal(signal.SIGINT)
+    wakeup = signal.set_wakeup_fd(-1)
+    signal.set_wakeup_fd(wakeup)
+    ended = []
+    monkeypatch.setattr(interrupt, "_end_process", lambda code, message: ended.append(code))  # never this process
+    monkeypatch.setattr(interrupt, "GRACE", 60.0)  # the watchdog never acts here, however loaded the machine
+    only = _watchdog_thread if owner is threading.Thread else (lambda *args: True)
+    monkeypatch.setattr(owner, name, _sigint_on_call(getattr(owner, name), nth, only))
+    ran = []
+    try:
+        with pytest.raises(KeyboardInterrupt), interrupt.exit_promptly(130, "test: interrupted"):
+            with interrupt.interruptible():
+                ran.append(True)
+        restored = (sys.stderr is stderr, signal.getsignal(signal.SIGINT) is handler, signal.set_wakeup_fd(wakeup))
+    finally:  # whatever happened, leave this process as it was for the next tests
+        sys.stderr = stderr
+        signal.signal(signal.SIGINT, handler)
+        signal.set_wakeup_fd(wakeup)
+    assert restored == (True, True, wakeup), "sys.stderr, the SIGINT handler and the wakeup fd restored"
+    assert ran == ([True] if body_runs else []), "a SIGINT during the set-up stops the block before its body"
+    assert (interrupt._depth, interrupt._prompt_exit, ended) == (0, None, [])
+    assert not [t for t in threading.enumerate() if _watchdog_thread(t)], "the watchdog thread is stopped"
+    print("heard", file=sys.stderr)
+    assert capsys.readouterr().err == "heard\n", "stderr passes writes again"
+
+
+SIGINT_IN_WATCHDOG_START = r"""
+import os, signal, sys, threading
+from poppy_ctrl.interrupt import _Watchdog
+
+real_start = threading.Thread.start
+
+
+def start(self):
+    if self.name == _Watchdog.NAME:
+        print("SIGINT inside the watchdog's start", flush=True)
+        signal.raise_signal(signal.SIGINT)  # the Python handler runs inside this call
+    return real_start(self)
+
+
+threading.Thread.start = start
+from poppy_ctrl.cli import main
+
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_ctrl_c_inside_the_watchdogs_start_exits_130_with_the_message(tmp_path):
+    """The CLI side of the race (before: exit 130 with an empty stderr, as in the CI failure)."""
+    p = subprocess.run(
+        [sys.executable, "-c", SIGINT_IN_WATCHDOG_START, *SWING], cwd=tmp_path, capture_output=True, timeout=120
+    )
+    assert p.stdout == b"SIGINT inside the watchdog's start\n", "the premise: the signal came inside the start"
+    assert (p.returncode, p.stderr) == (130, b"poppy-ctrl: interrupted\n")
+    assert list(tmp_path.iterdir()) == []
