@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 OUT ?= outputs/demo
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint format venv clean urdf lab clean-notebooks
+.PHONY: demo test test-all lint format venv clean urdf lab clean-notebooks
 
 venv: $(STAMP)
 
@@ -25,9 +25,16 @@ format: $(STAMP)
 	$(VENV)/bin/ruff format .
 	$(VENV)/bin/ruff check --fix .
 
+# The suite on every core (pytest-xdist); tests marked `minutes` (full-size benchmarks) only in test-all.
+PYTEST_XDIST ?= -n auto --dist loadgroup
+
 test: lint
 	$(PY) -m poppy_ctrl.model.urdf_gen --check
-	$(PY) -m pytest
+	$(PY) -m pytest $(PYTEST_XDIST)
+
+test-all: lint
+	$(PY) -m poppy_ctrl.model.urdf_gen --check
+	$(PY) -m pytest $(PYTEST_XDIST) -m ""
 
 urdf: $(STAMP)
 	$(PY) -m poppy_ctrl.model.urdf_gen

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import signal
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -27,6 +29,23 @@ if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist (``make test``: ``-n auto --dist loadgroup``) the tests of a module that use one of its
+    module-scoped fixtures (a generated walk, a planner) run on one worker, so the fixture is computed once;
+    every other test is scheduled on its own. A test may also name its group: ``@pytest.mark.xdist_group("x")``."""
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        if info is None or item.get_closest_marker("xdist_group") is not None:
+            continue
+        module = item.nodeid.split("::")[0]
+        for name in info.names_closure:
+            defs = info.name2fixturedefs.get(name) or ()
+            if any(d.scope in ("module", "package", "class") and d.baseid.startswith(module) for d in defs):
+                item.add_marker(pytest.mark.xdist_group(module))
+                break
+
+
 @pytest.fixture(scope="session")
 def robot() -> RobotModel:
     """The project's generated lower-body model."""
@@ -44,11 +63,33 @@ def rng() -> np.random.Generator:
     return np.random.default_rng(20261213)
 
 
+def _our_listeners(port: int, me, since: float) -> list:
+    """The processes listening on 127.0.0.1:``port`` that this test may have left: this process, one of its
+    descendants, or an orphan (reparented to init) started during the test. Another process on the port is
+    not a leak: under pytest-xdist, or beside other test runs on the machine, a server started elsewhere may
+    take a port the moment this test's server freed it (the viewer picks the first free port from 7000)."""
+    import psutil
+
+    ours = []
+    for c in psutil.net_connections(kind="inet"):
+        if c.status != psutil.CONN_LISTEN or c.laddr.port != port or c.pid is None:
+            continue  # pid None: another user's process, never one this test started
+        try:
+            p = psutil.Process(c.pid)
+            lineage = {a.pid for a in p.parents()}
+            if p.pid == me.pid or me.pid in lineage or (p.ppid() == 1 and p.create_time() >= since):
+                ours.append((p.pid, p.cmdline()))
+        except psutil.NoSuchProcess:
+            continue
+    return ours
+
+
 @pytest.fixture
 def no_leaks():
     """Fails a test that leaves a child process alive or a listening port open (the viewer's servers).
 
-    Yields a list: append the ports the test used; each must refuse connections afterwards.
+    Yields a list: append the ports the test used; each must refuse connections afterwards, or be held by a
+    process this test did not start (see :func:`_our_listeners`).
     """
     import socket
     import time
@@ -57,6 +98,7 @@ def no_leaks():
 
     me = psutil.Process()
     before = {p.pid for p in me.children(recursive=True)}
+    since = time.time() - 1.0  # [s] process start times are rounded
     ports: list[int] = []
     yield ports
     deadline = time.monotonic() + 10.0  # [s] grace for processes that are exiting
@@ -73,4 +115,35 @@ def no_leaks():
     for port in ports:
         with socket.socket() as s:
             s.settimeout(1.0)
-            assert s.connect_ex(("127.0.0.1", port)) != 0, f"port {port} still accepts connections after the test"
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                left = _our_listeners(port, me, since)
+                assert not left, f"port {port} still accepts connections after the test: {left}"
+
+
+@pytest.fixture
+def cli(capfd, monkeypatch):
+    """``poppy-ctrl`` in this process: ``cli(argv, cwd=None)`` -> :class:`subprocess.CompletedProcess` (returncode,
+    stdout, stderr as the program would give them, file-descriptor writes of native libraries included).
+
+    For option checks where a subprocess adds nothing but its ~0.4 s start-up; the contract of the real process
+    (the entry point's exit code, signals) keeps its subprocess tests (tests/test_cli_contract.py).
+    """
+    from poppy_ctrl.cli import main
+
+    def run(argv, cwd=None) -> subprocess.CompletedProcess:
+        argv = [str(a) for a in argv]
+        if cwd is not None:
+            monkeypatch.chdir(cwd)
+        capfd.readouterr()  # only this command's output
+        try:
+            code = main(argv)
+        except SystemExit as e:  # argparse: --help (0) and argument errors (2, the message already printed)
+            code = e.code
+            if isinstance(code, str):  # sys.exit("message"): the interpreter prints it and exits 1
+                print(code, file=sys.stderr)
+                code = 1
+            code = 0 if code is None else code
+        out, err = capfd.readouterr()
+        return subprocess.CompletedProcess(["poppy-ctrl", *argv], code, out, err)
+
+    return run

@@ -99,15 +99,36 @@ def bad_cases(d: Path):
     ]
 
 
-def test_bad_input_is_one_line_exit_2_no_traceback_no_output(files):
-    for argv, named in bad_cases(files):
+def _check_bad(p, argv, named, files, before) -> None:
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2, f"{argv}: exit {p.returncode}: {p.stderr[-500:]}"
+    assert len(lines) == 1 and "Traceback" not in p.stderr, f"{argv}: stderr is not one line: {p.stderr!r}"
+    assert named in lines[0], f"{argv}: the message must name {named!r}: {lines[0]}"
+    assert sorted(p.name for p in files.iterdir()) == before, f"{argv}: a file was written"
+
+
+# bad_cases() run through the installed program as well, as (command, named): a sample of each command and kind
+SUBPROCESS_CASES = {
+    ("ik", "does not exist"),
+    ("fk", "is a pipe"),
+    ("fk", "--out"),
+    ("swing", "--step-edge"),
+    ("fk", "zero axis"),
+    ("swing", "allowed: (0, 89] deg"),
+    ("fk", "outside the joint limits"),
+}
+
+
+def test_bad_input_is_one_line_exit_2_no_traceback_no_output(files, cli):
+    """Every case in-process (poppy_ctrl.cli.main, stderr captured at the file descriptor: a native library's
+    own lines would show), a sample of them as subprocesses of the real program."""
+    cases = bad_cases(files)
+    assert SUBPROCESS_CASES <= {(argv[0], named) for argv, named in cases}, "each sample is one of the cases"
+    for argv, named in cases:
         before = sorted(p.name for p in files.iterdir())
-        p = run(argv, files)
-        lines = p.stderr.strip().splitlines()
-        assert p.returncode == 2, f"{argv}: exit {p.returncode}: {p.stderr[-500:]}"
-        assert len(lines) == 1 and "Traceback" not in p.stderr, f"{argv}: stderr is not one line: {p.stderr!r}"
-        assert named in lines[0], f"{argv}: the message must name {named!r}: {lines[0]}"
-        assert sorted(p.name for p in files.iterdir()) == before, f"{argv}: a file was written"
+        _check_bad(cli(argv, cwd=files), argv, named, files, before)
+        if (argv[0], named) in SUBPROCESS_CASES:
+            _check_bad(run(argv, files), argv, named, files, before)
 
 
 def test_a_bad_urdf_names_the_line_and_no_urdfdom_noise(files):
@@ -203,7 +224,13 @@ def test_ctrl_c_exits_130_with_no_output(files):
         text=True,
     )
     try:
-        time.sleep(3.0)
+        # Past the interpreter's start-up (which no program can handle a SIGINT in; over a second on a loaded
+        # machine): the command has loaded the kinematics (in its run()), then solves for a while.
+        deadline = time.monotonic() + 120.0
+        while "pinocchio" not in Path(f"/proc/{proc.pid}/maps").read_text() and proc.poll() is None:
+            assert time.monotonic() < deadline, "the command never loaded Pinocchio"
+            time.sleep(0.02)
+        time.sleep(1.0)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)
     finally:

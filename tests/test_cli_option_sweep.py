@@ -1,9 +1,13 @@
-"""Every option of ``poppy-ctrl view``, ``simulate`` and ``demo`` with bad values, case by case (subprocesses).
+"""Every option of ``poppy-ctrl view``, ``simulate`` and ``demo`` with bad values, case by case.
 
 Wrong type, out of range, NaN, inf, 1e308, a missing file, a directory, a device, a pipe, a non-UTF-8 file,
 an empty name, an output that is the input or another output, an output that cannot be written: each gives
 exit 2 and exactly one line on stderr naming the bad value and what is allowed, no traceback, and leaves
 the folder as it was (no output, no temporary file, the inputs unchanged).
+
+The cases run the command in-process (the ``cli`` fixture: ``poppy_ctrl.cli.main``, stderr captured at the file
+descriptor); a few of them also through the installed program, a subprocess, for the real process's exit
+code and stderr.
 """
 
 from __future__ import annotations
@@ -21,14 +25,15 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def made(tmp_path_factory):
-    """A swing CSV and a walk CSV written by the project's own commands (once for the module)."""
+    """A swing CSV and a walk CSV written by the project's own commands (once for the module, in-process)."""
+    from poppy_ctrl.cli import main
+
     d = tmp_path_factory.mktemp("made")
     for argv in (
         ["swing", "--out", str(d / "swing.csv")],
         ["walk", str(ROOT / "tasks" / "walk_in_place_paper.toml"), "--out", str(d / "walk.csv")],
     ):
-        p = subprocess.run([EXE, *argv], capture_output=True, text=True, timeout=300)
-        assert p.returncode == 0, p.stderr
+        assert main(argv) == 0, argv
     return {name: (d / name).read_bytes() for name in ("swing.csv", "walk.csv")}
 
 
@@ -165,13 +170,38 @@ CASES = (
 )
 
 
-@pytest.mark.parametrize(("command", "argv", "named"), CASES, ids=[f"{c}:{' '.join(a)}" for c, a, _ in CASES])
-def test_a_bad_option_is_one_line_exit_2_and_nothing_written(folder, command, argv, named):
-    before = snapshot(folder)
-    p = subprocess.run([EXE, command, *argv], capture_output=True, text=True, cwd=folder, timeout=120)
+IDS = [f"{c}:{' '.join(a)}" for c, a, _ in CASES]
+# Through the installed program as well: an argparse error and a range check of each command, a pipe, a device.
+SUBPROCESS_IDS = [
+    "view:swing.csv --port abc",
+    "view:swing.csv --html o.html --speed nan",
+    "simulate:fifo.csv --out s.csv",
+    "simulate:walk.csv --out s.csv --push 0,1e308,0,1",
+    "demo:--out /dev/null",
+    "demo:--steps 3",
+]
+
+
+def _check(p, folder, before, named):
     lines = p.stderr.strip().splitlines()
     assert p.returncode == 2, f"exit {p.returncode}: {p.stderr[-1500:]}"
     assert len(lines) == 1 and "Traceback" not in p.stderr, f"stderr is not one line: {p.stderr[-1500:]!r}"
     for text in named:
         assert text in lines[0], f"the message must contain {text!r}: {lines[0]}"
     assert snapshot(folder) == before, "nothing written, nothing changed"
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize(("command", "argv", "named"), CASES, ids=IDS)
+def test_a_bad_option_is_one_line_exit_2_and_nothing_written(folder, cli, command, argv, named):
+    before = snapshot(folder)
+    _check(cli([command, *argv], cwd=folder), folder, before, named)
+
+
+@pytest.mark.parametrize(
+    ("command", "argv", "named"), [CASES[IDS.index(i)] for i in SUBPROCESS_IDS], ids=SUBPROCESS_IDS
+)
+def test_a_bad_option_through_the_installed_program(folder, command, argv, named):
+    before = snapshot(folder)
+    p = subprocess.run([EXE, command, *argv], capture_output=True, text=True, cwd=folder, timeout=120)
+    _check(p, folder, before, named)

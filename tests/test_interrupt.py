@@ -105,11 +105,24 @@ def test_ctrl_c_inside_casadi_exits_130_at_once_with_nothing_written(tmp_path, w
     assert list(tmp_path.iterdir()) == [], "nothing written, no temporary file left"
 
 
+# The program as the entry point runs it, with a line on stdout just before main(): the moments are counted
+# from there, not from the process's start (the interpreter's own start-up, before any of the program's code,
+# took over 0.6 s on the loaded 2-core machine, and a SIGINT there ends it with "Fatal Python error").
+AT_MAIN = r"""
+import sys
+from poppy_ctrl.cli import main
+
+print("main", flush=True)
+sys.exit(main(sys.argv[1:]))
+"""
+
+
 def test_ctrl_c_during_the_normal_python_path_still_exits_130(tmp_path):
     """SIGINT while the command runs Python code (endpoint IK, checks) is honoured as before."""
     p = subprocess.Popen(
-        [sys.executable, "-m", "poppy_ctrl", *SWING], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+        [sys.executable, "-c", AT_MAIN, *SWING], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE
     )
+    assert p.stdout.readline() == b"main\n"
     time.sleep(1.0)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
@@ -170,12 +183,13 @@ def test_ctrl_c_at_any_moment_of_the_start_exits_130(tmp_path):
     """SIGINT at moments spread over the libraries' import and the first solves: always 130, one line,
     nothing written (before, one moment in ~15 ended by SIGINT or SIGABRT, or with a traceback)."""
     outcomes = []
-    for i, delay in enumerate(np.linspace(0.3, 1.8, 6)):
+    for i, delay in enumerate(np.linspace(0.05, 1.55, 6)):
         folder = tmp_path / str(i)
         folder.mkdir()
         p = subprocess.Popen(
-            [sys.executable, "-m", "poppy_ctrl", *SWING], cwd=folder, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+            [sys.executable, "-c", AT_MAIN, *SWING], cwd=folder, stdout=subprocess.PIPE, stderr=subprocess.PIPE
         )
+        assert p.stdout.readline() == b"main\n"
         time.sleep(delay)
         p.send_signal(signal.SIGINT)
         _, err = p.communicate(timeout=60)
