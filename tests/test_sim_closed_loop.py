@@ -137,9 +137,9 @@ def _run(*argv):
         (["--loop", "ajar"], "invalid choice"),
     ],
 )
-def test_cli_bad_closed_loop_options_exit_2_with_one_line_and_no_output(tmp_path, in_place_paper, extra, needle):
+def test_cli_bad_closed_loop_options_exit_2_with_one_line_and_no_output(tmp_path, in_place_paper, extra, needle, cli):
     out, rep = tmp_path / "sim.csv", tmp_path / "rep.json"
-    r = _run(str(in_place_paper), "--out", str(out), "--report", str(rep), *extra)
+    r = cli(["simulate", in_place_paper, "--out", out, "--report", rep, *extra], cwd=ROOT)  # in-process
     assert r.returncode == 2, r.stderr
     assert r.stderr.count("\n") == 1 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert not out.exists() and not rep.exists()

@@ -252,9 +252,9 @@ def test_cli_html(walk_csv, tmp_path, no_leaks):
         (["--port", "7000"], "--port"),  # --port is for the live viewer only
     ],
 )
-def test_cli_bad_options_exit_2_without_output(walk_csv, tmp_path, args, message):
+def test_cli_bad_options_exit_2_without_output(walk_csv, tmp_path, args, message, cli):
     out = tmp_path / "w.html"
-    r = _cli("view", walk_csv, "--html", out, *args)
+    r = cli(["view", walk_csv, "--html", out, *args], cwd=ROOT)  # in-process
     assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and not out.exists()
 
@@ -267,10 +267,10 @@ def test_cli_real_model_swing(tmp_path):
     assert (tmp_path / "s.html").is_file()
 
 
-def test_cli_unknown_file_exits_2_naming_the_missing_columns(tmp_path):
+def test_cli_unknown_file_exits_2_naming_the_missing_columns(tmp_path, cli):
     bad = tmp_path / "x.csv"
     bad.write_text("t,foot_x,foot_y\n0,0,0\n")
-    r = _cli("view", bad, "--html", tmp_path / "x.html")
+    r = cli(["view", bad, "--html", tmp_path / "x.html"], cwd=ROOT)  # in-process
     assert r.returncode == 2 and "foot_z" in r.stderr and not (tmp_path / "x.html").exists()
 
 
