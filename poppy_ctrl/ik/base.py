@@ -62,6 +62,49 @@ class IKResult:
     extra: dict = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class BatchResult:
+    """Outcome of :meth:`IKSolver.solve_batch` on N targets (one entry per target, in order).
+
+    Attributes:
+        q: final configurations, shape (N, n), radians, chain order; every row inside the joint limits.
+        converged: shape (N,), bool: ``error_m <= tol``.
+        error_m: final tip-to-target distances [m], shape (N,).
+        iterations: updates applied per target, shape (N,), int.
+        restarts: restarts used per target, shape (N,), int.
+        time_s: wall time per target [s], shape (N,): targets solved together share their call's time equally.
+        solver: the solver's registry name; joint_names: chain joint names.
+    """
+
+    q: np.ndarray
+    converged: np.ndarray
+    error_m: np.ndarray
+    iterations: np.ndarray
+    restarts: np.ndarray
+    time_s: np.ndarray
+    solver: str
+    joint_names: tuple[str, ...]
+
+    def __len__(self) -> int:
+        return len(self.converged)
+
+
+def check_targets(targets) -> np.ndarray:
+    """Finite targets [m] as an array of shape (N, 3), or :class:`InvalidInput` naming the first bad row."""
+    try:
+        arr = None if isinstance(targets, str) else np.asarray(targets, dtype=float)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.ndim != 2 or arr.shape[1] != 3:
+        shape = None if arr is None else arr.shape
+        raise InvalidInput(f"targets (shape {shape}) must be an array of shape (N, 3): rows x, y, z in metres")
+    bad = ~np.isfinite(arr).all(axis=1) | (np.abs(np.nan_to_num(arr, nan=0.0)).max(axis=1, initial=0.0) > MAX_TARGET)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        check_target(arr[i].copy())  # raises the single-target message
+    return arr
+
+
 def check_target(target) -> np.ndarray:
     """A finite 3-vector [m], or :class:`InvalidInput` naming the bad value."""
     if type(target) is np.ndarray and target.dtype == np.float64 and target.shape == (3,):
@@ -128,11 +171,12 @@ class PathRecorder:
     :func:`limit_bounds` returns); solvers pass them precomputed since this check runs every iteration.
     """
 
-    __slots__ = ("_hi", "_lo", "chain", "qs", "tips")
+    __slots__ = ("_hi", "_hi_a", "_lo", "_lo_a", "chain", "qs", "tips")
 
     def __init__(self, chain: Chain, q0: np.ndarray, tip0: np.ndarray, bounds: tuple[list, list] | None = None):
         self.chain = chain
         self._lo, self._hi = limit_bounds(chain) if bounds is None else bounds
+        self._lo_a = self._hi_a = None
         self.qs = [q0.copy()]
         self.tips = [tip0.copy()]
 
@@ -147,6 +191,20 @@ class PathRecorder:
                 )
         self.qs.append(q.copy())
         self.tips.append(tip.copy())
+
+    def add_many(self, qs: np.ndarray, tips: np.ndarray) -> None:
+        """:meth:`add` for several iterates at once: ``qs`` (m, n), ``tips`` (m, 3)."""
+        if self._lo_a is None:
+            self._lo_a, self._hi_a = np.asarray(self._lo), np.asarray(self._hi)
+        lo, hi = self._lo_a, self._hi_a
+        if not ((qs >= lo).all() and (qs <= hi).all()):  # a NaN fails too
+            bad = qs[~((qs >= lo) & (qs <= hi)).all(axis=1)][0]
+            raise JointLimitViolation(
+                f"internal error: iterate {bad.tolist()} leaves the limits "
+                f"[{self.chain.lower.tolist()}, {self.chain.upper.tolist()}]"
+            )
+        self.qs.extend(qs.copy())
+        self.tips.extend(tips.copy())
 
     @property
     def iterations(self) -> int:
@@ -188,16 +246,7 @@ class IKSolver(ABC):
     def solve(self, target, q0=None) -> IKResult:
         """Solve for the tip position ``target`` [m, base frame] from ``q0`` (default: zero pose)."""
         target = check_target(target)
-        if q0 is None:
-            q0 = self._neutral
-        else:
-            q0 = self.chain.check_q(q0)
-            if not self.chain.within_limits(q0, LIMIT_TOL):
-                raise InvalidInput(
-                    f"start configuration {q0.tolist()} is outside the joint limits "
-                    f"[{self.chain.lower.tolist()}, {self.chain.upper.tolist()}]"
-                )
-            q0 = self.chain.clamp(q0)
+        q0 = self._check_q0(q0)
         t0 = time.perf_counter()
         rec = PathRecorder(self.chain, q0, self.chain.fk(q0), self._bounds)
         goal = self._proxy(target)
@@ -234,6 +283,32 @@ class IKSolver(ABC):
             extra=extra,
         )
 
+    def _check_q0(self, q0) -> np.ndarray:
+        if q0 is None:
+            return self._neutral
+        q0 = self.chain.check_q(q0)
+        if not self.chain.within_limits(q0, LIMIT_TOL):
+            raise InvalidInput(
+                f"start configuration {q0.tolist()} is outside the joint limits "
+                f"[{self.chain.lower.tolist()}, {self.chain.upper.tolist()}]"
+            )
+        return self.chain.clamp(q0)
+
+    def solve_batch(self, targets, q0=None) -> BatchResult:
+        """Solve every row of ``targets`` (N, 3) [m, base frame] from ``q0`` (default: zero pose).
+
+        Each target gets what :meth:`solve` would give it (the same guarantees: every configuration within
+        the limits, ``converged`` iff within ``tol``). This generic version calls :meth:`solve` per target;
+        solvers with a vectorised path override it.
+        """
+        targets = check_targets(targets)
+        q0 = self._check_q0(q0)
+        n = len(targets)
+        out = _BatchArrays(n, self.chain.n)
+        for i, t in enumerate(targets):
+            out.put(i, self.solve(t, q0))
+        return out.result(self)
+
     @abstractmethod
     def _solve(self, target: np.ndarray, q0: np.ndarray, rec: PathRecorder) -> tuple[str, int, dict]:
         """Iterate from ``q0``, calling ``rec.add(q, tip)`` after every update.
@@ -241,3 +316,38 @@ class IKSolver(ABC):
         Returns (status, restarts, extra). The final configuration is the last one recorded; a solver
         that restarts must record its best configuration last.
         """
+
+
+class _BatchArrays:
+    """Preallocated arrays of a :class:`BatchResult` being filled."""
+
+    def __init__(self, n: int, n_joints: int):
+        self.q = np.empty((n, n_joints))
+        self.converged = np.zeros(n, dtype=bool)
+        self.error_m = np.empty(n)
+        self.iterations = np.zeros(n, dtype=np.int64)
+        self.restarts = np.zeros(n, dtype=np.int64)
+        self.time_s = np.empty(n)
+
+    def put(self, i: int, r: IKResult) -> None:
+        self.q[i] = r.q
+        self.converged[i] = r.converged
+        self.error_m[i] = r.error_m
+        self.iterations[i] = r.iterations
+        self.restarts[i] = r.restarts
+        self.time_s[i] = r.time_s
+
+    def result(self, solver: IKSolver) -> BatchResult:
+        lo, hi = solver._bounds
+        if not ((self.q >= np.asarray(lo)).all() and (self.q <= np.asarray(hi)).all()):
+            raise JointLimitViolation(f"internal error: {solver.name} returned a configuration outside the limits")
+        return BatchResult(
+            q=self.q,
+            converged=self.converged,
+            error_m=self.error_m,
+            iterations=self.iterations,
+            restarts=self.restarts,
+            time_s=self.time_s,
+            solver=solver.name,
+            joint_names=tuple(solver.chain.joint_names),
+        )

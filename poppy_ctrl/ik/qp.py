@@ -29,8 +29,19 @@ import time
 
 import numpy as np
 
-from poppy_ctrl.exceptions import InvalidInput, SolverFailed
-from poppy_ctrl.ik.base import IKSolver, PathRecorder, check_nonnegative, check_positive
+from poppy_ctrl.exceptions import InvalidInput, JointLimitViolation, SolverFailed
+from poppy_ctrl.ik.base import (
+    BatchResult,
+    IKResult,
+    IKSolver,
+    PathRecorder,
+    _BatchArrays,
+    check_nonnegative,
+    check_positive,
+    check_target,
+    check_targets,
+    distance,
+)
 from poppy_ctrl.ik.limits import Limit, check_dt, default_limits, limit_box
 from poppy_ctrl.ik.tasks import ChainState, KinematicState, PositionTask, Task
 from poppy_ctrl.kinematics.robot import Chain
@@ -57,7 +68,9 @@ AGREE_MIN_DIST = 0.02
 MU_MAX = 1e12  # relative LM damping beyond which no descent step exists (a stall)
 MU_STALL = 1e6  # above this, a backend failure is taken as a stall (steps are ~1e-6 of Gauss-Newton's)
 MU_MIN = 1e-10  # floor of the relative LM damping: keeps the QP Hessian well conditioned for every backend
+BATCH_CHUNK = 65536  # targets per chunk of QPSolver.solve_batch (bounds its working memory)
 SEED_POOL = 256  # in-limit configurations (and their tips) the restarts are drawn from, nearest tip first
+CONVERGED_ = 1.0  # poppy_ctrl.ik.compiled.CONVERGED (that module imports CasADi: loaded only when used)
 
 
 class IKProblemBuilder:
@@ -136,7 +149,13 @@ class QPSolver(IKSolver):
     """Tip-position IK by sequential QPs with adaptive (Levenberg-Marquardt) damping and restarts.
 
     Options (besides ``tol`` [m] and ``max_iter``, the total QP-solve budget over all restarts):
-        backend: QP backend name (``poppy_ctrl.qp.available_backends()``; default ``"proxsuite"``).
+        compiled: ``None`` (default) runs the compiled iteration (:mod:`poppy_ctrl.ik.compiled`) whenever the
+            formulation allows it (the position task alone, no ``dt``, no ``backend`` given) and the general QP
+            path otherwise; ``True`` requires it (:class:`InvalidInput` saying why not); ``False`` never.
+            Both follow the same restarts and budgets; the compiled one's box step is an active-set
+            solve with a fixed number of passes, clipped into the limits.
+        backend: QP backend name of the general path (``poppy_ctrl.qp.available_backends()``; default
+            ``"proxsuite"``); giving one selects the general path unless ``compiled=True`` is refused.
         backend_settings: dict forwarded to the backend (e.g. ``{"eps_abs": 1e-10}``).
         weight: weight of the tip-position task [cost / m^2] (default 1).
         tasks: extra soft tasks on the chain (orientation, posture, ...). They choose among the
@@ -161,7 +180,8 @@ class QPSolver(IKSolver):
         *,
         tol: float | None = None,
         max_iter: int | None = None,
-        backend: str = "proxsuite",
+        compiled: bool | None = None,
+        backend: str | None = None,
         backend_settings: dict | None = None,
         weight: float = 1.0,
         tasks=None,
@@ -177,7 +197,10 @@ class QPSolver(IKSolver):
         super().__init__(chain, tol=tol, max_iter=max_iter)
         if backend_settings is not None and not isinstance(backend_settings, dict):
             raise InvalidInput(f"backend_settings = {backend_settings!r} must be a dict of backend options")
-        self.backend_name = backend
+        if compiled not in (None, True, False):
+            raise InvalidInput(f"compiled = {compiled!r} must be None (automatic), True or False")
+        explicit_backend = backend is not None or backend_settings is not None
+        backend = "proxsuite" if backend is None else backend
         self.backend = make_backend(backend, **(backend_settings or {}))
         self.damping = check_nonnegative("damping", damping)
         self.lm_damping = check_nonnegative("lm_damping", lm_damping)
@@ -206,6 +229,34 @@ class QPSolver(IKSolver):
         )
         self.seed_tips = np.array([chain.fk(q) for q in self.seed_pool]).reshape(-1, 3)
         self.middle = 0.5 * (chain.lower + chain.upper)
+        self.compiled = None  # poppy_ctrl.ik.compiled.CompiledIK when the compiled iteration is used
+        why_not = [
+            why
+            for why, bad in (
+                ("extra tasks are given", bool(self.extra_tasks)),
+                ("dt (velocity limits) is given", self.dt is not None),
+                ("a backend is given", explicit_backend and compiled is None),
+                ("compiled=False", compiled is False),
+            )
+            if bad
+        ]
+        if not why_not:
+            from poppy_ctrl.exceptions import ModelLoadError
+            from poppy_ctrl.ik.compiled import CompiledIK
+
+            try:
+                self.compiled = CompiledIK(chain)
+            except ModelLoadError as e:
+                why_not.append(str(e))
+            else:
+                # prm = [tol^2, evaluation limit (set per local solve), damping]; x = [q, mu, nu, status, ...]
+                self._prm = np.array([self.tol * self.tol, 0.0, self.damping])
+                self._x0 = np.concatenate([np.zeros(chain.n), [self.lm_damping, 2.0, 0.0, 0.0, 0.0]])
+                self._bounds_a = np.asarray(self._bounds[0]), np.asarray(self._bounds[1])
+                self._joint_names = tuple(chain.joint_names)
+        if compiled is True and self.compiled is None:
+            raise InvalidInput(f"compiled=True is not possible here: {'; '.join(why_not)}; use compiled=None")
+        self.backend_name = "compiled" if self.compiled is not None else backend
 
     # ----------------------------------------------------------------- one local solve
     def _local(self, q: np.ndarray, rec: PathRecorder, budget: list[int], deadline: float | None, best: list):
@@ -215,6 +266,8 @@ class QPSolver(IKSolver):
 
         ``budget`` = [QP solves left] and ``best`` = [squared error, q, tip] are updated in place.
         """
+        if self.compiled is not None:
+            return self._local_compiled(q, rec, budget, deadline, best)
         st, tasks, builder, backend = self.state, self.tasks, self.builder, self.backend
         lower, upper = self.chain.lower, self.chain.upper
         target = self.position_task.target
@@ -282,6 +335,171 @@ class QPSolver(IKSolver):
                 nu *= 2.0
                 if mu_rel > MU_MAX:
                     return "stalled", p_err2
+
+    def solve(self, target, q0=None) -> IKResult:
+        """:meth:`IKSolver.solve`; with the compiled iteration, a target met by the first call of it (most
+        reachable ones: K = 8 iterations) is answered without the restart machinery, with the same result."""
+        if self.compiled is None:
+            return super().solve(target, q0)
+        t0 = time.perf_counter()
+        target = check_target(target)
+        q = self._check_q0(q0)
+        c = self._far_centre
+        if math.hypot(target[0] - c[0], target[1] - c[1], target[2] - c[2]) > self._far_radius:
+            return super().solve(target, q0)
+        n = self.chain.n
+        prm = self._prm
+        prm[1] = min(self.local_max_iter, self.max_iter)
+        x = self._x0.copy()
+        x[:n] = q
+        X, T, p0 = self.compiled.run_path(x, target, prm)
+        k = int(X[n + 4, -1])
+        if X[n + 2, -1] != CONVERGED_ or X[n + 3, -1] != k:  # not converged, or a rejected step: the general way
+            return super().solve(target, q0)
+        q_path = np.concatenate([q[None, :], X[:n, :k].T])
+        lo, hi = self._bounds_a
+        if not ((q_path >= lo).all() and (q_path <= hi).all()):
+            raise JointLimitViolation(f"internal error: an iterate of {q_path.tolist()} leaves the limits")
+        tip_path = np.concatenate([p0[None, :], T[:, :k].T])
+        err = distance(tip_path[-1], target)
+        if err > self.tol:
+            return super().solve(target, q0)
+        return IKResult(
+            q=q_path[-1],
+            converged=True,
+            iterations=k,
+            error_m=err,
+            tip_path=tip_path,
+            q_path=q_path,
+            time_s=time.perf_counter() - t0,
+            solver=self.name,
+            joint_names=self._joint_names,
+            target=target,
+            restarts=0,
+            status="converged",
+            extra={"qp_solves": k, "backend": "compiled", "local_ends_m": [err]},
+        )
+
+    def _local_compiled(self, q: np.ndarray, rec: PathRecorder, budget: list[int], deadline: float | None, best: list):
+        """:meth:`_local` by the compiled iteration: the same statuses, budgets and path records."""
+        from poppy_ctrl.ik.compiled import AT_LIMIT, CONVERGED, RUNNING, STALLED
+
+        n = self.chain.n
+        target = self.position_task.target
+        prm = self._prm
+        prm[1] = min(self.local_max_iter, budget[0])
+        x = self._x0.copy()
+        x[:n] = q
+        tip = None
+        while True:
+            X, T, _ = self.compiled.run_path(x, target, prm)  # buffers, overwritten by the next call
+            acc0, acc1 = x[n + 4], X[n + 4, -1]
+            if acc1 > acc0:
+                k = int(acc1 - acc0)
+                if X[n + 3, -1] - x[n + 3] == k:  # no rejected step: the accepted ones are the first k
+                    rec.add_many(X[:n, :k].T, T[:, :k].T)
+                else:
+                    steps = np.flatnonzero(np.diff(X[n + 4], prepend=acc0) > 0)
+                    rec.add_many(X[:n, steps].T, T[:, steps].T)
+                tip = rec.tips[-1]
+            x = X[:, -1].copy()
+            if x[n + 2] != RUNNING or (deadline is not None and time.perf_counter() > deadline):
+                break
+        budget[0] -= int(x[n + 3])
+        status = x[n + 2]
+        q_end = x[:n]
+        if tip is None:  # no step accepted: the attempt ends where it started
+            tip = rec.tips[-1]
+            err2 = float((tip - target) @ (tip - target))
+        else:
+            err2 = float((tip - target) @ (tip - target))
+            if err2 < best[0]:
+                best[:] = [err2, q_end.copy(), tip]
+        if status == CONVERGED:
+            return "converged", err2
+        if status == STALLED:
+            return "stalled", err2
+        if status == AT_LIMIT:
+            return ("budget" if budget[0] <= 0 else "stalled"), err2
+        return "budget", err2  # the wall-time deadline
+
+    def solve_batch(self, targets, q0=None, chunk: int = BATCH_CHUNK) -> BatchResult:
+        """:meth:`IKSolver.solve_batch`, vectorised by the compiled iteration when it is in use.
+
+        The local solves run in the mapped compiled function, ``chunk`` targets at a time (the working memory
+        is bounded by the chunk, plus the (N, n) result), with the restarts of :meth:`solve` (the middle of
+        the ranges, then the pool's configurations nearest the target first) as long as no restart-ending
+        rule can apply (fewer local solves than ``agree``); a target still unsolved then (and a far target)
+        is solved by :meth:`solve` itself. Each target gets what :meth:`solve` gives it.
+        """
+        if self.compiled is None:
+            return super().solve_batch(targets, q0)
+        from poppy_ctrl.ik.compiled import BATCH, CONVERGED, RUNNING
+
+        chunk = check_positive("chunk", chunk, integer=True)
+        targets = check_targets(targets)
+        q0 = self._check_q0(q0)
+        n, N = self.chain.n, len(targets)
+        out = _BatchArrays(N, n)
+        base = np.array([self.tol * self.tol, 0.0, self.damping])
+        x0 = np.concatenate([q0, [self.lm_damping, 2.0, RUNNING, 0.0, 0.0]])
+        for start in range(0, N, chunk):
+            t0 = time.perf_counter()
+            T = targets[start : start + chunk]
+            m = len(T)
+            near = np.linalg.norm(T - self._far_centre, axis=1) <= self._far_radius
+            X = np.repeat(x0[None, :], m, axis=0)  # states, one row per target
+            P = np.repeat(base[None, :], m, axis=0)
+            tips = np.empty((m, 3))
+            used = np.zeros(m)  # evaluations spent (the max_iter budget)
+            steps = np.zeros(m)  # iterations recorded: accepted steps and restart jumps
+            restarts = np.zeros(m, dtype=np.int64)
+            done = np.zeros(m, dtype=bool)
+            todo = np.flatnonzero(near)
+            orders: dict[int, np.ndarray] = {}
+            P[:, 1] = min(self.local_max_iter, self.max_iter)
+            while todo.size:
+                active = todo
+                while active.size:
+                    for k in range(0, active.size, BATCH):
+                        idx = active[k : k + BATCH]
+                        Y = self.compiled.run_batch(X[idx], T[idx], P[idx])
+                        X[idx] = Y[:, : n + 5]
+                        tips[idx] = Y[:, n + 5 :]
+                    active = active[X[active, n + 2] == RUNNING]
+                used[todo] += X[todo, n + 3]
+                steps[todo] += X[todo, n + 4]
+                conv = X[todo, n + 2] == CONVERGED
+                done[todo[conv]] = True
+                left = self.max_iter - used[todo]
+                # A restart as solve() makes it; other ends (no budget, restart rules) are left to solve().
+                again = ~conv & (restarts[todo] < self.max_restarts) & (left > 0) & (restarts[todo] + 1 < self.agree)
+                todo = todo[again]
+                for i in todo.tolist():
+                    r = int(restarts[i])
+                    if r == 0:
+                        seed = self.middle
+                        orders[i] = np.argsort(np.sum((self.seed_tips - T[i]) ** 2, axis=1), kind="stable")
+                    else:
+                        seed = self.seed_pool[orders[i][r - 1]]
+                    X[i, :n] = seed
+                X[todo, n:] = x0[n:]
+                P[todo, 1] = np.minimum(self.local_max_iter, self.max_iter - used[todo])
+                restarts[todo] += 1
+                steps[todo] += 1
+            sl = slice(start, start + m)
+            out.q[sl] = X[:, :n]
+            out.iterations[sl] = steps
+            out.restarts[sl] = restarts
+            out.error_m[sl] = np.linalg.norm(tips - T, axis=1)
+            out.converged[sl] = done & (out.error_m[sl] <= self.tol)
+            share = (time.perf_counter() - t0) / m
+            out.time_s[sl] = share
+            for i in np.flatnonzero(~out.converged[sl]):
+                r = self.solve(T[i], q0)
+                out.put(start + int(i), r)
+                out.time_s[start + int(i)] = r.time_s + share
+        return out.result(self)
 
     def _solve(self, target: np.ndarray, q0: np.ndarray, rec: PathRecorder):
         self.position_task.target = target  # validated by IKSolver.solve

@@ -199,36 +199,6 @@ class _Kinematics:
         return c, J
 
 
-def _cholesky_solve(H, g):
-    """x = H^-1 g for a symmetric positive-definite SX matrix (an L L^T factorisation written out)."""
-    n = H.shape[0]
-    L = [[None] * n for _ in range(n)]
-    for j in range(n):
-        s = H[j, j]
-        for k in range(j):
-            s = s - L[j][k] * L[j][k]
-        L[j][j] = ca.sqrt(s)
-        inv = 1.0 / L[j][j]
-        for i in range(j + 1, n):
-            s = H[i, j]
-            for k in range(j):
-                s = s - L[i][k] * L[j][k]
-            L[i][j] = s * inv
-    y = [None] * n
-    for i in range(n):
-        s = g[i]
-        for k in range(i):
-            s = s - L[i][k] * y[k]
-        y[i] = s / L[i][i]
-    x = [None] * n
-    for i in reversed(range(n)):
-        s = y[i]
-        for k in range(i + 1, n):
-            s = s - L[k][i] * x[k]
-        x[i] = s / L[i][i]
-    return ca.vertcat(*x)
-
-
 def _integrate(model, q, dq, lo, hi):
     """Pinocchio's integrate for a free-flyer root and revolute joints, the joints clipped to [lo, hi]."""
     iq, iv = model.joints[1].idx_q, model.joints[1].idx_v
@@ -298,7 +268,7 @@ def build_tick_function(model, sole_fids, pelvis_fid, sqrt_posture: np.ndarray, 
     g = A.T @ b
     g[6:] = g[6:] + ca.DM(sqrt_posture) * r_post
     H = ca.triu(H) + ca.triu(H, False).T  # symmetric by construction (only the upper half computed)
-    dq = -_cholesky_solve(H, g)
+    dq = -codegen.cholesky_solve(H, g)
     lo, hi = p[lay["lo"]], p[lay["hi"]]
     lb, ub = ca.fmin(lo - qj, 0.0), ca.fmax(hi - qj, 0.0)
     dqj = dq[6:]
