@@ -43,8 +43,8 @@ from poppy_ctrl import codegen
 from poppy_ctrl.kinematics.robot import Chain
 
 STEPS = 8  # LM iterations per call of the serial function (median solve: 6)
-BATCH_STEPS = 4  # LM iterations per call of the batch function (finished targets leave between calls)
-BATCH = 256  # targets per call of the mapped batch function
+BATCH_STEPS = 8  # LM iterations per call of the batch function (finished targets leave between calls)
+BATCH = 128  # targets per call of the mapped batch function
 PASSES = 3  # active-set passes on the joint box after the unconstrained step
 RUNNING, CONVERGED, AT_LIMIT, STALLED = 0.0, 1.0, 2.0, 3.0
 MU_MAX = 1e12  # as poppy_ctrl.ik.qp: relative damping beyond which no descent step exists (a stall)
@@ -52,11 +52,9 @@ MU_MIN = 1e-10  # floor of the relative damping
 SMALL_DECREASE = 1e-9  # a decrease below this fraction of the cost ends the local solve (stalled)
 
 
-def _box_step(H, g, d, lb, ub):
-    """An approximate minimiser of 1/2 s^T (2H + 2dI) s + 2 g^T s over lb <= s <= ub (SX), inside the box."""
-    n = H.shape[0]
-    A = H + d * ca.SX.eye(n)
-    s = codegen.cholesky_solve(A, -g)
+def _box_passes(A, g, lb, ub, s):
+    """From the unconstrained step ``s = -A^-1 g``, :data:`PASSES` active-set passes on ``lb <= s <= ub`` (SX),
+    clipped into the box (an approximate minimiser of ``s^T A s / 2 + g^T s`` there)."""
     fixed_lo = s < lb  # 1 where the joint is held at its lower bound
     fixed_hi = s > ub
     for _ in range(PASSES):
@@ -107,30 +105,50 @@ def tip_and_jacobian(chain: Chain, q):
 
 
 def iteration_function(chain: Chain) -> ca.Function:
-    """One LM iteration ``(x, target, prm) -> (x_next, tip)`` on the chain's tip position (SX graph)."""
+    """One LM iteration ``(x, target, prm) -> (x_next, tip)`` on the chain's tip position.
+
+    Three SX graphs joined by an MX conditional: the model and its unconstrained step; the active-set passes,
+    evaluated only when that step leaves the box (most iterations skip them); the step's acceptance.
+    """
     n = chain.n
     qs = ca.SX.sym("q", n)
     p_sym, J_sym = tip_and_jacobian(chain, qs)
     fk = ca.Function("fk", [qs], [p_sym])
     fkj = ca.Function("fkj", [qs], [p_sym, J_sym])
+    lo, hi = ca.DM(chain.lower), ca.DM(chain.upper)
+
+    # 1. The model at q: A = J^T J + d I, g = J^T r, the unconstrained step and whether it leaves the box.
     x = ca.SX.sym("x", n + 5)
     target = ca.SX.sym("target", 3)
     prm = ca.SX.sym("prm", 3)
-    tol2, limit, damping = prm[0], prm[1], prm[2]
-    q, mu, nu, status, evals, accepted = x[:n], x[n], x[n + 1], x[n + 2], x[n + 3], x[n + 4]
-    lo, hi = ca.DM(chain.lower), ca.DM(chain.upper)
-
+    q, mu = x[:n], x[n]
     p, J = fkj(q)
     r = p - target
-    cost = ca.dot(r, r)
     H = J.T @ J
     g = J.T @ r
-    diag_max = ca.mmax(ca.diag(H))
-    d = damping + mu * ca.fmax(diag_max, 1e-12)
-    s = _box_step(H, g, d, lo - q, hi - q)
+    d = prm[2] + mu * ca.fmax(ca.mmax(ca.diag(H)), 1e-12)
+    A = H + d * ca.SX.eye(n)
+    s0 = codegen.cholesky_solve(A, -g)
+    lb, ub = lo - q, hi - q
+    leaves = ca.logic_or(ca.mmax(s0 - ub) > 0, ca.mmax(lb - s0) > 0)
+    model = ca.Function("ik_model", [x, target, prm], [A, g, lb, ub, s0, leaves, p, ca.dot(r, r)])
+
+    # 2. The active-set passes.
+    As, gs, lbs, ubs, ss = (ca.SX.sym(k, *shape) for k, shape in
+                            (("A", (n, n)), ("g", (n, 1)), ("lb", (n, 1)), ("ub", (n, 1)), ("s", (n, 1))))  # fmt: skip
+    passes = ca.Function("ik_box_passes", [As, gs, lbs, ubs, ss], [_box_passes(As, gs, lbs, ubs, ss)])
+
+    # 3. The step's acceptance and the next state.
+    s = ca.SX.sym("s", n)
+    pc = ca.SX.sym("p", 3)
+    cost = ca.SX.sym("cost")
+    tol2, limit = prm[0], prm[1]
+    nu, status, evals, accepted = x[n + 1], x[n + 2], x[n + 3], x[n + 4]
+    Hc = J.T @ J  # recomputed from x: cheaper than passing it (the graph shares nothing across functions)
+    gc = J.T @ (p - target)
     q_new = ca.fmin(ca.fmax(q + s, lo), hi)
     step = q_new - q
-    predicted = -ca.dot(2 * g + H @ step, step)
+    predicted = -ca.dot(2 * gc + Hc @ step, step)
     p_new = fk(q_new)
     r_new = p_new - target
     cost_new = ca.dot(r_new, r_new)
@@ -155,8 +173,20 @@ def iteration_function(chain: Chain) -> ca.Function:
     held = ca.vertcat(x[: n + 2], at_start, x[n + 3 :])
     running = ca.logic_and(status == RUNNING, at_start == RUNNING)
     x_next = ca.if_else(running, stepped, ca.if_else(status == RUNNING, held, x))
-    tip = ca.if_else(ca.logic_and(running, ok), p_new, p)
-    return ca.Function("ik_iteration", [x, target, prm], [x_next, tip], ["x", "target", "prm"], ["x_next", "tip"])
+    tip = ca.if_else(ca.logic_and(running, ok), p_new, pc)
+    accept = ca.Function("ik_accept", [x, target, prm, s, pc, cost], [x_next, tip])
+
+    xm = ca.MX.sym("x", n + 5)
+    tm = ca.MX.sym("target", 3)
+    pm = ca.MX.sym("prm", 3)
+    Am, gm, lbm, ubm, s0m, leaves_m, p_m, cost_m = model(xm, tm, pm)
+    sm = ca.if_else(leaves_m, passes(Am, gm, lbm, ubm, s0m), s0m, True)  # short-circuit: one branch runs
+    x_next_m, tip_m = accept(xm, tm, pm, sm, p_m, cost_m)
+    # A finished state (converged, stalled, at its limit: padding columns of the batch too) only gets its tip.
+    out = ca.if_else(xm[n + 2] == RUNNING, ca.vertcat(x_next_m, tip_m), ca.vertcat(xm, fk(xm[:n])), True)
+    return ca.Function(
+        "ik_iteration", [xm, tm, pm], [out[: n + 5], out[n + 5 :]], ["x", "target", "prm"], ["x_next", "tip"]
+    )
 
 
 def _path_function(one: ca.Function, fk: ca.Function, n: int, name: str) -> ca.Function:
