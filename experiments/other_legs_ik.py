@@ -6,15 +6,16 @@
 Legs: the hand-written 6-DOF biped leg with ankle roll (``tests/data/leg6_roll.urdf``, torso -> sole), the
 3-DOF quadruped leg (``tests/data/quad_leg3.urdf``, body -> fl_foot) and Poppy's leg (pelvis -> l_ankle).
 Targets: FK of ``--n`` uniformly random in-limit configurations (seed ``--seed``), so every one is
-reachable. Each solve starts from the zero pose (clipped into the limits). Success: final distance
-<= 1e-5 m. Limit violations: iterates outside the joint limits by more than 1e-9 rad. Prints one table row
-per (leg, solver): success rate, median and worst final error, median wall time, violations.
+reachable. Each solve starts from the zero pose (clipped into the limits); every solver's ``solve_batch``
+solves all the targets (``qp-general`` is our QP IK's general path, ``compiled=False``). Success: final
+distance (Pinocchio's FK) <= 1e-5 m. Limit violations: results outside the joint limits by more than 1e-9 rad
+(the tests check every iterate). Prints one table row per (leg, solver): success rate, median and worst final
+error, median time per target, violations.
 """
 
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
 import numpy as np
@@ -37,17 +38,13 @@ def run(leg: str, solver: str, n: int, seed: int) -> dict:
     robot = RobotModel.default() if path is None else RobotModel.from_urdf(path)
     chain = robot.chain(base, tip)
     rng = np.random.default_rng(seed)
-    targets = [chain.fk(q) for q in chain.random_q(rng, n)]
-    ik = make_solver(solver, chain)
-    errors, times, violations = [], [], 0
-    for t in targets:
-        t0 = time.perf_counter()
-        r = ik.solve(t)
-        times.append(time.perf_counter() - t0)
-        errors.append(float(np.linalg.norm(chain.fk(r.q) - t)))
-        out = np.maximum(chain.lower - r.q_path, r.q_path - chain.upper)
-        violations += int(np.sum(out.max(axis=1) > VIOLATION_TOL))
-    errors = np.array(errors)
+    targets = np.array([chain.fk(q) for q in chain.random_q(rng, n)])
+    ik = make_solver("qp", chain, compiled=False) if solver == "qp-general" else make_solver(solver, chain)
+    b = ik.solve_batch(targets)
+    errors = np.linalg.norm(np.array([chain.fk(q) for q in b.q]) - targets, axis=1)
+    out = np.maximum(chain.lower - b.q, b.q - chain.upper)
+    violations = int(np.sum(out.max(axis=1) > VIOLATION_TOL))
+    times = b.time_s
     return {
         "leg": leg,
         "solver": solver,
@@ -65,7 +62,9 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=1000, help="targets per leg (default 1000)")
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--legs", default=",".join(LEGS), help=f"comma-separated, of {list(LEGS)}")
-    ap.add_argument("--solvers", default="qp,placo", help="comma-separated solver names (default qp,placo)")
+    ap.add_argument(
+        "--solvers", default="qp,qp-general,placo", help="comma-separated solver names (default qp,qp-general,placo)"
+    )
     args = ap.parse_args(argv)
     print(
         "| leg | solver | targets | success (<= 1e-5 m) | median error [m] | worst error [m] | median time [ms] "

@@ -236,3 +236,27 @@ def test_installed_console_script(fk_targets, tmp_path):
     assert header == HEADER and len(rows) == len(pts)
     bad = subprocess.run([*argv[:-4], "--solver", "nope"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "nope" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_targets_are_solved_by_solve_batch(left_leg, tmp_path, capsys, monkeypatch):
+    """The rows are the solver's batch results (one solve_batch call for the whole file)."""
+    from poppy_ctrl.ik.qp import QPSolver
+
+    qs = left_leg.random_q(np.random.default_rng(31), 25)
+    src = write_targets(tmp_path / "t.csv", [left_leg.fk(q) for q in qs])
+    calls = []
+    real = QPSolver.solve_batch
+
+    def counted(self, targets, q0=None, **kw):
+        calls.append(len(targets))
+        return real(self, targets, q0, **kw)
+
+    monkeypatch.setattr(QPSolver, "solve_batch", counted)
+    out = tmp_path / "o.csv"
+    rc, _, err = run_cli(["ik", "--targets", str(src), "--out", str(out)], capsys)
+    assert rc == 0, err
+    assert calls == [25]
+    _, rows = read_rows(out)
+    expected = real(QPSolver(left_leg), np.array([[r["x"], r["y"], r["z"]] for r in rows]))
+    got = np.array([[r[j] for j in JOINTS] for r in rows])
+    assert np.allclose(got, expected.q, atol=1e-12) and all(r["converged"] == 1 for r in rows)

@@ -82,3 +82,15 @@ def test_bad_start_and_chunk_are_typed(leg):
 def test_empty_batch(leg):
     b = make_solver("qp", leg).solve_batch(np.zeros((0, 3)))
     assert b.q.shape == (0, leg.n) and len(b) == 0
+
+
+def test_one_start_per_target(leg):
+    s = make_solver("qp", leg)
+    targets = fk_targets(leg, 20, seed=21)
+    q0s = leg.random_q(np.random.default_rng(22), 20)
+    b = s.solve_batch(targets, q0=q0s)
+    for i, t in enumerate(targets):
+        r = s.solve(t, q0s[i])
+        assert np.array_equal(b.q[i], r.q) and b.iterations[i] == r.iterations
+    with pytest.raises(InvalidInput, match="one per target"):
+        s.solve_batch(targets, q0=q0s[:5])

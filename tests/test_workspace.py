@@ -291,3 +291,11 @@ def test_with_voxels_equals_sampling_at_that_voxel_size(leg):
     assert direct.contains(near).all() and not direct.contains(far).all(), "the probe must hit both answers"
     with pytest.raises(InvalidInput):
         coarse.with_voxels(-1.0)
+
+
+def test_witnesses_for_many_fk_targets(ws, leg):
+    """reach_witness answers FK targets through the IK's batch solve: every one reached, in limits."""
+    targets = np.array([leg.fk(q) for q in leg.random_q(np.random.default_rng(44), 200)])
+    for w in reach_witness(ws, targets):
+        assert w.reached and w.error_m <= 1e-6 and leg.within_limits(w.q, 1e-9)
+        assert np.linalg.norm(leg.fk(w.q) - w.target) <= 1e-6

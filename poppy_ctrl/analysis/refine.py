@@ -92,8 +92,10 @@ def optimized_bounds(ws: Workspace, starts: int = 4) -> Bounds:
 def reach_witness(ws: Workspace, targets, starts: int = 8, tol: float = WITNESS_TOL) -> list[Witness]:
     """For each target (m, 3) or (3,) [m, base frame], the best in-limit configuration found reaching it.
 
-    Bounded least squares (trust region reflective) on ``|fk(q) - target|`` from the configurations of the
-    ``starts`` nearest samples.
+    First our QP IK's batch solve (:meth:`poppy_ctrl.ik.qp.QPSolver.solve_batch`, tolerance ``tol``) from the
+    nearest sample's configuration, for all targets at once; for a target it does not reach, bounded least
+    squares (trust region reflective) on ``|fk(q) - target|`` from the configurations of the ``starts``
+    nearest samples.
     """
     from scipy.optimize import least_squares
 
@@ -105,9 +107,19 @@ def reach_witness(ws: Workspace, targets, starts: int = 8, tol: float = WITNESS_
     chain = ws.chain
     dists, idxs = ws.nearest(pts, k=starts)
     dists, idxs = dists.reshape(len(pts), -1), idxs.reshape(len(pts), -1)
+    from poppy_ctrl.ik import make_solver
+
+    batch = make_solver("qp", chain, tol=tol).solve_batch(pts, q0=ws.configurations[idxs[:, 0]])
     out = []
-    for p, dist, idx in zip(pts, dists, idxs):
+    for p, dist, idx, qb in zip(pts, dists, idxs, batch.q):
+        q = _check_in_limits(ws, qb)
+        err = float(np.linalg.norm(chain.fk(q) - p))
+        if err <= tol:
+            out.append(Witness(p.copy(), True, q, err, float(dist[0])))
+            continue
         best_q, best_err = ws.configurations[idx[0]], float(dist[0])
+        if err < best_err:
+            best_q, best_err = q, err
         for i in idx:
             res = least_squares(
                 lambda q, t=p: chain.fk(q) - t,

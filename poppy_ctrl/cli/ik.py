@@ -2,7 +2,8 @@
 
 Input: a CSV with a header containing ``x,y,z`` (tip targets [m] in the chain's base frame). Output: one
 row per target with ``x,y,z``, one column per chain joint (named by the joint, radians), ``converged``
-(0/1), ``error_m`` (final tip-to-target distance [m]), ``iterations`` and ``time_s``. Every input is
+(0/1), ``error_m`` (final tip-to-target distance [m]), ``iterations`` and ``time_s`` (targets solved together
+by the solver's ``solve_batch`` share their call's time). The targets are solved by ``solve_batch``. Every input is
 validated before any solving, and the output is written atomically at the end, so a bad input or a
 failure never leaves an output file behind.
 """
@@ -105,16 +106,15 @@ def run(args: argparse.Namespace) -> int:
                 f"{np.round(chain.upper, 6).tolist()}] rad of {chain.joint_names}"
             )
 
-    rows, times, n_conv = [], [], 0
-    for target in targets:
-        res = solver.solve(target, q0)
-        if not chain.within_limits(res.q, 1e-9):  # defence in depth: never write an out-of-limit row
-            raise JointLimitViolation(
-                f"internal error: solver {args.solver} returned {res.q.tolist()} outside the limits"
-            )
-        rows.append([*target.tolist(), *res.q.tolist(), int(res.converged), res.error_m, res.iterations, res.time_s])
-        times.append(res.time_s)
-        n_conv += int(res.converged)
+    batch = solver.solve_batch(np.asarray(targets, dtype=float).reshape(-1, 3), q0)
+    if not ((batch.q >= chain.lower - 1e-9).all() and (batch.q <= chain.upper + 1e-9).all()):
+        # defence in depth: never write an out-of-limit row
+        raise JointLimitViolation(f"internal error: solver {args.solver} returned a configuration outside the limits")
+    rows = [
+        [*t.tolist(), *q.tolist(), int(c), e, int(k), ts]
+        for t, q, c, e, k, ts in zip(targets, batch.q, batch.converged, batch.error_m, batch.iterations, batch.time_s)
+    ]
+    times, n_conv = batch.time_s, int(batch.converged.sum())
     header = [*TARGET_COLUMNS, *chain.joint_names, "converged", "error_m", "iterations", "time_s"]
     write_csv(args.out, header, rows)
     if args.summary:

@@ -294,19 +294,29 @@ class IKSolver(ABC):
             )
         return self.chain.clamp(q0)
 
+    def _check_q0s(self, q0, count: int) -> np.ndarray:
+        """Start configurations (count, n): one ``q0`` (n,) for all, or one per target (count, n)."""
+        arr = None if q0 is None or isinstance(q0, str) else np.asarray(q0, dtype=float)
+        if arr is None or arr.ndim != 2:
+            return np.broadcast_to(self._check_q0(q0), (count, self.chain.n))  # a view: no (count, n) copy
+        if arr.shape != (count, self.chain.n):
+            raise InvalidInput(f"q0 has shape {arr.shape}; give one start ({self.chain.n},) or one per target "
+                               f"({count}, {self.chain.n})")  # fmt: skip
+        return np.array([self._check_q0(q) for q in arr]).reshape(count, self.chain.n)
+
     def solve_batch(self, targets, q0=None) -> BatchResult:
-        """Solve every row of ``targets`` (N, 3) [m, base frame] from ``q0`` (default: zero pose).
+        """Solve every row of ``targets`` (N, 3) [m, base frame] from ``q0``: the zero pose (default), one start
+        (n,) for all, or one start per target (N, n).
 
         Each target gets what :meth:`solve` would give it (the same guarantees: every configuration within
         the limits, ``converged`` iff within ``tol``). This generic version calls :meth:`solve` per target;
         solvers with a vectorised path override it.
         """
         targets = check_targets(targets)
-        q0 = self._check_q0(q0)
-        n = len(targets)
-        out = _BatchArrays(n, self.chain.n)
+        q0s = self._check_q0s(q0, len(targets))
+        out = _BatchArrays(len(targets), self.chain.n)
         for i, t in enumerate(targets):
-            out.put(i, self.solve(t, q0))
+            out.put(i, self.solve(t, q0s[i]))
         return out.result(self)
 
     @abstractmethod

@@ -283,6 +283,11 @@ class CompiledIK:
         ev.inputs[2][:] = prm
         return ev()
 
+    def prepare_batch(self) -> None:
+        """Build (compile, or load from the cache) the batch function now rather than in the first call."""
+        if self._batch is None:
+            self._batch = self._batch_builder()
+
     def run_batch(self, X: np.ndarray, T: np.ndarray, P: np.ndarray) -> np.ndarray:
         """States and tips ``[x, tip]`` (m, n+8) after BATCH_STEPS iterations of the states ``X`` (m, n+5)
         toward the targets ``T`` (m, 3) with the parameters ``P`` (m, 3), m <= BATCH (a view: copy to keep)."""

@@ -438,17 +438,19 @@ class QPSolver(IKSolver):
 
         chunk = check_positive("chunk", chunk, integer=True)
         targets = check_targets(targets)
-        q0 = self._check_q0(q0)
+        q0s = self._check_q0s(q0, len(targets))
         n, N = self.chain.n, len(targets)
         out = _BatchArrays(N, n)
         base = np.array([self.tol * self.tol, 0.0, self.damping])
-        x0 = np.concatenate([q0, [self.lm_damping, 2.0, RUNNING, 0.0, 0.0]])
+        x0 = np.concatenate([np.zeros(n), [self.lm_damping, 2.0, RUNNING, 0.0, 0.0]])
+        self.compiled.prepare_batch()  # not timed: a one-off compilation (or cache load)
         for start in range(0, N, chunk):
             t0 = time.perf_counter()
             T = targets[start : start + chunk]
             m = len(T)
             near = np.linalg.norm(T - self._far_centre, axis=1) <= self._far_radius
             X = np.repeat(x0[None, :], m, axis=0)  # states, one row per target
+            X[:, :n] = q0s[start : start + m]
             P = np.repeat(base[None, :], m, axis=0)
             tips = np.empty((m, 3))
             used = np.zeros(m)  # evaluations spent (the max_iter budget)
@@ -496,7 +498,7 @@ class QPSolver(IKSolver):
             share = (time.perf_counter() - t0) / m
             out.time_s[sl] = share
             for i in np.flatnonzero(~out.converged[sl]):
-                r = self.solve(T[i], q0)
+                r = self.solve(T[i], q0s[start + i])
                 out.put(start + int(i), r)
                 out.time_s[start + int(i)] = r.time_s + share
         return out.result(self)
