@@ -22,9 +22,17 @@ ratio column divides each median by the fastest method's median on the same set 
 Also measured: one control tick of the floating-base steppers (ours: ``QPStepper``; Placo's if present)
 on a small squat, median step time.
 
+The methods take turns target by target (interleaved), so a shared machine's changing load slows them alike;
+``ratios.csv`` compares ours (the compiled default ``qp`` and the general path per backend) with Placo, Pink
+and ikpy by the ratio of median times over the targets both ran on.
+
+Batch: the compiled QP IK's ``solve_batch`` on ``--batch-n`` FK targets (success checked with Pinocchio's
+FK, limit violations of the results), against Placo's and our serial solves on the first ones, per wall and
+per CPU second (:mod:`poppy_ctrl.ik.throughput`); and its peak memory on ``--memory-n`` targets.
+
 Writes ``solves.csv`` (one row per solve), then ``summary.csv`` (one row per method x set, derived from
-solves.csv), ``steps.csv`` (stepper tick times), then ``ik_benchmark.md`` (tables from the CSVs, CPU and
-package versions).
+solves.csv), ``ratios.csv``, ``batch.csv``, ``steps.csv`` (stepper tick times), then ``ik_benchmark.md``
+(tables from the CSVs, CPU and package versions).
 """
 
 from __future__ import annotations
@@ -32,6 +40,7 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import os
 import sys
 import time
 import warnings
@@ -47,6 +56,8 @@ from poppy_ctrl.environment import environment as machine_environment
 from poppy_ctrl.exceptions import PoppyCtrlError
 from poppy_ctrl.ik import SOLVERS, make_solver
 from poppy_ctrl.ik.base import LIMIT_TOL
+from poppy_ctrl.ik.qp import BATCH_CHUNK
+from poppy_ctrl.ik.throughput import batch_peak_memory, batch_throughput, serial_throughput
 from poppy_ctrl.io import atomic_write, write_csv
 from poppy_ctrl.kinematics.frames import paper_to_pelvis
 from poppy_ctrl.kinematics.robot import Chain, RobotModel
@@ -75,6 +86,8 @@ SOLVE_COLUMNS = (
     "iterates",
     "status",
 )
+RATIO_COLUMNS = ("ours", "peer", "targets", "ours_us", "peer_us", "ratio")
+BATCH_COLUMNS = ("row", "n", "success", "violations", "per_wall_s", "per_cpu_s", "ratio_cpu", "peak_mb", "result_mb")
 SUMMARY_COLUMNS = (
     "method",
     "label",
@@ -263,8 +276,9 @@ def methods(tol: float) -> list[Method]:
             slow=True,
         ),
     ]
+    out.append(Method("qp", "ours: QP IK, compiled iteration (the default)", _registry("qp", tol=tol)))
     for b in available_backends():
-        out.append(Method(f"qp[{b}]", f"ours: QP IK, backend {b}", _registry("qp", tol=tol, backend=b)))
+        out.append(Method(f"qp[{b}]", f"ours: QP IK, general path, backend {b}", _registry("qp", tol=tol, backend=b)))
     if "placo" in SOLVERS:
         out.append(Method("placo", "Placo KinematicsSolver (registry placo)", _registry("placo", tol=tol)))
     else:
@@ -296,29 +310,53 @@ def violations(chain: Chain, q_path: np.ndarray) -> int:
     return int(np.count_nonzero(excess > LIMIT_TOL))
 
 
-def run_method(method: Method, chain: Chain, sets: dict, caps: dict, tol: float) -> list[list]:
+def run_interleaved(meth: list[Method], chain: Chain, sets: dict, caps: dict, tol: float) -> list[list]:
+    """Every method on every target, target by target (the methods take turns), so that a machine whose
+    load changes during the run slows them all alike; slow methods only on the first ``caps`` targets."""
+    for method in meth:
+        method.solve(sets["reachable"][0])  # untimed warm-up: first calls pay one-off allocations
     rows = []
-    solve = method.solve
-    solve(sets["reachable"][0])  # untimed warm-up: first calls pay one-off allocations
     for set_name, targets in sets.items():
-        k = min(len(targets), caps[set_name]) if method.slow else len(targets)
-        bar = tqdm(targets[:k], desc=f"{method.name} {set_name}", leave=False, disable=None)  # a TTY only
+        bar = tqdm(targets, desc=set_name, leave=False, disable=None)  # a TTY only
         for i, t in enumerate(bar):
-            t0 = time.perf_counter()
-            try:
-                o = solve(t)
-                elapsed = time.perf_counter() - t0
-            except Exception as e:  # a failing solve is a result to report, not a reason to stop
-                elapsed = time.perf_counter() - t0
-                row = [method.name, set_name, i, *t.tolist(), 0, math.nan, math.nan, math.nan, elapsed, 0, 0]
-                rows.append([*row, f"error: {e}"])
+            for method in meth:
+                if not method.slow or i < caps[set_name]:
+                    rows.append(_solve_row(method, chain, set_name, i, t, tol))
+    return rows
+
+
+def _solve_row(method: Method, chain: Chain, set_name: str, i: int, t: np.ndarray, tol: float) -> list:
+    t0 = time.perf_counter()
+    try:
+        o = method.solve(t)
+        elapsed = time.perf_counter() - t0
+    except Exception as e:  # a failing solve is a result to report, not a reason to stop
+        elapsed = time.perf_counter() - t0
+        row = [method.name, set_name, i, *t.tolist(), 0, math.nan, math.nan, math.nan, elapsed, 0, 0]
+        return [*row, f"error: {e}"]
+    err = float(np.linalg.norm(chain.fk(o.q) - t))
+    checked = o.q_path if np.array_equal(o.q_path[-1], o.q) else np.vstack((o.q_path, o.q))
+    viol = violations(chain, checked)
+    closest = err if math.isnan(o.min_error) else min(err, o.min_error)
+    row = [method.name, set_name, i, *t.tolist(), int(err <= tol), err, closest, o.iterations, elapsed, viol]
+    return [*row, len(checked), o.status]
+
+
+def peer_ratios(solves: list[dict], set_name: str = "reachable") -> list[list]:
+    """Ours (every ``qp`` method) against each peer: the ratio of median times over the targets both ran on."""
+    times: dict[str, dict[int, float]] = {}
+    for r in solves:
+        if r["set"] == set_name:
+            times.setdefault(r["method"], {})[int(r["index"])] = float(r["time_s"])
+    rows = []
+    for ours in (m for m in times if m == "qp" or m.startswith("qp[")):
+        for peer in ("placo", "pink", "ikpy"):
+            if peer not in times:
                 continue
-            err = float(np.linalg.norm(chain.fk(o.q) - t))
-            checked = o.q_path if np.array_equal(o.q_path[-1], o.q) else np.vstack((o.q_path, o.q))
-            viol = violations(chain, checked)
-            closest = err if math.isnan(o.min_error) else min(err, o.min_error)
-            row = [method.name, set_name, i, *t.tolist(), int(err <= tol), err, closest, o.iterations, elapsed, viol]
-            rows.append([*row, len(checked), o.status])
+            common = sorted(set(times[ours]) & set(times[peer]))
+            a = float(np.median([times[ours][i] for i in common]))
+            b = float(np.median([times[peer][i] for i in common]))
+            rows.append([ours, peer, len(common), a * 1e6, b * 1e6, a / b])
     return rows
 
 
@@ -378,6 +416,30 @@ def summarise(solves: list[dict], meth: list[Method], sets: dict, tol: float) ->
 def _errors(rs: list[dict]) -> str:
     failed = [r["status"] for r in rs if str(r["status"]).startswith("error")]
     return f"{len(failed)} solves raised ({failed[0][:80]})" if failed else ""
+
+
+# ----------------------------------------------------------------- batch
+def batch_rows(chain: Chain, n: int, memory_n: int, seed: int, tol: float, smoke: bool) -> list[list]:
+    """The compiled QP IK's solve_batch on n FK targets against Placo's serial solve (on the first ones)."""
+    from poppy_ctrl.analysis import batch_fk
+
+    rng = np.random.default_rng(seed + 1)
+    targets = batch_fk(chain, chain.random_q(rng, n))
+    ours = make_solver("qp", chain, tol=tol)
+    rows = []
+    serial_n = min(n, 200 if smoke else 3000)
+    placo = None
+    if "placo" in SOLVERS:
+        placo = serial_throughput(make_solver("placo", chain, tol=tol), targets[:serial_n], tol, "placo serial")
+    serial = serial_throughput(ours, targets[:serial_n], tol, "qp serial (compiled)")
+    batch = batch_throughput(ours, targets, tol, "qp solve_batch (compiled)")
+    for t in (x for x in (placo, serial, batch) if x is not None):
+        ratio = math.nan if placo is None else t.per_cpu_s / placo.per_cpu_s
+        rows.append([t.name, t.n, t.success, t.violations, t.per_wall_s, t.per_cpu_s, ratio, "", ""])
+    big = batch_fk(chain, chain.random_q(rng, memory_n))
+    peak, result = batch_peak_memory(ours, big)
+    rows.append(["memory", memory_n, "", "", "", "", "", peak / 1e6, result / 1e6])
+    return rows
 
 
 # ----------------------------------------------------------------- steppers
@@ -446,7 +508,8 @@ def _fmt(v: str, digits: int = 3) -> str:
     return f"{x:.{digits}g}"
 
 
-def write_markdown(out: Path, summary: list[dict], steps: list[dict], env, notes: list[str], args) -> None:
+def write_markdown(out: Path, tables: dict[str, list[dict]], env, notes: list[str], args) -> None:
+    summary, steps = tables["summary"], tables["steps"]
     lines = [
         "# IK benchmark: left leg pelvis -> l_ankle",
         "",
@@ -481,6 +544,36 @@ def write_markdown(out: Path, summary: list[dict], steps: list[dict], env, notes
             seen.add(r["method"])
             extra = f" ({r['notes']})" if r["notes"] else ""
             lines.append(f"- `{r['method']}`: {r['label']}{extra}")
+    lines += ["", "## Ours against the peers (reachable set, medians over the targets both ran on)", ""]
+    lines += [
+        "| ours | peer | targets | ours median [us] | peer median [us] | ours / peer |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in tables["ratios"]:
+        lines.append(
+            f"| {r['ours']} | {r['peer']} | {r['targets']} | {float(r['ours_us']):.1f} | {float(r['peer_us']):.1f} "
+            f"| {_fmt(r['ratio'])} |"
+        )
+    lines += ["", "## Batch IK: throughput on FK targets (success by Pinocchio's FK), one process, one thread", ""]
+    lines += [
+        "| solver | targets | success 1e-5 m | limit violations | targets/s (wall) | targets/s (CPU) "
+        "| batch / placo serial (CPU) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in tables["batch"]:
+        if r["row"] == "memory":
+            continue
+        lines.append(
+            f"| {r['row']} | {r['n']} | {float(r['success']):.3%} | {r['violations']} | {float(r['per_wall_s']):.0f} "
+            f"| {float(r['per_cpu_s']):.0f} | {_fmt(r['ratio_cpu'])} |"
+        )
+    for r in tables["batch"]:
+        if r["row"] == "memory":
+            lines.append(
+                f"\nMemory: `solve_batch` on {int(r['n']):,} targets allocated at most {float(r['peak_mb']):.1f} MB "
+                f"(tracemalloc), of which {float(r['result_mb']):.1f} MB are the result's arrays (chunks of "
+                f"{BATCH_CHUNK:,} targets)."
+            )
     lines += ["", "## Floating-base stepping: one control tick (dt = 0.02 s, squat)", ""]
     lines += ["| stepper | ticks | median step [us] | p95 step [us] |", "|---|---|---|---|"]
     for name in dict.fromkeys(s["stepper"] for s in steps):
@@ -490,6 +583,7 @@ def write_markdown(out: Path, summary: list[dict], steps: list[dict], env, notes
         lines += ["", *[f"- {n}" for n in notes]]
     lines += ["", "## Environment", "", "| item | value |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in env]
+    lines.append(f"| load average (1 min) at start / end | {args.load_start:.1f} / {os.getloadavg()[0]:.1f} |")
     with atomic_write(out / "ik_benchmark.md") as f:
         f.write("\n".join(lines) + "\n")
 
@@ -506,6 +600,10 @@ def get_argument_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=20261213)
     p.add_argument("--tol", type=float, default=1e-5, metavar="M", help="tolerance of every method [m]")
     p.add_argument("--methods", default=None, help="comma-separated subset of method names (default: all)")
+    p.add_argument("--batch-n", type=int, default=None, help="FK targets of the batch row (default 100000; smoke 2000)")
+    p.add_argument(
+        "--memory-n", type=int, default=None, help="targets of the batch memory measurement (default 1e6; smoke 2e4)"
+    )
     return p
 
 
@@ -513,6 +611,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = get_argument_parser().parse_args(argv)
     args.argv = argv
+    args.load_start = os.getloadavg()[0]  # the machine may be shared: the report says how loaded it was
     n = args.n if args.n is not None else (50 if args.smoke else 2000)
     m = args.m if args.m is not None else (10 if args.smoke else 200)
     caps = {
@@ -544,7 +643,6 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         meth = [x for x in meth if x.name in wanted]
     notes = []
-    rows: list[list] = []
     for method in meth:
         if method.build is not None:
             try:
@@ -554,19 +652,21 @@ def main(argv: list[str] | None = None) -> int:
         if method.solve is None:
             notes.append(f"`{method.name}` not run: {method.error}")
             print(f"ik_benchmark: {method.name} not run: {method.error}", file=sys.stderr)
-            continue
-        t0 = time.perf_counter()
-        rows += run_method(method, chain, sets, caps, args.tol)
-        print(f"ik_benchmark: {method.name} done in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     meth = [x for x in meth if x.solve is not None]
+    t0 = time.perf_counter()
+    rows = run_interleaved(meth, chain, sets, caps, args.tol)
+    print(f"ik_benchmark: {len(meth)} methods interleaved in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     write_csv(out / "solves.csv", SOLVE_COLUMNS, rows)
     solves = _read_csv(out / "solves.csv")  # the summary and the report derive from the written data
     write_csv(out / "summary.csv", SUMMARY_COLUMNS, summarise(solves, meth, sets, args.tol))
+    write_csv(out / "ratios.csv", RATIO_COLUMNS, peer_ratios(solves))
+    batch_n = args.batch_n if args.batch_n is not None else (2000 if args.smoke else 100_000)
+    memory_n = args.memory_n if args.memory_n is not None else (20_000 if args.smoke else 1_000_000)
+    write_csv(out / "batch.csv", BATCH_COLUMNS, batch_rows(chain, batch_n, memory_n, args.seed, args.tol, args.smoke))
     step_rows, step_notes = stepper_ticks(args.smoke)
     write_csv(out / "steps.csv", ("stepper", "rep", "tick", "step_us"), step_rows)
-    write_markdown(
-        out, _read_csv(out / "summary.csv"), _read_csv(out / "steps.csv"), environment(), notes + step_notes, args
-    )
+    tables = {name: _read_csv(out / f"{name}.csv") for name in ("summary", "steps", "ratios", "batch")}
+    write_markdown(out, tables, environment(), notes + step_notes, args)
     print(f"ik_benchmark: {len(rows)} solves in {time.perf_counter() - t_start:.0f} s -> {out}/ik_benchmark.md")
     return 0
 

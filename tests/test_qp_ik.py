@@ -379,14 +379,24 @@ def test_ik_benchmark_smoke(tmp_path):
     finally:
         sys.modules.pop(spec.name, None)
     argv = ["--out", str(tmp_path), "--smoke", "--n", "6", "--m", "2", "--slow-n", "2", "--slow-m", "1"]
+    argv += ["--batch-n", "300", "--memory-n", "500"]
     assert bench.main(argv) == 0
-    for name in ("solves.csv", "summary.csv", "steps.csv", "ik_benchmark.md"):
+    for name in ("solves.csv", "summary.csv", "ratios.csv", "batch.csv", "steps.csv", "ik_benchmark.md"):
         assert (tmp_path / name).is_file(), f"{name} missing"
     with (tmp_path / "summary.csv").open(newline="") as f:
         summary = list(csv.DictReader(f))
     methods = {r["method"] for r in summary}
     assert {"ccd", "jacobian_paper", "jacobian_tuned", "placo", "pink", "ikpy"} <= methods, methods
-    assert {f"qp[{b}]" for b in available_backends()} <= methods, methods
+    assert {"qp"} | {f"qp[{b}]" for b in available_backends()} <= methods, methods
+    with (tmp_path / "ratios.csv").open(newline="") as f:
+        ratios = {(r["ours"], r["peer"]): r for r in csv.DictReader(f)}
+    assert {("qp", "placo"), ("qp", "pink"), ("qp", "ikpy"), ("qp[daqp_direct]", "placo")} <= set(ratios)
+    assert int(ratios[("qp", "placo")]["targets"]) == 6 and int(ratios[("qp", "pink")]["targets"]) == 2
+    with (tmp_path / "batch.csv").open(newline="") as f:
+        batch = {r["row"]: r for r in csv.DictReader(f)}
+    row = batch["qp solve_batch (compiled)"]
+    assert int(row["n"]) == 300 and float(row["success"]) == 1.0 and int(row["violations"]) == 0
+    assert float(batch["memory"]["peak_mb"]) > 0
     for r in summary:
         assert int(r["violations"]) == 0, f"{r['method']} on {r['set']}: joint-limit violations"
         if r["method"].startswith("qp[") and r["set"] in ("reachable", "paper"):
@@ -396,3 +406,4 @@ def test_ik_benchmark_smoke(tmp_path):
     md = (tmp_path / "ik_benchmark.md").read_text()
     assert "| qp[proxsuite] | reachable | 6 of 6 |" in md and "| ccd | reachable | 2 of 6 |" in md
     assert "median step [us]" in md and "| qp |" in md and "CPU" in md
+    assert "| qp | placo | 6 |" in md and "| qp solve_batch (compiled) | 300 | 100.000% | 0 |" in md
