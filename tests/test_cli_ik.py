@@ -260,3 +260,13 @@ def test_targets_are_solved_by_solve_batch(left_leg, tmp_path, capsys, monkeypat
     expected = real(QPSolver(left_leg), np.array([[r["x"], r["y"], r["z"]] for r in rows]))
     got = np.array([[r[j] for j in JOINTS] for r in rows])
     assert np.allclose(got, expected.q, atol=1e-12) and all(r["converged"] == 1 for r in rows)
+
+
+def test_the_solver_registry_imports_no_numerical_library():
+    """The CLI reads SOLVERS to build --solver's choices: that must not load numpy, Pinocchio or CasADi."""
+    code = (
+        "import sys; from poppy_ctrl.ik import SOLVERS; assert SOLVERS; "
+        "print(sorted(m for m in ('numpy', 'pinocchio', 'casadi') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", out

@@ -13,11 +13,8 @@ from __future__ import annotations
 import argparse
 import inspect
 
-import numpy as np
-
 from poppy_ctrl.cli.common import add_chain_args, chain_from_args, check_range, parse_vector
 from poppy_ctrl.exceptions import InvalidInput, JointLimitViolation
-from poppy_ctrl.ik.base import MAX_ITER, check_target
 from poppy_ctrl.io import check_outputs, read_csv_columns, write_csv
 
 # The solver used without --solver: our QP IK (hard joint limits, restarts, 1e-5 m). The paper's baselines
@@ -72,6 +69,10 @@ MAX_TOL = 1.0  # [m] a larger --tol accepts anything as converged
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np  # numerical libraries are imported by the command that needs them (fast start-up)
+
+    from poppy_ctrl.ik.base import MAX_ITER, check_target
+
     # Validate everything before solving anything.
     check_outputs({"--out": args.out}, {"--targets": args.targets, "--urdf": args.urdf})
     check_range("--tol", args.tol, 0.0, MAX_TOL, "m", lo_open=True)

@@ -1,17 +1,20 @@
 """IK solvers behind one interface (:class:`IKSolver`) and one result type (:class:`IKResult`).
 
 Solvers are registered by name and imported lazily, so a missing optional dependency only affects
-the solver that needs it.
+the solver that needs it, and reading the registry (``SOLVERS``) imports no numerical library.
 """
 
 from __future__ import annotations
 
 import importlib
 import inspect
+from typing import TYPE_CHECKING
 
 from poppy_ctrl.exceptions import InvalidInput, UnknownName
-from poppy_ctrl.ik.base import IKResult, IKSolver
-from poppy_ctrl.kinematics.robot import Chain
+
+if TYPE_CHECKING:
+    from poppy_ctrl.ik.base import IKResult, IKSolver
+    from poppy_ctrl.kinematics.robot import Chain
 
 # name -> "module:Class"
 SOLVERS: dict[str, str] = {
@@ -43,4 +46,14 @@ def make_solver(name: str, chain: Chain, **options) -> IKSolver:
     return cls(chain, **options)
 
 
-__all__ = ["SOLVERS", "IKResult", "IKSolver", "make_solver", "solver_class"]
+def __getattr__(name: str):
+    # IKResult and IKSolver are loaded on first use: reading SOLVERS (the CLI's --solver choices) imports no
+    # numerical library.
+    if name in ("IKResult", "IKSolver", "BatchResult"):
+        from poppy_ctrl.ik import base
+
+        return getattr(base, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = ["SOLVERS", "BatchResult", "IKResult", "IKSolver", "make_solver", "solver_class"]
