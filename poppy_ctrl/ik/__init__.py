@@ -47,12 +47,10 @@ def make_solver(name: str, chain: Chain, **options) -> IKSolver:
 
 
 def __getattr__(name: str):
-    # IKResult and IKSolver are loaded on first use: reading SOLVERS (the CLI's --solver choices) imports no
-    # numerical library.
+    # IKResult, IKSolver, BatchResult on first use: the registry (SOLVERS, read by ``poppy-ctrl ik --help``) stays
+    # light.
     if name in ("IKResult", "IKSolver", "BatchResult"):
-        from poppy_ctrl.ik import base
-
-        return getattr(base, name)
+        return getattr(importlib.import_module("poppy_ctrl.ik.base"), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
