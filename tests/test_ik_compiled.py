@@ -1,5 +1,6 @@
-"""The QP IK's compiled iteration (poppy_ctrl.ik.compiled): when it is used, its kinematics against Pinocchio,
-compiled C against CasADi's virtual machine, its shortcut against the general machinery, its limit guard."""
+"""The QP IK's compiled iteration (poppy_ctrl.ik.compiled, poppy_ctrl.codegen.ik): when it is used, its kinematics
+against Pinocchio and trajopt's symbolic FK, compiled C against CasADi's virtual machine, its shortcut against the
+general machinery, its limit guard."""
 
 from __future__ import annotations
 
@@ -10,10 +11,10 @@ import numpy as np
 import pytest
 
 from poppy_ctrl import codegen
+from poppy_ctrl.codegen.ik import tip_and_jacobian
 from poppy_ctrl.exceptions import InvalidInput, JointLimitViolation
 from poppy_ctrl.ik import make_solver
 from poppy_ctrl.ik.base import IKSolver
-from poppy_ctrl.ik.compiled import tip_and_jacobian
 from poppy_ctrl.ik.tasks import OrientationTask
 from poppy_ctrl.kinematics.robot import RobotModel
 
@@ -49,10 +50,14 @@ def test_tip_and_jacobian_match_pinocchio(leg, which):
     chain = leg if which == "leg" else RobotModel.from_urdf(ARM).chain("base_link", "tool")
     q = ca.SX.sym("q", chain.n)
     f = ca.Function("f", [q], list(tip_and_jacobian(chain, q)))
+    from poppy_ctrl.trajopt.symbolic_fk import fk_function
+
+    placement = fk_function(chain)
     for qv in chain.random_q(np.random.default_rng(3), 20):
         p, J = (np.asarray(v) for v in f(qv))
         assert np.allclose(p.ravel(), chain.fk(qv), atol=FK_TOL, rtol=0)
         assert np.allclose(J, chain.jacobian(qv), atol=FK_TOL, rtol=0)
+        assert np.allclose(p.ravel(), np.asarray(placement(qv)[0]).ravel(), atol=FK_TOL, rtol=0)
 
 
 def test_compiled_and_virtual_machine_agree(leg, monkeypatch):

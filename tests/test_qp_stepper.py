@@ -15,7 +15,6 @@ from poppy_ctrl.kinematics.robot import RobotModel
 from poppy_ctrl.qp import available_backends
 
 DT = 0.02  # [s] pypot's 50 Hz
-STEP_MATCH_TOL = 1e-8  # [rad] compiled tick against the general path (the backend's 1e-9 box tolerance)
 
 
 @pytest.fixture(scope="module")
@@ -169,30 +168,3 @@ def test_bad_construction_is_typed(robot):
     arm = RobotModel.from_urdf("tests/data/arm7_mixed.urdf", floating=True)
     with pytest.raises(FrameNotFound, match="l_sole"):
         QPStepper(DT, arm)
-
-
-def test_compiled_tick_equals_the_general_path(robot):
-    """The default (compiled) tick and the general path give the same step, on free and on binding boxes."""
-    fast, general = QPStepper(DT, robot), QPStepper(DT, robot, compiled=False)
-    assert fast.compiled and not general.compiled
-    rng = np.random.default_rng(3)
-    solves = []
-    real = fast.backend.solve
-    fast.backend.solve = lambda problem: solves.append(1) or real(problem)
-    for k in range(12):
-        q = stance(robot, -0.3 + 0.1 * rng.normal(), 0.6 + 0.1 * rng.normal(), -0.3, rpy=(0, 0.05 * rng.normal(), 0))
-        targets = targets_of(robot, stance(robot, -0.35, 0.7, -0.35))
-        if k % 2:  # a far CoM target: the velocity limits bind, the compiled tick hands the QP to the backend
-            targets = StepTargets(targets.left_sole, targets.right_sole, targets.com + np.array([0.0, 0.0, -0.08]),
-                                  targets.pelvis_rotation)  # fmt: skip
-        a, b = fast.step(q, targets), general.step(q, targets)
-        assert np.allclose(a.q, b.q, atol=STEP_MATCH_TOL, rtol=0), f"case {k}: {np.abs(a.q - b.q).max()}"
-        assert np.allclose(a.v, b.v, atol=STEP_MATCH_TOL / DT, rtol=0)
-    assert 0 < len(solves) < 12, f"{len(solves)} of 12 ticks went to the backend: both paths must be exercised"
-
-
-def test_compiled_true_refused_without_a_free_flyer():
-    from poppy_ctrl.control.qp_stepper import QPStepper
-
-    with pytest.raises(InvalidInput, match="compiled"):
-        QPStepper(DT, compiled="yes")

@@ -11,13 +11,6 @@ legs (no ankle roll) two 6-D foot tasks are rank-deficient and would make a hard
 target cannot be met exactly; as soft tasks the QP is always feasible (``dq = 0`` satisfies the limits).
 
 Configurations follow :mod:`poppy_ctrl.control.api` (Pinocchio free-flyer ``q`` (17,), ``v`` (16,)).
-
-By default (``compiled=None``) a tick runs the walk tracker's compiled iteration
-(:func:`poppy_ctrl.walking.tick_function.tracker_step`: the same normal equations, from the same model,
-evaluated by one call of generated C): when its Gauss-Newton step keeps the joints inside the tick's box
-(position limits intersected with ``|dq| <= v_max dt``) that step is the box QP's unique solution; otherwise
-the backend solves the QP on the compiled ``H``, ``g``. ``compiled=False`` builds the QP from the task
-objects every tick (the general path).
 """
 
 from __future__ import annotations
@@ -51,9 +44,6 @@ class QPStepper(LowerBodyStepper):
         backend: QP backend name (``poppy_ctrl.qp.available_backends()``; default ``"proxsuite"``).
         backend_settings: options forwarded to the backend.
         damping: Tikhonov weight on ``|dq|^2`` (>= 0), mostly for the free-flyer coordinates.
-        compiled: ``None`` (default): the compiled tick when the model allows it (a free-flyer root and
-            revolute joints), else the general path; ``True``: the compiled tick or :class:`InvalidInput`;
-            ``False``: the general path.
     """
 
     name = "qp"
@@ -66,7 +56,6 @@ class QPStepper(LowerBodyStepper):
         backend: str = "proxsuite",
         backend_settings: dict | None = None,
         damping: float = 1e-6,
-        compiled: bool | None = None,
     ):
         dt = check_dt(dt)
         if dt is None:
@@ -104,24 +93,6 @@ class QPStepper(LowerBodyStepper):
         idx = st.joint_q_idx  # a slice when contiguous (the free-flyer first): views, no gather
         contiguous = bool(np.all(np.diff(idx) == 1))
         self._q_idx = slice(int(idx[0]), int(idx[-1]) + 1) if contiguous else idx
-        if compiled not in (None, True, False):
-            raise InvalidInput(f"compiled = {compiled!r} must be None (automatic), True or False")
-        self.compiled = False
-        self._ticks: dict[float, tuple] = {}  # posture weight -> (function buffers) of the compiled tick
-        if compiled is not False:
-            model = self.robot.model
-            why = None
-            if not (contiguous and int(idx[0]) == 7 and model.nq == model.nv + 1 and len(idx) == model.nq - 7):
-                why = "the compiled tick needs a free-flyer root followed by the 1-DOF joints"
-            else:
-                try:
-                    self._tick_for(StepWeights().posture)
-                except ModelLoadError as e:
-                    why = str(e)
-            if why is None:
-                self.compiled = True
-            elif compiled:
-                raise InvalidInput(f"compiled=True is not possible here: {why}")
 
     # ----------------------------------------------------------------- input checks
     def _check_q(self, q) -> np.ndarray:
@@ -154,69 +125,6 @@ class QPStepper(LowerBodyStepper):
         self.posture.set_target(q[self._q_idx] if targets.posture is None else targets.posture)
         self._set_weights(targets.weights)
 
-    # ----------------------------------------------------------------- the compiled tick
-    def _tick_for(self, posture_weight: float) -> tuple:
-        """The compiled tick for one posture weight (baked into its graph) with its argument/result buffers."""
-        if posture_weight in self._ticks:
-            return self._ticks[posture_weight]
-        from poppy_ctrl.walking import tick_function
-
-        model, nj = self.robot.model, len(self.joint_names)
-        fids = [self.robot.frame_id(f) for f in (*FEET, PELVIS)]
-        sqrt_posture = np.full(nj, np.sqrt(float(posture_weight)))
-        f = tick_function.tracker_step(model, fids[:2], fids[2], sqrt_posture, self.damping)
-        q_in, p_in = np.zeros(model.nq), np.zeros(tick_function.Layout(nj).size)
-        outs = (np.zeros(model.nq), np.zeros(model.nv), np.zeros(1), np.zeros((model.nv, model.nv)), np.zeros(model.nv))
-        buf, evaluate = f.buffer()
-        buf.set_arg(0, memoryview(q_in))
-        buf.set_arg(1, memoryview(p_in))
-        for k, out in enumerate(outs):
-            buf.set_res(k, memoryview(out))
-        pv = {k: p_in[sl] for k, sl in tick_function.Layout(nj).slices().items()}
-        self._ticks[posture_weight] = entry = (buf, evaluate, q_in, pv, outs)
-        return entry
-
-    def _step_compiled(self, q: np.ndarray, targets: StepTargets) -> tuple[np.ndarray, np.ndarray, str]:
-        w = targets.weights
-        _, evaluate, q_in, pv, (q_next, dq, inside, H, g) = self._tick_for(float(w.posture))
-        qj = q[self._q_idx]
-        for key, T in (("l", targets.left_sole), ("r", targets.right_sole)):
-            pv[f"R_{key}"][:] = T[:3, :3].ravel(order="F")
-            pv[f"p_{key}"][:] = T[:3, 3]
-        pv["R_pelvis"][:] = np.asarray(targets.pelvis_rotation, dtype=float).ravel(order="F")
-        pv["com"][:] = targets.com
-        pv["posture"][:] = qj if targets.posture is None else targets.posture
-        sfp, sfo = np.sqrt(float(w.feet_position)), np.sqrt(float(w.feet_orientation))
-        sw = pv["sw"]
-        sw[0:3] = sw[6:9] = sfp
-        sw[3:6] = sw[9:12] = sfo
-        sw[12:15] = np.sqrt(float(w.pelvis_orientation))
-        sw[15:18] = np.sqrt(float(w.com))
-        step = self.velocity_limit * self.dt
-        lo, hi = np.maximum(self.lower, qj - step), np.minimum(self.upper, qj + step)
-        pv["lo"][:] = lo
-        pv["hi"][:] = hi
-        q_in[:] = q
-        evaluate()
-        if inside[0] == 1.0:
-            return q_next.copy(), dq.copy(), "solved"
-        # The step leaves the box (or the orientation error is near pi): the backend solves the box QP on H, g.
-        from poppy_ctrl.qp import QPProblem
-
-        nv = self.robot.model.nv
-        lb, ub = np.full(nv, -np.inf), np.full(nv, np.inf)
-        jv = self.state.joint_v_idx
-        lb[jv], ub[jv] = np.minimum(lo - qj, 0.0), np.maximum(hi - qj, 0.0)
-        if not (np.isfinite(H).all() and np.isfinite(g).all()):
-            st = self.state
-            st.update(q)
-            H_, g_, _, _ = self.builder.linearise(st, self.tasks)
-            problem = self.builder.fill(st, H_, g_, self.damping, self.dt)
-        else:
-            problem = QPProblem(H.copy(), g.copy(), lb=lb, ub=ub)
-        sol = self.backend.solve(problem)
-        return self.state.integrate(q, sol.x), sol.x, sol.status
-
     # ----------------------------------------------------------------- stepping
     def step(self, q: np.ndarray, targets: StepTargets) -> StepResult:
         """Next configuration (17,) and velocity (16,) after one QP step of ``dt`` from ``q``.
@@ -226,20 +134,13 @@ class QPStepper(LowerBodyStepper):
         t0 = time.perf_counter()
         q = self._check_q(q)
         self._set_targets(q, targets)
-        if self.compiled:
-            q_next, dq, status = self._step_compiled(q, targets)
-            return self._finish(q, q_next, dq, status, t0)
         st = self.state
         st.update(q)
         H, g, _, _ = self.builder.linearise(st, self.tasks)
         problem = self.builder.fill(st, H, g, self.damping, self.dt)
         sol = self.backend.solve(problem)
         dq = sol.x
-        return self._finish(q, st.integrate(q, dq), dq, sol.status, t0)
-
-    def _finish(self, q: np.ndarray, q_next: np.ndarray, dq: np.ndarray, status: str, t0: float) -> StepResult:
-        """Joints clipped into the limits, the velocity-limit check, the result."""
-        st = self.state
+        q_next = st.integrate(q, dq)
         joints = np.clip(q_next[self._q_idx], self.lower, self.upper)  # removes the backend's box noise
         q_next[self._q_idx] = joints
         step = joints - q[self._q_idx]  # revolute joints integrate additively
@@ -251,7 +152,7 @@ class QPStepper(LowerBodyStepper):
             )
         v = dq / self.dt
         v[st.joint_v_idx] = step / self.dt
-        return StepResult(q=q_next, v=v, time_s=time.perf_counter() - t0, status=status)
+        return StepResult(q=q_next, v=v, time_s=time.perf_counter() - t0, status=sol.status)
 
 
 __all__ = ["QPStepper"]
