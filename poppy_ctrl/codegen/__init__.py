@@ -13,6 +13,9 @@ cache folder cannot be written, the function itself is returned (the same graph,
 virtual machine, several times slower). ``POPPY_CTRL_CODEGEN=0`` asks for that directly (the tests use it to
 check both evaluations give the same results). :func:`last_outcome` says which one a name got, and why.
 
+The package's modules build the graphs that are compiled this way from a model passed in (CasADi stays in this
+package, ``trajopt`` and ``walking.tick_function``): :mod:`poppy_ctrl.codegen.ik`, the QP IK's iteration.
+
 :class:`Evaluator` calls a served function on preallocated NumPy buffers: through ``ctypes`` straight into
 the compiled library (about 1 us of overhead instead of CasADi's ~15 us per Python call, which dominates
 small functions), or through the CasADi function when it was not compiled.
