@@ -125,3 +125,17 @@ def test_evaluator_native_and_casadi_agree():
     for u, v in zip(a, b):
         assert np.allclose(u, v, atol=1e-15)
     assert np.allclose(b[1], np.array([[1.0, 2.0], [3.0, 4.0]]) @ np.array([[1.0, 2.0], [3.0, 4.0]]) + 0.1)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_reachable_target_where_four_local_solves_agree(leg, compiled):
+    """FK target 70346 of the benchmark's 100,000: four local solves stall at the same 2.47 cm, which ended
+    the search as "unreachable" while it needed agree=4 agreeing ends; the default (6) reaches it."""
+    q = np.array(
+        [-0.35316873880464167, -1.0414947492042093, 1.6899532535821296, 1.364170708843357, 0.47751034587295016]
+    )
+    target = leg.fk(q)
+    r = make_solver("qp", leg, compiled=compiled).solve(target)
+    assert r.converged and np.linalg.norm(leg.fk(r.q) - target) <= 1e-5, (r.status, r.error_m)
+    early = make_solver("qp", leg, compiled=compiled, agree=4).solve(target)
+    assert early.status == "best_confirmed", "this target needs more than four agreeing stalls to be reached"

@@ -166,7 +166,8 @@ class QPSolver(IKSolver):
         max_restarts: restarts from seeds after stalls (default 20); seed: seeds' RNG seed (default 0).
         agree: stop restarting once this many local solves ended at the best distance (within 1e-6 m)
             and that distance exceeds 2 cm: the target is then taken as unreachable and the best
-            configuration returned (default 4).
+            configuration returned (default 6: with 4, one reachable target of 100,000 on Poppy's leg ended
+            as "unreachable", four local solves stalling at the same 2.47 cm; the fifth restart reaches it).
         local_max_iter: QP solves per local attempt before restarting (default 60).
         time_budget_s: optional wall-time budget per solve [s] (default none: deterministic).
     """
@@ -189,7 +190,7 @@ class QPSolver(IKSolver):
         lm_damping: float = 1e-3,
         dt: float | None = None,
         max_restarts: int = 20,
-        agree: int = 4,
+        agree: int = 6,
         seed: int = 0,
         local_max_iter: int = 60,
         time_budget_s: float | None = None,
