@@ -29,6 +29,9 @@ def walks(tmp_path_factory):
     return d
 
 
+STAND_P32_GROWTH_MIN = 0.5  # [1/s] the stand's linearised growth rate at P 32, m1 (measured 1.07)
+
+
 def run_cli(capsys, *argv):
     code = main(["simulate", *argv])
     out, err = capsys.readouterr()
@@ -41,7 +44,9 @@ def test_happy_path_writes_csv_report_and_model(capsys, tmp_path, walks):
         capsys, str(walks / "stand.csv"), "--out", str(out), "--report", str(rep), "--save-model", str(xml)
     )
     assert code == 0, err
-    assert "stayed up" in stdout and str(out) in stdout, stdout
+    assert "stayed up" in stdout, stdout
+    wrote = stdout.split("wrote ", 1)[1]
+    assert all(str(p) in wrote for p in (out, rep, xml)), f"the summary must name every file written: {stdout}"
     sm = default_model()
     with out.open() as f:
         rows = list(csv.DictReader(f))
@@ -60,6 +65,31 @@ def test_happy_path_writes_csv_report_and_model(capsys, tmp_path, walks):
         assert key in report, f"report lacks {key}"
     m = mujoco.MjModel.from_xml_path(str(xml))
     assert m.nu == len(sm.joint_names)
+    assert rows[0]["servo_model"] == "m1" and rows[0]["p_gain"] == "32" and rows[0]["state"] == "none"
+    assert report["servo_model"] == "m1" and report["gains"] == {"p": 32, "i": 0, "d": 0, "torque_limit": 1.0}
+    assert report["state"] is None and report["fall_cause"] is None
+    # At P 32 under m1 the stand's ankle-knee mode grows (the Coulomb friction holds it in the run itself).
+    assert report["stance"]["growth_rate"] > STAND_P32_GROWTH_MIN and not report["stance"]["stable"]
+
+
+def test_servo_registers_state_and_fall_cause_are_recorded(capsys, tmp_path, walks):
+    out, rep = tmp_path / "sim.csv", tmp_path / "rep.json"
+    argv = ["--servo", "m6", "--p-gain", "40", "--i-gain", "4", "--torque-limit", "0.7", "--loop", "closed", "--imu"]
+    code, stdout, err = run_cli(capsys, str(walks / "stand.csv"), "--out", str(out), "--report", str(rep), *argv)
+    assert code == 0, err
+    assert "servo m6, P 40 I 4 D 0, torque limit 0.7" in stdout and "estimated state with IMU" in stdout, stdout
+    report = json.loads(rep.read_text())
+    assert report["servo_model"] == "m6" and report["gains"] == {"p": 40, "i": 4, "d": 0, "torque_limit": 0.7}
+    assert report["state"] == "estimated" and report["imu"] is True
+    assert report["estimator"]["com_xy_error"]["max_m"] < 0.01, report["estimator"]
+    with out.open() as f:
+        row = next(csv.DictReader(f))
+    assert (row["servo_model"], row["p_gain"], row["i_gain"], row["torque_limit"], row["state"]) == (
+        "m6", "40", "4", "0.7", "estimated")  # fmt: skip
+    code, stdout, _ = run_cli(capsys, str(walks / "lean.csv"), "--out", str(out), "--report", str(rep))
+    report = json.loads(rep.read_text())
+    assert report["fell"] and report["fall_tilt_direction"] == "forward", report["fall_cause"]
+    assert "tipping forward" in report["fall_cause"] and "tipping forward" in stdout
 
 
 def test_lean_is_reported_fallen(capsys, tmp_path, walks):
@@ -140,7 +170,19 @@ BAD_ARGS = {
     "push_duration": (["--push", "1,2,3,0"], "DURATION"),
     "timestep": (["--timestep", "0.01"], "--timestep"),
     "hold": (["--hold", "-1"], "--hold"),
-    "p_gain": (["--p-gain", "0"], "--p-gain"),
+    "p_gain": (["--p-gain", "255"], "--p-gain 255 is out of range; allowed: integers 0 to 254"),
+    "p_gain_float": (["--p-gain", "32.5"], "--p-gain '32.5' is not an integer"),
+    "p_gain_float_integral": (["--p-gain", "32.0"], "--p-gain '32.0' is not an integer"),
+    "i_gain": (["--i-gain", "-1"], "--i-gain -1 is out of range"),
+    "d_gain": (["--d-gain", "300"], "--d-gain 300 is out of range"),
+    "torque_limit": (["--torque-limit", "1.5"], "--torque-limit = 1.5 is out of range; allowed: [0, 1]"),
+    "torque_limit_nan": (["--torque-limit", "nan"], "--torque-limit = nan is out of range"),
+    "servo": (["--servo", "m7"], "invalid choice"),
+    "state_open_loop": (["--state", "exact"], "apply to --loop closed only"),
+    "imu_open_loop": (["--imu"], "apply to --loop closed only"),
+    "imu_exact_state": (["--loop", "closed", "--state", "exact", "--imu"], "--imu applies to --state estimated"),
+    "seed": (["--seed", "-3"], "--seed -3 is out of range"),
+    "push_after_end": (["--push", "100,1,0,0.1"], "starts after the run ends"),
     "units": (["--units", "grad"], "invalid choice"),
     "model": (["--model", "toy"], "invalid choice"),
 }

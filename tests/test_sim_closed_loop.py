@@ -67,7 +67,7 @@ def test_closed_loop_keeps_up_the_walk_the_open_loop_drops(capsys, tmp_path, for
     """The real forward walk at P 128: open loop it falls after a few steps (README), closed loop it walks."""
     common = ("--model", "real", "--p-gain", P_GAIN)
     open_ = _simulate(capsys, tmp_path, forward_real, *common, tag="open")
-    closed = _simulate(capsys, tmp_path, forward_real, *common, "--loop", "closed", tag="closed")
+    closed = _simulate(capsys, tmp_path, forward_real, *common, "--loop", "closed", "--state", "exact", tag="closed")
     assert open_["fell"] and open_["loop"] == "open"
     assert not closed["fell"] and closed["loop"] == "closed" and closed["closed_loop"]["dcm"] > 0
     assert closed["com_deviation"]["xy"]["max_m"] < open_["com_deviation"]["xy"]["max_m"]
@@ -81,14 +81,16 @@ def test_a_push_the_open_loop_does_not_survive_the_closed_loop_does(capsys, tmp_
     common = ("--p-gain", P_GAIN, "--push", push)
     assert not _simulate(capsys, tmp_path, in_place_paper, "--p-gain", P_GAIN, tag="unpushed")["fell"]
     assert _simulate(capsys, tmp_path, in_place_paper, *common, tag="open")["fell"]
-    assert not _simulate(capsys, tmp_path, in_place_paper, *common, "--loop", "closed", tag="closed")["fell"]
+    assert not _simulate(
+        capsys, tmp_path, in_place_paper, *common, "--loop", "closed", "--state", "exact", tag="closed"
+    )["fell"]
 
 
 def test_largest_push_is_larger_closed_loop(in_place_paper):
-    sm = default_model("paper", p_gain=float(P_GAIN))
+    sm = default_model("paper", p_gain=int(P_GAIN))
     walk = read_walk(in_place_paper, "paper")
     open_ = largest_push(sm, walk, "forward", resolution=2.0)
-    closed = largest_push(sm, walk, "forward", closed_loop=StabilizerGains(), resolution=2.0)
+    closed = largest_push(sm, walk, "forward", closed_loop=StabilizerGains(), resolution=2.0, state="exact")
     assert not open_.unpushed_fell and not closed.unpushed_fell
     assert open_.fell is not None and open_.survived < open_.fell
     assert closed.survived >= 2 * max(open_.survived, 2.0), (open_, closed)
@@ -97,18 +99,22 @@ def test_largest_push_is_larger_closed_loop(in_place_paper):
         if force is None:
             continue
         fx, fy = push_vector("forward", closed.phase, force)
-        r = replay(sm, walk, pushes=[Push(closed.t, fx, fy, 0.1)], closed_loop=StabilizerGains(), model="paper")
+        r = replay(
+            sm, walk, pushes=[Push(closed.t, fx, fy, 0.1)], closed_loop=StabilizerGains(), model="paper", state="exact"
+        )
         assert (r.fall_time is not None) == falls, force
 
 
 def test_closed_loop_goals_stay_inside_the_bounds_and_speeds_under_a_push(forward_real):
     """Every goal sent (a push that throws the robot over, the largest DCM gain) is inside the model's limits and
     the real robot's range, and within one tick's motor travel of the previous goal."""
-    sm = default_model("real", p_gain=float(P_GAIN))
+    sm = default_model("real", p_gain=int(P_GAIN))
     walk = read_walk(forward_real, "real")
     phase, t_mid = single_support_middles(walk)[1]
     push = Push(t_mid - 0.05, *push_vector("outward", phase, 60.0), 0.1)
-    r = replay(sm, walk, pushes=[push], closed_loop=StabilizerGains(dcm=5.0, max_com_shift=0.1), model="real")
+    r = replay(
+        sm, walk, pushes=[push], closed_loop=StabilizerGains(dcm=5.0, max_com_shift=0.1), model="real", state="exact"
+    )
     assert r.fall_time is not None, "the push must throw it over (the bounds are tested at their worst)"
     m = sm.model
     for i, j in enumerate(r.joint_names):
@@ -169,7 +175,7 @@ def test_cli_closed_loop_without_feedforward_is_reported(tmp_path, in_place_pape
     ],
 )
 def test_largest_push_refuses_bad_arguments(in_place_paper, kwargs, needle):
-    sm = default_model("paper", p_gain=float(P_GAIN))
+    sm = default_model("paper", p_gain=int(P_GAIN))
     walk = read_walk(in_place_paper, "paper")
     args = {"direction": "forward", **kwargs}
     with pytest.raises(PoppyCtrlError, match=needle):

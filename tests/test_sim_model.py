@@ -71,10 +71,10 @@ def test_mx64_gain_is_the_firmware_p_loop_of_the_identified_motor():
     # Rhoban's BAM, MX-64 model m1: kt 1.6225 N m/A, R 3.9494 ohm; duty = 0.158 * P * error; P = 32; 12 V.
     expected = 32 * 0.158 * 12.0 * 1.6224667906987444 / 3.949433673232461
     sm = default_model()
+    assert sm.kp("l_hip_y") == pytest.approx(expected, rel=1e-12)
     m = sm.model
     a = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, "l_hip_y")
-    assert m.actuator_gainprm[a, 0] == pytest.approx(expected, rel=1e-12)
-    assert m.actuator_biasprm[a, 1] == pytest.approx(-expected, rel=1e-12), "position actuator bias must be -kp q"
+    assert m.actuator_gainprm[a, 0] == 1.0 and m.actuator_biastype[a] == 0, "a torque motor: the firmware law drives it"
     dof = m.jnt_dofadr[m.joint("l_hip_y").id]
     assert m.dof_damping[dof] == pytest.approx(1.6224667906987444**2 / 3.949433673232461 + 0.011691602145974832)
 

@@ -65,7 +65,8 @@ def test_forward_lean_beyond_the_soles_falls_and_is_reported(sm):
     k = int(np.searchsorted(r.t, r.fall_time))
     assert not r.fallen[:k].any() and r.fallen[k:].all(), "the fallen flag must switch on once and stay on"
     rep = build_report(r)
-    assert rep["fell"] is True and rep["fall_cause"] in ("pelvis height", "pelvis tilt", "body contact")
+    assert rep["fell"] is True and rep["fall_criterion"] in ("pelvis height", "pelvis tilt", "body contact")
+    assert rep["fall_tilt_direction"] == "forward" and rep["fall_cause"].startswith(rep["fall_criterion"])
 
 
 def test_a_hard_push_topples_the_standing_robot_and_a_light_one_does_not(sm, stand):

@@ -6,9 +6,11 @@ walk's first pose, and the last goal is held --hold seconds after the walk. The 
 tick, the walk columns (t, phase, base pose, joints, CoM, zmp_* = the CoP measured from the contact forces,
 sole positions) plus each sole's contact force and a fallen flag. The report (JSON) says whether and when
 the robot fell, sole slip per support phase, joint tracking error, actuator saturation time per joint and the
-CoM/ZMP deviation from the plan. With --loop closed the goals are corrected every tick from the simulated
-CoM state (DCM feedback, --dcm-gain) and compensate the servos' compliance (--no-servo-feedforward to leave
-it out); see poppy_ctrl/walking/stabilizer.py. Needs the `sim` extra (mujoco).
+CoM/ZMP deviation from the plan. With --loop closed the goals are corrected every tick from the CoM state
+(DCM feedback, --dcm-gain) and compensate the servos' compliance (--no-servo-feedforward to leave it out);
+the state is estimated from the joint encoders (and a pelvis IMU with --imu) by default, or MuJoCo's exact
+one with --state exact. Servos: --servo m1|m6 (Rhoban BAM's MX-64 models), the firmware's P/I/D registers and
+torque limit. Needs the `sim` extra (mujoco).
 """
 
 from __future__ import annotations
@@ -23,8 +25,11 @@ from poppy_ctrl.io import staged_outputs
 MODELS = ("paper", "real")
 TIMESTEP_RANGE = (0.001, 0.002)  # [s] the physics step the issue allows
 DEFAULT_TIMESTEP = 0.002  # [s]
-P_GAIN_MAX = 254  # the MX firmware's P gain register is one byte (0-254)
+REGISTER_MAX = 254  # the MX firmware's P, I and D registers hold integers 0-254 (Robotis e-manual)
 LOOPS = ("open", "closed")
+SERVO_MODELS = ("m1", "m6")  # restated from poppy_ctrl.sim.servo (checked there too)
+STATES = ("estimated", "exact")
+IMU_SEED_MAX = 2**32 - 1
 DCM_GAIN_MAX = 5.0  # restated from poppy_ctrl.walking.stabilizer (checked there too)
 DEFAULT_DCM_GAIN = 0.2
 MAX_HOLD = 60.0  # [s] longest hold of the last goal after the walk
@@ -58,11 +63,25 @@ def add_parser(sub) -> None:
         help=f"physics timestep [s], {TIMESTEP_RANGE[0]} to {TIMESTEP_RANGE[1]} (default {DEFAULT_TIMESTEP})",
     )
     p.add_argument(
+        "--servo",
+        choices=SERVO_MODELS,
+        default="m1",
+        help="servo model: m1 (Coulomb friction) or m6 (BAM's load-dependent Stribeck friction) (m1)",
+    )
+    p.add_argument(
         "--p-gain",
-        type=float,
-        default=32.0,
+        default="32",
         metavar="P",
-        help="servo firmware P register, 1 to 254 (default 32 = pypot's pid Kp 4 x 8, the firmware default)",
+        help="every servo's firmware P register, an integer 0 to 254 (default 32 = pypot's pid Kp 4, the default)",
+    )
+    p.add_argument("--i-gain", default="0", metavar="I", help="firmware I register, an integer 0 to 254 (0)")
+    p.add_argument("--d-gain", default="0", metavar="D", help="firmware D register, an integer 0 to 254 (0)")
+    p.add_argument(
+        "--torque-limit",
+        type=float,
+        default=1.0,
+        metavar="F",
+        help="torque limit as a fraction of the stall torque, 0 to 1 (default 1; poppy-humanoid's stand uses 0.7)",
     )
     p.add_argument(
         "--loop",
@@ -77,6 +96,18 @@ def add_parser(sub) -> None:
         metavar="K",
         help=f"closed loop: CoM shift per DCM error [m/m], 0 to {DCM_GAIN_MAX:g} (default {DEFAULT_DCM_GAIN:g})",
     )
+    p.add_argument(
+        "--state",
+        choices=STATES,
+        default=None,
+        help="closed loop: the state it reads, estimated from the sensors or MuJoCo's exact one (estimated)",
+    )
+    p.add_argument(
+        "--imu",
+        action="store_true",
+        help="closed loop, estimated state: the robot has a pelvis IMU (BNO055-like noise and bias)",
+    )
+    p.add_argument("--seed", type=int, default=0, metavar="N", help=f"IMU noise seed, 0 to {IMU_SEED_MAX} (0)")
     p.add_argument(
         "--no-servo-feedforward",
         action="store_true",
@@ -105,17 +136,41 @@ def parse_push(text: str):
     return Push(t, fx, fy, dur)
 
 
+def parse_register(name: str, text: str) -> int:
+    """A firmware register from the command line: an integer in [0, REGISTER_MAX] (a float is refused)."""
+    try:
+        v = int(str(text), 10)
+    except ValueError:
+        raise InvalidInput(
+            f"{name} {text!r} is not an integer; allowed: integers 0 to {REGISTER_MAX} (the firmware's register)"
+        ) from None
+    if not 0 <= v <= REGISTER_MAX:
+        raise InvalidInput(
+            f"{name} {v} is out of range; allowed: integers 0 to {REGISTER_MAX} (the firmware's register)"
+        )
+    return v
+
+
 def run(args: argparse.Namespace) -> int:
     check_files({"walk": args.walk}, {"--out": args.out, "--save-model": args.save_model, "--report": args.report})
     lo, hi = TIMESTEP_RANGE
     if not (math.isfinite(args.timestep) and lo - 1e-12 <= args.timestep <= hi + 1e-12):
         raise InvalidInput(f"--timestep {args.timestep} s is outside [{lo}, {hi}] s")
     check_range("--hold", args.hold, 0.0, MAX_HOLD, "s")
-    if not (math.isfinite(args.p_gain) and 1 <= args.p_gain <= P_GAIN_MAX):
-        raise InvalidInput(f"--p-gain {args.p_gain} is outside [1, {P_GAIN_MAX}] (the MX firmware's P register)")
+    p_gain = parse_register("--p-gain", args.p_gain)
+    i_gain = parse_register("--i-gain", args.i_gain)
+    d_gain = parse_register("--d-gain", args.d_gain)
+    check_range("--torque-limit", args.torque_limit, 0.0, 1.0)
+    if not 0 <= args.seed <= IMU_SEED_MAX:
+        raise InvalidInput(f"--seed {args.seed} is out of range; allowed: integers 0 to {IMU_SEED_MAX}")
     pushes = [parse_push(s) for s in args.push]
-    if args.loop == "open" and (args.dcm_gain is not None or args.no_servo_feedforward):
-        raise InvalidInput("--dcm-gain and --no-servo-feedforward apply to --loop closed only")
+    if args.loop == "open" and (
+        args.dcm_gain is not None or args.no_servo_feedforward or args.state is not None or args.imu
+    ):
+        raise InvalidInput("--dcm-gain, --no-servo-feedforward, --state and --imu apply to --loop closed only")
+    state = args.state or "estimated"
+    if args.imu and state != "estimated":
+        raise InvalidInput("--imu applies to --state estimated only (the exact state reads no sensor)")
     gains = None
     if args.loop == "closed":
         from poppy_ctrl.walking.stabilizer import StabilizerGains
@@ -125,27 +180,42 @@ def run(args: argparse.Namespace) -> int:
             raise InvalidInput(f"--dcm-gain {k} is outside [0, {DCM_GAIN_MAX:g}] m/m")
         gains = StabilizerGains(dcm=k, servo_feedforward=not args.no_servo_feedforward)
 
+    from poppy_ctrl.robot_io.interface import MotorGains
     from poppy_ctrl.sim.model import default_model
     from poppy_ctrl.sim.replay import replay
     from poppy_ctrl.sim.report import build_report, write_report, write_sim_csv
+    from poppy_ctrl.sim.sensors import ImuSpec
     from poppy_ctrl.sim.walk_csv import read_walk
 
-    sm = default_model(args.model, timestep=args.timestep, p_gain=args.p_gain)
+    motor = MotorGains(p=p_gain, i=i_gain, d=d_gain, torque_limit=float(args.torque_limit))
+    sm = default_model(args.model, timestep=args.timestep, servo_model=args.servo, gains=motor)
     walk = read_walk(args.walk, args.model, args.units)
-    result = replay(sm, walk, pushes=pushes, hold=args.hold, closed_loop=gains, model=args.model)
-    report = build_report(result, source=args.walk, model=args.model, p_gain=args.p_gain)
+    result = replay(
+        sm,
+        walk,
+        pushes=pushes,
+        hold=args.hold,
+        closed_loop=gains,
+        model=args.model,
+        state=state,
+        imu=ImuSpec() if args.imu else None,
+        seed=args.seed,
+    )
+    report = build_report(result, source=args.walk, model=args.model, sm=sm, stance=args.report is not None)
     with staged_outputs([args.out, args.report, args.save_model]) as (out, report_path, model_path):
         write_sim_csv(out, result, args.units)  # every output or none
         if report_path is not None:
             write_report(report_path, report)
         if model_path is not None:
             sm.save(model_path)
-    fell = f"FELL at {result.fall_time:.2f} s ({result.fall_cause})" if report["fell"] else "stayed up"
+    fell = f"FELL at {result.fall_time:.2f} s ({report['fall_cause']})" if report["fell"] else "stayed up"
+    loop = "open loop" if args.loop == "open" else f"closed loop, {state} state{' with IMU' if args.imu else ''}"
+    wrote = ", ".join(p for p in (args.out, args.report, args.save_model) if p is not None)
     print(
-        f"{args.walk}: {report['simulated_s']:.2f} s simulated ({args.loop} loop, {args.model} model, "
-        f"P {args.p_gain:g}, "
+        f"{args.walk}: {report['simulated_s']:.2f} s simulated ({loop}, {args.model} model, servo {args.servo}, "
+        f"P {p_gain} I {i_gain} D {d_gain}, torque limit {args.torque_limit:g}, "
         f"{args.timestep * 1e3:g} ms steps, "
         f"{report['real_time_factor']:.0f}x real time): {fell}; max tracking error "
-        f"{math.degrees(report['max_tracking_error_rad']):.1f} deg; wrote {args.out}"
+        f"{math.degrees(report['max_tracking_error_rad']):.1f} deg; wrote {wrote}"
     )
     return 0

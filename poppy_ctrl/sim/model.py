@@ -3,7 +3,8 @@
 On top of the URDF (links, inertias, joint axes and limits, the lumped upper body): a floor, a free joint on
 the pelvis, a collision box under each sole (the model variant's sole size, bottom face on the sole frame),
 contact friction, the URDF's visual shapes as floor-only collision geoms (so a fallen robot lies on the
-floor), and one position actuator per revolute joint modelled on its Dynamixel (:mod:`poppy_ctrl.sim.servo`).
+floor), and one torque (motor) actuator per revolute joint, driven every physics step by its Dynamixel's
+firmware loop (:mod:`poppy_ctrl.sim.firmware`, servo models in :mod:`poppy_ctrl.sim.servo`).
 Numbers and their sources: ``README.md`` in this folder.
 
 Frames: world x forward, y left, z up, floor at z = 0; SI units.
@@ -21,7 +22,9 @@ import numpy as np
 from poppy_ctrl.exceptions import ModelLoadError, UnknownName
 from poppy_ctrl.io import atomic_write
 from poppy_ctrl.model import params as P
-from poppy_ctrl.sim.servo import FIRMWARE_P_GAIN, SUPPLY_VOLTAGE, Servo, servo_for_effort
+from poppy_ctrl.robot_io.interface import MotorGains
+from poppy_ctrl.sim.firmware import Firmware, check_gains
+from poppy_ctrl.sim.servo import FIRMWARE_P_GAIN, SERVO_MODELS, SUPPLY_VOLTAGE, Servo, register_gains, servo_for_effort
 
 TIMESTEP = 0.002  # [s] physics step (the issue asks for 1-2 ms; experiments/simulate_benchmark.py compares 1 ms)
 SOLE_THICKNESS = 0.004  # [m] ASSUMED: thickness of the sole collision box (its bottom face is the sole)
@@ -49,7 +52,9 @@ class SimModel:
         model: the compiled ``mujoco.MjModel``.
         spec: the ``mujoco.MjSpec`` it was compiled from (``to_xml`` writes the MJCF).
         joint_names: the actuated revolute joints, in URDF order; actuator ``i`` drives ``joint_names[i]``.
-        servos: joint name -> :class:`Servo`.
+        servos: joint name -> :class:`Servo` (of ``servo_model``).
+        gains: joint name -> the firmware registers and torque limit (:class:`MotorGains`).
+        servo_model: "m1" or "m6" (BAM's friction models, :mod:`poppy_ctrl.sim.servo`).
         effort: joint name -> the URDF's effort limit [N m].
         sole_size: (length, width) [m] of the sole boxes.
         sole_geoms / sole_sites: MuJoCo ids of the sole boxes and sole-centre sites, in ``SOLE_FRAMES`` order.
@@ -67,7 +72,40 @@ class SimModel:
     urdf_mass: float
     added_mass: float
     massless_links: list[str] = field(default_factory=list)
-    p_gain: float = FIRMWARE_P_GAIN
+    gains: dict[str, MotorGains] = field(default_factory=dict)
+    servo_model: str = "m1"
+    voltage: float = SUPPLY_VOLTAGE
+    backlash: bool = True
+    quantise: bool = True
+
+    @property
+    def p_gain(self) -> int:
+        """The P register if every joint has the same one, else the smallest."""
+        return min(g.p for g in self.gains.values())
+
+    def kp(self, joint: str) -> float:
+        """Position gain [N m/rad] of ``joint``'s firmware P loop."""
+        g = self.gains[joint]
+        return register_gains(self.servos[joint], g.p, g.i, g.d, self.voltage)[0]
+
+    def kd(self, joint: str) -> float:
+        """The D register's damping [N m s/rad] of ``joint``."""
+        g = self.gains[joint]
+        return register_gains(self.servos[joint], g.p, g.i, g.d, self.voltage)[2]
+
+    def firmware(self, d: mujoco.MjData) -> Firmware:
+        """The firmware loops of this model's servos on data ``d`` (:mod:`poppy_ctrl.sim.firmware`)."""
+        return Firmware(
+            self.model,
+            d,
+            [self.qpos_index(j) for j in self.joint_names],
+            [self.dof_index(j) for j in self.joint_names],
+            [self.servos[j] for j in self.joint_names],
+            [self.gains[j] for j in self.joint_names],
+            voltage=self.voltage,
+            backlash=self.backlash,
+            quantise=self.quantise,
+        )
 
     @property
     def sole_geoms(self) -> list[int]:
@@ -137,11 +175,21 @@ def build_model(
     sole_size: tuple[float, float],
     source: str = "<urdf>",
     timestep: float = TIMESTEP,
-    p_gain: float = FIRMWARE_P_GAIN,
+    p_gain: int = FIRMWARE_P_GAIN,
     voltage: float = SUPPLY_VOLTAGE,
+    servo_model: str = "m1",
+    gains: dict[str, MotorGains] | MotorGains | None = None,
+    backlash: bool = True,
+    quantise: bool = True,
 ) -> SimModel:
-    """Generate the MuJoCo model from URDF text (a floating-base robot with ``l_sole``/``r_sole`` frames)."""
+    """Generate the MuJoCo model from URDF text (a floating-base robot with ``l_sole``/``r_sole`` frames).
+
+    ``gains``: per joint (or one for all) firmware registers and torque limit; None = ``MotorGains(p=p_gain)``.
+    ``servo_model``: one of ``SERVO_MODELS``. ``backlash`` / ``quantise``: model the gear play and encoder steps."""
+    if servo_model not in SERVO_MODELS:
+        raise UnknownName("servo model", servo_model, SERVO_MODELS)
     names, effort, urdf_mass = _urdf_joints(urdf)
+    gains = check_gains(names, MotorGains(p=p_gain) if gains is None else gains)
     try:
         spec = mujoco.MjSpec.from_string(_with_compiler_options(urdf))
     except Exception as e:  # mujoco raises ValueError with the parser's message
@@ -220,7 +268,7 @@ def build_model(
     servos: dict[str, Servo] = {}
     spec_joints = {j.name: j for j in spec.joints}
     for name in names:
-        servo = servo_for_effort(effort[name])
+        servo = servo_for_effort(effort[name], servo_model)
         if servo is None:
             raise ModelLoadError(
                 f'URDF joint "{name}" has effort {effort[name]} N m, which is no known servo\'s 12 V stall torque'
@@ -231,9 +279,10 @@ def build_model(
         j.armature = servo.armature
         j.frictionloss = servo.friction_static
         a = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
-        a.set_to_position(kp=servo.kp(p_gain, voltage))
+        a.set_to_motor()  # torque from the firmware law (sim/firmware.py), clipped at the torque limit
+        tmax = servo.stall_torque * gains[name].torque_limit
         a.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
-        a.forcerange = [-servo.stall_torque, servo.stall_torque]
+        a.forcerange = [-tmax, tmax]
         a.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
     try:
         model = spec.compile()
@@ -250,7 +299,11 @@ def build_model(
         urdf_mass=urdf_mass,
         added_mass=float(model.body_subtreemass[0]) - urdf_mass,
         massless_links=massless,
-        p_gain=p_gain,
+        gains=gains,
+        servo_model=servo_model,
+        voltage=voltage,
+        backlash=backlash,
+        quantise=quantise,
     )
 
 
@@ -263,11 +316,27 @@ def project_urdf(model: str = "paper") -> str:
     return build_urdf("lumped", model=model)
 
 
-def default_model(model: str = "paper", timestep: float = TIMESTEP, p_gain: float = FIRMWARE_P_GAIN) -> SimModel:
+def default_model(
+    model: str = "paper",
+    timestep: float = TIMESTEP,
+    p_gain: int = FIRMWARE_P_GAIN,
+    servo_model: str = "m1",
+    gains: dict[str, MotorGains] | MotorGains | None = None,
+    backlash: bool = True,
+    quantise: bool = True,
+) -> SimModel:
     """The MuJoCo model generated from the project's lumped URDF of ``model``; ``p_gain`` = the servos' firmware
-    P register (pypot's ``motor.pid`` Kp x 8)."""
+    P register (pypot's ``motor.pid`` Kp x 8) when ``gains`` (per joint registers and torque limit) is None."""
     return build_model(
-        project_urdf(model), sole_size(model), source=f"poppy_ctrl:lumped:{model}", timestep=timestep, p_gain=p_gain
+        project_urdf(model),
+        sole_size(model),
+        source=f"poppy_ctrl:lumped:{model}",
+        timestep=timestep,
+        p_gain=p_gain,
+        servo_model=servo_model,
+        gains=gains,
+        backlash=backlash,
+        quantise=quantise,
     )
 
 

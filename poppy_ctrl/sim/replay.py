@@ -27,18 +27,22 @@ import mujoco
 import numpy as np
 
 from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.robot_io.interface import Sensors
 from poppy_ctrl.sim.model import FLOOR, ROOT_JOINT, SimModel
+from poppy_ctrl.sim.sensors import ImuSpec, SimSensors
 from poppy_ctrl.sim.walk_csv import PlannedWalk, walk_robot
 from poppy_ctrl.walking import WalkTrajectory, check_walk
-from poppy_ctrl.walking.stabilizer import StabilizerGains, WalkStabilizer
+from poppy_ctrl.walking.estimator import StateEstimator
+from poppy_ctrl.walking.stabilizer import SensorFeedback, StabilizerGains, WalkStabilizer
 
 GOAL_PERIOD = 0.02  # [s] pypot's control loop (50 Hz)
 HOLD = 1.0  # [s] the last goal is held this long after the walk
 SETTLE = 0.2  # [s] before t = 0 the robot settles on its soles holding the first goal
 FALL_HEIGHT_DROP = 0.10  # [m] pelvis this far below its planned height = fallen
 FALL_TILT = math.radians(30.0)  # [rad] pelvis z axis this far from the planned one = fallen
-SATURATION_TOL = 1e-9  # [N m] an actuator force this close to its limit counts as saturated
 MIN_CONTACT_FORCE = 1e-6  # [N] below this total normal force there is no CoP
+STATES = ("estimated", "exact")  # the closed loop's state source
+FALL_SATURATION_WINDOW = 0.5  # [s] a joint saturated this long before the fall is named in its cause
 
 
 @dataclass(frozen=True)
@@ -88,6 +92,14 @@ class SimResult:
     wall_time: float
     pushes: list[Push] = field(default_factory=list)
     gains: StabilizerGains | None = None  # the closed loop's gains; None = open loop
+    state: str | None = None  # the closed loop's state source ("estimated" or "exact"), None open loop
+    imu: bool = False
+    est_com: np.ndarray | None = None  # (M, 3) the estimator's CoM at each tick (NaN where none)
+    fall_tilt_direction: str | None = None  # forward / backward / left / right: where the pelvis tipped
+    fall_saturated: list[str] = field(default_factory=list)  # joints saturated within 0.5 s before the fall
+    saturated: np.ndarray | None = None  # (M, n) bool: the joint's torque reached its limit during the tick
+    servo_model: str = "m1"
+    motor_gains: dict = field(default_factory=dict)  # joint -> MotorGains
 
     @property
     def loop(self) -> str:
@@ -125,10 +137,22 @@ def replay(
     settle: float = SETTLE,
     closed_loop: StabilizerGains | None = None,
     model: str = "paper",
+    state: str = "estimated",
+    imu: ImuSpec | None = None,
+    seed: int = 0,
+    sensor_log: list | None = None,
 ) -> SimResult:
     """Replay ``walk`` on ``sm``, open loop or (with ``closed_loop`` gains) closed loop; ``model`` names the
-    walk's model variant (the closed loop's kinematics and joint bounds). See the module docstring."""
+    walk's model variant (the closed loop's kinematics and joint bounds). ``state``: the closed loop reads
+    ``"estimated"`` (the estimator on simulated encoders and, with ``imu``, a pelvis IMU; ``seed`` draws the
+    IMU's noise) or ``"exact"`` (MuJoCo's CoM and CoM velocity). ``sensor_log``: a list that receives, per
+    tick, ``(Sensors, com, com_velocity, base)`` (what the robot measured and the truth; ``imu`` allowed then).
+    See the module docstring."""
     m = sm.model
+    if state not in STATES:
+        raise InvalidInput(f'state "{state}" is not one of {list(STATES)}')
+    if imu is not None and sensor_log is None and (closed_loop is None or state != "estimated"):
+        raise InvalidInput("an IMU is read only by the closed loop with the estimated state")
     missing = [j for j in sm.joint_names if j not in walk.joint_names]
     extra = [j for j in walk.joint_names if j not in sm.joint_names]
     if missing or extra:
@@ -138,6 +162,10 @@ def replay(
         )
     if not (math.isfinite(hold) and hold >= 0):
         raise InvalidInput(f"hold {hold} s must be a finite number >= 0")
+    end = float(walk.t[-1] - walk.t[0]) + hold
+    late = [p for p in pushes if p.t >= end]
+    if late:
+        raise InvalidInput(f"push at t = {late[0].t} s starts after the run ends ({end:g} s = walk + hold)")
     substeps = round(goal_period / m.opt.timestep)
     if substeps < 1 or abs(substeps * m.opt.timestep - goal_period) > 1e-9:
         raise InvalidInput(f"goal period {goal_period} s is not a multiple of the timestep {m.opt.timestep} s")
@@ -155,11 +183,15 @@ def replay(
     phase_idx = np.clip(np.searchsorted(t_file, t + 1e-9, side="right") - 1, 0, len(t_file) - 1)
     phase = [walk.phase[i] for i in phase_idx]
     plan_z_axis = _z_axis_xyzw(plan_quat)
-    stabilizer = None
+    stabilizer = feedback = None
     if closed_loop is not None:
         stabilizer = _stabilizer(
             sm, walk, model, goal_period, t, t_file, plan_base, plan_quat, plan_com, phase, closed_loop
         )
+        if state == "estimated":
+            robot = walk_robot(model)
+            estimator = StateEstimator(robot, list(sm.joint_names), stabilizer.q_plan0, dt=goal_period)
+            feedback = SensorFeedback(stabilizer, estimator, phase)
 
     d = mujoco.MjData(m)
     root_q = sm.qpos_index(ROOT_JOINT)
@@ -167,22 +199,26 @@ def replay(
     bx = walk.base[0]
     d.qpos[root_q : root_q + 7] = [*bx[:3], bx[6], bx[3], bx[4], bx[5]]
     d.qpos[qadr] = plan_q_file[0]
-    d.ctrl[:] = plan_q_file[0]
     mujoco.mj_forward(m, d)
+    fw = sm.firmware(d)  # the servos' firmware loops, run before every physics step
+    fw.reset(plan_q_file[0])
     # Settle on the soles holding the first goal (the robot stands in the walk's first pose before it starts,
     # as pypot's Move player sends it there first); t = 0 is the end of the settling.
-    mujoco.mj_step(m, d, nstep=round(settle / m.opt.timestep))
+    for _ in range(round(settle / m.opt.timestep)):
+        fw.apply()
+        mujoco.mj_step(m, d)
 
+    sensors = None
+    if feedback is not None or sensor_log is not None:
+        sensors = SimSensors(d, qadr, root_q, sm.dof_index(ROOT_JOINT), imu=imu, seed=seed)
+    est_com = np.full((n_ticks, 3), np.nan) if feedback is not None else None
     floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, FLOOR)
     sole_geoms = sm.sole_geoms
     sole_sites = sm.sole_sites
     root_body = sm.root_body
-    fmax = m.actuator_forcerange[:, 1].copy()
     sat_steps = np.zeros(m.nu)
     sat = np.zeros(m.nu, dtype=bool)
-    buf = np.zeros(m.nu)
-    actuator_force_abs = np.abs
-    fmax = fmax - SATURATION_TOL
+    sat_tick = np.zeros((n_ticks, m.nu), dtype=bool)
     xfrc = d.xfrc_applied[root_body]  # a view: writes reach MuJoCo
     pushes = list(pushes)
 
@@ -195,7 +231,7 @@ def replay(
     soles = np.zeros((n_ticks, 2, 3))
     force = np.zeros((n_ticks, 2, 3))
     fallen = np.zeros(n_ticks, dtype=bool)
-    fall_time = fall_cause = None
+    fall_time = fall_cause = fall_dir = None
     f6 = np.zeros(6)
     wall0 = time.perf_counter()
     for k in range(n_ticks):
@@ -237,16 +273,24 @@ def replay(
                 cause = "body contact"
             if cause is not None:
                 fall_time, fall_cause = float(t[k]), cause
+                fall_dir = _tilt_direction(_z_axis_xyzw(base[k, 3:]) - plan_z_axis[k], plan_quat[k])
         fallen[k] = fall_time is not None
         if k == n_ticks - 1:
             break
         # ---------------------------------------------------------------- hold goal k for one period
-        if stabilizer is None:
-            goal[k] = plan_q[k]
-        else:
+        reading = None if sensors is None else sensors.read(t[k])
+        if sensor_log is not None:
+            mujoco.mj_subtreeVel(m, d)
+            sensor_log.append((reading, com[k].copy(), d.subtree_linvel[root_body].copy(), base[k].copy()))
+        if feedback is not None:
+            goal[k] = control_tick(k, feedback, reading)
+            est_com[k] = feedback.last_estimate.com
+        elif stabilizer is not None:
             mujoco.mj_subtreeVel(m, d)
             goal[k] = stabilizer.goal(k, com[k], d.subtree_linvel[root_body])
-        d.ctrl[:] = goal[k]
+        else:
+            goal[k] = plan_q[k]
+        fw.set_goal(goal[k])
         pushed = [p for p in pushes if p.t < t[k + 1] and p.t + p.duration > t[k]]
         for step in range(substeps):
             if pushed:
@@ -256,13 +300,18 @@ def replay(
                     if p.t <= ts < p.t + p.duration:
                         xfrc[0] += p.fx
                         xfrc[1] += p.fy
+            fw.apply()
             mujoco.mj_step(m, d)
-            np.greater_equal(actuator_force_abs(d.actuator_force, out=buf), fmax, out=sat)
-            sat_steps += sat
+            sat_steps += fw.saturated(sat)
+            sat_tick[k] |= sat
         if pushed:
             xfrc[:] = 0.0
     goal[-1] = goal[-2] if n_ticks > 1 else plan_q[-1]
     wall = time.perf_counter() - wall0
+    fall_saturated = []
+    if fall_time is not None:
+        window = (t >= fall_time - FALL_SATURATION_WINDOW) & (t <= fall_time)
+        fall_saturated = [j for i, j in enumerate(sm.joint_names) if sat_tick[window, i].any()]
     return SimResult(
         walk=walk,
         joint_names=list(sm.joint_names),
@@ -288,7 +337,31 @@ def replay(
         wall_time=wall,
         pushes=pushes,
         gains=closed_loop,
+        state=None if closed_loop is None else state,
+        imu=imu is not None,
+        est_com=est_com,
+        fall_tilt_direction=fall_dir,
+        fall_saturated=fall_saturated,
+        saturated=sat_tick,
+        servo_model=sm.servo_model,
+        motor_gains=dict(sm.gains),
     )
+
+
+def control_tick(k: int, controller: SensorFeedback, sensors: Sensors) -> np.ndarray:
+    """One control period of the closed loop as the robot runs it: sensors in, joint goals (n,) [rad] out."""
+    return controller.goal(k, sensors)
+
+
+def _tilt_direction(dz: np.ndarray, plan_quat_xyzw: np.ndarray) -> str:
+    """Where the pelvis z axis moved, in the planned pelvis heading's frame: forward/backward/left/right."""
+    x, y, z, w = plan_quat_xyzw
+    heading = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    c, s_ = math.cos(heading), math.sin(heading)
+    fwd, left = c * dz[0] + s_ * dz[1], -s_ * dz[0] + c * dz[1]
+    if abs(fwd) >= abs(left):
+        return "forward" if fwd > 0 else "backward"
+    return "left" if left > 0 else "right"
 
 
 def _stabilizer(sm, walk, model, period, t, t_file, plan_base, plan_quat, plan_com, phase, gains) -> WalkStabilizer:
@@ -299,16 +372,18 @@ def _stabilizer(sm, walk, model, period, t, t_file, plan_base, plan_quat, plan_c
     quat = plan_quat / np.linalg.norm(plan_quat, axis=1, keepdims=True)
     q_plan = np.hstack([plan_base, quat, q_joints])
     ff = _interp(t, t_file, servo_feedforward(sm, walk, model)) if gains.servo_feedforward else None
-    return WalkStabilizer(
+    st = WalkStabilizer(
         robot, list(sm.joint_names), phase, q_plan, plan_com, period, model=model, gains=gains, feedforward=ff
     )
+    st.q_plan0 = q_plan[0].copy()
+    return st
 
 
 def servo_feedforward(sm: SimModel, walk: PlannedWalk, model: str = "paper") -> np.ndarray:
     """Per walk row (N, n) [rad], ``sm.joint_names`` order: the goal offset ``(tau + d q_dot) / kp`` that makes
     each P-only servo produce the plan's joint torque ``tau`` (inverse dynamics with the contact forces, from the
     walk checker on the walk's samples) at the plan's velocity ``q_dot`` (d: the servo's damping, kp: its
-    position gain at the model's firmware P)."""
+    position gain at its firmware P register, plus its D register's damping)."""
     robot = walk_robot(model)
     names = list(robot.model.names[2:])
     q = np.hstack([walk.base, walk.q[:, [walk.joint_names.index(j) for j in names]]])
@@ -317,6 +392,6 @@ def servo_feedforward(sm: SimModel, walk: PlannedWalk, model: str = "paper") -> 
     tau = np.nan_to_num(rep.torque)  # NaN only where no double-support split exists: no compensation there
     cols = [list(rep.joint_names).index(j) for j in sm.joint_names]
     qd = np.gradient(walk.q[:, [walk.joint_names.index(j) for j in sm.joint_names]], walk.t, axis=0)
-    kp = np.array([sm.servos[j].kp(sm.p_gain) for j in sm.joint_names])
-    damping = np.array([sm.servos[j].damping for j in sm.joint_names])
+    kp = np.array([sm.kp(j) for j in sm.joint_names])
+    damping = np.array([sm.servos[j].damping + sm.kd(j) for j in sm.joint_names])
     return (tau[:, cols] + damping * qd) / kp

@@ -18,6 +18,10 @@ from poppy_ctrl.sim.replay import FALL_HEIGHT_DROP, FALL_TILT, SimResult
 from poppy_ctrl.walking.trajectory import BASE_COLUMNS, COM_COLUMNS, SOLE_COLUMNS, UNITS, ZMP_COLUMNS
 
 FORCE_COLUMNS = ("l_force_x", "l_force_y", "l_force_z", "r_force_x", "r_force_y", "r_force_z")
+# Run columns (the same on every row): servo model, firmware registers and torque limit (or "per-joint", then
+# the report has them), the closed loop's state source ("none" open loop) and the fall's cause (empty if none);
+# then per tick the joints whose torque reached the limit (space-separated).
+RUN_COLUMNS = ("servo_model", "p_gain", "i_gain", "d_gain", "torque_limit", "state", "fall_cause", "saturated")
 SUPPORT = {"double": (0, 1), "left": (0,), "right": (1,)}
 SOLE_NAMES = ("l_sole", "r_sole")
 
@@ -34,6 +38,7 @@ def sim_header(joint_names) -> list[str]:
         *SOLE_COLUMNS,
         *FORCE_COLUMNS,
         "fallen",
+        *RUN_COLUMNS,
     ]
 
 
@@ -41,6 +46,14 @@ def write_sim_csv(path: str | Path, r: SimResult, units: str = "rad") -> None:
     """One row per goal tick. zmp_x/zmp_y are empty when no sole touches the floor."""
     assert units in UNITS
     q = np.degrees(r.q) if units == "deg" else r.q
+    gains = list(r.motor_gains.values())
+    if gains and all(g == gains[0] for g in gains):
+        g = gains[0]
+        regs = [g.p, g.i, g.d, float(g.torque_limit)]
+    else:
+        regs = ["per-joint"] * 4
+    run = [r.servo_model, *regs, r.state or "none", fall_cause(r) or ""]
+    sat = r.saturated if r.saturated is not None else np.zeros((len(r.t), len(r.joint_names)), dtype=bool)
     rows = []
     for k in range(len(r.t)):
         cop = ["", ""] if np.isnan(r.cop[k, 0]) else [float(r.cop[k, 0]), float(r.cop[k, 1])]
@@ -55,6 +68,8 @@ def write_sim_csv(path: str | Path, r: SimResult, units: str = "rad") -> None:
                 *map(float, r.soles[k].ravel()),
                 *map(float, r.force[k].ravel()),
                 int(r.fallen[k]),
+                *run,
+                " ".join(j for i, j in enumerate(r.joint_names) if sat[k, i]),
             ]
         )
     write_csv(path, sim_header(r.joint_names), rows)
@@ -76,7 +91,33 @@ def _stats(err: np.ndarray) -> dict:
     return {"max_m": float(np.max(err)), "rms_m": float(math.sqrt(np.mean(err**2)))}
 
 
-def build_report(r: SimResult, source: str = "", model: str = "", p_gain: float | None = None) -> dict:
+def _gains_record(sm) -> dict:
+    """The firmware registers and torque limit: one entry if every joint has the same, else per joint."""
+    if sm is None:
+        return {}
+    g = {j: dataclasses.asdict(v) for j, v in sm.gains.items()}
+    values = list(g.values())
+    same = all(v == values[0] for v in values)
+    return {"servo_model": sm.servo_model, "gains": values[0] if same else g, "backlash": sm.backlash,
+            "encoder_quantised": sm.quantise}  # fmt: skip
+
+
+def fall_cause(r: SimResult) -> str | None:
+    """The fall as one phrase: the criterion, the tilt direction and the joints saturated just before it."""
+    if r.fall_time is None:
+        return None
+    text = r.fall_cause or "fall"
+    if r.fall_tilt_direction:
+        text += f", tipping {r.fall_tilt_direction}"
+    if r.fall_saturated:
+        text += f", saturated: {' '.join(r.fall_saturated)}"
+    return text
+
+
+def build_report(r: SimResult, source: str = "", model: str = "", sm=None, stance: bool = False) -> dict:
+    """The run's report (see the module docstring). ``sm``: the SimModel it ran on (servo model, gains);
+    ``stance``: also the linearised growth rate of the walk's first (double-support) stance
+    (:func:`poppy_ctrl.sim.stability.stance_growth_rate`)."""
     n = len(r.t) if r.fall_time is None else int(np.searchsorted(r.t, r.fall_time))
     n = max(n, 1)
     slip = []
@@ -99,19 +140,30 @@ def build_report(r: SimResult, source: str = "", model: str = "", p_gain: float 
     com_xy = np.linalg.norm(r.com[:n, :2] - r.plan_com[:n, :2], axis=1)
     has_cop = ~np.isnan(r.cop[:n, 0])
     zmp_err = np.linalg.norm(r.cop[:n][has_cop] - r.plan_zmp[:n][has_cop], axis=1)
-    return {
+    est = None
+    if r.est_com is not None:
+        ok = ~np.isnan(r.est_com[: n - 1, 0])
+        e = np.linalg.norm(r.est_com[: n - 1][ok, :2] - r.com[: n - 1][ok, :2], axis=1)
+        est = {"com_xy_error": _stats(e), "ticks": int(ok.sum())}
+    out = {
         "input": source,
         "model": model,
-        "firmware_p_gain": p_gain,
+        **_gains_record(sm),
         "loop": r.loop,
+        "state": r.state,
+        "imu": r.imu,
         "closed_loop": None if r.gains is None else dataclasses.asdict(r.gains),
+        "estimator": est,
         "timestep_s": r.timestep,
         "goal_period_s": r.goal_period,
         "simulated_s": float(r.t[-1]),
         "walk_duration_s": r.walk.duration,
         "fell": r.fall_time is not None,
         "fall_time_s": r.fall_time,
-        "fall_cause": r.fall_cause,
+        "fall_cause": fall_cause(r),
+        "fall_criterion": r.fall_cause,
+        "fall_tilt_direction": r.fall_tilt_direction,
+        "fall_saturated_joints": r.fall_saturated,
         "fall_criteria": {
             "pelvis_below_plan_m": FALL_HEIGHT_DROP,
             "pelvis_tilt_from_plan_deg": math.degrees(FALL_TILT),
@@ -128,6 +180,12 @@ def build_report(r: SimResult, source: str = "", model: str = "", p_gain: float 
         "pushes": [{"t_s": p.t, "fx_n": p.fx, "fy_n": p.fy, "duration_s": p.duration} for p in r.pushes],
         "real_time_factor": r.real_time_factor,
     }
+    if stance:
+        from poppy_ctrl.sim.stability import stance_growth_rate
+
+        st = stance_growth_rate(sm, r.walk)
+        out["stance"] = dataclasses.asdict(st)
+    return out
 
 
 def write_report(path: str | Path, report: dict) -> None:

@@ -81,9 +81,12 @@ def largest_push(
     model: str = "paper",
     push_max: float = PUSH_MAX,
     resolution: float = RESOLUTION,
+    state: str = "estimated",
+    imu=None,
 ) -> PushResult:
     """The largest push in ``direction`` at the middle of the walk's single support number ``support``
-    (0-based; default the second, once the walk is under way) that the robot survives (module docstring)."""
+    (0-based; default the second, once the walk is under way) that the robot survives (module docstring).
+    ``state`` / ``imu``: the closed loop's state source and IMU (:func:`poppy_ctrl.sim.replay.replay`)."""
     middles = single_support_middles(walk)
     if not middles:
         raise InvalidInput("the walk has no single-support phase to push in")
@@ -101,7 +104,8 @@ def largest_push(
         nonlocal runs
         runs += 1
         pushes = [] if force == 0 else [Push(t0, *push_vector(direction, phase, force), PUSH_DURATION)]
-        return replay(sm, walk, pushes=pushes, closed_loop=closed_loop, model=model).fall_time is None
+        r = replay(sm, walk, pushes=pushes, closed_loop=closed_loop, model=model, state=state, imu=imu)
+        return r.fall_time is None
 
     if not survives(0.0):
         return PushResult(direction, t0, phase, 0.0, 0.0, runs, True)

@@ -1,39 +1,91 @@
-"""Dynamixel MX servo models for the MuJoCo position actuators (every number's source: ``README.md`` here).
+"""Dynamixel MX servo models: the motor, its gearbox friction (BAM m1 or m6) and the firmware's registers.
 
-The firmware's position loop (P only, D = I = 0 as pypot leaves them) drives the motor with a PWM duty
-cycle proportional to the position error; a DC motor under a voltage ``V`` gives the joint torque
-``tau = kt V / R - kt^2 / R * omega`` (Rhoban's BAM model, arXiv 2410.08650). With
-``V = vin * clip(P * H * error, +-max_duty)`` this is a position actuator
+Every number's source is in ``README.md`` here. Rhoban's BAM (Duclusaud & Passault, arXiv 2410.08650) models
+an MX servo as a DC motor driven by a PWM duty cycle that the firmware computes from the position error;
+at the joint (after the gearbox)
 
-    tau = clip(kp * (goal - q), +-tau_max) - (kt^2 / R + f_v) * omega - f_s * sign(omega)
+    tau_motor = kt / R * V * duty - kt^2 / R * omega,   duty = H * (P e + I_s * integral(e) + D_s * de/dt)
 
-with ``kp = P * H * vin * kt / R`` [N m/rad]; the back-EMF and viscous terms become the joint damping,
-the Coulomb friction the joint friction loss, the rotor's reflected inertia the joint armature.
-``tau_max`` is the Robotis datasheet stall torque at 12 V (the project's URDF effort).
+with ``H = 0.158`` duty per (P unit x rad) (BAM, measured with an oscilloscope), ``V`` the supply voltage and
+the firmware's P, I, D registers (I_s, D_s: the I and D registers in P units per second and P units x s,
+see :func:`register_gains`). The back-EMF ``kt^2 / R`` and the viscous friction act as joint damping; the
+gearbox friction is either Coulomb (BAM ``m1``) or BAM's ``m6``: Stribeck friction (larger near zero speed)
+that grows with the torque the gearbox transmits, both the motor's and the load's. The torque is clipped at
+``torque_limit x`` the Robotis datasheet stall torque at 12 V (the project URDF's effort).
+
+The MX-28 has no published identification: kt and R come from its datasheet (no-load speed, stall torque),
+scaled for ``m6`` by m6's ratios to m1 on the MX-64; its armature and friction torques are the MX-64's scaled
+by the stall-torque ratio. That is an ESTIMATE, documented as one in ``README.md``.
 SI units: N m, rad, rad/s, kg m^2, ohm, A, V.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
+
+from poppy_ctrl.exceptions import UnknownName
 
 SUPPLY_VOLTAGE = 12.0  # [V] Poppy's supply; the stall torques below are Robotis' 12 V figures
-FIRMWARE_P_GAIN = 32.0  # MX firmware default P register (pypot's motor.pid Kp 4 x 8)
+FIRMWARE_P_GAIN = 32  # MX firmware default P register (pypot's motor.pid Kp 4 x 8)
 ERROR_GAIN = 0.158  # [duty / (P unit * rad)] BAM, measured on MX actuators with an oscilloscope
+# Robotis e-manual (MX-28 / MX-64, protocol 1 control table): Kp = P / 8, Ki = I * 1000 / 2048, Kd = D * 4 / 1000;
+# in P units (x 8): I contributes 8 Ki per (rad s) and D 8 Kd per (rad/s). The e-manual gives no time unit for
+# Ki and Kd; seconds are ASSUMED (pypot's conversion uses the same factors).
+I_REGISTER_SCALE = 8.0 * 1000.0 / 2048.0  # [P units / (rad s) per I register unit]
+D_REGISTER_SCALE = 8.0 * 4.0 / 1000.0  # [P units s per D register unit]
+BACKLASH = math.radians(0.33)  # [rad] Robotis datasheet, MX-28AT and MX-64AT
+ENCODER_RESOLUTION = 2.0 * math.pi / 4096  # [rad] 0.088 deg: the MX's 12-bit contactless encoder (Robotis)
+SERVO_MODELS = ("m1", "m6")
+
+
+@dataclass(frozen=True)
+class Friction:
+    """BAM's gearbox friction budget (its ``Model.compute_frictions``): a friction loss [N m] per joint that
+    depends on the joint speed and, for m6, on the motor and external torques through the gearbox.
+    m1 uses ``base`` and ``viscous`` only."""
+
+    base: float  # [N m] Coulomb friction
+    viscous: float  # [N m s/rad]
+    stribeck: float = 0.0  # [N m] added at rest, fading with speed
+    load_motor: float = 0.0  # [-] x |motor torque| (directional: from the motor side)
+    load_external: float = 0.0  # [-] x |external torque|
+    load_motor_stribeck: float = 0.0  # [-]
+    load_external_stribeck: float = 0.0  # [-]
+    quad_motor: float = 0.0  # [1/(N m)] x motor torque^2 when the load drives the gearbox
+    quad_external: float = 0.0  # [1/(N m)] x external torque^2 when the motor drives it
+    dtheta_stribeck: float = 1.0  # [rad/s] Stribeck speed
+    alpha: float = 1.0  # [-] Stribeck curvature
+
+    @property
+    def load_dependent(self) -> bool:
+        return any((self.stribeck, self.load_motor, self.load_external, self.quad_motor, self.quad_external))
 
 
 @dataclass(frozen=True)
 class Servo:
-    """A Dynamixel servo seen at the joint (after the gearbox)."""
+    """A Dynamixel servo seen at the joint (after the gearbox), for one friction model (``m1`` or ``m6``)."""
 
     name: str
-    stall_torque: float  # [N m] Robotis datasheet at 12 V = actuator force range
+    model: str  # "m1" or "m6"
+    stall_torque: float  # [N m] Robotis datasheet at 12 V = actuator force range at torque limit 1
     kt: float  # [N m/A] torque constant at the joint
     resistance: float  # [ohm]
     armature: float  # [kg m^2] reflected rotor inertia
-    friction_static: float  # [N m] Coulomb friction
-    friction_viscous: float  # [N m s/rad]
+    friction: Friction
     source: str  # where kt, R, armature and friction come from
+    backlash: float = BACKLASH
+    encoder_resolution: float = ENCODER_RESOLUTION
+    estimate: bool = False  # True: not identified (the MX-28)
+
+    @property
+    def friction_static(self) -> float:
+        """[N m] friction loss at rest without load (m1: the Coulomb friction)."""
+        return self.friction.base + self.friction.stribeck
+
+    @property
+    def friction_viscous(self) -> float:
+        return self.friction.viscous
 
     def kp(self, p_gain: float = FIRMWARE_P_GAIN, voltage: float = SUPPLY_VOLTAGE) -> float:
         """Position gain [N m/rad] of the firmware's P loop with register value ``p_gain``."""
@@ -42,44 +94,105 @@ class Servo:
     @property
     def damping(self) -> float:
         """Joint damping [N m s/rad]: back-EMF ``kt^2 / R`` plus viscous friction."""
-        return self.kt**2 / self.resistance + self.friction_viscous
+        return self.kt**2 / self.resistance + self.friction.viscous
 
 
-# MX-64: BAM's identified model "m1" (Coulomb + viscous friction), params/mx64/m1.json of Rhoban's bam.
-MX64 = Servo(
+def register_gains(servo: Servo, p: int, i: int, d: int, voltage: float = SUPPLY_VOLTAGE) -> tuple[float, float, float]:
+    """(kp [N m/rad], ki [N m/(rad s)], kd [N m s/rad]) of the firmware PID with registers ``p, i, d``."""
+    unit = ERROR_GAIN * voltage * servo.kt / servo.resistance  # [N m/rad per P unit]
+    return p * unit, i * I_REGISTER_SCALE * unit, d * D_REGISTER_SCALE * unit
+
+
+# MX-64: BAM's identified models (Rhoban/bam params/mx64/m1.json and m6.json).
+_MX64_M1 = Servo(
     name="MX-64AT",
+    model="m1",
     stall_torque=6.0,
     kt=1.6224667906987444,
     resistance=3.949433673232461,
     armature=0.011951238325312509,
-    friction_static=0.09038677246291783,
-    friction_viscous=0.011691602145974832,
-    source="identified (BAM, arXiv 2410.08650, model m1)",
+    friction=Friction(base=0.09038677246291783, viscous=0.011691602145974832),
+    source="identified (BAM, arXiv 2410.08650, MX-64 model m1)",
+)
+_MX64_M6 = Servo(
+    name="MX-64AT",
+    model="m6",
+    stall_torque=6.0,
+    kt=1.6016832750318712,
+    resistance=2.3164043271967447,
+    armature=0.012265893049213158,
+    friction=Friction(
+        base=6.217919698787649e-07,
+        viscous=0.02533701181690149,
+        stribeck=0.12269525980968875,
+        load_motor=0.3114720375111298,
+        load_external=2.0462014258729542e-08,
+        load_motor_stribeck=0.18774381222411038,
+        load_external_stribeck=0.014065853481003015,
+        quad_motor=0.006908512882777861,
+        quad_external=0.009999980627672081,
+        dtheta_stribeck=2.575277366960116,
+        alpha=0.8409018066017007,
+    ),
+    source="identified (BAM, arXiv 2410.08650, MX-64 model m6)",
 )
 
-# MX-28: no identification published; kt and R from the Robotis datasheet at 12 V with the DC motor model
-# (no-load speed 55 rpm: kt = V / omega_0; stall torque 2.5 N m: R = kt V / tau_stall). Armature and friction:
-# MX-64's identified values scaled by the stall-torque ratio 2.5 / 6.0 (ASSUMED, same motor family).
-_MX28_NO_LOAD_SPEED = 55.0 * 2.0 * 3.141592653589793 / 60.0  # [rad/s]
+# MX-28: no identification published. m1: kt and R from the Robotis datasheet at 12 V with the DC motor model
+# (no-load speed 55 rpm: kt = V / omega_0; stall torque 2.5 N m: R = kt V / tau_stall). m6: those scaled by m6's
+# ratios to m1 on the MX-64 (kt x 0.987, R x 0.587). Armature and friction torques: the MX-64's scaled by the
+# stall-torque ratio 2.5 / 6.0; the dimensionless load-friction factors kept; the quadratic ones [1/(N m)] divided
+# by the ratio (ESTIMATE, same motor family).
+_MX28_NO_LOAD_SPEED = 55.0 * 2.0 * math.pi / 60.0  # [rad/s]
 _MX28_KT = SUPPLY_VOLTAGE / _MX28_NO_LOAD_SPEED
-_MX28_SCALE = 2.5 / MX64.stall_torque
-MX28 = Servo(
-    name="MX-28AT",
-    stall_torque=2.5,
-    kt=_MX28_KT,
-    resistance=_MX28_KT * SUPPLY_VOLTAGE / 2.5,
-    armature=MX64.armature * _MX28_SCALE,
-    friction_static=MX64.friction_static * _MX28_SCALE,
-    friction_viscous=MX64.friction_viscous * _MX28_SCALE,
-    source="derived from the Robotis datasheet (kt, R); armature and friction scaled from MX-64 (ASSUMED)",
+_MX28_STALL = 2.5
+_MX28_SCALE = _MX28_STALL / 6.0
+
+
+def _scaled_mx28(mx64: Servo, kt: float, resistance: float) -> Servo:
+    f, s = mx64.friction, _MX28_SCALE
+    return Servo(
+        name="MX-28AT",
+        model=mx64.model,
+        stall_torque=_MX28_STALL,
+        kt=kt,
+        resistance=resistance,
+        armature=mx64.armature * s,
+        friction=replace(
+            f,
+            base=f.base * s,
+            viscous=f.viscous * s,
+            stribeck=f.stribeck * s,
+            quad_motor=f.quad_motor / s,
+            quad_external=f.quad_external / s,
+        ),
+        source=f"ESTIMATE: kt, R from the Robotis datasheet; armature, friction scaled from BAM's MX-64 {mx64.model}",
+        estimate=True,
+    )
+
+
+_MX28_M1 = _scaled_mx28(_MX64_M1, _MX28_KT, _MX28_KT * SUPPLY_VOLTAGE / _MX28_STALL)
+_MX28_M6 = _scaled_mx28(
+    _MX64_M6,
+    _MX28_M1.kt * _MX64_M6.kt / _MX64_M1.kt,
+    _MX28_M1.resistance * _MX64_M6.resistance / _MX64_M1.resistance,
 )
 
-SERVOS = (MX28, MX64)
+SERVO_TABLE = {"m1": (_MX28_M1, _MX64_M1), "m6": (_MX28_M6, _MX64_M6)}
+MX64 = _MX64_M1
+MX28 = _MX28_M1
+SERVOS = SERVO_TABLE["m1"]
 
 
-def servo_for_effort(effort: float) -> Servo | None:
+def servos(model: str = "m1") -> tuple[Servo, Servo]:
+    """(MX-28AT, MX-64AT) of servo model ``model`` (one of ``SERVO_MODELS``)."""
+    if model not in SERVO_TABLE:
+        raise UnknownName("servo model", model, SERVO_MODELS)
+    return SERVO_TABLE[model]
+
+
+def servo_for_effort(effort: float, model: str = "m1") -> Servo | None:
     """The servo whose 12 V stall torque equals a URDF joint's ``effort`` [N m], or None."""
-    for s in SERVOS:
+    for s in servos(model):
         if abs(s.stall_torque - effort) < 1e-9:
             return s
     return None

@@ -198,3 +198,29 @@ class WalkStabilizer:
             goal = np.clip(goal, self.lower, self.upper)
         self.prev_goal = goal
         return goal.copy()
+
+
+class SensorFeedback:
+    """The closed loop on what the robot measures: a :class:`StateEstimator` feeding a :class:`WalkStabilizer`.
+
+    ``goal(k, sensors)`` takes the tick's :class:`poppy_ctrl.robot_io.interface.Sensors` (encoders, IMU if
+    any) and returns the joint goals; the estimator uses the stabiliser's planned support phase of tick ``k``.
+    The same object runs in the simulator and on the robot (no vendor library).
+    """
+
+    def __init__(self, stabilizer: WalkStabilizer, estimator, phase):
+        if len(phase) != len(stabilizer):
+            raise InvalidInput(f"{len(phase)} phases for a plan of {len(stabilizer)} ticks")
+        self.stabilizer, self.estimator, self.phase = stabilizer, estimator, list(phase)
+        self.last_estimate = None
+
+    def reset(self) -> None:
+        self.stabilizer.reset()
+        self.estimator.reset()
+        self.last_estimate = None
+
+    def goal(self, k: int, sensors) -> np.ndarray:
+        k = min(max(int(k), 0), len(self.phase) - 1)
+        est = self.estimator.update(sensors, self.phase[k])
+        self.last_estimate = est
+        return self.stabilizer.goal(k, est.com, est.com_velocity)

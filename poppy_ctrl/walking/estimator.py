@@ -1,0 +1,238 @@
+"""State estimation from what a Poppy measures: joint encoders and, optionally, a pelvis IMU.
+
+Input per 20 ms tick: :class:`poppy_ctrl.robot_io.interface.Sensors` (joint positions [rad], quantised and
+about one tick old on the robot; ``imu`` if the build has one) and the planned support phase of the tick.
+Output: :class:`StateEstimate`, the base (pelvis) pose and velocity, the CoM and CoM velocity, world frame.
+
+Method (stance-foot kinematics with a complementary filter):
+
+1. **Stance anchor.** A sole in stance is flat on the floor and does not move: its world pose is the one it
+   had when it touched down (its estimated position then, projected onto the floor: z = 0, roll = pitch = 0,
+   the yaw kept). At the start both soles are anchored at the walk's first pose.
+2. **Base orientation.** Without IMU: from the anchored stance sole(s) and the leg's forward kinematics,
+   ``R_base = R_sole R_sole_in_base^T`` (double support: the mean of the two). With IMU: roll and pitch from a
+   complementary filter of the IMU's angular rate (high frequencies) and orientation (low frequencies, time
+   constant ``tilt_time_constant``); yaw from the kinematics (the IMU's heading drifts). The IMU's roll and
+   pitch bias is calibrated over the first ``calibration_ticks`` ticks, while both soles are flat on the floor
+   (the robot standing in its first pose): the mean difference between the IMU's tilt and the kinematics'.
+3. **Base position.** ``p_base = p_sole - R_base p_sole_in_base`` from the anchored sole(s).
+4. **CoM** by Pinocchio's centre of mass of the estimated configuration; **velocities** by differences
+   between ticks, low-passed (first order, ``velocity_time_constant``), and everything advanced by the
+   encoders' delay (``delay`` ticks) with those velocities.
+
+No vendor library: Pinocchio kinematics only. Frames: world x forward, y left, z up, floor z = 0;
+quaternions (x, y, z, w); SI units.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.kinematics.robot import RobotModel
+from poppy_ctrl.robot_io.interface import Sensors
+from poppy_ctrl.walking.trajectory import FEET, PHASES, STANCE
+
+VELOCITY_TIME_CONSTANT = 0.03  # [s] low-pass of the differentiated CoM / base position
+TILT_TIME_CONSTANT = 0.5  # [s] complementary filter: below 1/(2 pi tau) Hz the IMU's orientation is trusted
+DELAY_TICKS = 1  # the encoders are read one 20 ms tick late (pypot's sync loop)
+CALIBRATION_TICKS = 10  # [ticks] the IMU's tilt bias is the mean offset from the kinematics over these
+
+
+@dataclass(frozen=True)
+class StateEstimate:
+    """The estimated state at the tick's time. base: (7,) [x, y, z, qx, qy, qz, qw] (world); base_velocity:
+    (6,) [m/s, rad/s] linear and angular, world axes; com, com_velocity: (3,) [m, m/s] world."""
+
+    t: float
+    base: np.ndarray
+    base_velocity: np.ndarray
+    com: np.ndarray
+    com_velocity: np.ndarray
+
+
+def _yaw_only(R: np.ndarray) -> np.ndarray:
+    yaw = math.atan2(R[1, 0], R[0, 0])
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _mean_rotation(Rs: list[np.ndarray]) -> np.ndarray:
+    if len(Rs) == 1:
+        return Rs[0]
+    u, _, vt = np.linalg.svd(sum(Rs) / len(Rs))
+    R = u @ vt
+    if np.linalg.det(R) < 0:
+        u[:, -1] *= -1
+        R = u @ vt
+    return R
+
+
+def _tilt_yaw(R: np.ndarray) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) [rad] of R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    rpy = pin.rpy.matrixToRpy(R)
+    return float(rpy[0]), float(rpy[1]), float(rpy[2])
+
+
+class StateEstimator:
+    """Estimates the floating base and CoM of ``robot`` tick by tick (see the module docstring).
+
+    Args:
+        robot: the floating lumped model (Pinocchio).
+        joint_names: the order of ``Sensors.position``.
+        q0: the start configuration (7 + n) ``[x, y, z, qx, qy, qz, qw, joints]`` (robot's joint order): the
+            soles are anchored there.
+        dt: tick period [s].
+        delay: ticks by which the encoders lag (compensated by prediction).
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        joint_names,
+        q0: np.ndarray,
+        dt: float = 0.02,
+        delay: int = DELAY_TICKS,
+        velocity_time_constant: float = VELOCITY_TIME_CONSTANT,
+        tilt_time_constant: float = TILT_TIME_CONSTANT,
+        calibration_ticks: int = CALIBRATION_TICKS,
+    ):
+        if not robot.floating:
+            raise InvalidInput(f'robot "{robot.source}" must be built with floating=True')
+        m = robot.model
+        names = list(m.names[2:])
+        if sorted(joint_names) != sorted(names):
+            raise InvalidInput(f"joints {list(joint_names)} do not match the model's {names}")
+        q0 = np.asarray(q0, dtype=float)
+        if q0.shape != (m.nq,) or not np.isfinite(q0).all():
+            raise InvalidInput(f"start configuration must be finite with shape ({m.nq},), got {q0.shape}")
+        for name, v, lo in (("dt", dt, 0.0), ("velocity_time_constant", velocity_time_constant, 0.0)):
+            if not (math.isfinite(v) and v > lo):
+                raise InvalidInput(f"{name} {v} s must be > 0")
+        if not (math.isfinite(tilt_time_constant) and tilt_time_constant > 0):
+            raise InvalidInput(f"tilt_time_constant {tilt_time_constant} s must be > 0")
+        if not (isinstance(calibration_ticks, int) and 0 <= calibration_ticks <= 1000):
+            raise InvalidInput(f"calibration_ticks {calibration_ticks!r} must be an integer in [0, 1000]")
+        self.calibration_ticks = calibration_ticks
+        if not (isinstance(delay, int) and 0 <= delay <= 5):
+            raise InvalidInput(f"delay {delay!r} must be an integer number of ticks in [0, 5]")
+        self.robot, self.m, self.data = robot, m, m.createData()
+        self.joint_names = list(joint_names)
+        self._cols = np.array([self.joint_names.index(j) for j in names])  # robot order from sensor order
+        self._feet = [m.getFrameId(f) for f in FEET]
+        self.dt, self.delay = float(dt), delay
+        self._alpha_v = self.dt / (velocity_time_constant + self.dt)
+        self._alpha_tilt = self.dt / (tilt_time_constant + self.dt)
+        self._q0 = q0.copy()
+        self.reset()
+
+    def reset(self) -> None:
+        """Anchor both soles at the start configuration; forget the velocities and the tilt filter."""
+        pin.framesForwardKinematics(self.m, self.data, self._q0)
+        self.anchor: dict[str, pin.SE3] = {}
+        for f, fid in zip(FEET, self._feet, strict=True):
+            M = self.data.oMf[fid]
+            p = M.translation.copy()
+            p[2] = 0.0
+            self.anchor[f] = pin.SE3(_yaw_only(M.rotation), p)
+        self.stance = set(FEET)
+        self._prev: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # com, base pos, base rot
+        self._com_vel = np.zeros(3)
+        self._base_vel = np.zeros(6)
+        self._tilt: tuple[float, float] | None = None
+        self._bias_sum = np.zeros(2)
+        self._bias_n = 0
+        self.tilt_bias = np.zeros(2)  # [rad] IMU roll, pitch minus the kinematics', once calibrated
+        self._t_prev: float | None = None
+        self.last_feet: dict[str, pin.SE3] = {}
+
+    def update(self, sensors: Sensors, phase: str) -> StateEstimate:
+        """The state estimate from this tick's ``sensors`` and the planned ``phase`` (one of ``PHASES``)."""
+        if phase not in PHASES:
+            raise InvalidInput(f"phase {phase!r} is not one of {PHASES}")
+        pos = np.asarray(sensors.position, dtype=float)
+        if pos.shape != (len(self.joint_names),) or not np.isfinite(pos).all():
+            raise InvalidInput(f"joint positions must be finite with shape ({len(self.joint_names)},)")
+        m, data = self.m, self.data
+        q = np.zeros(m.nq)
+        q[6] = 1.0
+        q[7:] = pos[self._cols]
+        pin.framesForwardKinematics(m, data, q)
+        in_base = {f: data.oMf[fid].copy() for f, fid in zip(FEET, self._feet, strict=True)}
+        stance = set(STANCE[phase])
+        # A sole that becomes stance is anchored where the last estimate put it (projected onto the floor).
+        for f in stance - self.stance:
+            M = self.last_feet.get(f, self.anchor[f])
+            p = M.translation.copy()
+            p[2] = 0.0
+            self.anchor[f] = pin.SE3(_yaw_only(M.rotation), p)
+        self.stance = stance
+        R_kin = _mean_rotation([self.anchor[f].rotation @ in_base[f].rotation.T for f in sorted(stance)])
+        R = R_kin
+        imu = sensors.imu
+        if imu is not None:
+            R = self._fuse_imu(R_kin, imu, sensors.t)
+        p = np.mean([self.anchor[f].translation - R @ in_base[f].translation for f in sorted(stance)], axis=0)
+        q[:3] = p
+        q[3:7] = pin.Quaternion(R).normalized().coeffs()
+        pin.framesForwardKinematics(m, data, q)
+        self.last_feet = {f: data.oMf[fid].copy() for f, fid in zip(FEET, self._feet, strict=True)}
+        com = pin.centerOfMass(m, data, q).copy()
+        if self._prev is not None:
+            c0, p0, R0 = self._prev
+            a = self._alpha_v
+            self._com_vel += a * ((com - c0) / self.dt - self._com_vel)
+            w = pin.log3(R @ R0.T) / self.dt
+            self._base_vel += a * (np.concatenate([(p - p0) / self.dt, w]) - self._base_vel)
+        self._prev = (com, p, R)
+        lag = self.delay * self.dt
+        base_p = p + self._base_vel[:3] * lag
+        R_pred = pin.exp3(self._base_vel[3:] * lag) @ R
+        quat = pin.Quaternion(R_pred).normalized().coeffs()
+        return StateEstimate(
+            t=float(sensors.t) + lag,
+            base=np.concatenate([base_p, quat]),
+            base_velocity=self._base_vel.copy(),
+            com=com + self._com_vel * lag,
+            com_velocity=self._com_vel.copy(),
+        )
+
+    def _fuse_imu(self, R_kin: np.ndarray, imu, t: float) -> np.ndarray:
+        """Roll and pitch from the complementary filter of the IMU; yaw from the kinematics."""
+        o = np.asarray(imu.orientation, dtype=float)
+        w = np.asarray(imu.angular_rate, dtype=float)
+        if o.shape != (4,) or w.shape != (3,) or not (np.isfinite(o).all() and np.isfinite(w).all()):
+            raise InvalidInput("IMU orientation must be a finite (4,) quaternion and its rate a finite (3,) vector")
+        R_imu = pin.Quaternion(o[3], o[0], o[1], o[2]).normalized().toRotationMatrix()
+        roll_m, pitch_m, _ = _tilt_yaw(R_imu)
+        if self._bias_n < self.calibration_ticks:
+            if self.stance == set(FEET):  # both soles flat: the kinematics' tilt is the truth
+                kr, kp, _ = _tilt_yaw(R_kin)
+                self._bias_sum += (roll_m - kr, pitch_m - kp)
+                self._bias_n += 1
+                self.tilt_bias = self._bias_sum / self._bias_n
+            if self._bias_n < self.calibration_ticks:
+                self._tilt = None
+                return R_kin
+        roll_m -= self.tilt_bias[0]
+        pitch_m -= self.tilt_bias[1]
+        if self._tilt is None:
+            roll, pitch = roll_m, pitch_m
+        else:
+            roll, pitch = self._tilt
+            # Euler-rate of roll and pitch from the body rate (small-angle safe up to the fall threshold).
+            cr, sr, cp = math.cos(roll), math.sin(roll), math.cos(pitch)
+            tp = math.tan(pitch)
+            roll_dot = w[0] + (sr * w[1] + cr * w[2]) * tp
+            pitch_dot = cr * w[1] - sr * w[2]
+            del cp
+            a = self._alpha_tilt
+            roll = (1 - a) * (roll + roll_dot * self.dt) + a * roll_m
+            pitch = (1 - a) * (pitch + pitch_dot * self.dt) + a * pitch_m
+        self._tilt = (roll, pitch)
+        _, _, yaw = _tilt_yaw(R_kin)
+        return pin.rpy.rpyToMatrix(roll, pitch, yaw)
