@@ -1,20 +1,24 @@
-"""The paper's balance question in physics, open vs closed loop, on every shipped walk (MuJoCo).
+"""Walks on the robot's own servos in MuJoCo: stance stability, minimum P, verdicts, heat and speed.
 
-    .venv/bin/python experiments/closed_loop_benchmark.py --out outputs/closed_loop_benchmark   # ~10 min
-    .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb --smoke                # < 1 min
-    .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb --walk walk_forward_real --direction inward
+    .venv/bin/python experiments/closed_loop_benchmark.py --out outputs/closed_loop_benchmark   # ~30 min
+    .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb --smoke                # ~1 min
+    .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb --walk walk_forward_real --servo m6
 
-For each shipped walk (tasks/walk_*.toml, generated and checked as ``poppy-ctrl walk`` does), firmware P gain
-(32 = pypot's default, 128) and loop mode (open: the walk's joints streamed at 50 Hz; closed:
-:class:`poppy_ctrl.walking.stabilizer.WalkStabilizer` fed with the simulated CoM state every tick):
-whether the robot stays up and when it falls, and the real-time factor (simulated s / wall s, median over
-``--reps`` runs; ``loop``: the stepping loop only, ``total``: with the closed loop's set-up, i.e. the servo
-compensation's inverse dynamics and the CoM-shift maps). Then, at P 128, the largest push survived at the
-middle of the second single support (0.1 s on the pelvis; forward, backward, outward, inward; the search of
-:func:`poppy_ctrl.sim.robustness.largest_push`), open vs closed loop: the robustness figure.
+For each shipped walk (tasks/walk_*.toml, generated and checked as ``poppy-ctrl walk`` does) and servo model
+(BAM's m1 and m6, ``poppy_ctrl.sim.servo``):
 
-Writes ``runs.csv`` (every replay), ``pushes.csv`` (every push search), then ``closed_loop_benchmark.md``
-(tables from them, CPU and package versions).
+1. the linearised growth rate of the walk's first (double-support) stance (``poppy_ctrl.sim.stability``) at
+   P 32 and at the recommended gains;
+2. the minimum firmware P (every joint, I = D = 0) that keeps the walk up, by bisection, open loop and closed
+   loop on the estimated state (encoders only);
+3. the verdict at poppy-humanoid's stand settings (P 32, I 4, 70 % torque) and at the recommended gains
+   (``poppy_ctrl.walking.gains``): closed loop, estimated state, unpushed and with a 5 N, 0.1 s pelvis push
+   at mid single support forward, backward, outward and inward (target A at the recommended gains);
+4. RMS torque / stall per joint at the recommended gains (worst over the walks; target: knees <= 0.30);
+5. real-time factors at the recommended gains: open loop, closed loop with the estimator, set-up included.
+
+Writes ``stance.csv``, ``min_p.csv``, ``verdicts.csv``, ``heat.csv``, ``speed.csv`` and
+``closed_loop_benchmark.md`` (the tables, the command line, CPU, package versions and load).
 """
 
 from __future__ import annotations
@@ -23,31 +27,26 @@ import argparse
 import os
 import statistics
 import sys
-import time
 from pathlib import Path
 
 from poppy_ctrl.environment import environment as machine_environment
 from poppy_ctrl.io import atomic_write, write_csv
+from poppy_ctrl.robot_io.interface import MotorGains
 from poppy_ctrl.scenarios.walk import load_walk_scenario
+from poppy_ctrl.sim.benchmark import heat, min_p_gain, timed_replay
 from poppy_ctrl.sim.model import default_model
-from poppy_ctrl.sim.replay import replay
-from poppy_ctrl.sim.robustness import DIRECTIONS, PUSH_DURATION, RESOLUTION, largest_push
+from poppy_ctrl.sim.robustness import DIRECTIONS, TARGET_PUSH, verdict
+from poppy_ctrl.sim.servo import SERVO_MODELS
+from poppy_ctrl.sim.stability import stance_growth_rate
 from poppy_ctrl.sim.walk_csv import planned_walk
 from poppy_ctrl.walking.checked import checked_walk
+from poppy_ctrl.walking.gains import recommended_gains
 from poppy_ctrl.walking.stabilizer import StabilizerGains
 
 ROOT = Path(__file__).resolve().parents[1]
-P_GAINS = (32, 128)
-PUSH_P_GAIN = 128
-LOOPS = ("open", "closed")
-SMOKE_WALKS = ("walk_in_place_paper",)
-RUN_COLUMNS = ("walk", "model", "p_gain", "loop", "rep", "simulated_s", "loop_wall_s", "total_wall_s", "fell",
-               "fall_time_s")  # fmt: skip
-PUSH_COLUMNS = ("walk", "model", "loop", "direction", "t_s", "phase", "survived_n", "fell_n", "runs")
-
-
-def _gains(loop: str) -> StabilizerGains | None:
-    return StabilizerGains() if loop == "closed" else None
+STAND = MotorGains(p=32, i=4, torque_limit=0.7)  # poppy-humanoid's stand_position: pid (4, 2, 0), 70 %
+SMOKE_WALKS = ("walk_in_place_real",)
+SMOKE_BRACKET = (32, 64)
 
 
 def generate(names) -> dict:
@@ -65,11 +64,10 @@ def generate(names) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", required=True, help="output folder")
-    ap.add_argument("--reps", type=int, default=3, help="repeats per configuration for the timing medians")
-    ap.add_argument("--smoke", action="store_true", help="one walk, one repeat, one push direction, coarse search")
-    ap.add_argument("--no-pushes", action="store_true", help="skip the push searches")
+    ap.add_argument("--smoke", action="store_true", help="one walk, m1, one push direction, narrow P bracket")
     ap.add_argument("--walk", action="append", metavar="NAME", help="a shipped walk (tasks/NAME.toml); repeatable")
-    ap.add_argument("--direction", action="append", choices=DIRECTIONS, help="push direction; repeatable (all)")
+    ap.add_argument("--servo", action="append", choices=SERVO_MODELS, help="servo model; repeatable (all)")
+    ap.add_argument("--no-min-p", action="store_true", help="skip the minimum-P bisections")
     args = ap.parse_args(argv)
     shipped = sorted(p.stem for p in (ROOT / "tasks").glob("walk_*.toml"))
     unknown = [w for w in args.walk or () if w not in shipped]
@@ -78,78 +76,98 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     names = args.walk or (SMOKE_WALKS if args.smoke else shipped)
-    reps = 1 if args.smoke else max(1, args.reps)
+    servos = args.servo or (("m1",) if args.smoke else SERVO_MODELS)
+    directions = DIRECTIONS[:1] if args.smoke else DIRECTIONS
+    lo, hi = SMOKE_BRACKET if args.smoke else (8, 254)
+    closed = StabilizerGains()
     walks = generate(names)
-
-    runs = []
+    stance, min_p, verdicts, heats, speed = [], [], [], [], []
     for name, (model, walk) in walks.items():
-        for p in P_GAINS:
-            sm = default_model(model, p_gain=p)
-            for loop in LOOPS:
-                for rep in range(reps):
-                    t0 = time.perf_counter()
-                    r = replay(sm, walk, closed_loop=_gains(loop), model=model)
-                    total = time.perf_counter() - t0
-                    fell = r.fall_time is not None
-                    runs.append([name, model, p, loop, rep, float(r.t[-1]), r.wall_time, total, int(fell),
-                                 r.fall_time if fell else ""])  # fmt: skip
-            print(f"replayed {name} at P {p}", flush=True)
-    write_csv(out / "runs.csv", RUN_COLUMNS, runs)
-
-    pushes = []
-    if not args.no_pushes:
-        directions = args.direction or (DIRECTIONS[:1] if args.smoke else DIRECTIONS)
-        resolution = 4.0 if args.smoke else RESOLUTION
-        for name, (model, walk) in walks.items():
-            sm = default_model(model, p_gain=PUSH_P_GAIN)
-            for loop in LOOPS:
-                for d in directions:
-                    res = largest_push(sm, walk, d, closed_loop=_gains(loop), model=model, resolution=resolution)
-                    fell = "" if res.fell is None else res.fell
-                    pushes.append([name, model, loop, d, res.t, res.phase, res.survived, fell, res.runs])
-            print(f"pushed {name}", flush=True)
-        write_csv(out / "pushes.csv", PUSH_COLUMNS, pushes)
-
-    text = report(runs, pushes, names, reps)
+        rec = recommended_gains(model)
+        for servo in servos:
+            for label, gains in (("P 32", MotorGains(p=32)), ("recommended", rec)):
+                st = stance_growth_rate(default_model(model, servo_model=servo, gains=gains), walk)
+                stance.append([name, servo, label, st.growth_rate, int(st.stable)])
+            if not args.no_min_p:
+                for loop, cl in (("open", None), ("closed", closed)):
+                    res = min_p_gain(walk, model, servo, cl, lo=lo, hi=hi)
+                    min_p.append([name, servo, loop, "" if res.p is None else res.p, res.runs])
+            for label, gains in (("P 32 / I 4 / 70 %", STAND), ("recommended", rec)):
+                sm = default_model(model, servo_model=servo, gains=gains)
+                v = verdict(sm, walk, closed_loop=closed, model=model, directions=directions)
+                cells = [("" if d not in v.pushes else int(v.pushes[d])) for d in DIRECTIONS]
+                verdicts.append([name, servo, label, int(v.up), v.fall_time or "", v.fall_cause or "", *cells,
+                                 int(v.passed)])  # fmt: skip
+            for loop, cl in (("open", None), ("closed", closed)):
+                r, total, sm = timed_replay(walk, model, servo, rec, cl)
+                speed.append([name, servo, loop, float(r.t[-1]), r.wall_time, total])
+                if loop == "closed":
+                    h = heat(r, {j: sm.servos[j].stall_torque for j in sm.joint_names})
+                    heats += [[name, servo, j, v] for j, v in h.items()]
+            print(f"done {name} {servo}", flush=True)
+    write_csv(out / "stance.csv", ("walk", "servo", "gains", "growth_rate_per_s", "stable"), stance)
+    write_csv(out / "min_p.csv", ("walk", "servo", "loop", "min_p", "runs"), min_p)
+    write_csv(out / "verdicts.csv", ("walk", "servo", "gains", "up", "fall_time_s", "fall_cause",
+                                     *[f"push_{d}" for d in DIRECTIONS], "passed"), verdicts)  # fmt: skip
+    write_csv(out / "heat.csv", ("walk", "servo", "joint", "rms_tau_over_stall"), heats)
+    write_csv(out / "speed.csv", ("walk", "servo", "loop", "simulated_s", "loop_wall_s", "total_wall_s"), speed)
+    text = report(names, servos, stance, min_p, verdicts, heats, speed, argv, (lo, hi))
     with atomic_write(out / "closed_loop_benchmark.md") as f:
         f.write(text)
     print(text)
     return 0
 
 
-def report(runs: list, pushes: list, names, reps: int) -> str:
-    lines = ["# Open vs closed loop in MuJoCo, shipped walks", ""]
-    lines += [f"Real-time factor = simulated s / wall s, median of {reps} run(s); closed-loop gains: "
-              f"{StabilizerGains()}.", ""]  # fmt: skip
-    lines += ["| walk | P | loop | stays up | fall time [s] | RTF loop | RTF total |", "|---|---|---|---|---|---|---|"]
-    for name in names:
-        for p in P_GAINS:
-            for loop in LOOPS:
-                rows = [r for r in runs if r[0] == name and r[2] == p and r[3] == loop]
-                rtf_loop = statistics.median(r[5] / r[6] for r in rows)
-                rtf_total = statistics.median(r[5] / r[7] for r in rows)
-                fell = rows[0][8]
-                when = f"{rows[0][9]:.2f}" if fell else "-"
-                lines.append(f"| {name} | {p} | {loop} | {'no' if fell else 'yes'} | {when} | "
-                             f"{rtf_loop:.1f} | {rtf_total:.1f} |")  # fmt: skip
-    for p in P_GAINS:
-        for loop in LOOPS:
-            up = sum(1 for n in names if not next(r for r in runs if r[0] == n and r[2] == p and r[3] == loop)[8])
-            lines.append(f"\nP {p}, {loop} loop: {up} of {len(names)} walks stay up.")
-    if pushes:
-        lines += ["", f"Largest push survived at mid single support (P {PUSH_P_GAIN}, {PUSH_DURATION} s on the pelvis, "
-                  "force [N]; impulse = force x duration); ratio = closed / open:", ""]  # fmt: skip
-        dirs = [d for d in DIRECTIONS if any(r[3] == d for r in pushes)]
-        lines += ["| walk | " + " | ".join(f"{d} open | {d} closed" for d in dirs) + " | median ratio |"]
-        lines += ["|---|" + "---|---|" * len(dirs) + "---|"]
-        for name in names:
-            cells, ratios = [], []
-            for d in dirs:
-                o = next(r[6] for r in pushes if r[0] == name and r[2] == "open" and r[3] == d)
-                c = next(r[6] for r in pushes if r[0] == name and r[2] == "closed" and r[3] == d)
-                cells += [f"{o:.1f}", f"{c:.1f}"]
-                ratios.append(c / o if o > 0 else float("inf"))
-            lines.append(f"| {name} | " + " | ".join(cells) + f" | {statistics.median(ratios):.1f} |")
+def _yes(v) -> str:
+    return "" if v == "" else ("yes" if v else "no")
+
+
+def report(names, servos, stance, min_p, verdicts, heats, speed, argv, bracket) -> str:
+    cmd = "experiments/closed_loop_benchmark.py " + " ".join(argv or sys.argv[1:])
+    lines = ["# Walks on the robot's servos in MuJoCo (closed loop on the estimated state)", "", f"Command: `{cmd}`"]
+    lines += ["", f"Closed-loop gains: {StabilizerGains()}.", ""]
+    lines += ["## Stance stability: linearised growth rate of the first stance [1/s] (> 0: a mode grows)", ""]
+    lines += ["| walk | " + " | ".join(f"{s} P 32 | {s} recommended" for s in servos) + " |"]
+    lines += ["|---|" + "---|---|" * len(servos)]
+    for n in names:
+        cells = [f"{r[3]:+.2f}" for s in servos for r in stance if r[0] == n and r[1] == s]
+        lines.append(f"| {n} | " + " | ".join(cells) + " |")
+    if min_p:
+        lines += ["", f"## Minimum P register that keeps the walk up (bisection in [{bracket[0]}, {bracket[1]}]; "
+                  "empty: falls at the top)", ""]  # fmt: skip
+        lines += ["| walk | " + " | ".join(f"{s} open | {s} closed" for s in servos) + " |"]
+        lines += ["|---|" + "---|---|" * len(servos)]
+        for n in names:
+            cells = [f"{r[3]}" if r[3] != "" else f"> {bracket[1]}" for s in servos for r in min_p
+                     if r[0] == n and r[1] == s]  # fmt: skip
+            lines.append(f"| {n} | " + " | ".join(cells) + " |")
+    lines += ["", f"## Verdict, closed loop, estimated state; pushes {TARGET_PUSH:g} N x 0.1 s at mid single support",
+              ""]  # fmt: skip
+    lines += ["| walk | servo | gains | up | fall | " + " | ".join(DIRECTIONS) + " | passes |"]
+    lines += ["|---|---|---|---|---|" + "---|" * len(DIRECTIONS) + "---|"]
+    for r in verdicts:
+        fall = f"{r[4]:.2f} s, {r[5]}" if r[4] != "" else "-"
+        lines.append(f"| {r[0]} | {r[1]} | {r[2]} | {_yes(r[3])} | {fall} | "
+                     + " | ".join(_yes(c) for c in r[6:10]) + f" | {_yes(r[10])} |")  # fmt: skip
+    for s in servos:
+        for g in ("P 32 / I 4 / 70 %", "recommended"):
+            rows = [r for r in verdicts if r[1] == s and r[2] == g]
+            lines.append(f"\n{s}, {g}: {sum(r[3] for r in rows)} of {len(rows)} walks stay up, "
+                         f"{sum(r[10] for r in rows)} of {len(rows)} also take every push.")  # fmt: skip
+    lines += ["", "## Heat at the recommended gains: RMS torque / stall, worst walk (Robotis: <= 0.2 sustained)", ""]
+    joints = sorted({r[2] for r in heats})
+    lines += ["| joint | " + " | ".join(servos) + " |", "|---|" + "---|" * len(servos)]
+    for j in joints:
+        cells = [f"{max(r[3] for r in heats if r[1] == s and r[2] == j):.2f}" for s in servos]
+        lines.append(f"| {j} | " + " | ".join(cells) + " |")
+    lines += ["", "## Real-time factor at the recommended gains (simulated s / wall s, median over walks)", ""]
+    lines += ["| servo | loop | RTF loop | RTF with set-up |", "|---|---|---|---|"]
+    for s in servos:
+        for loop in ("open", "closed"):
+            rows = [r for r in speed if r[1] == s and r[2] == loop]
+            if rows:
+                lines.append(f"| {s} | {loop} | {statistics.median(r[3] / r[4] for r in rows):.1f} | "
+                             f"{statistics.median(r[3] / r[5] for r in rows):.1f} |")  # fmt: skip
     lines += ["", "| item | value |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in machine_environment(["mujoco", "numpy", "pin"])]
     load = os.getloadavg()

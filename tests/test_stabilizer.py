@@ -62,11 +62,29 @@ def test_on_plan_state_the_goals_are_the_plan(plan):
 def test_a_dcm_error_shifts_the_com_against_it(plan):
     """Ahead of the plan (DCM error +x) -> the CoM is moved back (-x) relative to the soles, and vice versa."""
     _, _, _, q, com = plan
-    st = _stabilizer(plan, StabilizerGains(dcm=0.5, servo_feedforward=False))
+    st = _stabilizer(plan, StabilizerGains(dcm=0.5, servo_feedforward=False, dcm_integral=0.0))
     vel = _plan_velocity(com)
     k = len(q) // 2
     st.goal(k, com[k] + [0.01, -0.004, 0.0], vel[k])
     np.testing.assert_allclose(st.last_com_shift, [-0.005, 0.002], atol=1e-12)
+
+
+def test_the_integral_acts_sagittally_and_is_bounded_by_the_clip(plan):
+    """A steady DCM error behind the plan: the integral part grows along the heading only, at K_i x error x dt
+    per tick, and never asks for more than the clip."""
+    _, _, _, _, com = plan
+    gains = StabilizerGains(dcm=0.0, servo_feedforward=False, dcm_integral=2.0, max_com_shift=0.01)
+    st = _stabilizer(plan, gains)
+    vel = _plan_velocity(com)
+    err = np.array([-0.02, 0.005, 0.0])  # behind the plan and to the left
+    k = 1
+    st.goal(k, com[k] + err, vel[k])
+    h = st.heading[k]
+    np.testing.assert_allclose(st.last_com_shift, -2.0 * h * (h @ err[:2]) * DT, atol=1e-12)
+    for _ in range(500):
+        st.goal(k, com[k] + err, vel[k])
+    assert np.linalg.norm(st.last_com_shift) <= gains.max_com_shift + 1e-12
+    assert abs(st.last_com_shift @ np.array([-h[1], h[0]])) < 1e-12, "no lateral integral"
 
 
 @pytest.mark.parametrize("which", ["double", "left", "right"])
@@ -136,7 +154,7 @@ def test_feedforward_is_added_and_the_joint_order_is_the_callers(plan):
     _, robot, _, q, com = plan
     names = list(robot.model.names[2:])[::-1]
     ff = np.tile(np.linspace(-0.01, 0.01, len(names)), (len(q), 1))
-    st = _stabilizer(plan, StabilizerGains(dcm=0.0), names=names, feedforward=ff)
+    st = _stabilizer(plan, StabilizerGains(dcm=0.0, dcm_integral=0.0), names=names, feedforward=ff)
     k = len(q) // 3
     expected = q[k, 7:][::-1] + ff[k]
     lo, hi = st.lower, st.upper
@@ -145,7 +163,15 @@ def test_feedforward_is_added_and_the_joint_order_is_the_callers(plan):
 
 @pytest.mark.parametrize(
     "kwargs",
-    [{"dcm": -0.1}, {"dcm": math.nan}, {"dcm": 6.0}, {"max_com_shift": math.inf}, {"max_com_shift": -1.0}],
+    [
+        {"dcm": -0.1},
+        {"dcm": math.nan},
+        {"dcm": 6.0},
+        {"max_com_shift": math.inf},
+        {"max_com_shift": -1.0},
+        {"dcm_integral": -1.0},
+        {"dcm_integral": 21.0},
+    ],
 )
 def test_bad_gains_are_refused(kwargs):
     with pytest.raises(InvalidInput, match=next(iter(kwargs))):

@@ -98,6 +98,7 @@ class SimResult:
     fall_tilt_direction: str | None = None  # forward / backward / left / right: where the pelvis tipped
     fall_saturated: list[str] = field(default_factory=list)  # joints saturated within 0.5 s before the fall
     saturated: np.ndarray | None = None  # (M, n) bool: the joint's torque reached its limit during the tick
+    torque: np.ndarray | None = None  # (M, n) [N m] the servos' torque at each tick
     servo_model: str = "m1"
     motor_gains: dict = field(default_factory=dict)  # joint -> MotorGains
 
@@ -226,6 +227,7 @@ def replay(
     base = np.zeros((n_ticks, 7))
     q = np.zeros((n_ticks, nj))
     goal = np.zeros((n_ticks, nj))
+    torque = np.zeros((n_ticks, nj))
     com = np.zeros((n_ticks, 3))
     cop = np.full((n_ticks, 2), np.nan)
     soles = np.zeros((n_ticks, 2, 3))
@@ -240,6 +242,7 @@ def replay(
         qw, qx, qy, qz = d.qpos[root_q + 3 : root_q + 7]
         base[k] = [*pos, qx, qy, qz, qw]
         q[k] = d.qpos[qadr]
+        torque[k] = d.actuator_force
         com[k] = d.subtree_com[root_body]
         for s, site in enumerate(sole_sites):
             soles[k, s] = d.site_xpos[site]
@@ -343,6 +346,7 @@ def replay(
         fall_tilt_direction=fall_dir,
         fall_saturated=fall_saturated,
         saturated=sat_tick,
+        torque=torque,
         servo_model=sm.servo_model,
         motor_gains=dict(sm.gains),
     )

@@ -121,3 +121,57 @@ def largest_push(
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if survives(mid) else (lo, mid)
     return PushResult(direction, t0, phase, lo, hi, runs, False)
+
+
+TARGET_PUSH = 5.0  # [N] the issue's target A push (0.1 s on the pelvis at mid single support)
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """Does a walk stay up (``up``; else ``fall_time`` [s] and ``fall_cause``), and does it survive a push of
+    ``force`` [N] for ``PUSH_DURATION`` at mid single support in each direction (``pushes``: direction -> bool)?"""
+
+    up: bool
+    fall_time: float | None
+    fall_cause: str | None
+    force: float
+    pushes: dict
+
+    @property
+    def passed(self) -> bool:
+        return self.up and all(self.pushes.values())
+
+
+def verdict(
+    sm: SimModel,
+    walk: PlannedWalk,
+    *,
+    closed_loop: StabilizerGains | None = None,
+    model: str = "paper",
+    state: str = "estimated",
+    imu=None,
+    force: float = TARGET_PUSH,
+    directions=DIRECTIONS,
+    support: int = 1,
+) -> Verdict:
+    """The walk unpushed, then (if it stays up) pushed with ``force`` in each of ``directions`` at the middle of
+    single support number ``support`` (see :func:`largest_push`)."""
+    from poppy_ctrl.sim.report import fall_cause
+
+    if not (math.isfinite(force) and force > 0):
+        raise InvalidInput(f"push force {force} N must be > 0")
+    r = replay(sm, walk, closed_loop=closed_loop, model=model, state=state, imu=imu)
+    if r.fall_time is not None:
+        return Verdict(False, r.fall_time, fall_cause(r), force, {})
+    middles = single_support_middles(walk)
+    if not middles:
+        return Verdict(True, None, None, force, {})
+    phase, t_mid = middles[min(support, len(middles) - 1)]
+    t0 = max(0.0, t_mid - PUSH_DURATION / 2)
+    out = {}
+    for d in directions:
+        p = Push(t0, *push_vector(d, phase, force), PUSH_DURATION)
+        out[d] = (
+            replay(sm, walk, pushes=[p], closed_loop=closed_loop, model=model, state=state, imu=imu).fall_time is None
+        )
+    return Verdict(True, None, None, force, out)

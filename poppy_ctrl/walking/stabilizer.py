@@ -13,6 +13,9 @@ The plan (a walk from :mod:`poppy_ctrl.walking.generator`) gives, per 20 ms tick
    precomputed on the plan: the least-squares joint motion of the floating model that moves the CoM by
    ``dc`` at constant height while every sole (stance and swing) keeps its world pose and the pelvis keeps
    its orientation (weighted), i.e. ``dq = M_k dc`` (kinematics at the planned configuration, Pinocchio).
+   An integral term ``-K_i integral(e_sagittal)`` along the planned heading (``dcm_integral``) removes the slow
+   lag of the CoM behind the plan that soft servos accumulate step after step (anti-windup: its part of the
+   shift never exceeds the clip).
 2. **Servo compensation (feedforward).** A Dynamixel's P-only position loop gives the torque
    ``tau = kp (goal - q) - d q_dot`` (:mod:`poppy_ctrl.sim.servo`): a low P gain sags under load (Poppy's
    knees and ankles in single support) and lags in motion. With the plan's joint torques ``tau_k`` (inverse
@@ -42,6 +45,7 @@ from poppy_ctrl.walking.trajectory import FEET, PHASES
 
 GRAVITY = 9.81  # [m/s^2]
 DCM_GAIN_MAX = 5.0  # [m/m] beyond this the loop is unstable on every shipped walk (0.5 already falls)
+DCM_INTEGRAL_MAX = 20.0  # [1/s]
 
 
 @dataclass(frozen=True)
@@ -51,9 +55,10 @@ class StabilizerGains:
     dcm: float = 0.2  # [m of CoM shift / m of DCM error]; 0.3 loses the quasi-static walk to 1 N lateral pushes
     max_com_shift: float = 0.03  # [m] clip of the CoM shift
     servo_feedforward: bool = True  # add the caller's servo compensation to the goals
+    dcm_integral: float = 0.25  # [1/s] CoM shift per (sagittal DCM error x s): removes the slow lag behind the plan
 
     def __post_init__(self):
-        for name, hi in (("dcm", DCM_GAIN_MAX), ("max_com_shift", 0.1)):
+        for name, hi in (("dcm", DCM_GAIN_MAX), ("max_com_shift", 0.1), ("dcm_integral", DCM_INTEGRAL_MAX)):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= hi):
                 raise InvalidInput(f"stabilizer {name} = {v!r} must be a number in [0, {hi}]")
@@ -143,6 +148,10 @@ class WalkStabilizer:
         vel = np.gradient(com_plan, self.dt, axis=0) if len(com_plan) > 1 else np.zeros_like(com_plan)
         self.dcm_plan = com_plan[:, :2] + vel[:, :2] / self.omega
         self.maps = self._com_shift_maps(robot, q_plan)
+        # planned pelvis heading per tick (unit, world xy): the sagittal direction
+        x, y, z, w = q_plan[:, 3], q_plan[:, 4], q_plan[:, 5], q_plan[:, 6]
+        yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        self.heading = np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
         self.reset()
 
     def _com_shift_maps(self, robot: RobotModel, q_plan: np.ndarray) -> np.ndarray:
@@ -174,6 +183,7 @@ class WalkStabilizer:
         """Forget the previous goal (a new run)."""
         self.prev_goal: np.ndarray | None = None
         self.last_com_shift = np.zeros(2)
+        self.dcm_error_integral = np.zeros(2)
 
     def __len__(self) -> int:
         return len(self.q_goal_plan)
@@ -188,6 +198,15 @@ class WalkStabilizer:
             raise InvalidInput(f"measured CoM {com} and CoM velocity {com_vel} must be finite 3-vectors")
         err = com[:2] + com_vel[:2] / self.omega - self.dcm_plan[k]
         dc = -g.dcm * err
+        if g.dcm_integral > 0:
+            h = self.heading[k]
+            self.dcm_error_integral += h * float(h @ err) * self.dt  # the sagittal part only
+            # anti-windup: the integral alone never asks for more than the clip
+            lim = g.max_com_shift / g.dcm_integral
+            n_i = float(np.linalg.norm(self.dcm_error_integral))
+            if n_i > lim:
+                self.dcm_error_integral *= lim / n_i
+            dc -= g.dcm_integral * self.dcm_error_integral
         norm = float(np.linalg.norm(dc))
         if norm > g.max_com_shift:
             dc *= g.max_com_shift / norm

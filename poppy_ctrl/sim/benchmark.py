@@ -1,0 +1,89 @@
+"""What ``experiments/closed_loop_benchmark.py`` measures, computed here: minimum P, verdicts, heat, speed.
+
+- :func:`min_p_gain`: the smallest firmware P register (every joint the same, I = D = 0) at which a walk
+  stays up, by bisection on integers (it assumes staying up is monotone in P near the threshold).
+- :func:`heat`: RMS torque / stall torque per joint over a run (before any fall); Robotis advise <= 1/5
+  sustained; the issue's target is a worst knee <= 0.30.
+- :func:`timed_replay`: a replay with its wall time including the closed loop's set-up (servo
+  compensation, CoM-shift maps, estimator), for the real-time factors.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.robot_io.interface import MotorGains
+from poppy_ctrl.sim.model import default_model
+from poppy_ctrl.sim.replay import SimResult, replay
+from poppy_ctrl.sim.walk_csv import PlannedWalk
+from poppy_ctrl.walking.stabilizer import StabilizerGains
+
+P_MIN, P_MAX = 8, 254  # bisection bracket of the P register
+
+
+@dataclass(frozen=True)
+class MinP:
+    """The smallest P that stays up (``p``; None if even ``hi`` falls), the largest tried that fell, the runs."""
+
+    p: int | None
+    fell_at: int | None
+    runs: int
+
+
+def stays_up(
+    walk: PlannedWalk, model: str, servo: str, gains, closed_loop: StabilizerGains | None, state: str
+) -> SimResult:
+    sm = default_model(model, servo_model=servo, gains=gains)
+    return replay(sm, walk, closed_loop=closed_loop, model=model, state=state)
+
+
+def min_p_gain(
+    walk: PlannedWalk,
+    model: str,
+    servo: str,
+    closed_loop: StabilizerGains | None,
+    state: str = "estimated",
+    lo: int = P_MIN,
+    hi: int = P_MAX,
+) -> MinP:
+    """The smallest P in [lo, hi] at which ``walk`` stays up (module docstring)."""
+    if not (isinstance(lo, int) and isinstance(hi, int) and 0 <= lo < hi <= P_MAX):
+        raise InvalidInput(f"P bracket [{lo}, {hi}] must be integers with 0 <= lo < hi <= {P_MAX}")
+    runs = 0
+
+    def up(p: int) -> bool:
+        nonlocal runs
+        runs += 1
+        return stays_up(walk, model, servo, MotorGains(p=p), closed_loop, state).fall_time is None
+
+    if not up(hi):
+        return MinP(None, hi, runs)
+    if up(lo):
+        return MinP(lo, None, runs)
+    a, b = lo, hi  # a falls, b stays up
+    while b - a > 1:
+        mid = (a + b) // 2
+        a, b = (a, mid) if up(mid) else (mid, b)
+    return MinP(b, a, runs)
+
+
+def heat(r: SimResult, stall: dict[str, float]) -> dict[str, float]:
+    """Joint -> RMS torque / stall torque over the ticks before the fall (all ticks if it stayed up)."""
+    if r.torque is None:
+        raise InvalidInput("the run has no torque record")
+    n = len(r.t) if r.fall_time is None else max(1, int(np.searchsorted(r.t, r.fall_time)))
+    tau = r.torque[:n]
+    return {j: float(math.sqrt(np.mean(tau[:, i] ** 2)) / stall[j]) for i, j in enumerate(r.joint_names)}
+
+
+def timed_replay(walk: PlannedWalk, model: str, servo: str, gains, closed_loop, state: str = "estimated"):
+    """(result, total wall time [s] including the model build and the closed loop's set-up)."""
+    t0 = time.perf_counter()
+    sm = default_model(model, servo_model=servo, gains=gains)
+    r = replay(sm, walk, closed_loop=closed_loop, model=model, state=state)
+    return r, time.perf_counter() - t0, sm
