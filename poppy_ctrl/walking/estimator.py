@@ -62,14 +62,11 @@ def _yaw_only(R: np.ndarray) -> np.ndarray:
 
 
 def _mean_rotation(Rs: list[np.ndarray]) -> np.ndarray:
+    """The geodesic mean of one or two rotations (the midpoint of the shortest rotation between them)."""
     if len(Rs) == 1:
         return Rs[0]
-    u, _, vt = np.linalg.svd(sum(Rs) / len(Rs))
-    R = u @ vt
-    if np.linalg.det(R) < 0:
-        u[:, -1] *= -1
-        R = u @ vt
-    return R
+    a, b = Rs
+    return a @ pin.exp3(0.5 * pin.log3(a.T @ b))
 
 
 def _tilt_yaw(R: np.ndarray) -> tuple[float, float, float]:
@@ -128,6 +125,8 @@ class StateEstimator:
         self._alpha_v = self.dt / (velocity_time_constant + self.dt)
         self._alpha_tilt = self.dt / (tilt_time_constant + self.dt)
         self._q0 = q0.copy()
+        self._q = np.zeros(m.nq)
+        self._q[6] = 1.0  # the kinematics pass puts the base at the origin
         self.reset()
 
     def reset(self) -> None:
@@ -158,10 +157,11 @@ class StateEstimator:
         if pos.shape != (len(self.joint_names),) or not np.isfinite(pos).all():
             raise InvalidInput(f"joint positions must be finite with shape ({len(self.joint_names)},)")
         m, data = self.m, self.data
-        q = np.zeros(m.nq)
-        q[6] = 1.0
+        q = self._q
         q[7:] = pos[self._cols]
-        pin.framesForwardKinematics(m, data, q)
+        # One kinematics pass with the base at the origin: the CoM and the soles in the pelvis frame.
+        com_b = pin.centerOfMass(m, data, q).copy()
+        pin.updateFramePlacements(m, data)
         in_base = {f: data.oMf[fid].copy() for f, fid in zip(FEET, self._feet, strict=True)}
         stance = set(STANCE[phase])
         # A sole that becomes stance is anchored where the last estimate put it (projected onto the floor).
@@ -176,12 +176,11 @@ class StateEstimator:
         imu = sensors.imu
         if imu is not None:
             R = self._fuse_imu(R_kin, imu, sensors.t)
-        p = np.mean([self.anchor[f].translation - R @ in_base[f].translation for f in sorted(stance)], axis=0)
-        q[:3] = p
-        q[3:7] = pin.Quaternion(R).normalized().coeffs()
-        pin.framesForwardKinematics(m, data, q)
-        self.last_feet = {f: data.oMf[fid].copy() for f, fid in zip(FEET, self._feet, strict=True)}
-        com = pin.centerOfMass(m, data, q).copy()
+        ps = [self.anchor[f].translation - R @ in_base[f].translation for f in sorted(stance)]
+        p = ps[0] if len(ps) == 1 else 0.5 * (ps[0] + ps[1])
+        base = pin.SE3(R, p)
+        self.last_feet = {f: base * M for f, M in in_base.items()}
+        com = R @ com_b + p
         if self._prev is not None:
             c0, p0, R0 = self._prev
             a = self._alpha_v
