@@ -9,8 +9,8 @@ For each shipped walk (tasks/walk_*.toml, generated and checked as ``poppy-ctrl 
 
 1. the linearised growth rate of the walk's first (double-support) stance (``poppy_ctrl.sim.stability``) at
    P 32 and at the recommended gains;
-2. the minimum firmware P (every joint, I = D = 0) that keeps the walk up, by bisection, open loop and closed
-   loop on the estimated state (encoders only);
+2. the minimum firmware P (every joint, I = D = 0) that keeps the walk up (upward scan, then bisection), open
+   loop and closed loop on the estimated state (encoders only);
 3. the verdict at poppy-humanoid's stand settings (P 32, I 4, 70 % torque) and at the recommended gains
    (``poppy_ctrl.walking.gains``): closed loop, estimated state, unpushed and with a 5 N, 0.1 s pelvis push
    at mid single support forward, backward, outward and inward (target A at the recommended gains);
@@ -133,8 +133,8 @@ def report(names, servos, stance, min_p, verdicts, heats, speed, argv, bracket) 
         cells = [f"{r[3]:+.2f}" for s in servos for r in stance if r[0] == n and r[1] == s]
         lines.append(f"| {n} | " + " | ".join(cells) + " |")
     if min_p:
-        lines += ["", f"## Minimum P register that keeps the walk up (bisection in [{bracket[0]}, {bracket[1]}]; "
-                  "empty: falls at the top)", ""]  # fmt: skip
+        lines += ["", f"## Minimum P register that keeps the walk up (upward scan, then bisection, in [{bracket[0]}, "
+                  f"{bracket[1]}]; > {bracket[1]}: no P tried stays up)", ""]  # fmt: skip
         lines += ["| walk | " + " | ".join(f"{s} open | {s} closed" for s in servos) + " |"]
         lines += ["|---|" + "---|---|" * len(servos)]
         for n in names:

@@ -1,7 +1,10 @@
 """What ``experiments/closed_loop_benchmark.py`` measures, computed here: minimum P, verdicts, heat, speed.
 
 - :func:`min_p_gain`: the smallest firmware P register (every joint the same, I = D = 0) at which a walk
-  stays up, by bisection on integers (it assumes staying up is monotone in P near the threshold).
+  stays up: an upward scan of ``P_SCAN`` to the first P that stays up, then a bisection on integers between
+  it and the scan's previous P (staying up is not monotone in P over the whole range: the closed loop on
+  the estimated state loses walks again at high P, so a bisection over [8, 254] would answer the wrong
+  question).
 - :func:`heat`: RMS torque / stall torque per joint over a run (before any fall); Robotis advise <= 1/5
   sustained; the issue's target is a worst knee <= 0.30.
 - :func:`timed_replay`: a replay with its wall time including the closed loop's set-up (servo
@@ -23,7 +26,8 @@ from poppy_ctrl.sim.replay import SimResult, replay
 from poppy_ctrl.sim.walk_csv import PlannedWalk
 from poppy_ctrl.walking.stabilizer import StabilizerGains
 
-P_MIN, P_MAX = 8, 254  # bisection bracket of the P register
+P_MIN, P_MAX = 8, 254  # the P register's range searched
+P_SCAN = (16, 24, 32, 40, 48, 64, 96, 128, 192, 254)  # the upward scan before the bisection
 
 
 @dataclass(frozen=True)
@@ -51,7 +55,8 @@ def min_p_gain(
     lo: int = P_MIN,
     hi: int = P_MAX,
 ) -> MinP:
-    """The smallest P in [lo, hi] at which ``walk`` stays up (module docstring)."""
+    """The smallest P in [lo, hi] at which ``walk`` stays up, found by scan then bisection (module docstring);
+    ``MinP.fell_at`` is the largest P below it that was tried and fell."""
     if not (isinstance(lo, int) and isinstance(hi, int) and 0 <= lo < hi <= P_MAX):
         raise InvalidInput(f"P bracket [{lo}, {hi}] must be integers with 0 <= lo < hi <= {P_MAX}")
     runs = 0
@@ -61,15 +66,19 @@ def min_p_gain(
         runs += 1
         return stays_up(walk, model, servo, MotorGains(p=p), closed_loop, state).fall_time is None
 
-    if not up(hi):
-        return MinP(None, hi, runs)
+    grid = [p for p in P_SCAN if lo < p < hi]
+    prev = lo
     if up(lo):
         return MinP(lo, None, runs)
-    a, b = lo, hi  # a falls, b stays up
-    while b - a > 1:
-        mid = (a + b) // 2
-        a, b = (a, mid) if up(mid) else (mid, b)
-    return MinP(b, a, runs)
+    for p in [*grid, hi]:
+        if up(p):
+            a, b = prev, p  # a falls, b stays up
+            while b - a > 1:
+                mid = (a + b) // 2
+                a, b = (a, mid) if up(mid) else (mid, b)
+            return MinP(b, a, runs)
+        prev = p
+    return MinP(None, hi, runs)
 
 
 def heat(r: SimResult, stall: dict[str, float]) -> dict[str, float]:
