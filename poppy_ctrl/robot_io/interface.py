@@ -23,16 +23,24 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.exceptions import InvalidInput, PoppyCtrlError
 
 CONTROL_PERIOD = 0.02  # [s] pypot's synchronisation loop (50 Hz)
 REGISTER_MAX = 254  # the MX firmware's P, I and D registers hold integers 0..254 (Robotis e-manual)
 FIRMWARE_DEFAULT_P = 32  # MX-28 / MX-64 factory P register (pypot Kp 4)
+
+
+class RobotUnavailable(PoppyCtrlError):
+    """The robot cannot be reached: its back end's library is missing, or no robot answers (one-line message)."""
+
+
+class RobotFault(PoppyCtrlError):
+    """The robot failed while running (a motor stopped answering, the bus went away); names the motor."""
 
 
 @dataclass(frozen=True)
@@ -57,6 +65,17 @@ class MotorGains:
             raise InvalidInput(f"torque limit {tl!r} must be a fraction in [0, 1]")
 
 
+# The gains `poppy-ctrl play` sets for a walk unless told otherwise, and the .start.json recommends (firmware
+# registers). P 128 (pypot Kp 16, within poppy-muffin's stepping range Kp 8-20) is the lowest P at which the
+# project's simulator keeps the shipped walks up (docs/robot.md has the runs); the firmware default P 32 loses
+# every one of them.
+WALK_GAINS = MotorGains(p=128, i=0, d=0, torque_limit=1.0)
+WALK_GAINS_SOURCE = (
+    "P 128 = pypot Kp 16 (poppy-muffin steps with Kp 8-20, I = D = 0); the project's MuJoCo model keeps its walks "
+    "up at this P and loses them at the firmware default P 32; restore Kp 4 (P 32) afterwards"
+)
+
+
 @dataclass(frozen=True)
 class Imu:
     """A pelvis IMU reading: orientation (x, y, z, w) in the world frame, angular rate [rad/s] in the pelvis frame."""
@@ -69,13 +88,22 @@ class Imu:
 class Sensors:
     """What the robot measured at one tick: ``t`` [s] on the robot's clock, present joint positions [rad] in
     :attr:`Robot.joint_names` order (the encoders: quantised, and on a real robot about one tick old),
-    temperatures [C] and the supply voltage [V] (NaN where a back end has none), the IMU if the robot has one."""
+    temperatures [C] and the supply voltage [V] (NaN where a back end has none), the IMU if the robot has one.
+
+    A motor that did not answer this tick has a NaN position. ``fallen`` is the simulator's fall flag (None
+    where the back end cannot tell); ``com`` / ``com_velocity`` (3,) [m, m/s, world] are the CoM state where a
+    back end measures it (the simulator's truth; None on a real robot, which needs the state estimator);
+    ``extra`` other named values a back end measures (the simulator's pelvis pose and sole forces), logged as is."""
 
     t: float
     position: np.ndarray  # (n,)
     temperature: np.ndarray  # (n,)
     voltage: float
     imu: Imu | None = None
+    fallen: bool | None = None
+    com: np.ndarray | None = None
+    com_velocity: np.ndarray | None = None
+    extra: Mapping[str, float] = field(default_factory=dict)
 
 
 @runtime_checkable

@@ -30,6 +30,7 @@ How pypot plays a file, and what this writer does about it:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -42,6 +43,7 @@ from poppy_ctrl.exceptions import InvalidInput, UnknownName, UnsafeMove
 from poppy_ctrl.io import atomic_write, check_output_path
 from poppy_ctrl.kinematics.robot import RobotModel
 from poppy_ctrl.model import params as P
+from poppy_ctrl.robot_io.interface import WALK_GAINS, WALK_GAINS_SOURCE
 
 PYPOT_FRAMERATE = 50  # [Hz] pypot's motor sync loop
 MAX_GAP_S = 0.2  # [s] pypot's player fails on gaps over 0.2 s between keys
@@ -186,6 +188,14 @@ class PypotMove:
             "start_tolerance_deg": tol,
             "how_to_start": rule + " " + how,
             "lead_in": None if self.lead_in_from is None else {"from": self.lead_in_from, "duration_s": self.lead_in_s},
+            "goto_speed_dps": GOTO_SPEED_DPS,
+            "recommended_gains": {
+                **dataclasses.asdict(WALK_GAINS),
+                "applies_to": "every commanded motor",
+                "pypot": f"motor.pid = ({WALK_GAINS.p / 8:g}, 0, 0); motor.torque_limit = "
+                f"{100 * WALK_GAINS.torque_limit:g}",
+                "why": WALK_GAINS_SOURCE,
+            },
             "units": "pypot user degrees (pypot applies each motor's orientation and offset)",
             "model": self.model,
             "allowed_range_deg": {n: list(self.allowed_deg[n]) for n in self.joint_names},
