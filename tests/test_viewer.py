@@ -301,7 +301,7 @@ def test_cli_server_stops_on_signal_leaving_nothing(walk_csv, sig, no_leaks):
         }
         assert listening and set(listening.values()) == {"127.0.0.1"}, listening  # loopback only
         proc.send_signal(sig)
-        assert proc.wait(20) == 0
+        assert proc.wait(20) == (130 if sig == signal.SIGINT else 0)  # Ctrl-C is an interruption
         assert not any(ch.is_running() and ch.status() != psutil.STATUS_ZOMBIE for ch in children)
     finally:
         if proc.poll() is None:
@@ -309,6 +309,36 @@ def test_cli_server_stops_on_signal_leaving_nothing(walk_csv, sig, no_leaks):
             proc.wait(10)
         proc.stdout.close()
         proc.stderr.close()
+
+
+def test_cli_port_in_use_names_the_port(walk_csv):
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen(1)
+        port = s.getsockname()[1]
+        r = _cli("view", walk_csv, "--port", str(port))
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and f"port {port}" in lines[0] and "in use" in lines[0], r.stderr
+
+
+def test_cli_non_loopback_host_warns_in_one_line(walk_csv):
+    # 192.0.2.1 (TEST-NET-1) is no interface of this machine: the warning comes, then the bind fails, naming it;
+    # nothing listens beyond loopback in a test.
+    r = _cli("view", walk_csv, "--host", "192.0.2.1", "--port", "1")
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 2, r.stderr
+    assert "warning" in lines[0] and "192.0.2.1" in lines[0] and "192.0.2.1" in lines[1]
+
+
+@pytest.mark.parametrize(
+    "host, loopback", [("127.0.0.1", True), ("::1", True), ("localhost", True), ("0.0.0.0", False)]
+)
+def test_loopback_hosts_are_recognised(host, loopback):
+    from poppy_ctrl.cli.view import _is_loopback
+
+    assert _is_loopback(host) is loopback
 
 
 def _read_line(proc: subprocess.Popen, timeout: float) -> str:

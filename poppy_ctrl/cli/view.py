@@ -4,9 +4,10 @@ Reads every trajectory the project writes (walk CSV, ``simulate`` output, swing 
 iterate paths, Table 4's Figure 2 paths), recognised by its columns. A simulated run is drawn with its
 fallen state; with ``--plan WALK.csv`` the walk it replays is drawn too, opaque, with the simulated robot
 translucent over it (or beside it, ``--offset``), time-aligned. With ``--html`` it writes a self-contained
-animation (no server, no network) and exits. Without it, it starts a Meshcat server on 127.0.0.1, prints the URL (it
-never opens a browser) and animates at real time (or ``--speed``) in a loop until Ctrl-C or SIGTERM, which
-stop the server and leave no process or port behind.
+animation (no server, no network) and exits. Without it, it starts a Meshcat server on 127.0.0.1 (or --host,
+to be watched from another machine), prints the URL (it never opens a browser) and animates at real time (or
+``--speed``) in a loop until Ctrl-C (exit 130) or SIGTERM (exit 0), which stop the server and leave no
+process or port behind.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from poppy_ctrl.cli.common import check_files, check_range
 from poppy_ctrl.exceptions import InvalidInput
 
 POLL = 0.2  # [s] how often server mode checks that its server is alive
+LOOPBACK = "127.0.0.1"
 SPEED_RANGE = (0.01, 100.0)  # playback speed, 1 = real time
 RATE_RANGE = (0.1, 1000.0)  # [Hz] display frame rate (a file's own rate is at most its control rate)
 
@@ -52,6 +54,13 @@ def add_parser(sub) -> None:
     p.add_argument("--units", choices=UNITS, default="rad", help="joint angle units of the file (default: rad)")
     p.add_argument("--html", metavar="OUT.html", help="write a self-contained HTML animation and exit (no server)")
     p.add_argument("--port", type=int, metavar="N", help="web port of the live viewer (default: first free from 7000)")
+    p.add_argument(
+        "--host",
+        default=LOOPBACK,
+        metavar="ADDR",
+        help="interface the live viewer listens on (default 127.0.0.1; 0.0.0.0: every interface, to watch from "
+        "another machine)",
+    )
     p.add_argument("--speed", type=float, default=1.0, metavar="X", help="playback speed, 1 = real time (default 1)")
     p.add_argument(
         "--rate", type=float, default=DISPLAY_RATE, metavar="HZ", help=f"display frame rate (default {DISPLAY_RATE:g})"
@@ -81,8 +90,9 @@ def run(args: argparse.Namespace) -> int:
     check_range("--rate (display rate)", args.rate, *RATE_RANGE, "Hz")
     if args.port is not None and not 1 <= args.port <= 65535:
         raise InvalidInput(f"--port {args.port} must be in 1..65535")
-    if args.html is not None and args.port is not None:
-        raise InvalidInput("--port applies to the live viewer; --html writes a file and starts no server")
+    if args.html is not None and (args.port is not None or args.host != LOOPBACK):
+        raise InvalidInput("--port and --host apply to the live viewer; --html writes a file and starts no server")
+    _check_host(args.host)
     if not math.isfinite(args.offset):
         raise InvalidInput(f"--offset {args.offset!r} must be a finite number of metres")
     if args.plan is None and args.offset != 0.0:
@@ -110,16 +120,49 @@ def run(args: argparse.Namespace) -> int:
             f"{size / 1e6:.2f} MB, {len(scene.times)} frames, {time.perf_counter() - t0:.2f} s"
         )
         return 0
+    if not _is_loopback(args.host):
+        print(
+            f"view: warning: the viewer listens on {args.host}: anyone who can reach this machine can watch it",
+            file=sys.stderr,
+        )
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        with MeshcatServer(port=args.port) as server:
+        with MeshcatServer(port=args.port, host=args.host) as server:
             server.show(scene, speed=args.speed)
             print(f"view: {what} at {server.web_url} (Ctrl-C to stop)", flush=True)
             while server.alive():
                 time.sleep(POLL)
             raise ViewerServerError("the Meshcat server exited unexpectedly")
-    except (KeyboardInterrupt, _Stop):
+    except KeyboardInterrupt:
+        print("view: interrupted", file=sys.stderr)
+        return 130
+    except _Stop:
         print("view: stopped", file=sys.stderr)
         return 0
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+def _check_host(host: str) -> None:
+    """An IP address of this machine's form (IPv4 or IPv6) or a host name; :class:`InvalidInput` otherwise."""
+    import ipaddress
+    import re
+
+    try:
+        ipaddress.ip_address(host)
+        return
+    except ValueError:
+        pass
+    if not re.fullmatch(r"[A-Za-z0-9]([A-Za-z0-9.-]{0,252})", host or ""):
+        raise InvalidInput(f"--host {host!r} is not an IP address or a host name")
+
+
+def _is_loopback(host: str) -> bool:
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False

@@ -32,15 +32,18 @@ class ViewerServerError(PoppyCtrlError):
 
 
 class MeshcatServer:
-    """A Meshcat server process on 127.0.0.1 and a ZeroMQ client to it (``web_url``, ``send``, ``close``)."""
+    """A Meshcat server process (web on ``host``, default 127.0.0.1; ZeroMQ on 127.0.0.1) and a ZeroMQ client to it
+    (``web_url``, ``send``, ``close``)."""
 
-    def __init__(self, port: int | None = None, start_timeout: float = START_TIMEOUT):
+    def __init__(self, port: int | None = None, start_timeout: float = START_TIMEOUT, host: str | None = None):
         self.proc: subprocess.Popen | None = None
         self.socket = None
         self._ctx = None
         args = [sys.executable, "-u", "-m", "poppy_ctrl.viewer._server", "--parent", str(os.getpid())]
         if port is not None:
             args += ["--port", str(int(port))]
+        if host is not None:
+            args += ["--host", str(host)]
         try:
             self.proc = subprocess.Popen(
                 args, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
