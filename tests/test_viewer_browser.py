@@ -349,3 +349,48 @@ def test_live_server_draws_the_robot_and_stops(walk, no_leaks):
             proc.wait(10)
         proc.stdout.close()
         proc.stderr.close()
+
+
+FRAME_NDC = 1.0  # a point inside the picture has |x|, |y| <= this in normalised device coordinates
+_FRAMING = """([t]) => {
+  const v = window.poppyViewer.viewer; v.animator.pause(); v.animator.seek(t);
+  v.scene.updateMatrixWorld(true); v.camera.updateMatrixWorld(true);
+  const THREE = MeshCat.THREE; const out = {};
+  const ground = v.scene_tree.find(['poppy', 'ground']).object;
+  v.scene_tree.find(['poppy']).object.traverse(o => {
+    if (!(o.isMesh || o.isLine || o.isPoints) || !o.visible || o === ground || ground.children.includes(o)) return;
+    const b = new THREE.Box3().setFromObject(o); if (b.isEmpty()) return;
+    let worst = 0;
+    for (const x of [b.min.x, b.max.x]) for (const y of [b.min.y, b.max.y]) for (const z of [b.min.z, b.max.z]) {
+      const p = new THREE.Vector3(x, y, z).project(v.camera); worst = Math.max(worst, Math.abs(p.x), Math.abs(p.y)); }
+    const name = o.parent ? o.parent.name || o.name : o.name; out[name] = Math.max(out[name] || 0, worst);
+  });
+  return out;
+}"""
+
+
+def test_default_camera_frames_the_whole_robot_and_its_footprints(tmp_path, no_leaks):
+    """The forward walk (the longest footprint path): every visible robot part and footprint, at the start, the
+    middle and the end of the animation, lies inside the 800x600 picture (before, the torso left its top)."""
+    from playwright.sync_api import sync_playwright
+
+    from poppy_ctrl.cli import main
+
+    walk = tmp_path / "walk.csv"
+    assert main(["walk", str(ROOT / "tasks/walk_forward_paper.toml"), "--out", str(walk)]) == 0
+    scene = build_scene(read_trajectory(walk))
+    html = tmp_path / "walk.html"
+    export_html(scene, html)
+    with sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
+        ctx = _browser(p, profile)
+        try:
+            page = ctx.new_page()
+            page.goto(html.as_uri())
+            page.wait_for_function("window.poppyViewer !== undefined", timeout=PAGE_TIMEOUT)
+            for t in (0.0, float(scene.times[len(scene.times) // 2]), float(scene.times[-1])):
+                worst = page.evaluate(_FRAMING, [t])
+                assert len(worst) > 10, worst
+                outside = {k: v for k, v in worst.items() if v > FRAME_NDC}
+                assert not outside, (t, outside)
+        finally:
+            ctx.close()

@@ -20,7 +20,9 @@ from poppy_ctrl.viewer.scene import COLOURS, Scene
 
 ROOT = "/poppy"
 CYLINDER_TO_Z = np.array([[1.0, 0, 0, 0], [0, 0, -1.0, 0], [0, 1.0, 0, 0], [0, 0, 0, 1.0]])  # three.js y -> z
-CAMERA_POSITION = (0.7, 0.5, 0.7)  # [m] in Meshcat's y-up camera frame: in front, to the right, above
+CAMERA_DIRECTION = (0.7, 0.5, 0.7)  # Meshcat's y-up camera frame: in front, to the right, above the scene's centre
+CAMERA_FOV = math.radians(75.0)  # Meshcat's default perspective camera (vertical field of view)
+CAMERA_MARGIN = 1.15  # the framed sphere's radius is the scene's half-diagonal times this
 
 
 def _path(name: str) -> MeshcatPath:
@@ -68,10 +70,12 @@ def scene_commands(scene: Scene, speed: float = 1.0) -> list[dict]:
 
         raise InvalidInput(f"speed {speed!r} must be a positive finite number (1 = real time)")
     camera = MeshcatPath(("Cameras", "default", "rotated", "<object>"))
+    target, position = camera_framing(scene)
     cmds: list[dict] = [
         SetProperty("visible", False, MeshcatPath(("Axes",))).lower(),
         SetProperty("visible", bool(scene.ground), MeshcatPath(("Grid",))).lower(),
-        SetProperty("position", list(CAMERA_POSITION), camera).lower(),
+        SetTransform(target, MeshcatPath(("Cameras", "default"))).lower(),  # the orbit centre
+        SetProperty("position", position, camera).lower(),
     ]
     if scene.ground:
         lo, hi = _extent(scene)
@@ -128,6 +132,21 @@ def scene_commands(scene: Scene, speed: float = 1.0) -> list[dict]:
             }
         )
     return cmds
+
+
+def camera_framing(scene: Scene) -> tuple[np.ndarray, list[float]]:
+    """The camera rig's placement (4x4, world: a translation to the centre of everything drawn over the whole
+    animation) and the camera's position in it (Meshcat's y-up frame, along :data:`CAMERA_DIRECTION`) at the
+    distance where a sphere around it all (the solids' sizes included) fits the field of view."""
+    lo, hi = _extent(scene)
+    pad = max((0.5 * float(np.linalg.norm(s.size[:3])) for s in scene.solids if s.kind == "box"), default=0.0)
+    lo, hi = lo - pad, hi + pad
+    lo[2] = max(lo[2], 0.0) if scene.ground else lo[2]
+    centre = np.eye(4)
+    centre[:3, 3] = (lo + hi) / 2
+    radius = CAMERA_MARGIN * max(float(np.linalg.norm(hi - lo)) / 2, 0.05)
+    d = np.asarray(CAMERA_DIRECTION) / np.linalg.norm(CAMERA_DIRECTION)
+    return centre, [float(v) for v in d * radius / math.sin(CAMERA_FOV / 2)]
 
 
 def _extent(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
