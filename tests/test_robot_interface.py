@@ -66,3 +66,14 @@ def test_sim_back_end_is_a_robot():
     assert robot.gains()[sm.joint_names[0]].p == 100
     assert sm.model.actuator_gainprm[0, 0] == pytest.approx(sm.servos[sm.joint_names[0]].kp(100))
     assert sm.model.actuator_forcerange[0, 1] == pytest.approx(0.5 * sm.servos[sm.joint_names[0]].stall_torque)
+
+
+def test_pypot_back_end_without_the_robot_extra_names_the_install(monkeypatch):
+    import sys
+
+    from poppy_ctrl.robot_io.pypot_robot import PypotRobot
+
+    monkeypatch.setitem(sys.modules, "poppy_humanoid", None)  # import poppy_humanoid -> ImportError
+    with pytest.raises(RobotUnavailable, match=r"pip install 'poppy_ctrl\[robot\]'") as e:
+        PypotRobot(["l_knee_y"], simulator="dummy")
+    assert "\n" not in str(e.value)

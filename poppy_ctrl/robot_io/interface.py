@@ -66,13 +66,14 @@ class MotorGains:
 
 
 # The gains `poppy-ctrl play` sets for a walk unless told otherwise, and the .start.json recommends (firmware
-# registers). P 128 (pypot Kp 16, within poppy-muffin's stepping range Kp 8-20) is the lowest P at which the
-# project's simulator keeps the shipped walks up (docs/robot.md has the runs); the firmware default P 32 loses
-# every one of them.
+# registers): P 128 = pypot Kp 16, inside poppy-muffin's stepping range (Kp 8-20, I = D = 0). In the project's
+# MuJoCo model (play --robot sim on the ten shipped walks, docs/robot.md) the firmware default P 32 loses every
+# walk; the closed loop keeps all ten up from P 64; open loop at P 128 keeps six of ten up (P 254: eight).
 WALK_GAINS = MotorGains(p=128, i=0, d=0, torque_limit=1.0)
 WALK_GAINS_SOURCE = (
-    "P 128 = pypot Kp 16 (poppy-muffin steps with Kp 8-20, I = D = 0); the project's MuJoCo model keeps its walks "
-    "up at this P and loses them at the firmware default P 32; restore Kp 4 (P 32) afterwards"
+    "P 128 = pypot Kp 16 (poppy-muffin steps with Kp 8-20, I = D = 0); in the project's simulator the firmware "
+    "default P 32 loses every shipped walk, P 128 keeps six of ten up open loop and all ten closed loop; restore "
+    "Kp 4 (P 32) afterwards"
 )
 
 

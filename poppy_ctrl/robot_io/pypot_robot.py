@@ -34,7 +34,9 @@ import numpy as np
 from poppy_ctrl.exceptions import InvalidInput, UnknownName
 from poppy_ctrl.robot_io.interface import CONTROL_PERIOD, MotorGains, RobotFault, RobotUnavailable, Sensors
 
-INSTALL_HINT = "pip install 'poppy_ctrl[robot]'"
+INSTALL_HINT = (
+    "pip install 'poppy_ctrl[robot]' && pip install --no-deps pypot==5.0.2 poppy-humanoid==3.0.0 (docs/robot.md)"
+)
 LOST_WINDOW = 0.1  # [s] a motor named in a pypot timeout this recently counts as not answering
 _IDS = re.compile(r"\d+")
 
