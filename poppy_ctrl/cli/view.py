@@ -23,6 +23,13 @@ from poppy_ctrl.exceptions import InvalidInput
 
 POLL = 0.2  # [s] how often server mode checks that its server is alive
 LOOPBACK = "127.0.0.1"
+EVERY_MAX = 100_000
+# The most display frames one animation may hold: the HTML grows ~2-4 kB per frame (the 6.7 s forward walk at
+# 25 Hz: 168 frames, 1.22 MB of which 0.85 MB is the three.js viewer; its overlay on a sim run 4.1 kB per frame),
+# so this bounds an export near 40 MB and a live scene's upload alike. Beyond it: --every N or a lower --rate.
+MAX_FRAMES = 10_000
+KB_PER_FRAME = 4.1  # [kB] the larger measured figure above (an overlay), for the refusal's size estimate
+PROGRESS_MIN_BYTES = 5_000_000  # inputs at least this large report progress on a terminal
 SPEED_RANGE = (0.01, 100.0)  # playback speed, 1 = real time
 RATE_RANGE = (0.1, 1000.0)  # [Hz] display frame rate (a file's own rate is at most its control rate)
 
@@ -65,6 +72,13 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--rate", type=float, default=DISPLAY_RATE, metavar="HZ", help=f"display frame rate (default {DISPLAY_RATE:g})"
     )
+    p.add_argument(
+        "--every",
+        type=int,
+        default=1,
+        metavar="N",
+        help=f"keep every N-th display frame (1 to {EVERY_MAX}; for a trajectory too long to export)",
+    )
     p.set_defaults(func=run)
 
 
@@ -88,6 +102,8 @@ def run(args: argparse.Namespace) -> int:
 
     check_range("--speed", args.speed, *SPEED_RANGE)
     check_range("--rate (display rate)", args.rate, *RATE_RANGE, "Hz")
+    if not 1 <= args.every <= EVERY_MAX:
+        raise InvalidInput(f"--every {args.every} must be in 1..{EVERY_MAX}")
     if args.port is not None and not 1 <= args.port <= 65535:
         raise InvalidInput(f"--port {args.port} must be in 1..65535")
     if args.html is not None and (args.port is not None or args.host != LOOPBACK):
@@ -98,23 +114,32 @@ def run(args: argparse.Namespace) -> int:
     if args.plan is None and args.offset != 0.0:
         raise InvalidInput("--offset places the simulated robot beside its plan; give --plan WALK.csv too")
     check_files({"trajectory": args.trajectory, "--plan": args.plan}, {"--html": args.html})
+    progress = _Progress(args.trajectory)
+    progress.stage(f"reading {args.trajectory}")
     traj = read_trajectory(args.trajectory, units=args.units, model=args.model)
+    rate = args.rate / args.every
+    _check_frames(args, traj, rate)
     if args.plan is not None:
         if traj.kind != "sim":
             raise InvalidInput(
                 f"--plan needs a sim CSV (poppy-ctrl simulate) as TRAJECTORY; {args.trajectory} is a {traj.kind} file"
             )
+        progress.stage(f"reading {args.plan}")
         plan = read_trajectory(args.plan, units=args.units, model=args.model)
-        scene = overlay_scene(traj, plan, rate=args.rate, offset=args.offset)
+        progress.stage("building the scene")
+        scene = overlay_scene(traj, plan, rate=rate, offset=args.offset)
     else:
-        scene = build_scene(traj, rate=args.rate)
+        progress.stage("building the scene")
+        scene = build_scene(traj, rate=rate)
     what = traj.kind if args.plan is None else "sim + plan"
     if traj.kind == "sim":
         fall = traj.fall_time
         what += ", stayed up" if fall is None else f", fell at {fall:.2f} s"
     if args.html is not None:
         t0 = time.perf_counter()
+        progress.stage(f"writing {args.html}")
         size = export_html(scene, args.html, speed=args.speed)
+        progress.done()
         print(
             f"view: {what} ({len(traj.t)} samples, {traj.duration:.2f} s) -> {args.html}: "
             f"{size / 1e6:.2f} MB, {len(scene.times)} frames, {time.perf_counter() - t0:.2f} s"
@@ -128,7 +153,9 @@ def run(args: argparse.Namespace) -> int:
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         with MeshcatServer(port=args.port, host=args.host) as server:
+            progress.stage("sending the scene to the viewer")
             server.show(scene, speed=args.speed)
+            progress.done()
             print(f"view: {what} at {server.web_url} (Ctrl-C to stop)", flush=True)
             while server.alive():
                 time.sleep(POLL)
@@ -166,3 +193,42 @@ def _is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False
+
+
+def _check_frames(args, traj, rate: float) -> None:
+    """Refuse, naming its size, a trajectory whose animation would exceed :data:`MAX_FRAMES` display frames."""
+    from poppy_ctrl.viewer.scene import display_indices
+
+    n = len(display_indices(traj.t, rate))
+    if n > MAX_FRAMES:
+        every = math.ceil(n / MAX_FRAMES) * args.every
+        raise InvalidInput(
+            f"{args.trajectory}: {traj.duration:.1f} s ({len(traj.t)} samples) makes {n} display frames at "
+            f"{rate:g} Hz (up to about {n * KB_PER_FRAME / 1e3:.0f} MB of scene); at most {MAX_FRAMES} are drawn: give "
+            f"--every {every} (or a lower --rate)"
+        )
+
+
+class _Progress:
+    """Stage lines on a terminal (stderr) for inputs of at least :data:`PROGRESS_MIN_BYTES`; silent otherwise."""
+
+    def __init__(self, path: str):
+        import os
+
+        try:
+            big = os.path.getsize(path) >= PROGRESS_MIN_BYTES
+        except OSError:
+            big = False
+        self.on = big and sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+        self.size = os.path.getsize(path) if big else 0
+
+    def stage(self, what: str) -> None:
+        if self.on:
+            extra = f" ({self.size / 1e6:.0f} MB)" if what.startswith("reading") else ""
+            print(f"\rview: {what}{extra}... [{time.perf_counter() - self.t0:.1f} s]\033[K", end="", file=sys.stderr)
+            sys.stderr.flush()
+
+    def done(self) -> None:
+        if self.on:
+            print(f"\rview: ready [{time.perf_counter() - self.t0:.1f} s]\033[K", file=sys.stderr, flush=True)
