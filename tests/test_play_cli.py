@@ -155,3 +155,12 @@ def test_ctrl_c_at_any_moment_of_play_dummy_exits_130_after_the_safe_sequence(wa
     _check_interrupted(code, out, err, running)
     if code == 130 and "settled" in err:
         assert _rows(log)[-1]["stage"] == "settle"
+
+
+def test_play_restates_its_owners_values():
+    from poppy_ctrl.cli import play as cli_play
+    from poppy_ctrl.robot_io import interface, player
+
+    assert cli_play.REGISTER_MAX == interface.REGISTER_MAX
+    assert cli_play.MAX_TEMP_RANGE == player.MAX_TEMP_RANGE
+    assert cli_play.DEFAULT_MAX_TEMP == player.DEFAULT_MAX_TEMP_C
