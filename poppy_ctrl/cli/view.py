@@ -25,6 +25,7 @@ from poppy_ctrl.model.params import MODELS
 POLL = 0.2  # [s] how often server mode checks that its server is alive
 LOOPBACK = "127.0.0.1"
 EVERY_MAX = 100_000
+STYLES = ("boxes", "meshes")
 # The most display frames one animation may hold: the HTML grows ~2-4 kB per frame (the 6.7 s forward walk at
 # 25 Hz: 168 frames, 1.22 MB of which 0.85 MB is the three.js viewer; its overlay on a sim run 4.1 kB per frame),
 # so this bounds an export near 40 MB and a live scene's upload alike. Beyond it: --every N or a lower --rate.
@@ -72,6 +73,17 @@ def add_parser(sub) -> None:
         "--rate", type=float, default=DISPLAY_RATE, metavar="HZ", help=f"display frame rate (default {DISPLAY_RATE:g})"
     )
     p.add_argument(
+        "--style",
+        choices=STYLES,
+        default="boxes",
+        help="boxes: the model's boxes and cylinders (default); meshes: the official Poppy meshes from --meshes",
+    )
+    p.add_argument(
+        "--meshes",
+        metavar="DIR",
+        help="with --style meshes: your checkout of poppy-project/poppy-humanoid (its STL meshes, CC BY-SA)",
+    )
+    p.add_argument(
         "--every",
         type=int,
         default=1,
@@ -108,6 +120,10 @@ def run(args: argparse.Namespace) -> int:
     if args.html is not None and (args.port is not None or args.host != LOOPBACK):
         raise InvalidInput("--port and --host apply to the live viewer; --html writes a file and starts no server")
     _check_host(args.host)
+    if (args.style == "meshes") != (args.meshes is not None):
+        raise InvalidInput(
+            "--style meshes reads the meshes from --meshes DIR (your poppy-humanoid checkout): give both or neither"
+        )
     if not math.isfinite(args.offset):
         raise InvalidInput(f"--offset {args.offset!r} must be a finite number of metres")
     if args.plan is None and args.offset != 0.0:
@@ -130,6 +146,11 @@ def run(args: argparse.Namespace) -> int:
     else:
         progress.stage("building the scene")
         scene = build_scene(traj, rate=rate)
+    if args.style == "meshes":
+        from poppy_ctrl.viewer.meshes import load_meshes, with_meshes
+
+        progress.stage(f"reading the meshes in {args.meshes}")
+        scene = with_meshes(scene, traj.robot, load_meshes(args.meshes, traj.robot))
     what = traj.kind if args.plan is None else "sim + plan"
     if traj.kind == "sim":
         fall = traj.fall_time

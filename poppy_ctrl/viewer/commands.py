@@ -43,7 +43,9 @@ def _material(rgba, lit: bool = True):
     return g.MeshLambertMaterial(**kw) if lit else g.MeshBasicMaterial(**kw)
 
 
-def _geometry(kind: str, size):
+def _geometry(kind: str, size, mesh: bytes | None = None):
+    if kind == "mesh":  # the STL's bytes, parsed by three.js's STLLoader (as meshcat's StlMeshGeometry.from_file)
+        return g.MeshGeometry(umsgpack.Ext(0x12, bytes(mesh)), "stl")
     if kind == "box":
         return g.Box(list(size))
     if kind == "cylinder":
@@ -109,7 +111,7 @@ def scene_commands(scene: Scene, speed: float = 1.0) -> list[dict]:
     fps = 1000.0  # keyframe times are in "frames": 1 frame = 1 ms of display time
     for s in scene.solids:
         path = _path(s.name)
-        cmds.append(SetObject(_geometry(s.kind, s.size), _material(s.rgba), path).lower())
+        cmds.append(SetObject(_geometry(s.kind, s.size, s.mesh), _material(s.rgba), path).lower())
         M = solid_matrices(s.kind, s.transforms)
         cmds.append(SetTransform(M[0], path).lower())
         if s.visible is not None:

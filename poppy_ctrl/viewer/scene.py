@@ -39,7 +39,8 @@ METHOD_COLOURS = (
 @dataclass
 class Solid:
     """One visual solid. ``kind`` "box" (``size`` = x, y, z lengths [m]), "cylinder" (radius, length [m];
-    axis = the solid frame's z) or "sphere" (radius,); ``transforms`` (F, 4, 4) world placement per frame."""
+    axis = the solid frame's z), "sphere" (radius,) or "mesh" (``mesh``: an STL file's bytes, metres);
+    ``transforms`` (F, 4, 4) world placement per frame."""
 
     name: str
     kind: str
@@ -47,6 +48,7 @@ class Solid:
     rgba: tuple[float, float, float, float]
     transforms: np.ndarray
     visible: np.ndarray | None = None  # (F,) bool: shown at each frame; None = always
+    mesh: bytes | None = None  # kind "mesh": the STL (poppy_ctrl.viewer.meshes)
 
 
 @dataclass
