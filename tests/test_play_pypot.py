@@ -100,3 +100,18 @@ def test_cli_pypot_without_a_robot_exits_2_with_one_line(move, tmp_path):
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and "no Poppy answered" in lines[0] and "Traceback" not in p.stderr, p.stderr
     assert p.stdout == "" and not log.exists()
+
+
+def test_a_dummy_run_log_overlays_its_plan_in_the_viewer(move, tmp_path, capsys):
+    from poppy_ctrl.viewer import read_trajectory
+
+    walk = move.with_name("walk.csv")
+    log, html = tmp_path / "run.csv", tmp_path / "run.html"
+    assert main(["play", str(walk), "--robot", "dummy", "--log", str(log)]) == 0
+    assert "deadline miss" in capsys.readouterr().out
+    from poppy_ctrl.exceptions import InvalidInput
+
+    with pytest.raises(InvalidInput, match="not a trajectory the viewer reads"):  # no pelvis pose of its own
+        read_trajectory(log)
+    assert main(["view", str(log), "--plan", str(walk), "--html", str(html)]) == 0
+    assert "pelvis drawn where the plan has it" in capsys.readouterr().out and html.stat().st_size > 0

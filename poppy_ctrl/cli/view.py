@@ -131,7 +131,12 @@ def run(args: argparse.Namespace) -> int:
     check_files({"trajectory": args.trajectory, "--plan": args.plan}, {"--html": args.html})
     progress = _Progress(args.trajectory)
     progress.stage(f"reading {args.trajectory}")
-    traj = read_trajectory(args.trajectory, units=args.units, model=args.model)
+    pelvis_from_plan = args.plan is not None and _is_unmeasured_play_log(args.trajectory)
+    if pelvis_from_plan:  # a play log from pypot or its dummy: joints measured, pelvis pose not
+        plan_traj = read_trajectory(args.plan, units=args.units, model=args.model)
+        traj = _play_log_trajectory(args.trajectory, plan_traj, args.units)
+    else:
+        traj = read_trajectory(args.trajectory, units=args.units, model=args.model)
     rate = args.rate / args.every
     _check_frames(args, traj, rate)
     if args.plan is not None:
@@ -140,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
                 f"--plan needs a sim CSV (poppy-ctrl simulate) as TRAJECTORY; {args.trajectory} is a {traj.kind} file"
             )
         progress.stage(f"reading {args.plan}")
-        plan = read_trajectory(args.plan, units=args.units, model=args.model)
+        plan = plan_traj if pelvis_from_plan else read_trajectory(args.plan, units=args.units, model=args.model)
         progress.stage("building the scene")
         scene = overlay_scene(traj, plan, rate=rate, offset=args.offset)
     else:
@@ -152,7 +157,9 @@ def run(args: argparse.Namespace) -> int:
         progress.stage(f"reading the meshes in {args.meshes}")
         scene = with_meshes(scene, traj.robot, load_meshes(args.meshes, traj.robot))
     what = traj.kind if args.plan is None else "sim + plan"
-    if traj.kind == "sim":
+    if pelvis_from_plan:
+        what = "robot run + plan (the pelvis drawn where the plan has it: a robot does not measure it)"
+    if traj.kind == "sim" and not pelvis_from_plan:
         fall = traj.fall_time
         what += ", stayed up" if fall is None else f", fell at {fall:.2f} s"
     if args.html is not None:
@@ -252,3 +259,51 @@ class _Progress:
     def done(self) -> None:
         if self.on:
             print(f"\rview: ready [{time.perf_counter() - self.t0:.1f} s]\033[K", file=sys.stderr, flush=True)
+
+
+def _is_unmeasured_play_log(path: str) -> bool:
+    """Whether ``path`` is a ``poppy-ctrl play --log`` file without a measured pelvis pose (pypot, dummy)."""
+    import csv
+
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            header = next(csv.reader(f), [])
+    except (OSError, UnicodeDecodeError):
+        return False
+    return "stage" in header and any(h.startswith("goal_") for h in header) and "base_x" not in header
+
+
+def _play_log_trajectory(path: str, plan, units: str):
+    """A play log as a run to overlay on ``plan`` (a walk Trajectory): its present joint positions (the goal
+    where a motor did not answer), the pelvis pose and phase of the plan at the log's times, nothing fallen."""
+    import csv
+    import dataclasses
+
+    import numpy as np
+
+    with open(path, newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise InvalidInput(f'play log "{path}" has no rows')
+    m = plan.robot.model
+    joints = [m.names[j] for j in range(1, m.njoints) if m.joints[j].nq == 1]
+    missing = [j for j in joints if j not in rows[0] or f"goal_{j}" not in rows[0]]
+    if missing:
+        raise InvalidInput(f'play log "{path}" has no column(s) {missing} of the plan\'s model')
+    try:
+        t = np.array([float(r["t"]) for r in rows])
+        vals = np.array([[float(r[j] or r[f"goal_{j}"]) for j in joints] for r in rows])
+    except ValueError as e:
+        raise InvalidInput(f'play log "{path}": {e}') from None
+    if units == "deg":
+        vals = np.radians(vals)
+    t_plan = plan.t - plan.t[0]
+    q = np.array([[np.interp(x, t_plan, plan.q[:, c]) for c in range(plan.q.shape[1])] for x in t])
+    q[:, 3:7] /= np.linalg.norm(q[:, 3:7], axis=1, keepdims=True)
+    for k, j in enumerate(joints):
+        q[:, m.joints[m.getJointId(j)].idx_q] = vals[:, k]
+    idx = np.clip(np.searchsorted(t_plan, t + 1e-9, side="right") - 1, 0, len(t_plan) - 1)
+    return dataclasses.replace(
+        plan, kind="sim", t=t, q=q, com=None, zmp=None, cop=None, forces=None, soles={},
+        phase=[plan.phase[i] for i in idx], fallen=np.zeros(len(t), dtype=bool), source=str(path),
+    )  # fmt: skip
