@@ -175,3 +175,19 @@ def test_quintic_ends_on_target_within_speed():
     g = quintic(np.zeros(2), np.array([1.0, -0.5]), 0.5, 1.0, 0.02)
     assert np.allclose(g[-1], [1.0, -0.5])
     assert np.max(np.abs(np.diff(g, axis=0))) / 0.02 <= 0.5 * 1.001
+
+
+@pytest.mark.parametrize("answer, confirmed", [("y\n", True), ("yes\n", True), ("\n", False), ("n\n", False)])
+def test_the_real_robot_prompt_needs_a_yes(monkeypatch, capsys, answer, confirmed):
+    import io
+
+    from poppy_ctrl.cli.play import _confirm
+    from poppy_ctrl.robot_io.player import StopFlag
+
+    monkeypatch.setattr("sys.stdin", io.StringIO(answer))
+    motion = _motion()
+    robot = _robot(initial=motion.q[0] + np.array([0.2, 0, 0]))
+    assert _confirm(None, robot, motion, StopFlag()) is confirmed
+    out = capsys.readouterr().out
+    assert "11.5 deg (a)" in out and "[y/N]" in out
+    assert robot.goals_sent == []  # nothing moved while asking
