@@ -124,6 +124,12 @@ def run(args: argparse.Namespace) -> int:
     else:
         motion = read_move(args.motion, args.model)
     if args.robot == "sim":
+        import os
+
+        # MuJoCo's renderer is never used here; without this, `import mujoco` imports glfw, which runs a Python
+        # subprocess to read its library version (0.5 s), whose traceback reaches the terminal when a Ctrl-C ends
+        # the command meanwhile (seen twice in 300 interrupted runs).
+        os.environ.setdefault("MUJOCO_GL", "disable")
         from poppy_ctrl.sim.model import default_model
         from poppy_ctrl.sim.robot_backend import SimRobot
     else:
