@@ -180,6 +180,10 @@ def run(args: argparse.Namespace) -> int:
             robot.close()
         if args.log is not None:
             write_run_log(args.log, result.log)
+        late_stop = bool(stop) and result.status == "completed"  # Ctrl-C after the last tick (the log is written)
+    if late_stop:
+        print("poppy-ctrl play: interrupted (Ctrl-C) after the walk had ended; gains restored", file=sys.stderr)
+        return 130
     code = EXIT_CODES[result.status]
     misses = f"{result.deadline_misses} deadline miss{'es' if result.deadline_misses != 1 else ''}"
     fell = "" if result.fell is None else ("; FELL" if result.fell else "; stayed up")
