@@ -10,10 +10,10 @@ Schema 1 (every key optional unless marked; units in the key names' comments; un
     stepper = "qp" | "placo"           # whole-body tracker, default "qp"
 
     [walk]                             # a walk command (or [[footsteps]], not both)
-    steps = 6                          # number of steps, 1 .. 40
-    length = 0.04                      # [m] forward per step, -0.08 .. 0.08
-    lateral = 0.0                      # [m] leftward per pair of steps (side steps), -0.04 .. 0.04
-    turn_deg = 0.0                     # [deg] per step, -20 .. 20
+    steps = 6                          # number of footsteps, 1 .. 40 (the last one closes the stance)
+    length = 0.04                      # [m] per step, -0.08 .. 0.08; -0.04 .. 0.04 with a turn or a side step
+    lateral = 0.0                      # [m] leftward per pair of steps: paper -0.02 .. 0.02, real -0.011 .. 0.011
+    turn_deg = 0.0                     # [deg] per step, -10 .. 10
     width = 0.142                      # [m] between the soles' centres; default: the model's zero-pose width
     first = "left" | "right"           # the first swing foot, default "left"
 
@@ -31,7 +31,8 @@ Schema 1 (every key optional unless marked; units in the key names' comments; un
 
     [motion]
     clearance = 0.02                   # [m] swing sole height at mid-swing, 0.005 .. 0.05
-    com_height = 0.5                   # [m] CoM above the ground; default: the nominal stance's
+    com_height = 0.52                  # [m] CoM above the ground: paper 0.52 .. 0.528, real 0.515 .. 0.528;
+                                       # sets the stance's knee flexion (not with knee_deg); default: 20 deg knees
     knee_deg = 20.0                    # [deg] nominal knee flexion, 5 .. 60
     zmp_margin = 0.01                  # [m] ZMP inside the support polygons, 0 .. 0.02
     zmp_inward = 0.01                  # [m] single-support ZMP reference towards the other foot, 0 .. 0.02
@@ -75,6 +76,15 @@ MOTION = {
     "zmp_inward": (0.01, 0.0, 0.02),
     "rate": (50.0, 10.0, 500.0),
 }
+# The walk command's ranges: each walks on its model, in combination with the others, at the default timing
+# (tests/test_walk_arcs.py; docs/walking.md has the table of what was measured).
+LENGTH = (-0.08, 0.08)  # [m] per step, straight ahead or back
+TURN_DEG = (-10.0, 10.0)  # [deg] per step
+COMBINED_LENGTH = 0.04  # [m] |length| at most with a turn or a side step
+LATERAL = {"paper": (-0.02, 0.02), "real": (-0.011, 0.011)}  # [m] per pair of steps (the hip_z ranges)
+# [m] the CoM heights that walk (the 6 x 4 cm forward walk at the default timing): lower bends the knees past
+# 0.7 of the stall torque, higher straightens them until the stance soles slip (the real legs end at 0.529 m).
+COM_HEIGHT = {"paper": (0.52, 0.528), "real": (0.515, 0.528)}
 PROFILE = "com_profile"  # the [motion.com_profile] table
 PROFILE_KEYS = {"single_rise", "rise_time"}
 SINGLE_RISE = (-0.01, 0.01)  # [m]
@@ -120,8 +130,15 @@ def _choice(path, key: str, value, choices) -> str:
     return value
 
 
-def load_walk_scenario(path: str | Path) -> WalkScenario:
-    """Read and validate a walk scenario file (schema in the module docstring)."""
+def load_walk_scenario(path: str | Path, model: str | None = None) -> WalkScenario:
+    """Read and validate a walk scenario file (schema in the module docstring).
+
+    ``model``: walk it on this model instead of the file's; every model-dependent quantity is derived for
+    it (a walk command's stance width, the start stance, the CoM height when the file does not set it).
+    Explicit ``[[footsteps]]`` are world positions for the file's model: overriding their model is an error.
+    """
+    if model is not None and model not in P.MODELS:
+        raise TaskFileError(f'model "{model}" is not one of {list(P.MODELS)}')
     path = Path(path)
     if not path.is_file():
         raise TaskFileError(
@@ -144,7 +161,12 @@ def load_walk_scenario(path: str | Path) -> WalkScenario:
     description = data.get("description", "")
     if not isinstance(description, str):
         _fail(path, "description", "must be a string")
-    model = _choice(path, "model", data.get("model", "paper"), P.MODELS)
+    file_model = _choice(path, "model", data.get("model", "paper"), P.MODELS)
+    model = file_model if model is None else model
+    if model != file_model and "footsteps" in data:
+        _fail(path, "footsteps", f'are world positions for the file\'s model "{file_model}" (stance width '
+              f'{1000 * 2 * P.GEOMETRIES[file_model].sole_lateral:.1f} mm); walking them on "{model}" '
+              f'({1000 * 2 * P.GEOMETRIES[model].sole_lateral:.1f} mm) needs footsteps written for it')  # fmt: skip
     stepper = _choice(path, "stepper", data.get("stepper", "qp"), STEPPERS)
     natural = 2 * P.GEOMETRIES[model].sole_lateral
     if ("walk" in data) == ("footsteps" in data):
@@ -154,12 +176,21 @@ def load_walk_scenario(path: str | Path) -> WalkScenario:
         steps = w.get("steps", 4)
         if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= 40:
             _fail(path, "walk.steps", f"= {steps!r} must be an integer in [1, 40]")
+        length = _number(path, "walk.length", w.get("length", 0.0), *LENGTH)
+        turn = _number(path, "walk.turn_deg", w.get("turn_deg", 0.0), *TURN_DEG)
+        lat_lo, lat_hi = LATERAL[model]
+        lateral = _number(path, "walk.lateral", w.get("lateral", 0.0), lat_lo, lat_hi)
+        if (turn != 0.0 or lateral != 0.0) and abs(length) > COMBINED_LENGTH:
+            other = f"turn_deg = {turn!r}" if turn != 0.0 else f"lateral = {lateral!r}"
+            lim = COMBINED_LENGTH
+            _fail(path, "walk.length", f"= {length!r} with {other}: a walk that turns or steps sideways steps "
+                  f"at most {lim} m forward or backward ([-{lim}, {lim}])")  # fmt: skip
         left, right, footsteps = walk_command(
             steps,
-            _number(path, "walk.length", w.get("length", 0.0), -0.08, 0.08),
+            length,
             _number(path, "walk.width", w.get("width", natural), 0.05, 0.2),
-            math.radians(_number(path, "walk.turn_deg", w.get("turn_deg", 0.0), -20.0, 20.0)),
-            _number(path, "walk.lateral", w.get("lateral", 0.0), -0.04, 0.04),
+            math.radians(turn),
+            lateral,
             _choice(path, "walk.first", w.get("first", "left"), ("left", "right")),
         )
     else:
@@ -188,7 +219,11 @@ def load_walk_scenario(path: str | Path) -> WalkScenario:
     motion = {}
     for k, (d, lo, hi) in MOTION.items():
         v = m.get(k, d)
+        if k == "com_height":
+            lo, hi = COM_HEIGHT[model]
         motion[k] = None if v is None else _number(path, f"motion.{k}", v, lo, hi)
+    if "com_height" in m and "knee_deg" in m:
+        _fail(path, "motion.knee_deg", "and motion.com_height both set the stance: give one of them")
     rise, rise_time = 0.0, RISE_TIME[0]
     if PROFILE in m:
         key = f"motion.{PROFILE}"
@@ -215,5 +250,6 @@ def load_walk_scenario(path: str | Path) -> WalkScenario:
         zmp_inward=motion["zmp_inward"],
         rate=motion["rate"],
         model=model,
+        fit_turns="walk" in data,
     )
     return WalkScenario(str(path), name.strip(), description, stepper, spec)
