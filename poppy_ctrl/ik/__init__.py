@@ -1,7 +1,7 @@
 """IK solvers behind one interface (:class:`IKSolver`) and one result type (:class:`IKResult`).
 
 Solvers are registered by name and imported lazily, so a missing optional dependency only affects
-the solver that needs it.
+the solver that needs it, and reading the registry (``SOLVERS``) imports no numerical library.
 """
 
 from __future__ import annotations
@@ -47,10 +47,11 @@ def make_solver(name: str, chain: Chain, **options) -> IKSolver:
 
 
 def __getattr__(name: str):
-    # IKResult and IKSolver on first use: the registry (SOLVERS, read by ``poppy-ctrl ik --help``) stays light.
-    if name in ("IKResult", "IKSolver"):
+    # IKResult, IKSolver, BatchResult on first use: the registry (SOLVERS, read by ``poppy-ctrl ik --help``) stays
+    # light.
+    if name in ("IKResult", "IKSolver", "BatchResult"):
         return getattr(importlib.import_module("poppy_ctrl.ik.base"), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["SOLVERS", "IKResult", "IKSolver", "make_solver", "solver_class"]
+__all__ = ["SOLVERS", "BatchResult", "IKResult", "IKSolver", "make_solver", "solver_class"]
