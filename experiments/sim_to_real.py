@@ -34,23 +34,25 @@ from poppy_ctrl.sim.model import default_model
 # at move 2 in the pose measured then; "ramp_from_move1" shows what the crouch start does; the "_from_move31"
 # variants start the second half afresh in the pose measured at its start (the others have fallen by then).
 VARIANTS = (
-    ("ramp", "ramp", 1),
-    ("step", "step", 1),
-    ("ramp_from_move31", "ramp", 30),
-    ("step_from_move31", "step", 30),
-    ("ramp_from_move1", "ramp", 0),
+    ("ramp_m1", "ramp", 1, "m1"),
+    ("ramp_m6", "ramp", 1, "m6"),
+    ("step_m1", "step", 1, "m1"),
+    ("ramp_from_move31_m1", "ramp", 30, "m1"),
+    ("ramp_from_move31_m6", "ramp", 30, "m6"),
+    ("step_from_move31_m1", "step", 30, "m1"),
+    ("ramp_from_move1_m1", "ramp", 0, "m1"),
 )
 PLOT_JOINTS = ("l_knee_y", "l_ankle_y", "r_knee_y", "r_ankle_y")
 
 
-def run_variant(rec, name, profile, first_move, args, out: Path) -> dict:
+def run_variant(rec, name, profile, first_move, servo, args, out: Path) -> dict:
     t, cols = R.goal_columns(rec, rec.motor_names, profile, first_move)
     R.write_goals_csv(out / f"GOALS_{name}.csv", t, cols)
-    sm = default_model(args.model, timestep=args.timestep, p_gain=args.p_gain)
+    sm = default_model(args.model, timestep=args.timestep, p_gain=args.p_gain, servo_model=servo)
     stream = goal_stream(sm, t, cols, "deg", source=f"GOALS_{name}.csv")
     r = replay_goals(sm, stream)
     cmp = R.compare(rec, r.t, np.degrees(r.q), r.torque / r.stall_torque, r.fallen, r.joint_names, first_move)
-    return {"name": name, "profile": profile, "first_move": first_move + 1, "result": r, "cmp": cmp, "stream": stream}
+    return {"name": name, "profile": profile, "first_move": first_move + 1, "servo": servo, "result": r, "cmp": cmp}
 
 
 def _fmt(v, nd=2):
@@ -62,7 +64,8 @@ def markdown(rec, runs, args, skipped=()) -> str:
         "# Sim-to-real: poppy-muffin's scratchbuf.real.pkl replayed in MuJoCo",
         "",
         f"Recording: {R.SOURCE}; {rec.n_moves} moves, {len(rec.t)} samples over {rec.t[-1]:.1f} s. "
-        f"Model `{args.model}`, firmware P {args.p_gain:g} (I = D = 0), timestep {args.timestep * 1e3:g} ms.",
+        f"Model `{args.model}`, firmware P {args.p_gain} (I = D = 0), timestep {args.timestep * 1e3:g} ms; servo "
+        "models m1 / m6 (poppy_ctrl.sim.servo).",
         "",
         "RMS [deg] against the measured position: `perfect` = the recorded target (a perfect servo), `ramp` = the "
         "firmware's moving-speed set-point (no dynamics), `sim` = the simulation; `ratio` = sim / perfect; "
@@ -73,7 +76,8 @@ def markdown(rec, runs, args, skipped=()) -> str:
         r = run["result"]
         fell = "stayed up" if r.fall_time is None else f"fell at t = {r.fall_time:.2f} s ({r.fall_cause})"
         lines += [
-            f"## Variant `{run['name']}`: {run['profile']} goals from move {run['first_move']}: {fell}",
+            f"## Variant `{run['name']}`: {run['profile']} goals from move {run['first_move']}, servo {run['servo']}: "
+            f"{fell}",
             "",
             "| half | joint | samples | perfect | ramp | sim | ratio | up |",
             "|---|---|---|---|---|---|---|---|",
@@ -165,9 +169,9 @@ def main(argv=None) -> int:
         print(f"sim_to_real: error: {e}", file=sys.stderr)
         return 2
     runs, skipped = [], []
-    for n, p, f in VARIANTS:
+    for n, p, f, servo in VARIANTS:
         try:
-            runs.append(run_variant(rec, n, p, f, args, out))
+            runs.append(run_variant(rec, n, p, f, servo, args, out))
         except InvalidInput as e:  # e.g. the crouch of move 1 is outside the paper model's ankle range
             skipped.append((n, str(e)))
     if not runs:

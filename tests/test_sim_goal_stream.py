@@ -138,6 +138,19 @@ def test_cli_writes_sim_csv_and_lists_unknown_joints_once(tmp_path, sm):
     assert float(rows[-1]["l_knee_y"]) == pytest.approx(float(cols["l_knee_y"][-1]), abs=TRACK_TOL_DEG)
 
 
+def test_cli_takes_the_walks_servo_options(capsys, tmp_path):
+    t, cols = squat_columns(0.1, 0.1)
+    goals, out = tmp_path / "goals.csv", tmp_path / "sim.csv"
+    write_goals(goals, t, cols)
+    code, stdout, err = run_cli(capsys, "--goals", str(goals), "--out", str(out), *REAL_DEG, "--servo", "m6")
+    assert code == 0, err
+    assert "servo m6, P 160 I 0 D 0" in stdout
+    code, _, err = run_cli(capsys, "--goals", str(goals), "--out", str(out), "--p-gain", "1.5")
+    assert code == 2 and "--p-gain '1.5' is not an integer" in err, err
+    code, _, err = run_cli(capsys, "--goals", str(goals), "--out", str(out), "--imu")
+    assert code == 2 and "--imu apply to a walk" in err, err
+
+
 def _good(tmp_path):
     t, cols = squat_columns(0.1, 0.1)
     return t, dict(cols)

@@ -234,24 +234,35 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_goals(args: argparse.Namespace) -> int:
-    """``simulate --goals``: replay a goal stream (:mod:`poppy_ctrl.sim.goal_stream`)."""
+    """``simulate --goals``: replay a goal stream (:mod:`poppy_ctrl.sim.goal_stream`) with the walk's servo options."""
     import sys
 
     check_files({"goals": args.goals}, {"--out": args.out, "--save-model": args.save_model})
-    unused = [
-        o for o, v in (("--push", args.push), ("--report", args.report), ("--loop closed", args.loop != "open")) if v
-    ]
+    walk_only = (
+        ("--push", args.push),
+        ("--report", args.report),
+        ("--loop closed", args.loop != "open"),
+        ("--dcm-gain", args.dcm_gain is not None),
+        ("--no-servo-feedforward", args.no_servo_feedforward),
+        ("--state", args.state is not None),
+        ("--imu", args.imu),
+    )
+    unused = [o for o, v in walk_only if v]
     if unused:
         raise InvalidInput(f"{', '.join(unused)} apply to a walk, not to --goals")
     lo, hi = TIMESTEP_RANGE
     if not (math.isfinite(args.timestep) and lo - 1e-12 <= args.timestep <= hi + 1e-12):
         raise InvalidInput(f"--timestep {args.timestep} s is outside [{lo}, {hi}] s")
-    if not (math.isfinite(args.p_gain) and 1 <= args.p_gain <= P_GAIN_MAX):
-        raise InvalidInput(f"--p-gain {args.p_gain} is outside [1, {P_GAIN_MAX}] (the MX firmware's P register)")
+    p_gain = parse_register("--p-gain", args.p_gain)
+    i_gain = parse_register("--i-gain", args.i_gain)
+    d_gain = parse_register("--d-gain", args.d_gain)
+    check_range("--torque-limit", args.torque_limit, 0.0, 1.0)
+    from poppy_ctrl.robot_io.interface import MotorGains
     from poppy_ctrl.sim.goal_stream import simulate_goals_file
     from poppy_ctrl.sim.model import default_model
 
-    sm = default_model(args.model, timestep=args.timestep, p_gain=args.p_gain)
+    motor = MotorGains(p=p_gain, i=i_gain, d=d_gain, torque_limit=float(args.torque_limit))
+    sm = default_model(args.model, timestep=args.timestep, servo_model=args.servo, gains=motor)
     result, summary = simulate_goals_file(args.goals, args.out, sm, args.units, args.save_model)
     if result.stream.ignored:
         print(
@@ -260,5 +271,5 @@ def run_goals(args: argparse.Namespace) -> int:
         )
     if result.stream.held:
         print(f"{args.goals}: not in the file, held at 0: {', '.join(result.stream.held)}", file=sys.stderr)
-    print(summary)
+    print(f"{summary} (servo {args.servo}, P {p_gain} I {i_gain} D {d_gain}, torque limit {args.torque_limit:g})")
     return 0

@@ -183,20 +183,6 @@ def read_goals(path: str | Path, sm: SimModel, units: str = "rad") -> GoalStream
     return goal_stream(sm, a[:, header.index(TIME_COL)], cols, units, source=str(path))
 
 
-def _servo_drive(sm: SimModel, d: mujoco.MjData):
-    """(set_goal, before_step) for the model's servos: the firmware loop computed before every physics step
-    when the model has one (``SimModel.firmware``), else MuJoCo position actuators whose control is the goal."""
-    if hasattr(sm, "firmware"):
-        fw = sm.firmware(d)
-        fw.reset(d.qpos[[sm.qpos_index(j) for j in sm.joint_names]])
-        return fw.set_goal, fw.apply
-
-    def set_goal(g):
-        d.ctrl[:] = g
-
-    return set_goal, lambda: None
-
-
 def _place_on_floor(sm: SimModel, d: mujoco.MjData, root_q: int) -> None:
     """Rotate and move the free base so that the lower sole is level, touches z = 0, and the soles' midpoint
     is above the origin (the joints are already set)."""
@@ -246,10 +232,10 @@ def replay_goals(
     qadr = np.array([sm.qpos_index(j) for j in sm.joint_names])
     d.qpos[qadr] = stream.q[0]
     _place_on_floor(sm, d, root_q)
-    set_goal, before_step = _servo_drive(sm, d)
-    set_goal(stream.q[0])
+    fw = sm.firmware(d)  # the servos' firmware loops (poppy_ctrl.sim.firmware), run before every physics step
+    fw.reset(stream.q[0])
     for _ in range(round(settle / dt)):
-        before_step()
+        fw.apply()
         mujoco.mj_step(m, d)
 
     t_rel = stream.t - stream.t[0]
@@ -274,7 +260,7 @@ def replay_goals(
             while next_row < n and t_rel[next_row] <= step * dt + 1e-9:
                 next_row += 1
             current = stream.q[next_row - 1]
-            set_goal(current)
+            fw.set_goal(current)
         while k < n and row_step[k] == step:
             qw, qx, qy, qz = d.qpos[root_q + 3 : root_q + 7]
             base[k] = [*d.qpos[root_q : root_q + 3], qx, qy, qz, qw]
@@ -289,7 +275,7 @@ def replay_goals(
             k += 1
         if k >= n:
             break
-        before_step()
+        fw.apply()
         mujoco.mj_step(m, d)
         step += 1
     return GoalReplay(
