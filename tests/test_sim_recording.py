@@ -208,10 +208,10 @@ def test_experiment_without_the_recording_exits_2_naming_where_to_get_it(tmp_pat
 # The real recording cannot be committed (nothing fetched is): give your copy's path in this variable to run
 # the figures' pin; without it the test is skipped with that reason.
 RECORDING_ENV = "POPPY_MUFFIN_RECORDING"
-# Second half simulated from move 31 with the ramp goals, --model real, P 160 (docs/sim_to_real.md). One-sided:
-# a change that makes the simulator less real (larger error, earlier fall) fails.
-PINNED_SECOND_HALF_SIM_RMS_DEG = {"l_knee_y": 1.06, "l_ankle_y": 0.62, "r_knee_y": 0.28, "r_ankle_y": 0.28}
-PINNED_FALL_TIME_S = 22.31  # None once the simulated robot stays up
+# Second half simulated from move 31 with the ramp goals, --model real, P 160, servo m1 (docs/sim_to_real.md).
+# One-sided: a change that makes the simulator less real (larger error, earlier fall) fails.
+PINNED_SECOND_HALF_SIM_RMS_DEG = {"l_knee_y": 1.02, "l_ankle_y": 0.58, "r_knee_y": 0.40, "r_ankle_y": 0.40}
+PINNED_FALL_TIME_S = 22.27  # None once the simulated robot stays up
 RMS_TOL_DEG = 0.15  # [deg] servo-model changes move these by ~0.05 deg (m1/m6 of the physics issue)
 FALL_TOL_S = 0.3  # [s]
 
