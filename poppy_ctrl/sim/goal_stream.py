@@ -11,7 +11,8 @@ the stream lacks are held at 0 (:attr:`GoalStream.held`).
 Start: the robot is placed at rest in the first row's pose, its lower sole level and touching the floor,
 centred on the world origin between its soles, and settles for ``settle`` s holding the first goals; that
 instant is the first row's ``t``. The result has one record per row, at the row's ``t`` (the physics step
-nearest to it): the joint angles, the base pose, the actuator torques and ``fallen``.
+nearest to it): the joint angles, the base pose, the actuator torques and ``fallen``. The servos are the
+model's (:meth:`SimModel.firmware`: the firmware loop of its servo model and registers, every physics step).
 
 Fallen (latched): a body part other than a sole touches the floor, or the pelvis drops below
 ``FALL_HEIGHT_FRACTION`` of its starting height. A stream has no planned pelvis pose to compare with, unlike
