@@ -88,7 +88,7 @@ def test_sim_api_refuses_bad_arguments_naming_them(sm, stand):
         (lambda: replay("sm", stand), "sm must be a SimModel"),
         (lambda: replay(sm, stand, goal_period=0), r"goal_period = 0 s is outside \(0, inf\]"),
         (lambda: replay(sm, stand, closed_loop=0.2), "closed_loop must be StabilizerGains or None"),
-        (lambda: replay(sm, stand, pushes=[Push(5.0, 1.0, 0.0, 0.1)]), "starts after the run ends: it lasts"),
+        (lambda: replay(sm, stand, pushes=[Push(5.0, 1.0, 0.0, 0.1)]), "starts after the run ends"),
         (lambda: replay(sm, stand, pushes=[(0.5, 1.0, 0.0, 0.1)]), "pushes must be Push"),
         (lambda: replay(sm, stand, model="robot"), 'model "robot" is not one of'),
         (lambda: default_model(p_gain=math.nan), "p_gain = nan must be a finite number"),

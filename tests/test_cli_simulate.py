@@ -83,7 +83,7 @@ def test_servo_registers_state_and_fall_cause_are_recorded(capsys, tmp_path, wal
     assert report["state"] == "estimated" and report["imu"] is True
     assert report["estimator"]["com_xy_error"]["max_m"] < 0.01, report["estimator"]
     with out.open() as f:
-        row = next(csv.DictReader(f))
+        row = next(csv.DictReader(line for line in f if not line.startswith("#")))  # after the metadata line
     assert (row["servo_model"], row["p_gain"], row["i_gain"], row["torque_limit"], row["state"]) == (
         "m6", "40", "4", "0.7", "estimated")  # fmt: skip
     code, stdout, _ = run_cli(capsys, str(walks / "lean.csv"), "--out", str(out), "--report", str(rep))

@@ -185,6 +185,9 @@ def replay(
         )
     if not (math.isfinite(hold) and hold >= 0):
         raise InvalidInput(f"hold {hold} s must be a finite number >= 0")
+    bad = [p for p in pushes if not isinstance(p, Push)]
+    if bad:
+        raise InvalidInput(f"pushes must be Push(t, fx, fy, duration) values; got {bad[0]!r}")
     end = float(walk.t[-1] - walk.t[0]) + hold
     late = [p for p in pushes if p.t >= end]
     if late:
@@ -198,14 +201,6 @@ def replay(
     t_file = walk.t - t0
     n_ticks = math.floor((t_file[-1] + hold) / goal_period + 1e-9) + 1
     t = np.arange(n_ticks) * goal_period
-    for p in pushes:  # a push that starts after the last tick would be silently dropped
-        if not isinstance(p, Push):
-            raise InvalidInput(f"pushes must be Push(t, fx, fy, duration) values; got {p!r}")
-        if p.t >= t[-1]:
-            raise InvalidInput(
-                f"push at T = {p.t:g} s starts after the run ends: it lasts {t[-1]:.2f} s (the walk's "
-                f"{t_file[-1]:.2f} s + hold {hold:g} s); give T < {t[-1]:.2f} s or a longer hold"
-            )
     plan_q = _interp(t, t_file, plan_q_file)
     plan_base = _interp(t, t_file, walk.base[:, :3])
     plan_quat = _plan_quat(t, t_file, walk.base[:, 3:])
