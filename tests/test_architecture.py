@@ -53,7 +53,7 @@ VENDORS = {
     "dask": ("poppy_ctrl.sweep",),
     "distributed": ("poppy_ctrl.sweep",),
     "meshcat": ("poppy_ctrl.viewer",),
-    "casadi": ("poppy_ctrl.trajopt", "poppy_ctrl.walking.tick_function", "poppy_ctrl.codegen"),
+    "casadi": ("poppy_ctrl.trajopt", "poppy_ctrl.codegen"),
     "proxsuite": ("poppy_ctrl.qp.backends",),
     "qpsolvers": ("poppy_ctrl.qp.backends",),
     "daqp": ("poppy_ctrl.qp.backends",),

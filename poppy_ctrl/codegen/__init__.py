@@ -14,7 +14,8 @@ virtual machine, several times slower). ``POPPY_CTRL_CODEGEN=0`` asks for that d
 check both evaluations give the same results). :func:`last_outcome` says which one a name got, and why.
 
 The package's modules build the graphs that are compiled this way from a model passed in (CasADi stays in this
-package, ``trajopt`` and ``walking.tick_function``): :mod:`poppy_ctrl.codegen.ik`, the QP IK's iteration.
+package and ``trajopt``): :mod:`poppy_ctrl.codegen.ik`, the QP IK's iteration; :mod:`poppy_ctrl.codegen.whole_body`,
+the floating lower body's Gauss-Newton iteration (the walk tracker's and the control tick's).
 
 :class:`Evaluator` calls a served function on preallocated NumPy buffers: through ``ctypes`` straight into
 the compiled library (about 1 us of overhead instead of CasADi's ~15 us per Python call, which dominates
