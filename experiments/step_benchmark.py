@@ -12,8 +12,9 @@ the numbers), then holds. Run at dt = 0.02 s (pypot's 50 Hz) and 0.005 s, repeat
 Writes, in this order: ``steps.csv`` (every tick: wall time of ``step()``, CoM / feet / pelvis tracking
 errors after the tick, limit and velocity-limit violations), ``summary.csv`` (per stepper and dt, derived
 from ``steps.csv``), then ``step_benchmark.md`` (tables from ``summary.csv``, CPU and package versions).
-Our stepper is ``poppy_ctrl.control.qp_stepper.QPStepper``; if it cannot be imported or built, the report
-says so and only Placo's rows are filled.
+Our stepper is ``poppy_ctrl.control.qp_stepper.QPStepper``: ``ours`` is its default, the compiled tick, and
+``ours (general)`` its general path (``compiled=False``), all interleaved; if it cannot be imported or built,
+the report says so and only Placo's rows are filled.
 """
 
 from __future__ import annotations
@@ -323,7 +324,13 @@ def main(argv: list[str] | None = None) -> int:
             if note not in notes:
                 notes.append(note)
         else:
-            steppers[dt]["ours"] = ours
+            steppers[dt]["ours"] = ours  # the compiled tick (QPStepper's default)
+            if getattr(ours, "compiled", False):
+                from poppy_ctrl.control.qp_stepper import QPStepper
+
+                steppers[dt]["ours (general)"] = QPStepper(dt, robot, compiled=False)
+            else:
+                notes.append(f"ours at dt = {dt:g} s: the compiled tick is not in use (the general path ran)")
     rows: list[list] = []
     for dt in DTS:
         sc = Scenario(robot, dt, args.ramp, args.hold)  # the same CoM start and goal at every dt

@@ -312,3 +312,5 @@ def test_step_benchmark_smoke_writes_data_then_report(tmp_path, capsys):
     assert "| placo | 0.02 |" in report and "placo" in report and "CPU" in report
     has_ours = any(r["stepper"] == "ours" for r in summary)
     assert has_ours or "QPStepper" in report, "a missing QPStepper must be reported, not silently skipped"
+    if has_ours:  # the compiled tick (QPStepper's default) and its general path, both measured
+        assert {r["stepper"] for r in summary} >= {"ours", "ours (general)"} or "compiled tick is not in use" in report

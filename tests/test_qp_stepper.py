@@ -10,11 +10,13 @@ from hypothesis import strategies as st
 
 from poppy_ctrl.control.api import LowerBodyStepper, StepTargets, StepWeights
 from poppy_ctrl.control.qp_stepper import QPStepper
-from poppy_ctrl.exceptions import FrameNotFound, InvalidInput, UnknownName
+from poppy_ctrl.exceptions import FrameNotFound, InvalidInput, ModelLoadError, UnknownName
 from poppy_ctrl.kinematics.robot import RobotModel
 from poppy_ctrl.qp import available_backends
 
 DT = 0.02  # [s] pypot's 50 Hz
+STEP_MATCH_TOL = 1e-8  # [rad] compiled tick against the general path (the backend's 1e-9 box tolerance)
+LIMIT_TOL = 1e-9  # [rad] slack on the joint and velocity limits (the stepper's own STEP_TOL)
 
 
 @pytest.fixture(scope="module")
@@ -168,3 +170,93 @@ def test_bad_construction_is_typed(robot):
     arm = RobotModel.from_urdf("tests/data/arm7_mixed.urdf", floating=True)
     with pytest.raises(FrameNotFound, match="l_sole"):
         QPStepper(DT, arm)
+
+
+# ------------------------------------------------------------------ the compiled tick against the general path
+def _tick_cases(robot):
+    """(q, targets) of 12 ticks: free boxes (the even ones) and far CoM targets where the velocity limits bind."""
+    rng = np.random.default_rng(3)
+    for k in range(12):
+        q = stance(robot, -0.3 + 0.1 * rng.normal(), 0.6 + 0.1 * rng.normal(), -0.3, rpy=(0, 0.05 * rng.normal(), 0))
+        targets = targets_of(robot, stance(robot, -0.35, 0.7, -0.35))
+        if k % 2:
+            far = targets.com + np.array([0.0, 0.0, -0.08])
+            targets = StepTargets(targets.left_sole, targets.right_sole, far, targets.pelvis_rotation)
+        yield k, q, targets
+
+
+def test_compiled_tick_equals_the_general_path(robot):
+    """The default (compiled) tick and the general path give the same step, on free and on binding boxes."""
+    fast, general = QPStepper(DT, robot), QPStepper(DT, robot, compiled=False)
+    assert fast.compiled and not general.compiled
+    for k, q, targets in _tick_cases(robot):
+        a, b = fast.step(q, targets), general.step(q, targets)
+        assert np.abs(a.q - b.q).max() <= STEP_MATCH_TOL, f"case {k}: {np.abs(a.q - b.q).max()}"
+        assert np.abs(a.v - b.v).max() <= STEP_MATCH_TOL / DT, f"case {k}"
+        assert a.status == b.status == "solved"
+    paths = fast.ticks_by_path
+    assert paths["compiled"] > 0 and paths["compiled+qp"] > 0, f"both compiled paths must be exercised: {paths}"
+    assert paths["general"] == 0 and general.ticks_by_path["general"] == 12
+
+
+def test_compiled_ticks_keep_the_limits_over_a_squat(robot):
+    """60 compiled ticks towards a deep squat and back: every tick inside the joint and velocity limits."""
+    s = QPStepper(DT, robot)
+    m = robot.model
+    lower, upper, vmax = m.lowerPositionLimit[7:], m.upperPositionLimit[7:], m.velocityLimit[6:]
+    q = stance(robot, -0.3, 0.6, -0.3)
+    deep, back = targets_of(robot, stance(robot, -0.9, 1.6, -0.6)), targets_of(robot, q)
+    deep = StepTargets(deep.left_sole, deep.right_sole, deep.com + np.array([0.0, 0.0, -0.1]), deep.pelvis_rotation)
+    for k in range(60):
+        r = s.step(q, deep if k < 30 else back)
+        joints = r.q[7:]
+        assert np.all(joints >= lower - LIMIT_TOL) and np.all(joints <= upper + LIMIT_TOL), f"tick {k}"
+        assert np.all(np.abs(joints - q[7:]) <= vmax * DT + LIMIT_TOL), f"tick {k}: a joint moved beyond v_max dt"
+        assert np.all(np.abs(r.v[6:]) <= vmax + LIMIT_TOL / DT), f"tick {k}"
+        q = r.q
+    assert s.ticks_by_path["compiled+qp"] > 0 and s.ticks_by_path["general"] == 0, s.ticks_by_path
+
+
+def test_an_orientation_error_near_pi_takes_the_general_path(robot):
+    """A pelvis target turned by pi (log3's special case): the tick falls back to the general path."""
+    fast, general = QPStepper(DT, robot), QPStepper(DT, robot, compiled=False)
+    q = stance(robot, -0.3, 0.6, -0.3)
+    tg = targets_of(robot, q)
+    flipped = tg.pelvis_rotation @ pin.rpy.rpyToMatrix(0.0, 0.0, np.pi)
+    tg = StepTargets(tg.left_sole, tg.right_sole, tg.com, flipped)
+    a, b = fast.step(q, tg), general.step(q, tg)
+    assert fast.ticks_by_path == {"compiled": 0, "compiled+qp": 0, "general": 1}
+    assert np.abs(a.q - b.q).max() <= STEP_MATCH_TOL
+
+
+def test_posture_weights_beyond_the_compiled_ones_take_the_general_path(robot, monkeypatch):
+    from poppy_ctrl.control import qp_stepper
+
+    monkeypatch.setattr(qp_stepper, "MAX_COMPILED_WEIGHTS", 1)  # the default weight's function only
+    s = QPStepper(DT, robot)
+    q = stance(robot, -0.3, 0.6, -0.3)
+    tg = targets_of(robot, q, StepWeights(posture=0.5))
+    s.step(q, tg)
+    assert s.ticks_by_path["general"] == 1 and len(s._ticks) == 1
+
+
+def test_compiled_must_be_a_bool_or_none(robot):
+    with pytest.raises(InvalidInput, match="compiled"):
+        QPStepper(DT, robot, compiled="yes")
+
+
+def test_compiled_true_is_refused_when_the_graph_cannot_be_built(robot, monkeypatch):
+    """A model the graph does not support: compiled=True names why; the default falls back to the general path."""
+    from poppy_ctrl.codegen import whole_body
+
+    def unsupported(*args, **kwargs):
+        raise ModelLoadError('joint "l_knee_y" has type JointModelPZ')
+
+    monkeypatch.setattr(whole_body, "lower_body_step", unsupported)
+    with pytest.raises(InvalidInput, match=r"compiled=True is not possible.*JointModelPZ"):
+        QPStepper(DT, robot, compiled=True)
+    s = QPStepper(DT, robot)
+    assert not s.compiled
+    q = stance(robot, -0.3, 0.6, -0.3)
+    s.step(q, targets_of(robot, q))
+    assert s.ticks_by_path["general"] == 1

@@ -11,6 +11,16 @@ legs (no ankle roll) two 6-D foot tasks are rank-deficient and would make a hard
 target cannot be met exactly; as soft tasks the QP is always feasible (``dq = 0`` satisfies the limits).
 
 Configurations follow :mod:`poppy_ctrl.control.api` (Pinocchio free-flyer ``q`` (17,), ``v`` (16,)).
+
+By default (``compiled=None``) a tick is one call of generated C (:func:`poppy_ctrl.codegen.whole_body.lower_body_step`,
+the walk tracker's Gauss-Newton iteration: the same normal equations from the same model, the kinematics,
+Jacobians, ``log3``/``Jlog3``, Cholesky and integration in one graph). When its step keeps the joints inside the
+tick's box (position limits intersected with ``|dq| <= v_max dt``) that step is the box QP's unique solution
+(the QP is strictly convex); when it leaves the box, the backend solves the box QP on the compiled ``H``, ``g``;
+when an orientation error is near pi (where ``log3`` needs Pinocchio's special case) or a result is not finite,
+the tick is taken by the general path, which builds the QP from the task objects (``compiled=False``: always).
+The posture weight is baked into the graph: one compiled function per weight, at most
+:data:`MAX_COMPILED_WEIGHTS` of them per stepper (further weights take the general path).
 """
 
 from __future__ import annotations
@@ -32,6 +42,7 @@ from poppy_ctrl.qp import make_backend
 FEET = ("l_sole", "r_sole")
 PELVIS = "pelvis"
 STEP_TOL = 1e-9  # [rad] slack on the velocity-limit check (backend tolerance 1e-9)
+MAX_COMPILED_WEIGHTS = 4  # distinct posture weights compiled per stepper (each one is a function of its own)
 
 
 class QPStepper(LowerBodyStepper):
@@ -44,6 +55,14 @@ class QPStepper(LowerBodyStepper):
         backend: QP backend name (``poppy_ctrl.qp.available_backends()``; default ``"proxsuite"``).
         backend_settings: options forwarded to the backend.
         damping: Tikhonov weight on ``|dq|^2`` (>= 0), mostly for the free-flyer coordinates.
+        compiled: ``None`` (default): the compiled tick when the model allows it (a free-flyer root followed
+            by revolute joints), else the general path; ``True``: the compiled tick or :class:`InvalidInput`;
+            ``False``: the general path.
+
+    Attributes:
+        compiled: whether ticks run the compiled tick (with the general path as its fallback).
+        ticks_by_path: ticks taken so far by each path: ``"compiled"`` (the compiled step), ``"compiled+qp"``
+            (the backend on the compiled ``H``, ``g``), ``"general"``.
     """
 
     name = "qp"
@@ -56,6 +75,7 @@ class QPStepper(LowerBodyStepper):
         backend: str = "proxsuite",
         backend_settings: dict | None = None,
         damping: float = 1e-6,
+        compiled: bool | None = None,
     ):
         dt = check_dt(dt)
         if dt is None:
@@ -93,6 +113,25 @@ class QPStepper(LowerBodyStepper):
         idx = st.joint_q_idx  # a slice when contiguous (the free-flyer first): views, no gather
         contiguous = bool(np.all(np.diff(idx) == 1))
         self._q_idx = slice(int(idx[0]), int(idx[-1]) + 1) if contiguous else idx
+        if compiled is not None and not isinstance(compiled, bool):
+            raise InvalidInput(f"compiled = {compiled!r} must be None (automatic), True or False")
+        self.compiled = False
+        self.ticks_by_path = {"compiled": 0, "compiled+qp": 0, "general": 0}
+        self._ticks: dict[float, tuple] = {}  # posture weight -> (evaluator, parameter views) of its compiled tick
+        if compiled is not False:
+            model = self.robot.model
+            why = None
+            if not (contiguous and int(idx[0]) == 7 and model.nq == model.nv + 1 and len(idx) == model.nq - 7):
+                why = "the compiled tick needs a free-flyer root followed by the 1-DOF joints"
+            else:
+                try:
+                    self._tick_for(float(StepWeights().posture))
+                except ModelLoadError as e:
+                    why = str(e)
+            if why is None:
+                self.compiled = True
+            elif compiled:
+                raise InvalidInput(f'compiled=True is not possible for robot "{self.robot.source}": {why}')
 
     # ----------------------------------------------------------------- input checks
     def _check_q(self, q) -> np.ndarray:
@@ -125,6 +164,67 @@ class QPStepper(LowerBodyStepper):
         self.posture.set_target(q[self._q_idx] if targets.posture is None else targets.posture)
         self._set_weights(targets.weights)
 
+    # ----------------------------------------------------------------- the compiled tick
+    def _tick_for(self, posture_weight: float) -> tuple | None:
+        """(evaluator, parameter views) of the compiled tick for one posture weight (baked into its graph);
+        None when :data:`MAX_COMPILED_WEIGHTS` other weights already have theirs."""
+        entry = self._ticks.get(posture_weight)
+        if entry is not None or len(self._ticks) >= MAX_COMPILED_WEIGHTS:
+            return entry
+        from poppy_ctrl import codegen
+        from poppy_ctrl.codegen import whole_body
+
+        model, nj = self.robot.model, len(self.joint_names)
+        fids = [self.robot.frame_id(f) for f in (*FEET, PELVIS)]
+        sqrt_posture = np.full(nj, np.sqrt(posture_weight))
+        ev = codegen.Evaluator(whole_body.lower_body_step(model, fids[:2], fids[2], sqrt_posture, self.damping))
+        p = ev.inputs[1]
+        pv = {k: p[sl] for k, sl in whole_body.Layout(nj).slices().items()}  # views of the packed parameters
+        self._ticks[posture_weight] = entry = (ev, pv)
+        return entry
+
+    def _step_compiled(self, q: np.ndarray, targets: StepTargets) -> tuple[np.ndarray, np.ndarray, str] | None:
+        """The compiled tick's (q_next, dq, status), or None when the general path must take this tick."""
+        w = targets.weights
+        entry = self._tick_for(float(w.posture))
+        if entry is None:
+            return None
+        ev, pv = entry
+        qj = q[self._q_idx]
+        for key, T in (("l", targets.left_sole), ("r", targets.right_sole)):
+            pv[f"R_{key}"][:] = T[:3, :3].ravel(order="F")
+            pv[f"p_{key}"][:] = T[:3, 3]
+        pv["R_pelvis"][:] = np.asarray(targets.pelvis_rotation, dtype=float).ravel(order="F")
+        pv["com"][:] = targets.com
+        pv["posture"][:] = qj if targets.posture is None else targets.posture
+        sfp, sfo = np.sqrt(float(w.feet_position)), np.sqrt(float(w.feet_orientation))
+        sw = pv["sw"]
+        sw[0:3] = sw[6:9] = sfp
+        sw[3:6] = sw[9:12] = sfo
+        sw[12:15] = np.sqrt(float(w.pelvis_orientation))
+        sw[15:18] = np.sqrt(float(w.com))
+        step = self.velocity_limit * self.dt
+        lo, hi = np.maximum(self.lower, qj - step), np.minimum(self.upper, qj + step)
+        pv["lo"][:] = lo
+        pv["hi"][:] = hi
+        ev.inputs[0][:] = q
+        q_next, dq, inside, H, g, regular = ev()
+        if inside[0] == 1.0:
+            self.ticks_by_path["compiled"] += 1
+            return q_next.copy(), dq.copy(), "solved"
+        if regular[0] != 1.0 or not (np.isfinite(H).all() and np.isfinite(g).all()):
+            return None
+        # The step leaves the box: the backend solves the box QP on the compiled H, g.
+        from poppy_ctrl.qp import QPProblem
+
+        nv = self.robot.model.nv
+        lb, ub = np.full(nv, -np.inf), np.full(nv, np.inf)
+        jv = self.state.joint_v_idx
+        lb[jv], ub[jv] = np.minimum(lo - qj, 0.0), np.maximum(hi - qj, 0.0)
+        sol = self.backend.solve(QPProblem(H.copy(), g.copy(), lb=lb, ub=ub))
+        self.ticks_by_path["compiled+qp"] += 1
+        return self.state.integrate(q, sol.x), sol.x, sol.status
+
     # ----------------------------------------------------------------- stepping
     def step(self, q: np.ndarray, targets: StepTargets) -> StepResult:
         """Next configuration (17,) and velocity (16,) after one QP step of ``dt`` from ``q``.
@@ -134,13 +234,24 @@ class QPStepper(LowerBodyStepper):
         t0 = time.perf_counter()
         q = self._check_q(q)
         self._set_targets(q, targets)
+        out = self._step_compiled(q, targets) if self.compiled else None
+        if out is None:
+            out = self._step_general(q)
+        return self._finish(q, *out, t0)
+
+    def _step_general(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
+        """The general path: the QP built from the task objects, solved by the backend."""
         st = self.state
         st.update(q)
         H, g, _, _ = self.builder.linearise(st, self.tasks)
         problem = self.builder.fill(st, H, g, self.damping, self.dt)
         sol = self.backend.solve(problem)
-        dq = sol.x
-        q_next = st.integrate(q, dq)
+        self.ticks_by_path["general"] += 1
+        return st.integrate(q, sol.x), sol.x, sol.status
+
+    def _finish(self, q: np.ndarray, q_next: np.ndarray, dq: np.ndarray, status: str, t0: float) -> StepResult:
+        """Joints clipped into the limits, the velocity-limit check, the result."""
+        st = self.state
         joints = np.clip(q_next[self._q_idx], self.lower, self.upper)  # removes the backend's box noise
         q_next[self._q_idx] = joints
         step = joints - q[self._q_idx]  # revolute joints integrate additively
@@ -152,7 +263,7 @@ class QPStepper(LowerBodyStepper):
             )
         v = dq / self.dt
         v[st.joint_v_idx] = step / self.dt
-        return StepResult(q=q_next, v=v, time_s=time.perf_counter() - t0, status=sol.status)
+        return StepResult(q=q_next, v=v, time_s=time.perf_counter() - t0, status=status)
 
 
 __all__ = ["QPStepper"]
