@@ -91,6 +91,7 @@ class QPStepper(LowerBodyStepper):
         self.joint_names = st.joint_names
         self.lower, self.upper = st.joint_lower.copy(), st.joint_upper.copy()
         self.velocity_limit = st.joint_velocity_limit.copy()
+        self._step_max = self.velocity_limit * self.dt  # [rad] the most a joint may move in one tick
         if not (np.isfinite(self.lower).all() and np.isfinite(self.upper).all()):
             raise ModelLoadError(f'robot "{self.robot.source}" has joints without finite position limits')
         if not np.isfinite(self.velocity_limit).all():
@@ -197,13 +198,15 @@ class QPStepper(LowerBodyStepper):
         pv["R_pelvis"][:] = np.asarray(targets.pelvis_rotation, dtype=float).ravel(order="F")
         pv["com"][:] = targets.com
         pv["posture"][:] = qj if targets.posture is None else targets.posture
-        sfp, sfo = np.sqrt(float(w.feet_position)), np.sqrt(float(w.feet_orientation))
-        sw = pv["sw"]
-        sw[0:3] = sw[6:9] = sfp
-        sw[3:6] = sw[9:12] = sfo
-        sw[12:15] = np.sqrt(float(w.pelvis_orientation))
-        sw[15:18] = np.sqrt(float(w.com))
-        step = self.velocity_limit * self.dt
+        if pv.get("weights") is not w:  # the rows' square-root weights, packed again only when they change
+            sfp, sfo = np.sqrt(float(w.feet_position)), np.sqrt(float(w.feet_orientation))
+            sw = pv["sw"]
+            sw[0:3] = sw[6:9] = sfp
+            sw[3:6] = sw[9:12] = sfo
+            sw[12:15] = np.sqrt(float(w.pelvis_orientation))
+            sw[15:18] = np.sqrt(float(w.com))
+            pv["weights"] = w
+        step = self._step_max
         lo, hi = np.maximum(self.lower, qj - step), np.minimum(self.upper, qj + step)
         pv["lo"][:] = lo
         pv["hi"][:] = hi
@@ -255,7 +258,7 @@ class QPStepper(LowerBodyStepper):
         joints = np.clip(q_next[self._q_idx], self.lower, self.upper)  # removes the backend's box noise
         q_next[self._q_idx] = joints
         step = joints - q[self._q_idx]  # revolute joints integrate additively
-        over = float((np.abs(step) - self.velocity_limit * self.dt).max())
+        over = float((np.abs(step) - self._step_max).max())
         if over > STEP_TOL:
             raise SolverFailed(
                 f"QP step {step.tolist()} exceeds the velocity limits x dt by {over:.3g} rad",
