@@ -42,7 +42,15 @@ def add_parser(sub) -> None:
         help="replay a walk CSV in MuJoCo, open or closed loop (simulated CSV + report)",
         description=__doc__.split("\n\n")[1].replace("\n", " "),
     )
-    p.add_argument("walk", metavar="WALK.csv", help="walk trajectory CSV (t, phase, base_*, joints, com, zmp, soles)")
+    p.add_argument(
+        "walk", nargs="?", metavar="WALK.csv", help="walk trajectory CSV (t, phase, base_*, joints, com, zmp, soles)"
+    )
+    p.add_argument(
+        "--goals",
+        metavar="GOALS.csv",
+        help="instead of a walk: a goal stream (t [s] and a column per pypot joint name, held between rows); "
+        "--out then has t, the base pose, every joint and fallen at each row (poppy_ctrl/sim/goal_stream.py)",
+    )
     p.add_argument("--out", required=True, metavar="SIM.csv", help="simulated trajectory CSV")
     p.add_argument("--model", choices=MODELS, default="paper", help="robot model variant (default: paper)")
     p.add_argument("--units", choices=UNITS, default="rad", help="joint units of the walk CSV and of --out (rad)")
@@ -151,6 +159,10 @@ def parse_register(name: str, text: str) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    if (args.walk is None) == (args.goals is None):
+        raise InvalidInput("give either a walk file (WALK.csv) or --goals GOALS.csv, not both or neither")
+    if args.goals is not None:
+        return run_goals(args)
     check_files({"walk": args.walk}, {"--out": args.out, "--save-model": args.save_model, "--report": args.report})
     lo, hi = TIMESTEP_RANGE
     if not (math.isfinite(args.timestep) and lo - 1e-12 <= args.timestep <= hi + 1e-12):
@@ -218,4 +230,46 @@ def run(args: argparse.Namespace) -> int:
         f"{report['real_time_factor']:.0f}x real time): {fell}; max tracking error "
         f"{math.degrees(report['max_tracking_error_rad']):.1f} deg; wrote {wrote}"
     )
+    return 0
+
+
+def run_goals(args: argparse.Namespace) -> int:
+    """``simulate --goals``: replay a goal stream (:mod:`poppy_ctrl.sim.goal_stream`) with the walk's servo options."""
+    import sys
+
+    check_files({"goals": args.goals}, {"--out": args.out, "--save-model": args.save_model})
+    walk_only = (
+        ("--push", args.push),
+        ("--report", args.report),
+        ("--loop closed", args.loop != "open"),
+        ("--dcm-gain", args.dcm_gain is not None),
+        ("--no-servo-feedforward", args.no_servo_feedforward),
+        ("--state", args.state is not None),
+        ("--imu", args.imu),
+    )
+    unused = [o for o, v in walk_only if v]
+    if unused:
+        raise InvalidInput(f"{', '.join(unused)} apply to a walk, not to --goals")
+    lo, hi = TIMESTEP_RANGE
+    if not (math.isfinite(args.timestep) and lo - 1e-12 <= args.timestep <= hi + 1e-12):
+        raise InvalidInput(f"--timestep {args.timestep} s is outside [{lo}, {hi}] s")
+    p_gain = parse_register("--p-gain", args.p_gain)
+    i_gain = parse_register("--i-gain", args.i_gain)
+    d_gain = parse_register("--d-gain", args.d_gain)
+    check_range("--torque-limit", args.torque_limit, 0.0, 1.0)
+    from poppy_ctrl.robot_io.interface import MotorGains
+    from poppy_ctrl.sim.goal_stream import simulate_goals_file
+    from poppy_ctrl.sim.model import default_model
+
+    motor = MotorGains(p=p_gain, i=i_gain, d=d_gain, torque_limit=float(args.torque_limit))
+    sm = default_model(args.model, timestep=args.timestep, servo_model=args.servo, gains=motor)
+    result, summary = simulate_goals_file(args.goals, args.out, sm, args.units, args.save_model)
+    if result.stream.ignored:
+        print(
+            f"{args.goals}: ignored (not in the {args.model} model): {', '.join(result.stream.ignored)}",
+            file=sys.stderr,
+        )
+    if result.stream.held:
+        print(f"{args.goals}: not in the file, held at 0: {', '.join(result.stream.held)}", file=sys.stderr)
+    print(f"{summary} (servo {args.servo}, P {p_gain} I {i_gain} D {d_gain}, torque limit {args.torque_limit:g})")
     return 0
