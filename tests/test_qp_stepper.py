@@ -260,3 +260,25 @@ def test_compiled_true_is_refused_when_the_graph_cannot_be_built(robot, monkeypa
     q = stance(robot, -0.3, 0.6, -0.3)
     s.step(q, targets_of(robot, q))
     assert s.ticks_by_path["general"] == 1
+
+
+def test_a_non_finite_compiled_result_takes_the_general_path(robot):
+    """Fault injected: the compiled function returns a NaN in H (and a step outside the box)."""
+    s = QPStepper(DT, robot)
+    weight = float(StepWeights().posture)
+    ev, pv = s._ticks[weight]
+
+    class Broken:
+        inputs = ev.inputs
+
+        def __call__(self):
+            out = ev()
+            out[2][0] = 0.0  # inside: no
+            out[3][0, 0] = np.nan
+            return out
+
+    s._ticks[weight] = (Broken(), pv)
+    q = stance(robot, -0.3, 0.6, -0.3)
+    r = s.step(q, targets_of(robot, stance(robot, -0.35, 0.7, -0.35)))
+    assert s.ticks_by_path == {"compiled": 0, "compiled+qp": 0, "general": 1}
+    assert np.isfinite(r.q).all() and r.status == "solved"
