@@ -22,7 +22,8 @@ REPO = Path(__file__).resolve().parents[1]
 ENCODER_TOL = 0.5 * 2 * np.pi / 4096 + 1e-12  # [rad] the sim back end's encoders vs simulate's exact angles
 BASE_TOL = 1e-12  # [m] the pelvis of play --robot sim vs simulate (the same physics, step for step)
 TIMEOUT = 180  # [s] a subprocess
-GAIN = "128"
+GAIN = "128"  # open loop (docs/robot.md)
+CLOSED_GAIN = "48"  # closed loop: poppy_ctrl.walking.gains.recommended_gains (the walk stays up in both commands)
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +48,8 @@ def walk(tmp_path_factory) -> Path:
         (["--max-temp", "90"], "--max-temp"),
         (["--max-temp", "inf"], "--max-temp"),
         (["--config", "x.json"], "--config"),
-        (["--loop", "closed", "--robot", "dummy"], "--loop closed"),
+        (["--loop", "closed", "--state", "exact", "--robot", "dummy"], "--state exact"),
+        (["--state", "exact"], "--state applies to --loop closed"),
     ],
 )
 def test_every_option_is_range_checked(walk, tmp_path, capsys, extra, message):
@@ -71,11 +73,22 @@ def _rows(path: Path) -> list[dict]:
     return list(csv.DictReader(path.open()))
 
 
-@pytest.mark.parametrize("loop", ["open", "closed"])
+@pytest.mark.parametrize(
+    "loop",
+    [
+        ["--loop", "open", "--p-gain", GAIN],
+        ["--loop", "closed", "--p-gain", CLOSED_GAIN],
+        ["--loop", "closed", "--state", "exact", "--p-gain", CLOSED_GAIN],
+    ],
+    ids="_".join,
+)
 def test_play_sim_is_simulate(walk, tmp_path, loop):
+    """The same physics, firmware and controller (closed loop: the same estimator on the same encoders, or the
+    same exact state) tick for tick. play logs what the robot measured, the encoders one tick late: row k + 1 of
+    its log holds simulate's exact angles of row k, quantised."""
     log, sim = tmp_path / "run.csv", tmp_path / "sim.csv"
-    assert main(["play", str(walk), "--robot", "sim", "--p-gain", GAIN, "--loop", loop, "--log", str(log)]) == 0
-    assert main(["simulate", str(walk), "--out", str(sim), "--p-gain", GAIN, "--loop", loop]) == 0
+    assert main(["play", str(walk), "--robot", "sim", *loop, "--log", str(log)]) == 0
+    assert main(["simulate", str(walk), "--out", str(sim), *loop]) == 0
     a, b = _rows(log), _rows(sim)
     n = len(b)
     assert len(a) >= n
@@ -83,7 +96,7 @@ def test_play_sim_is_simulate(walk, tmp_path, loop):
         diff = max(abs(float(x[col]) - float(y[col])) for x, y in zip(a, b))
         assert diff <= BASE_TOL, col
     for col in ("l_knee_y", "r_hip_x", "abs_x"):
-        diff = max(abs(float(x[col]) - float(y[col])) for x, y in zip(a, b))
+        diff = max(abs(float(x[col]) - float(y[col])) for x, y in zip(a[1:], b))
         assert diff <= ENCODER_TOL, col
 
 

@@ -55,17 +55,24 @@ def test_sim_back_end_is_a_robot():
     pytest.importorskip("mujoco")
     from poppy_ctrl.sim.model import default_model
     from poppy_ctrl.sim.robot_backend import ENCODER_STEP, SimRobot
+    from poppy_ctrl.sim.sensors import ImuSpec
+    from poppy_ctrl.sim.servo import register_gains
 
     sm = default_model("paper")
     robot = SimRobot(sm, [0, 0, 0.4, 0, 0, 0, 1], dict.fromkeys(sm.joint_names, 0.0), settle=0.0)
     assert isinstance(robot, Robot)
     s = robot.read()
-    assert np.isnan(s.temperature).all() and s.imu is not None and s.com is not None
+    assert np.isnan(s.temperature).all() and s.imu is None and s.com is not None  # no IMU unless given one
     assert np.allclose(s.position / ENCODER_STEP, np.round(s.position / ENCODER_STEP))  # quantised encoders
-    robot.set_gains({sm.joint_names[0]: MotorGains(p=100, torque_limit=0.5)})
-    assert robot.gains()[sm.joint_names[0]].p == 100
-    assert sm.model.actuator_gainprm[0, 0] == pytest.approx(sm.servos[sm.joint_names[0]].kp(100))
-    assert sm.model.actuator_forcerange[0, 1] == pytest.approx(0.5 * sm.servos[sm.joint_names[0]].stall_torque)
+    j = sm.joint_names[0]
+    robot.set_gains({j: MotorGains(p=100, torque_limit=0.5)})
+    assert robot.gains()[j].p == 100
+    assert robot.fw.kp[0] == pytest.approx(register_gains(sm.servos[j], 100, 0, 0, sm.voltage)[0])
+    assert sm.model.actuator_forcerange[0, 1] == pytest.approx(0.5 * sm.servos[j].stall_torque)
+    robot.set_compliant(True)
+    assert not robot.fw.kp.any() and robot.gains()[j].p == 100
+    with_imu = SimRobot(sm, [0, 0, 0.4, 0, 0, 0, 1], dict.fromkeys(sm.joint_names, 0.0), settle=0.0, imu=ImuSpec())
+    assert with_imu.read().imu is not None
 
 
 def test_pypot_back_end_without_the_robot_extra_names_the_install(monkeypatch):

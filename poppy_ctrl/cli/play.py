@@ -24,6 +24,7 @@ from poppy_ctrl.exceptions import InvalidInput
 
 ROBOTS = ("dummy", "sim", "pypot")
 LOOPS = ("open", "closed")
+STATES = ("estimated", "exact")  # restated from poppy_ctrl.sim.replay (checked there too)
 MODELS = ("paper", "real")
 REGISTER_MAX = 254  # restated from robot_io.interface (the firmware's registers; checked there too)
 MAX_TEMP_RANGE = (20.0, 80.0)  # [C] restated from robot_io.player
@@ -40,6 +41,12 @@ def add_parser(sub) -> None:
     p.add_argument("--robot", choices=ROBOTS, required=True, help="pypot's dummy robot, the MuJoCo model, or a Poppy")
     p.add_argument("--config", metavar="poppy_humanoid.json", help="--robot pypot: the robot's pypot configuration")
     p.add_argument("--loop", choices=LOOPS, default="open", help="open: stream the file; closed: stabilise (open)")
+    p.add_argument(
+        "--state",
+        choices=STATES,
+        help="closed loop: the state it reads, estimated from the encoders (and IMU) or, --robot sim only, "
+        "MuJoCo's exact one (estimated)",
+    )
     p.add_argument("--p-gain", type=int, metavar="P", help=f"P register of every motor, 1 to {REGISTER_MAX}")
     p.add_argument("--i-gain", type=int, metavar="I", help=f"I register of every motor, 0 to {REGISTER_MAX} (0)")
     p.add_argument("--torque-limit", type=float, metavar="F", help="torque limit, fraction of the maximum (0, 1] (1)")
@@ -70,22 +77,38 @@ def _check_args(args) -> None:
     if args.loop == "closed":
         if suffix != ".csv":
             raise InvalidInput("--loop closed stabilises a walk: give a walk CSV (the Move has no plan to track)")
-        if args.robot != "sim":
+        if args.state == "exact" and args.robot != "sim":
             raise InvalidInput(
-                f"--loop closed needs the robot's CoM state; --robot {args.robot} does not measure it (the state "
-                "estimator from encoders and IMU is not in this version): use --robot sim or --loop open"
+                f"--state exact reads the simulator's CoM state; --robot {args.robot} does not measure it: "
+                "use --state estimated (the encoders and IMU) or --robot sim"
             )
+    elif args.state is not None:
+        raise InvalidInput("--state applies to --loop closed only")
     check_files({"motion": args.motion, "--config": args.config}, {"--log": args.log})
 
 
 def _gains(args, motion):
+    """Per joint: closed loop, the recommended gains (poppy_ctrl.walking.gains); open loop, the .start.json's,
+    else P 128 (open loop at P 48-64 loses most shipped walks: docs/robot.md); --p-gain etc. override them."""
     from poppy_ctrl.robot_io.interface import WALK_GAINS, MotorGains
 
-    base = next(iter(motion.gains.values())) if motion.gains else WALK_GAINS
-    p = args.p_gain if args.p_gain is not None else base.p
-    i = args.i_gain if args.i_gain is not None else base.i
-    tl = args.torque_limit if args.torque_limit is not None else base.torque_limit
-    return dict.fromkeys(motion.joint_names, MotorGains(p=p, i=i, d=base.d, torque_limit=tl))
+    if args.loop == "closed":
+        from poppy_ctrl.walking.gains import recommended_gains
+
+        rec = recommended_gains(args.model)
+        base = {j: rec.get(j, WALK_GAINS) for j in motion.joint_names}
+    elif motion.gains:
+        first = next(iter(motion.gains.values()))
+        base = {j: motion.gains.get(j, first) for j in motion.joint_names}
+    else:
+        base = dict.fromkeys(motion.joint_names, WALK_GAINS)
+    out = {}
+    for j, g in base.items():
+        p = args.p_gain if args.p_gain is not None else g.p
+        i = args.i_gain if args.i_gain is not None else g.i
+        tl = args.torque_limit if args.torque_limit is not None else g.torque_limit
+        out[j] = MotorGains(p=p, i=i, d=g.d, torque_limit=tl)
+    return out
 
 
 def _confirm(args, robot, motion, stop) -> bool:
@@ -123,38 +146,31 @@ def run(args: argparse.Namespace) -> int:
         motion, walk = read_walk_motion(args.motion, args.model, args.units)
     else:
         motion = read_move(args.motion, args.model)
+    if args.robot == "sim" or args.loop == "closed":
+        try:
+            from poppy_ctrl.sim.model import default_model
+        except ImportError as e:  # the sim extra (mujoco) is not installed
+            raise InvalidInput(
+                f"--robot {args.robot} --loop {args.loop} needs the simulator's servo model: install the sim extra "
+                f"(pip install 'poppy_ctrl[sim]'): {e}"
+            ) from None
     if args.robot == "sim":
-        import os
-
-        # MuJoCo's renderer is never used here; without this, `import mujoco` imports glfw, which runs a Python
-        # subprocess to read its library version (0.5 s), whose traceback reaches the terminal when a Ctrl-C ends
-        # the command meanwhile (seen twice in 300 interrupted runs).
-        os.environ.setdefault("MUJOCO_GL", "disable")
-        from poppy_ctrl.sim.model import default_model
         from poppy_ctrl.sim.robot_backend import SimRobot
     else:
         from poppy_ctrl.robot_io.pypot_robot import PypotRobot
     gains = _gains(args, motion)
     limits = Limits(max_temp=args.max_temp)
     with sigint_noted() as stop:  # from here Ctrl-C only sets `stop`: every exit goes through the safe sequence
-        if args.robot == "sim":
-            sm = default_model(args.model, p_gain=gains[motion.joint_names[0]].p)
+        sm = None
+        if args.robot == "sim" or args.loop == "closed":
             if walk is None:
-                raise InvalidInput("--robot sim plays a walk CSV (it needs the pelvis pose to start from)")
+                raise InvalidInput(f"--robot {args.robot} --loop {args.loop} plays a walk CSV (it needs its plan)")
+            # The simulator's model: the robot itself (--robot sim), or the servo model the closed loop's servo
+            # feedforward is computed from (any robot): the same controller as simulate --loop closed.
+            sm = default_model(args.model, gains=gains)
+            motion = _in_order(motion, sm.joint_names)
+        if args.robot == "sim":
             robot = SimRobot(sm, motion.base[0], dict(zip(motion.joint_names, motion.q[0])))
-            missing = [j for j in robot.joint_names if j not in motion.joint_names]
-            if missing:
-                raise InvalidInput(f"the walk does not drive {missing}; was it made for another model?")
-            cols = [motion.joint_names.index(j) for j in robot.joint_names]
-            motion = Motion(
-                t=motion.t,
-                joint_names=tuple(robot.joint_names),
-                q=motion.q[:, cols],
-                phase=motion.phase,
-                base=motion.base,
-                gains=None,
-                source=motion.source,
-            )
         else:
             robot = PypotRobot(
                 motion.joint_names, simulator="dummy" if args.robot == "dummy" else None, config=args.config
@@ -162,7 +178,22 @@ def run(args: argparse.Namespace) -> int:
         try:
             controller = None
             if args.loop == "closed":
-                controller = robot.stabilizer(walk, args.model)
+                from poppy_ctrl.sim.replay import closed_loop_controller
+                from poppy_ctrl.sim.walk_csv import planned_walk, walk_robot
+                from poppy_ctrl.walking.stabilizer import StabilizerGains
+
+                loop = closed_loop_controller(
+                    sm,
+                    planned_walk(walk, walk_robot(args.model)),
+                    StabilizerGains(),
+                    args.model,
+                    args.state or "estimated",
+                    robot.period,
+                )
+
+                def controller(k, t, sensors):
+                    return loop.goal(k, sensors)
+
             if stop:
                 return _interrupted()
             if args.robot == "pypot" and not args.yes:
@@ -189,10 +220,11 @@ def run(args: argparse.Namespace) -> int:
     fell = "" if result.fell is None else ("; FELL" if result.fell else "; stayed up")
     restored = "gains restored" if result.gains_restored else "GAINS NOT RESTORED"
     g = gains[motion.joint_names[0]]
+    loop = "open loop" if args.loop == "open" else f"closed loop, {args.state or 'estimated'} state"
     logged = f"; wrote {args.log}" if args.log else ""
     if result.status == "completed":
         print(
-            f"play: {args.motion} on {args.robot} ({args.loop} loop, P {g.p}, I {g.i}, "
+            f"play: {args.motion} on {args.robot} ({loop}, P {g.p}, I {g.i}, "
             f"torque limit {g.torque_limit:g}): "
             f"done in {len(result.log)} ticks, lead-in {result.lead_in_s:.2f} s, {misses}{fell}; {restored}{logged}"
         )
@@ -203,6 +235,25 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     return code
+
+
+def _in_order(motion, names):
+    """``motion`` with its joints in the order ``names`` (the simulator's), or InvalidInput naming the missing ones."""
+    from poppy_ctrl.robot_io.player import Motion
+
+    missing = [j for j in names if j not in motion.joint_names]
+    if missing:
+        raise InvalidInput(f"the walk does not drive {missing}; was it made for another model?")
+    cols = [motion.joint_names.index(j) for j in names]
+    return Motion(
+        t=motion.t,
+        joint_names=tuple(names),
+        q=motion.q[:, cols],
+        phase=motion.phase,
+        base=motion.base,
+        gains=None,
+        source=motion.source,
+    )
 
 
 def _interrupted() -> int:

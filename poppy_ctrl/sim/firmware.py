@@ -132,6 +132,18 @@ class Firmware:
         if isinstance(self._q, np.ndarray) or isinstance(self._v, np.ndarray):
             self._qpos = self._qvel = None  # not contiguous: index per step
 
+    def set_gains(self, servos: list[Servo], gains: list[MotorGains], voltage: float = SUPPLY_VOLTAGE) -> None:
+        """New registers and torque limits (one per actuator), the loops' state (goal, integral) kept."""
+        if len(servos) != len(self.dofs) or len(gains) != len(self.dofs):
+            raise InvalidInput(f"{len(self.dofs)} joints, {len(servos)} servos and {len(gains)} gains differ")
+        k = np.array([register_gains(s, g.p, g.i, g.d, voltage) for s, g in zip(servos, gains, strict=True)])
+        self.kp[:], self.ki[:], self.kd[:] = k[:, 0], k[:, 1], k[:, 2]
+        self.tmax[:] = [s.stall_torque * g.torque_limit for s, g in zip(servos, gains, strict=True)]
+        self._has_i = bool(np.any(self.ki > 0))
+        self._has_d = bool(np.any(self.kd > 0))
+        self.m.actuator_forcerange[:, 0] = -self.tmax
+        self.m.actuator_forcerange[:, 1] = self.tmax
+
     def reset(self, goal) -> None:
         """A new run: goals ``goal`` (n,) [rad], the integrator emptied."""
         self.goal[:] = goal

@@ -33,7 +33,7 @@ from poppy_ctrl.sim.sensors import ImuSpec, SimSensors
 from poppy_ctrl.sim.walk_csv import PlannedWalk, walk_robot
 from poppy_ctrl.walking import WalkTrajectory, check_walk
 from poppy_ctrl.walking.estimator import StateEstimator
-from poppy_ctrl.walking.stabilizer import SensorFeedback, StabilizerGains, WalkStabilizer
+from poppy_ctrl.walking.stabilizer import ExactFeedback, SensorFeedback, StabilizerGains, WalkStabilizer
 
 GOAL_PERIOD = 0.02  # [s] pypot's control loop (50 Hz)
 HOLD = 1.0  # [s] the last goal is held this long after the walk
@@ -186,13 +186,10 @@ def replay(
     plan_z_axis = _z_axis_xyzw(plan_quat)
     stabilizer = feedback = None
     if closed_loop is not None:
-        stabilizer = _stabilizer(
-            sm, walk, model, goal_period, t, t_file, plan_base, plan_quat, plan_com, phase, closed_loop
-        )
+        controller = closed_loop_controller(sm, walk, closed_loop, model, state, goal_period, hold)
+        stabilizer = controller.stabilizer
         if state == "estimated":
-            robot = walk_robot(model)
-            estimator = StateEstimator(robot, list(sm.joint_names), stabilizer.q_plan0, dt=goal_period)
-            feedback = SensorFeedback(stabilizer, estimator, phase)
+            feedback = controller
 
     d = mujoco.MjData(m)
     root_q = sm.qpos_index(ROOT_JOINT)
@@ -350,6 +347,47 @@ def replay(
         servo_model=sm.servo_model,
         motor_gains=dict(sm.gains),
     )
+
+
+def closed_loop_controller(
+    sm: SimModel,
+    walk: PlannedWalk,
+    gains: StabilizerGains,
+    model: str = "paper",
+    state: str = "estimated",
+    goal_period: float = GOAL_PERIOD,
+    hold: float = HOLD,
+) -> SensorFeedback | ExactFeedback:
+    """The closed loop of ``walk`` on the tick grid (``goal_period`` ticks from t = 0 to the walk's end +
+    ``hold``), as ``simulate --loop closed`` and ``play --loop closed`` both run it: ``goal(k, sensors)`` on the
+    tick's :class:`~poppy_ctrl.robot_io.interface.Sensors`. ``state`` "estimated": the state estimator on the
+    encoders (and IMU if the sensors have one), :class:`SensorFeedback`; "exact": the CoM state the back end
+    measures (the simulator's), :class:`ExactFeedback`. ``sm`` gives the servo model (the servo feedforward is
+    computed for its gains) and the joint order; nothing of MuJoCo runs in the controller."""
+    if state not in STATES:
+        raise InvalidInput(f'state "{state}" is not one of {list(STATES)}')
+    t_file = walk.t - walk.t[0]
+    n_ticks = math.floor((t_file[-1] + hold) / goal_period + 1e-9) + 1
+    t = np.arange(n_ticks) * goal_period
+    phase_idx = np.clip(np.searchsorted(t_file, t + 1e-9, side="right") - 1, 0, len(t_file) - 1)
+    phase = [walk.phase[i] for i in phase_idx]
+    stabilizer = _stabilizer(
+        sm,
+        walk,
+        model,
+        goal_period,
+        t,
+        t_file,
+        _interp(t, t_file, walk.base[:, :3]),
+        _plan_quat(t, t_file, walk.base[:, 3:]),
+        _interp(t, t_file, walk.com),
+        phase,
+        gains,
+    )
+    if state == "exact":
+        return ExactFeedback(stabilizer)
+    estimator = StateEstimator(walk_robot(model), list(sm.joint_names), stabilizer.q_plan0, dt=goal_period)
+    return SensorFeedback(stabilizer, estimator, phase)
 
 
 def control_tick(k: int, controller: SensorFeedback, sensors: Sensors) -> np.ndarray:

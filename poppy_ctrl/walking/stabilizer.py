@@ -243,3 +243,21 @@ class SensorFeedback:
         est = self.estimator.update(sensors, self.phase[k])
         self.last_estimate = est
         return self.stabilizer.goal(k, est.com, est.com_velocity)
+
+
+class ExactFeedback:
+    """The closed loop on the CoM state a back end measures itself (``Sensors.com`` / ``com_velocity``: the
+    simulator's exact state; a real robot has none and needs :class:`SensorFeedback`). Same ``goal(k, sensors)``."""
+
+    def __init__(self, stabilizer: WalkStabilizer):
+        self.stabilizer = stabilizer
+        self.last_estimate = None
+
+    def reset(self) -> None:
+        self.stabilizer.reset()
+
+    def goal(self, k: int, sensors) -> np.ndarray:
+        if sensors.com is None or sensors.com_velocity is None:
+            raise InvalidInput("the exact state needs a robot that measures its CoM state (the simulator)")
+        k = min(max(int(k), 0), len(self.stabilizer) - 1)
+        return self.stabilizer.goal(k, sensors.com, sensors.com_velocity)
