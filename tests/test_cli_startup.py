@@ -137,3 +137,20 @@ def test_a_restated_value_equals_its_owner(light, name, owner, expr):
     for part in expr.split("."):
         theirs = getattr(theirs, part)
     assert ours == theirs, f"{light}.{name} = {ours!r} but {owner}.{expr} = {theirs!r}"
+
+
+@pytest.mark.parametrize("user_gl", [None, "egl"])
+def test_the_simulator_never_imports_glfw_unless_the_user_chose_a_gl_backend(user_gl):
+    """``poppy_ctrl.sim`` sets MUJOCO_GL=disable before any of its modules imports mujoco (the replay imports it
+    before the model does): no glfw, whose version-check subprocess printed a traceback on Ctrl-C. A backend
+    the user set is kept."""
+    pytest.importorskip("mujoco")
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    if user_gl is not None:
+        env["MUJOCO_GL"] = user_gl
+    code = "import os, sys, poppy_ctrl.sim.replay; print(os.environ['MUJOCO_GL'], 'glfw' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == [user_gl or "disable", "False"]

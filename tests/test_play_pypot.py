@@ -27,6 +27,7 @@ from poppy_ctrl.robot_io.pypot_robot import PypotRobot  # noqa: E402
 
 GOAL_TOL = 0.05  # [deg] goals on pypot's motors vs the file's, interpolated
 TIMEOUT = 120  # [s] a subprocess
+CORRECTION_MIN = np.radians(0.1)  # [rad] the closed loop's goals differ from the plan by more than this somewhere
 
 
 @pytest.fixture(scope="module")
@@ -108,10 +109,37 @@ def test_a_dummy_run_log_overlays_its_plan_in_the_viewer(move, tmp_path, capsys)
     walk = move.with_name("walk.csv")
     log, html = tmp_path / "run.csv", tmp_path / "run.html"
     assert main(["play", str(walk), "--robot", "dummy", "--log", str(log)]) == 0
-    assert "deadline miss" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "deadline miss" in out and "(open loop, P 128," in out  # open loop's default gains (docs/robot.md)
     from poppy_ctrl.exceptions import InvalidInput
 
     with pytest.raises(InvalidInput, match="not a trajectory the viewer reads"):  # no pelvis pose of its own
         read_trajectory(log)
     assert main(["view", str(log), "--plan", str(walk), "--html", str(html)]) == 0
     assert "pelvis drawn where the plan has it" in capsys.readouterr().out and html.stat().st_size > 0
+
+
+def test_closed_loop_on_the_dummy_runs_the_estimator_from_its_encoders_at_the_recommended_gains(move, tmp_path, capsys):
+    """pypot's robot measures no CoM state: the closed loop is simulate's, on the state estimated from the
+    encoders (the dummy has no IMU), with the recommended closed-loop gains; the goals it sends are the plan's
+    corrected (servo feedforward, CoM shift), not the plan itself; --state exact is refused, naming why."""
+    import csv
+
+    from poppy_ctrl.walking.gains import recommended_gains
+
+    walk = move.with_name("walk.csv")
+    log = tmp_path / "run.csv"
+    assert main(["play", str(walk), "--robot", "dummy", "--loop", "closed", "--log", str(log)]) == 0
+    p = recommended_gains("paper")["l_knee_y"].p
+    assert f"closed loop, estimated state, P {p}," in capsys.readouterr().out
+    with open(log, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["stage"] == "play"]
+    assert {r["p_l_knee_y"] for r in rows} == {str(p)}
+    with open(walk, newline="") as f:
+        plan = list(csv.DictReader(f))
+    t_plan = np.array([float(r["t"]) for r in plan]) - float(plan[0]["t"])
+    plan_knee = np.interp([float(r["t"]) for r in rows], t_plan, [float(r["l_knee_y"]) for r in plan])
+    sent = np.array([float(r["goal_l_knee_y"]) for r in rows])
+    assert np.max(np.abs(sent - plan_knee)) > CORRECTION_MIN
+    assert main(["play", str(walk), "--robot", "dummy", "--loop", "closed", "--state", "exact"]) == 2
+    assert "--state exact" in capsys.readouterr().err

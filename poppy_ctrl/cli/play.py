@@ -147,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         motion = read_move(args.motion, args.model)
     if args.robot == "sim" or args.loop == "closed":
-        try:
+        try:  # poppy_ctrl.sim sets MUJOCO_GL=disable before importing mujoco (no glfw, whose Ctrl-C traceback)
             from poppy_ctrl.sim.model import default_model
         except ImportError as e:  # the sim extra (mujoco) is not installed
             raise InvalidInput(
