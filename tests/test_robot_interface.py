@@ -84,3 +84,30 @@ def test_pypot_back_end_without_the_robot_extra_names_the_install(monkeypatch):
     with pytest.raises(RobotUnavailable, match=r"pip install 'poppy_ctrl\[robot\]'") as e:
         PypotRobot(["l_knee_y"], simulator="dummy")
     assert "\n" not in str(e.value)
+
+
+def test_walk_writes_the_gains_of_each_loop_into_the_start_file_and_the_report(tmp_path):
+    """The Move's .start.json: recommended_gains for the Move itself (open loop, what play MOVE.json sets) and
+    closed_loop_gains = walking.gains.recommended_gains (the walk's closed loop); the report names both loops."""
+    import json
+    from pathlib import Path
+
+    from poppy_ctrl.cli import main
+    from poppy_ctrl.robot_io.interface import WALK_GAINS
+    from poppy_ctrl.robot_io.motion_file import read_move
+    from poppy_ctrl.walking.gains import recommended_gains
+
+    task = Path(__file__).resolve().parents[1] / "tasks/walk_in_place_paper.toml"
+    out, move, report = tmp_path / "w.csv", tmp_path / "w.json", tmp_path / "r.json"
+    assert main(["walk", str(task), "--out", str(out), "--move", str(move), "--report", str(report)]) == 0
+    start = json.loads(move.with_name("w.start.json").read_text())
+    assert start["recommended_gains"]["p"] == WALK_GAINS.p and start["recommended_gains"]["loop"].startswith("open")
+    closed = start["closed_loop_gains"]
+    assert closed["loop"].startswith("closed, estimated state")
+    rec = recommended_gains("paper")
+    assert {j: MotorGains(**g) for j, g in closed["per_motor"].items()} == rec
+    assert set(read_move(move, "paper").gains.values()) == {WALK_GAINS}  # a Move plays open loop
+    gains = json.loads(report.read_text())["recommended_gains"]
+    assert gains["closed_loop"]["state"] == "estimated"
+    assert gains["closed_loop"]["per_motor"]["l_knee_y"]["p"] == rec["l_knee_y"].p
+    assert gains["open_loop"]["every_motor"]["p"] == WALK_GAINS.p

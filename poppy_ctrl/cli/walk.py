@@ -136,6 +136,14 @@ def run(args: argparse.Namespace) -> int:
 
         move = walk_move(result.trajectory, walk.robot, args.lead_in)
     summary = result.summary(name, stepper)
+    from poppy_ctrl.robot_io.interface import WALK_GAINS
+    from poppy_ctrl.walking.gains import recommended_gains
+
+    closed_gains = recommended_gains(spec.model)
+    summary["recommended_gains"] = {  # the firmware registers play sets (pypot: motor.pid = (P / 8, ...))
+        "closed_loop": {"state": "estimated", "per_motor": {j: g.__dict__ for j, g in closed_gains.items()}},
+        "open_loop": {"every_motor": WALK_GAINS.__dict__},
+    }
     summary.update(walk_displacement(walk.phases))
     if engine_times is not None:
         summary["engine_tick_ms"] = engine_times  # the engine's compute time per tick (replans included)
@@ -145,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
         if move is not None:
             from poppy_ctrl.robot_io.pypot_move import write_move
 
-            write_move(move_path, move, start_path, Path(args.move).name)
+            write_move(move_path, move, start_path, Path(args.move).name, closed_gains)
         if report_path is not None:
             with atomic_write(report_path) as f:
                 json.dump(summary, f, indent=1)

@@ -43,7 +43,7 @@ from poppy_ctrl.exceptions import InvalidInput, UnknownName, UnsafeMove
 from poppy_ctrl.io import atomic_write, check_output_path
 from poppy_ctrl.kinematics.robot import RobotModel
 from poppy_ctrl.model import params as P
-from poppy_ctrl.robot_io.interface import WALK_GAINS, WALK_GAINS_SOURCE
+from poppy_ctrl.robot_io.interface import WALK_GAINS, WALK_GAINS_SOURCE, MotorGains
 
 PYPOT_FRAMERATE = 50  # [Hz] pypot's motor sync loop
 MAX_GAP_S = 0.2  # [s] pypot's player fails on gaps over 0.2 s between keys
@@ -152,8 +152,10 @@ class PypotMove:
         }
         return {"framerate": self.framerate, "positions": positions}
 
-    def start_info(self, move_name: str) -> dict:
-        """The companion file's content: the start pose and how to get there."""
+    def start_info(self, move_name: str, closed_loop_gains: Mapping[str, MotorGains] | None = None) -> dict:
+        """The companion file's content: the start pose and how to get there, the gains to play it with (this
+        Move, open loop) and, where the caller gives them, the gains of the walk's closed loop (``play
+        WALK.csv --loop closed``; the caller's, e.g. ``poppy_ctrl.walking.gains.recommended_gains``)."""
         pose = self.start_pose_deg
         tol = START_TOLERANCE_DEG
         rule = (
@@ -195,7 +197,20 @@ class PypotMove:
                 "pypot": f"motor.pid = ({WALK_GAINS.p / 8:g}, 0, 0); motor.torque_limit = "
                 f"{100 * WALK_GAINS.torque_limit:g}",
                 "why": WALK_GAINS_SOURCE,
+                "loop": "open (this Move, streamed as it is)",
             },
+            **(
+                {}
+                if closed_loop_gains is None
+                else {
+                    "closed_loop_gains": {
+                        "loop": "closed, estimated state (poppy-ctrl play WALK.csv --loop closed)",
+                        "per_motor": {j: dataclasses.asdict(g) for j, g in closed_loop_gains.items()},
+                        "pypot": "motor.pid = (P / 8, I * 1000 / 2048, D * 4 / 1000); "
+                        "motor.torque_limit = 100 * torque_limit",
+                    }
+                }
+            ),
             "units": "pypot user degrees (pypot applies each motor's orientation and offset)",
             "model": self.model,
             "allowed_range_deg": {n: list(self.allowed_deg[n]) for n in self.joint_names},
@@ -357,16 +372,21 @@ def companion_path(path: str | Path) -> Path:
 
 
 def write_move(
-    path: str | Path, move: PypotMove, start_path: str | Path | None = None, name: str | None = None
+    path: str | Path,
+    move: PypotMove,
+    start_path: str | Path | None = None,
+    name: str | None = None,
+    closed_loop_gains: Mapping[str, MotorGains] | None = None,
 ) -> tuple[Path, Path]:
     """Write the Move to ``path`` and its start pose to ``start_path`` (default :func:`companion_path`), each
-    atomically; ``name`` is the Move's file name the start file refers to (default ``path``'s). Both paths."""
+    atomically; ``name`` is the Move's file name the start file refers to (default ``path``'s);
+    ``closed_loop_gains`` go into the start file (:meth:`PypotMove.start_info`). Both paths."""
     path = check_output_path(path, "Move file")
     start = check_output_path(companion_path(path) if start_path is None else start_path, "Move start file")
     with atomic_write(path) as f:
         json.dump(move.to_dict(), f, indent=1)
         f.write("\n")
     with atomic_write(start) as f:
-        json.dump(move.start_info(name or path.name), f, indent=1)
+        json.dump(move.start_info(name or path.name, closed_loop_gains), f, indent=1)
         f.write("\n")
     return path, start
