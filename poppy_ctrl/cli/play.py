@@ -1,15 +1,17 @@
 """``poppy-ctrl play``: play a walk CSV or a pypot Move on a robot: pypot's dummy, the MuJoCo model, or a Poppy.
 
-Before moving, the robot's present pose is compared with the file's start pose and a lead-in at a safe speed
-brings it there (as the Move's .start.json says); on a real robot (--robot pypot) it asks for confirmation
-unless --yes. The walk's gains are set (--p-gain, --i-gain, --torque-limit; default the .start.json's
-recommended gains, else P 128) and the previous ones restored at the end, also after a failure or Ctrl-C. Goals
-stream at 50 Hz; deadline misses are counted. A motor above --max-temp, a voltage drop, a motor that stops
-answering, a tracking error beyond 20 deg, or Ctrl-C abort safely: hold the present pose, settle slowly to the
-stand pose, restore the gains; exit 3 for a safety abort, 130 for Ctrl-C, with one line naming the cause.
---log writes every tick (present positions under the walk's joint names, goal_<joint>, temperatures, gains,
-IMU, deadline misses; the sim back end adds its pelvis pose, sole forces and fallen flag, so that
-`poppy-ctrl view RUN.csv --plan WALK.csv` overlays plan and run), atomically, also after an abort.
+Before moving, the robot's present pose is compared with the file's start pose and a lead-in at a safe speed brings
+it there (as the Move's .start.json says); on a real robot (--robot pypot) it asks for confirmation unless --yes.
+The walk's gains are set (--p-gain, --i-gain, --torque-limit; default closed loop the recommended closed-loop gains,
+P 48; open loop the .start.json's recommended gains, else P 128) and the previous ones restored at the end, also
+after a failure or Ctrl-C. Goals stream at 50 Hz; deadline misses are counted. A motor above --max-temp, a voltage
+drop, a motor that stops answering, a tracking error beyond 20 deg, or Ctrl-C abort safely: hold the present pose,
+settle slowly to the stand pose, restore the gains; exit 3 for a safety abort, 130 for Ctrl-C, with one line naming
+the cause. --loop closed runs simulate's closed loop on the robot's sensors: --state estimated (default; encoders,
+and IMU where there is one) or, --robot sim only, exact. --log writes every tick (present positions under the walk's
+joint names, goal_<joint>, temperatures, gains, IMU, deadline misses; the sim back end adds its pelvis pose, sole
+forces and fallen flag, so that `poppy-ctrl view RUN.csv --plan WALK.csv` overlays plan and run), atomically, also
+after an abort.
 """
 
 from __future__ import annotations

@@ -65,15 +65,16 @@ class MotorGains:
             raise InvalidInput(f"torque limit {tl!r} must be a fraction in [0, 1]")
 
 
-# The gains `poppy-ctrl play` sets for a walk unless told otherwise, and the .start.json recommends (firmware
-# registers): P 128 = pypot Kp 16, inside poppy-muffin's stepping range (Kp 8-20, I = D = 0). In the project's
-# MuJoCo model (play --robot sim on the ten shipped walks, docs/robot.md) the firmware default P 32 loses every
-# walk; the closed loop keeps all ten up from P 64; open loop at P 128 keeps six of ten up (P 254: eight).
+# The gains `poppy-ctrl play` sets for a walk played open loop unless told otherwise, and the .start.json
+# recommends for a Move (firmware registers): P 128 = pypot Kp 16, inside poppy-muffin's stepping range (Kp 8-20,
+# I = D = 0). In the project's MuJoCo model (play --robot sim on the ten shipped walks, docs/robot.md) open loop
+# at P 128 keeps five of ten up (six before the firmware loops landed, when P 64 kept one and P 32 none). The
+# closed loop's gains are poppy_ctrl.walking.gains.recommended_gains (P 48), not these.
 WALK_GAINS = MotorGains(p=128, i=0, d=0, torque_limit=1.0)
 WALK_GAINS_SOURCE = (
-    "P 128 = pypot Kp 16 (poppy-muffin steps with Kp 8-20, I = D = 0); in the project's simulator the firmware "
-    "default P 32 loses every shipped walk, P 128 keeps six of ten up open loop and all ten closed loop; restore "
-    "Kp 4 (P 32) afterwards"
+    "open loop: P 128 = pypot Kp 16 (poppy-muffin steps with Kp 8-20, I = D = 0); in the project's simulator "
+    "open loop at P 128 keeps five of the ten shipped walks up, P 64 kept one and the firmware default P 32 none; "
+    "the closed loop uses closed_loop_gains; restore Kp 4 (P 32) afterwards"
 )
 
 
