@@ -31,7 +31,7 @@ import numpy as np
 from poppy_ctrl.exceptions import InvalidInput, UnknownName
 from poppy_ctrl.robot_io.interface import CONTROL_PERIOD, MotorGains, Sensors
 from poppy_ctrl.sim.model import FLOOR, ROOT_JOINT, SimModel
-from poppy_ctrl.sim.replay import FALL_HEIGHT_DROP, FALL_TILT, HOLD, SETTLE
+from poppy_ctrl.sim.replay import FALL_HEIGHT_DROP, FALL_TILT, SETTLE
 from poppy_ctrl.sim.sensors import ImuSpec, SimSensors
 from poppy_ctrl.sim.servo import ENCODER_RESOLUTION, SUPPLY_VOLTAGE
 
@@ -186,18 +186,6 @@ class SimRobot:
 
     def __exit__(self, *exc):
         self.close()
-
-    def closed_loop(self, walk, model: str = "paper", gains=None, state: str = "estimated", hold: float = HOLD):
-        """The closed loop of ``walk`` (a :class:`~poppy_ctrl.sim.walk_csv.PlannedWalk`) on this model's servos:
-        :func:`poppy_ctrl.sim.replay.closed_loop_controller`, the function ``simulate --loop closed`` runs, so
-        both run the same loop on the same physics. ``state`` "estimated" (from :meth:`read`'s encoders and IMU)
-        or "exact" (MuJoCo's CoM state, which :meth:`read` also reports)."""
-        from poppy_ctrl.sim.replay import closed_loop_controller
-        from poppy_ctrl.walking.stabilizer import StabilizerGains
-
-        return closed_loop_controller(
-            self.sm, walk, StabilizerGains() if gains is None else gains, model, state, CONTROL_PERIOD, hold
-        )
 
     # --------------------------------------------------------------------------------------------- helpers
     def _apply_gains(self) -> None:
