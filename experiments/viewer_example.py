@@ -45,7 +45,7 @@ FIGURE_TARGET = "T1"  # the target of the paper's Figure 2
 WORKSPACE_POINTS = 3000
 
 
-SIM_P_GAIN = 128.0  # firmware P of the simulated servos (README, Physics)
+SIM_P_GAIN = 128  # firmware P register (an integer) of the simulated servos (docs/physics.md)
 
 
 def _timed_export(scene, path: Path) -> tuple[int, float]:
@@ -95,9 +95,11 @@ def main(argv: list[str] | None = None) -> int:
         build = time.perf_counter() - t0
         rows.append(("walk_forward.html", f"{walk.walk.t[-1]:.1f} s forward walk (6 steps), 50 Hz CSV", build,
                      *_timed_export(scene, args.out / "walk_forward.html")))  # fmt: skip
-        # The same walk replayed closed loop in MuJoCo (firmware P 128), drawn over its plan (translucent).
+        # The same walk replayed closed loop in MuJoCo (firmware P 128, the simulator's exact state: the estimated
+        # one loses walks at that stiffness, docs/physics.md), drawn over its plan (translucent).
         sm = default_model("paper", p_gain=SIM_P_GAIN)
-        sim = replay(sm, read_walk(args.out / "walk_forward.csv", "paper"), closed_loop=StabilizerGains())
+        walk_plan = read_walk(args.out / "walk_forward.csv", "paper")
+        sim = replay(sm, walk_plan, closed_loop=StabilizerGains(), state="exact")
         write_sim_csv(args.out / "walk_forward_sim.csv", sim)
         t0 = time.perf_counter()
         scene = overlay_scene(
@@ -107,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         build = time.perf_counter() - t0
         fate = "stays up" if sim.fall_time is None else f"falls at {sim.fall_time:.2f} s"
-        rows.append(("walk_forward_sim.html", f"the walk replayed closed loop in MuJoCo at P {SIM_P_GAIN}: {fate}",
+        rows.append(("walk_forward_sim.html", f"the walk replayed closed loop in MuJoCo at P {SIM_P_GAIN} (exact state): {fate}",
                      build, *_timed_export(scene, args.out / "walk_forward_sim.html")))  # fmt: skip
     except PoppyCtrlError as e:
         print(f"viewer_example: error: {e}", file=sys.stderr)

@@ -115,7 +115,12 @@ SIM = ["walk.csv", "--out", "s.csv"]
 SIM_CASES = [
     *[(SIM + a, m) for a, m in _numbers("--hold", "allowed: [0, 60] s", [("-1", "-1.0"), ("1e5", "100000.0")])],
     *[(SIM + a, m) for a, m in _numbers("--timestep", "[0.001, 0.002] s", [("0", "0.0"), ("0.01", "0.01")])],
-    *[(SIM + a, m) for a, m in _numbers("--p-gain", "[1, 254]", [("0", "0.0"), ("255", "255.0")])],
+    # the firmware's P register holds integers 0..254: a non-integer is refused as such, an integer out of range too
+    *[
+        ([*SIM, "--p-gain", v], ["--p-gain", f"'{v}' is not an integer", "integers 0 to 254"])
+        for v in ("abc", "nan", "inf", "-inf", "1e308", "-1e308", "32.5")
+    ],
+    *[([*SIM, "--p-gain", v], [f"--p-gain {v} is out of range", "integers 0 to 254"]) for v in ("255", "-1")],
     ([*SIM, "--push", "1,2,3"], ['--push "1,2,3" has 3 values; expected 4']),
     ([*SIM, "--push", "a,b,c,d"], ['--push "a,b,c,d" must be comma-separated numbers']),
     ([*SIM, "--push", "nan,0,0,1"], ['--push "nan,0,0,1" contains NaN or inf']),

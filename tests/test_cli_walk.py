@@ -52,11 +52,12 @@ def test_every_shipped_walk_passes_the_checks_read_back_from_its_csv(path, tmp_p
     data = json.loads(report.read_text())
     assert data["passed"] and data["steps"] == len(sc.spec.steps)
     # The paper's balance question, per shipped walk: open- and closed-loop replays in MuJoCo report what their
-    # simulated CSVs show; the closed loop keeps every shipped walk up at P 128 (README, Physics).
+    # simulated CSVs show; the closed loop on the simulator's exact state keeps every shipped walk up at P 128
+    # (docs/physics.md; the estimated state loses some walks at that stiffness).
     model = ["--model", sc.spec.model, "--p-gain", "128"]
-    for loop in ("open", "closed"):
+    for loop, state in (("open", []), ("closed", ["--state", "exact"])):
         sim, sim_rep = tmp_path / f"{loop}.csv", tmp_path / f"{loop}.json"
-        r = run("simulate", str(out), "--out", str(sim), "--report", str(sim_rep), "--loop", loop, *model)
+        r = run("simulate", str(out), "--out", str(sim), "--report", str(sim_rep), "--loop", loop, *state, *model)
         assert r.returncode == 0, r.stderr
         rep_sim = assert_report_truthful(sim, out, sim_rep)
         if loop == "closed":

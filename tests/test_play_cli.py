@@ -70,7 +70,8 @@ def test_a_move_is_refused_by_the_closed_loop_and_a_text_file_by_suffix(tmp_path
 
 
 def _rows(path: Path) -> list[dict]:
-    return list(csv.DictReader(path.open()))
+    with path.open() as f:  # the metadata line after the header is a comment (docs/cli.md)
+        return list(csv.DictReader(line for line in f if not line.startswith("#")))
 
 
 @pytest.mark.parametrize(

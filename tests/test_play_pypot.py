@@ -135,8 +135,8 @@ def test_closed_loop_on_the_dummy_runs_the_estimator_from_its_encoders_at_the_re
     with open(log, newline="") as f:
         rows = [r for r in csv.DictReader(f) if r["stage"] == "play"]
     assert {r["p_l_knee_y"] for r in rows} == {str(p)}
-    with open(walk, newline="") as f:
-        plan = list(csv.DictReader(f))
+    with open(walk, newline="") as f:  # the metadata line after the header is a comment (docs/cli.md)
+        plan = list(csv.DictReader(line for line in f if not line.startswith("#")))
     t_plan = np.array([float(r["t"]) for r in plan]) - float(plan[0]["t"])
     plan_knee = np.interp([float(r["t"]) for r in rows], t_plan, [float(r["l_knee_y"]) for r in plan])
     sent = np.array([float(r["goal_l_knee_y"]) for r in rows])
