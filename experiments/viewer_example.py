@@ -109,7 +109,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         build = time.perf_counter() - t0
         fate = "stays up" if sim.fall_time is None else f"falls at {sim.fall_time:.2f} s"
-        rows.append(("walk_forward_sim.html", f"the walk replayed closed loop in MuJoCo at P {SIM_P_GAIN} (exact state): {fate}",
+        what = f"the walk replayed closed loop in MuJoCo at P {SIM_P_GAIN} (exact state): {fate}"
+        rows.append(("walk_forward_sim.html", what,
                      build, *_timed_export(scene, args.out / "walk_forward_sim.html")))  # fmt: skip
     except PoppyCtrlError as e:
         print(f"viewer_example: error: {e}", file=sys.stderr)
