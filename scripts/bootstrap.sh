@@ -24,7 +24,7 @@ if ! "$PYTHON" -c 'import ensurepip, venv' >/dev/null 2>&1; then
 fi
 "$PYTHON" -m venv "$VENV"
 "$VENV/bin/python" -m pip install -q --upgrade pip
-"$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[qp,bench,dev,sim,robot]"
+"$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[qp,bench,dev,sim,robot,cluster]"
 # pypot and poppy-humanoid (pinned in constraints.txt) without their declared dependencies (see `robot`).
 "$VENV/bin/python" -m pip install -q --no-deps -c constraints.txt pypot poppy-humanoid
 # The viewer's browser tests drive Debian's headless chromium through Playwright (never `playwright install`).

@@ -22,7 +22,7 @@ from poppy_ctrl.exceptions import PoppyCtrlError
 PROG = "poppy-ctrl"
 INTERRUPTED = f"{PROG}: interrupted"
 # Sub-command modules, in the order --help lists them.
-COMMANDS = ("fk", "ik", "demo", "swing", "walk", "view", "simulate")
+COMMANDS = ("fk", "ik", "demo", "swing", "walk", "view", "simulate", "sweep")
 
 
 class OneLineParser(argparse.ArgumentParser):

@@ -18,6 +18,7 @@ KINDS = {
     "ik_targets": "poppy_ctrl.scenarios.ik_targets:load_task_file",
     "swing_grid": "poppy_ctrl.scenarios.swing_grid:load_grid",
     "walk": "poppy_ctrl.scenarios.walk:load_walk_scenario",
+    "sweep": "poppy_ctrl.scenarios.sweep:load_sweep",
 }
 
 

@@ -133,6 +133,11 @@ def load_walk_scenario(path: str | Path) -> WalkScenario:
         raise TaskFileError(f"{path}: not UTF-8 text ({e.reason} at byte {e.start})") from None
     except tomllib.TOMLDecodeError as e:
         raise TaskFileError(f"{path}: not valid TOML: {e}") from None
+    return walk_scenario_from_dict(data, path)
+
+
+def walk_scenario_from_dict(data: dict, path: str | Path) -> WalkScenario:
+    """Validate the parsed TOML ``data`` of a walk scenario (``path`` names it in errors; schema above)."""
     _table(path, "", data, TOP_KEYS)
     if data.get("kind") != KIND:
         _fail(path, "kind", f'= {data.get("kind")!r} must be "{KIND}" for a walk scenario')
