@@ -272,13 +272,14 @@ def _parameter(path, i: int, raw) -> Parameter:
 
 
 def _check_against_base(path, sweep_base: dict, base_path: Path, p: Parameter) -> None:
-    """Each grid value (and each end of a uniform range) alone in the base walk must pass the walk loader."""
+    """The smallest and the largest value alone in the base walk must pass the walk loader (its ranges are
+    intervals); a combination it refuses makes an infeasible point, not a bad file."""
     if p.name not in WALK_PARAMETERS:
         return
     from poppy_ctrl.scenarios.walk import walk_scenario_from_dict
 
     values = p.values if p.values is not None else p.uniform
-    for v in values:
+    for v in sorted({min(values), max(values)}):
         try:
             walk_scenario_from_dict(with_walk_values(sweep_base, {p.name: v}), base_path)
         except TaskFileError as e:
