@@ -211,3 +211,16 @@ def test_resume_refuses_another_sweeps_output(tmp_path):
     ResultsWriter(out, columns(s.names, ("forward",)), [], {"digest": "0123"}).close()
     with pytest.raises(Exception, match="another sweep"):
         check_output(s, out, resume=True)
+
+
+def test_restated_ranges_match_their_owners():
+    from poppy_ctrl.cli import simulate as cli_sim
+    from poppy_ctrl.scenarios import sweep as S
+    from poppy_ctrl.sim import robustness
+    from poppy_ctrl.walking.stabilizer import DCM_GAIN_MAX
+
+    assert S.SIMULATE["p_gain"] == (32.0, 1.0, cli_sim.P_GAIN_MAX)  # 32: the firmware default
+    assert S.SIMULATE["dcm_gain"] == (cli_sim.DEFAULT_DCM_GAIN, 0.0, DCM_GAIN_MAX)
+    assert S.SIMULATE["timestep"] == (cli_sim.DEFAULT_TIMESTEP, *cli_sim.TIMESTEP_RANGE)
+    assert S.SIMULATE["hold"][2] == cli_sim.MAX_HOLD
+    assert S.DIRECTIONS == robustness.DIRECTIONS

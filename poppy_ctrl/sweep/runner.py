@@ -38,7 +38,9 @@ class SchedulerUnavailable(PoppyCtrlError):
 @dataclass
 class SweepOutcome:
     """What a run did: ``total`` points, ``skipped`` (already in the output), ``done`` (this run), and
-    ``infeasible``, ``errors``, ``fell`` among the rows written in this run; wall time [s]."""
+    ``infeasible``, ``errors``, ``fell`` among the rows written in this run; ``sims`` simulations; wall time
+    [s] of the whole run, and from its start to the first and to the last row (``first_s``, ``last_s``: the
+    cluster's start-up and the first tasks' one-time costs are before the first)."""
 
     total: int
     skipped: int
@@ -48,6 +50,9 @@ class SweepOutcome:
     fell: int
     wall_s: float
     workers: int
+    sims: int = 0
+    first_s: float | None = None
+    last_s: float | None = None
 
 
 def sweep_columns(sweep: Sweep) -> dict[str, str]:
@@ -174,6 +179,10 @@ def run_sweep(
                 outcome.infeasible += row["status"] == "infeasible"
                 outcome.errors += row["status"] == "error"
                 outcome.fell += bool(row.get("fell"))
+                outcome.sims += row.get("sims") or 0
+                outcome.last_s = time.perf_counter() - t_start
+                if outcome.first_s is None:
+                    outcome.first_s = outcome.last_s
                 _tick(bar, outcome)
             submit()
     finally:

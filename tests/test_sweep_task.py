@@ -1,0 +1,94 @@
+"""One sweep point in-process: a walkable point's row, an infeasible point as a row with its reason, an error
+as a row, and the per-process caches (the model and the generator built once, reused by later points)."""
+
+from __future__ import annotations
+
+import textwrap
+
+import pytest
+
+pytest.importorskip("mujoco")
+
+from poppy_ctrl.scenarios.sweep import load_sweep
+from poppy_ctrl.sweep import task as T
+from poppy_ctrl.sweep.results import columns
+
+WALK = """
+kind = "walk"
+schema = 1
+name = "short"
+model = "real"
+[walk]
+steps = 2
+length = 0.02
+[timing]
+single = 0.4
+double = 0.2
+start = 0.4
+end = 0.4
+"""
+
+SWEEP = """
+kind = "sweep"
+schema = 1
+name = "task_test"
+base = "walk.toml"
+[[parameter]]
+name = "walk.steps"
+values = [2, 1]
+[simulate]
+loop = "closed"
+p_gain = 128
+hold = 0.2
+[pushes]
+directions = ["outward"]
+force = 5.0
+support = 1
+"""
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory):
+    d = tmp_path_factory.mktemp("task")
+    (d / "walk.toml").write_text(textwrap.dedent(WALK))
+    (d / "sweep.toml").write_text(textwrap.dedent(SWEEP))
+    return load_sweep(d / "sweep.toml")
+
+
+def task(sweep, i: int) -> T.PointTask:
+    return T.PointTask(i, sweep.point_seed(i), sweep.point(i), sweep.base, sweep.base_path, sweep.simulate,
+                       sweep.pushes)  # fmt: skip
+
+
+def test_a_walkable_point_and_the_caches(sweep):
+    T.cached_sim_model.cache_clear()
+    row = T.run_point(task(sweep, 0))
+    assert row["status"] == "ok", row["reason"]
+    assert row["generated"] is True and row["failed_checks"] == ""
+    assert row["fell"] is False and row["fall_time_s"] is None
+    assert row["push_outward_n"] == 5.0 == row["min_push_n"]
+    assert row["sims"] == 2 and row["simulation_s"] > 0 and row["generation_s"] > 0
+    assert 0 < row["peak_torque_ratio"] <= 0.7 and row["steady_speed_m_s"] > 0
+    assert set(columns(sweep.names, ("outward",))) >= set(row)  # every key is a column
+    assert T.cached_sim_model.cache_info().misses == 1
+    again = T.run_point(task(sweep, 0))
+    assert T.cached_sim_model.cache_info().hits >= 1  # the second point reused the model
+    assert {k: v for k, v in again.items() if not k.endswith("_s")} == {
+        k: v for k, v in row.items() if not k.endswith("_s")
+    }
+
+
+def test_an_infeasible_point_is_a_row_with_its_reason(sweep):
+    row = T.run_point(task(sweep, 1))  # one step: no second single support to push in
+    assert row["status"] == "infeasible"
+    assert "pushes.support = 1" in row["reason"] and "1 single supports" in row["reason"]
+    assert row["walk.steps"] == 1.0 and row["point"] == 1
+
+
+def test_an_unexpected_error_is_a_row(sweep, monkeypatch):
+    def broken(*args):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(T, "cached_generator", broken)
+    row = T.run_point(task(sweep, 0))
+    assert row["status"] == "error" and row["reason"] == "RuntimeError: boom"
