@@ -224,3 +224,16 @@ def test_restated_ranges_match_their_owners():
     assert S.SIMULATE["timestep"] == (cli_sim.DEFAULT_TIMESTEP, *cli_sim.TIMESTEP_RANGE)
     assert S.SIMULATE["hold"][2] == cli_sim.MAX_HOLD
     assert S.DIRECTIONS == robustness.DIRECTIONS
+
+
+@pytest.mark.parametrize("force", ["[10.0, 5.0]", "[]", "[5.0, 2000.0]", "'5'"])
+def test_push_forces_must_be_an_increasing_list_in_range(tmp_path, force):
+    text = SWEEP.replace('directions = ["forward"]', f'directions = ["forward"]\nforce = {force}')
+    with pytest.raises(TaskFileError, match=r"pushes\.force"):
+        load_sweep(write(tmp_path, text))
+
+
+def test_push_force_ladder(tmp_path):
+    text = SWEEP.replace('directions = ["forward"]', 'directions = ["forward"]\nforce = [5, 10.0]')
+    assert load_sweep(write(tmp_path, text)).pushes["forces"] == (5.0, 10.0)
+    assert load_sweep(write(tmp_path)).pushes["forces"] == (5.0,)

@@ -42,7 +42,7 @@ p_gain = 128
 hold = 0.2
 [pushes]
 directions = ["outward"]
-force = 5.0
+force = [5.0, 200.0]
 support = 1
 """
 
@@ -66,8 +66,8 @@ def test_a_walkable_point_and_the_caches(sweep):
     assert row["status"] == "ok", row["reason"]
     assert row["generated"] is True and row["failed_checks"] == ""
     assert row["fell"] is False and row["fall_time_s"] is None
-    assert row["push_outward_n"] == 5.0 == row["min_push_n"]
-    assert row["sims"] == 2 and row["simulation_s"] > 0 and row["generation_s"] > 0
+    assert row["push_outward_n"] == 5.0 == row["min_push_n"]  # survived 5 N, fell at 200 N
+    assert row["sims"] == 3 and row["simulation_s"] > 0 and row["generation_s"] > 0
     assert 0 < row["peak_torque_ratio"] <= 0.7 and row["steady_speed_m_s"] > 0
     assert set(columns(sweep.names, ("outward",))) >= set(row)  # every key is a column
     assert T.cached_sim_model.cache_info().misses == 1

@@ -27,9 +27,10 @@ Schema 1 (units in the comments; unknown keys are errors; the full description i
 
     [pushes]                           # optional: a push per direction at the middle of one single support
     directions = ["forward", "backward", "outward", "inward"]
-    mode = "threshold"                 # "threshold": one run per direction at `force`, pass (margin = force)
-                                       # or fail (0); "largest": poppy_ctrl.sim.robustness.largest_push
-    force = 5.0                        # [N] threshold mode, 0.5 .. 1000
+    mode = "threshold"                 # "threshold": a run per direction at each of `force`, lowest first,
+                                       # until one falls; margin = the largest force survived (0: even the
+                                       # first fell); "largest": poppy_ctrl.sim.robustness.largest_push
+    force = 5.0                        # [N] threshold mode: a force or an increasing list, 0.5 .. 1000 each
     push_max = 32.0                    # [N] largest mode: the scan's last force, 4 .. 1000
     resolution = 1.0                   # [N] largest mode: the bisection's resolution, 0.1 .. 100
     support = 1                        # which single support (0-based), 0 .. 39
@@ -49,6 +50,7 @@ it refuses makes that point an infeasible row with the loader's message); ``simu
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import math
 import tomllib
@@ -93,11 +95,12 @@ PARAMETERS = WALK_PARAMETERS + SIMULATE_PARAMETERS
 DIRECTIONS = ("forward", "backward", "outward", "inward")  # poppy_ctrl.sim.robustness.DIRECTIONS
 PUSH_MODES = ("threshold", "largest")
 PUSHES = {
-    "force": (5.0, 0.5, 1000.0),
     "push_max": (32.0, 4.0, 1000.0),
     "resolution": (1.0, 0.1, 100.0),
 }
 SUPPORT_MAX = 39
+FORCE = (5.0, 0.5, 1000.0)  # [N] threshold mode's force: default, lower, upper
+FORCES_MAX = 8  # forces in a threshold ladder
 SUMMARY = {"min_push": (5.0, 0.0, 1000.0), "max_torque_ratio": (0.7, 0.0, 10.0)}
 MAX_VALUES = 10**6  # values of one grid parameter
 MAX_SAMPLES = 10**9
@@ -367,7 +370,7 @@ def load_sweep(path: str | Path) -> Sweep:
 
     pushes = None
     if "pushes" in data:
-        pu = _table(path, "pushes", data["pushes"], set(PUSHES) | {"directions", "mode", "support"})
+        pu = _table(path, "pushes", data["pushes"], set(PUSHES) | {"directions", "mode", "support", "force"})
         dirs = pu.get("directions", list(DIRECTIONS))
         if (
             not isinstance(dirs, list)
@@ -381,7 +384,14 @@ def load_sweep(path: str | Path) -> Sweep:
             _fail(path, "pushes.mode", f"= {mode!r} must be one of {list(PUSH_MODES)}")
         pushes = {k: _number(path, f"pushes.{k}", pu.get(k, d), lo, hi) for k, (d, lo, hi) in PUSHES.items()}
         support = _integer(path, "pushes.support", pu.get("support", 1), 0, SUPPORT_MAX)
-        pushes.update(directions=tuple(dirs), mode=mode, support=support)
+        forces = pu.get("force", FORCE[0])
+        forces = forces if isinstance(forces, list) else [forces]
+        if not forces or len(forces) > FORCES_MAX:
+            _fail(path, "pushes.force", f"= {forces!r} must be a force or a list of 1 to {FORCES_MAX} forces [N]")
+        forces = [_number(path, "pushes.force", f, *FORCE[1:]) for f in forces]
+        if any(b <= a for a, b in itertools.pairwise(forces)):
+            _fail(path, "pushes.force", f"= {forces!r} must increase")
+        pushes.update(directions=tuple(dirs), mode=mode, support=support, forces=tuple(forces))
 
     su = _table(path, "summary", data.get("summary", {}), set(SUMMARY) | {"x", "y", "panel"})
     summary = {k: _number(path, f"summary.{k}", su.get(k, d), lo, hi) for k, (d, lo, hi) in SUMMARY.items()}

@@ -47,6 +47,20 @@ def fastest(rows: list[dict], min_push: float, max_torque: float) -> dict | None
     return max(ok, key=_speed, default=None)
 
 
+def _settings(sweep: Sweep) -> str:
+    swept = {n.split(".", 1)[1] for n in sweep.names if n.startswith("simulate.")}
+    return ", ".join(f"{k} {'swept' if k in swept else v}" for k, v in sweep.simulate.items())
+
+
+def _pushes(sweep: Sweep) -> str:
+    p = sweep.pushes
+    if p is None:
+        return "none"
+    what = (f"{' then '.join(f'{f:g}' for f in p['forces'])} N (pass/fail)" if p["mode"] == "threshold"
+            else f"largest survived up to {p['push_max']:g} N (resolution {p['resolution']:g} N)")  # fmt: skip
+    return f"{', '.join(p['directions'])} at single support {p['support']}, 0.1 s, {what}"
+
+
 def _fmt(v) -> str:
     if isinstance(v, float):
         return f"{v:.4g}"
@@ -75,7 +89,7 @@ def write_summary(sweep: Sweep, rows: list[dict], out: str | Path, wall_s: float
         "",
         f"{len(rows)} of {sweep.size} points: {n_ok} simulated ({n_up} stay up), "
         f"{sum(r['status'] == 'infeasible' for r in rows)} infeasible, {sum(r['status'] == 'error' for r in rows)} "
-        f"errors. Settings: {sweep.simulate}; pushes: {sweep.pushes}."
+        f"errors. Replay: {_settings(sweep)}; pushes: {_pushes(sweep)}."
         + (f" Wall time {wall_s:.0f} s." if wall_s is not None else ""),
         "",
     ]

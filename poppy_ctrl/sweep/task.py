@@ -158,8 +158,12 @@ def _run(task: PointTask, row: dict) -> None:
             elif p["mode"] == "threshold":
                 phase, t_mid = middles[support]
                 t_push = max(0.0, t_mid - PUSH_DURATION / 2)
-                push = Push(t_push, *push_vector(d, phase, float(p["force"])), PUSH_DURATION)
-                margins[d] = float(p["force"]) if simulate([push]).fall_time is None else 0.0
+                margins[d] = 0.0
+                for force in p["forces"]:  # increasing: stop at the first that falls
+                    push = Push(t_push, *push_vector(d, phase, float(force)), PUSH_DURATION)
+                    if simulate([push]).fall_time is not None:
+                        break
+                    margins[d] = float(force)
             else:
                 t1 = time.perf_counter()
                 res = largest_push(sm, walk, d, support=support, closed_loop=gains, model=model,
