@@ -232,7 +232,7 @@ def test_sigint_half_way_then_resume_gives_the_same_table(sweep_dir, reference, 
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
     assert proc.returncode == 130, err
-    assert err.strip().splitlines()[-1] == "poppy-ctrl: interrupted"
+    assert "poppy-ctrl: interrupted" in err.splitlines()  # (the local workers, interrupted too, may log after)
     partial = table(out)  # a valid Parquet file, sorted, the same rows as the CSV
     assert INTERRUPT_AT_ROWS <= len(partial) < N_POINTS
     assert [r["point"] for r in partial] == sorted(r["point"] for r in partial)

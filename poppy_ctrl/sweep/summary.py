@@ -97,6 +97,7 @@ def write_summary(sweep: Sweep, rows: list[dict], out: str | Path, wall_s: float
     if x and y:
         xs, ys = sorted({r[x] for r in rows}), sorted({r[y] for r in rows})
         fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels) + 1, 3.2), squeeze=False)
+        tables = []
         vmax = max([m for r in rows if (m := _margin(r)) is not None] or [1.0])
         for ax, pv in zip(axes[0], panels):
             grid = np.full((len(ys), len(xs)), np.nan)
@@ -112,12 +113,15 @@ def write_summary(sweep: Sweep, rows: list[dict], out: str | Path, wall_s: float
             ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs])
             ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
             ax.set_xlabel(x)
-            ax.set_ylabel(y)
+            if ax is axes[0][0]:
+                ax.set_ylabel(y)
             ax.set_title(f"{panel} = {pv:g}" if panel else "")
             for i in range(len(ys)):
                 for j in range(len(xs)):
                     if not np.isnan(grid[i, j]):
-                        ax.text(j, i, f"{grid[i, j]:g}", ha="center", va="center", color="w", fontsize=8)
+                        colour = "k" if grid[i, j] > 0.6 * vmax else "w"
+                        ax.text(j, i, f"{grid[i, j]:g}", ha="center", va="center", color=colour, fontsize=8)
+            tables.append((pv, grid))
         fig.colorbar(im, ax=axes[0].tolist(), label="min push margin [N]" if sweep.pushes else "stays up")
         map_png = out.with_name(out.stem + "_map.png")
         fig.savefig(map_png, dpi=110, bbox_inches="tight")
@@ -132,6 +136,14 @@ def write_summary(sweep: Sweep, rows: list[dict], out: str | Path, wall_s: float
             f"![robustness map]({map_png.name})",
             "",
         ]
+        for pv, grid in tables:
+            head = f"{panel} = {pv:g}: " if panel else ""
+            lines += [f"| {head}{y} \\ {x} | " + " | ".join(f"{v:g}" for v in xs) + " |",
+                      "|---|" + "---|" * len(xs)]  # fmt: skip
+            for i in reversed(range(len(ys))):
+                cells = ["" if np.isnan(m) else f"{m:g}" for m in grid[i]]
+                lines.append(f"| {ys[i]:g} | " + " | ".join(cells) + " |")
+            lines.append("")
     up = [r for r in rows if _margin(r) is not None and not r["fell"] and _speed(r) is not None]
     if up:
         pts = [(_speed(r), _margin(r)) for r in up]
