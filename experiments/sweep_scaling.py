@@ -43,35 +43,41 @@ def main() -> None:
             p.unlink(missing_ok=True)
         o = run_sweep(sweep, out, workers=n, progress=False)
         steady = (o.sims * (o.done - 1) / o.done) / (o.last_s - o.first_s) if o.done > 1 else float("nan")
-        runs.append((n, o, o.sims / o.wall_s, steady))
+        import pyarrow.parquet as pq
+
+        cpu = sum(r["cpu_s"] for r in pq.read_table(out).to_pylist()) / max(o.sims, 1)
+        runs.append((n, o, o.sims / o.wall_s, steady, cpu))
     base_wall, base_steady = runs[0][2], runs[0][3]
     print(f"sweep {sweep.name}: {sweep.size} points; LocalCluster, 1 thread per worker process")
     print("| workers | points | simulations | wall [s] | to first row [s] | sims/s (wall) | ratio | "
-          "sims/s (first -> last row) | ratio |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|---|---|")
-    for n, o, wall, steady in runs:
+          "sims/s (first -> last row) | ratio | worker CPU per sim [s] |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for n, o, wall, steady, cpu in runs:
         print(f"| {n} | {o.done} | {o.sims} | {o.wall_s:.1f} | {o.first_s:.1f} | {wall:.2f} | {wall / base_wall:.2f} | "
-              f"{steady:.2f} | {steady / base_steady:.2f} |")  # fmt: skip
+              f"{steady:.2f} | {steady / base_steady:.2f} | {cpu:.3f} |")  # fmt: skip
     if args.study is None:
         return
     import pyarrow.parquet as pq
 
     rows = [r for r in pq.read_table(args.study).to_pylist() if r["status"] == "ok"]
-    per_point = statistics.mean(r["generation_s"] + r["simulation_s"] for r in rows)
-    per_sim = statistics.mean(r["simulation_s"] / r["sims"] for r in rows)
+    wall = statistics.mean(r["generation_s"] + r["simulation_s"] for r in rows)
     sims_per_point = statistics.mean(r["sims"] for r in rows)
-    two = next((s for n, _, _, s in runs if n == 2), None)
+    cpu = statistics.mean(r["cpu_s"] for r in rows) if "cpu_s" in rows[0] else None
+    two = next((s for n, _, _, s, _ in runs if n == 2), None)
     eff = min(1.0, two / base_steady / 2) if two else 1.0
     print(
-        f"\nstudy {args.study}: {len(rows)} simulated points; per point {per_point:.2f} s of worker time (generation"
-        f" + {sims_per_point:.1f} simulations of {per_sim:.2f} s); 2-worker efficiency {eff:.2f}"
-    )
+        f"\nstudy {args.study}: {len(rows)} simulated points, {sims_per_point:.1f} simulations each; per point "
+        f"{wall:.2f} s of worker wall time" + (f", {cpu:.2f} s of worker CPU" if cpu is not None else "")
+        + f"; 2-worker parallel efficiency measured here {eff:.2f}"
+    )  # fmt: skip
+    per_point = cpu if cpu is not None else wall
     total = STUDY_POINTS * per_point
-    print(f"7-parameter study, {STUDY_POINTS} points, {total / 3600:.0f} worker-hours:")
-    print("| machines (2 cores, 2 workers each) | hours |")
-    print("|---|---|")
+    what = "CPU" if cpu is not None else "wall (this machine's load)"
+    print(f"7-parameter study, {STUDY_POINTS} points, {total / 3600:.0f} worker-hours ({what}):")
+    print("| machines (2 cores, 2 workers each) | hours, linear scaling | hours, at the efficiency measured here |")
+    print("|---|---|---|")
     for m in MACHINES:
-        print(f"| {m} | {total / (2 * m * eff) / 3600:.2f} |")
+        print(f"| {m} | {total / (2 * m) / 3600:.2f} | {total / (2 * m * eff) / 3600:.2f} |")
 
 
 if __name__ == "__main__":

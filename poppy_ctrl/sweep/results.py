@@ -13,7 +13,8 @@ Columns (SI units in the names): ``point, seed``, the parameters by name (``walk
 peak_torque_joint``, ``rms_torque_ratio_<joint>`` per joint (to stall torque, from the independent checker),
 ``fell, fall_time_s, fall_cause`` (the unpushed replay), ``steady_speed_m_s`` (simulated, see
 :func:`poppy_ctrl.sweep.task.steady_speed`), ``push_<direction>_n`` per direction and ``min_push_n`` (the
-push survived [N]), ``sims, generation_s, simulation_s``.
+push survived [N]), ``sims, generation_s, simulation_s`` (wall times inside the task) and ``cpu_s`` (the
+worker process's CPU time for the whole point: its cost on a core of its own).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from poppy_ctrl.exceptions import InvalidInput, OutputError
 from poppy_ctrl.model.params import TORSO_JOINT, leg_joint_names
 
 SNAPSHOT_EVERY = 5.0  # [s] at most this often the Parquet file is rewritten while the sweep runs
-TIMING_COLUMNS = ("generation_s", "simulation_s")  # differ between runs of the same sweep
+TIMING_COLUMNS = ("generation_s", "simulation_s", "cpu_s")  # differ between runs of the same sweep
 
 
 def joints() -> tuple[str, ...]:
@@ -52,7 +53,7 @@ def columns(parameters, directions) -> dict[str, str]:
     cols.update({f"push_{d}_n": "float" for d in directions})
     if directions:
         cols["min_push_n"] = "float"
-    cols.update(sims="int", generation_s="float", simulation_s="float")
+    cols.update(sims="int", generation_s="float", simulation_s="float", cpu_s="float")
     return cols
 
 

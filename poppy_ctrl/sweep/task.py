@@ -82,12 +82,14 @@ def steady_speed(t, phase, com, plan_com) -> float | None:
 def run_point(task: PointTask) -> dict:
     """The row of one point (columns: :func:`poppy_ctrl.sweep.results.columns`; absent keys are empty)."""
     row: dict = {"point": task.index, "seed": task.seed, **task.values, "status": "ok", "reason": ""}
+    cpu0 = time.process_time()
     try:
         _run(task, row)
     except PoppyCtrlError as e:
         row.update(status="infeasible", reason=f"{type(e).__name__}: {e}")
     except Exception as e:  # a bug in one point is reported in its row, not raised into the sweep
         row.update(status="error", reason=f"{type(e).__name__}: {e}")
+    row["cpu_s"] = time.process_time() - cpu0  # the worker process's CPU time: the cost on a free core
     return row
 
 
