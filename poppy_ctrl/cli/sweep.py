@@ -48,13 +48,10 @@ def run(args: argparse.Namespace) -> int:
     sweep = load_sweep(args.sweep)
     if sweep.size > LARGE and not args.yes:
         raise InvalidInput(f"{args.sweep} has {sweep.size:.3g} points (more than {LARGE:.0e}); give --yes to run it")
-    try:
-        import dask.distributed  # noqa: F401
-        import pyarrow  # noqa: F401
-    except ImportError as e:
-        raise InvalidInput(f"poppy-ctrl sweep needs the `cluster` extra (pip install -e '.[cluster]'): {e}") from None
+    from poppy_ctrl.sweep.runner import check_output, require_cluster_extra, run_sweep, sweep_columns
+
+    require_cluster_extra()
     from poppy_ctrl.sweep.results import read_rows
-    from poppy_ctrl.sweep.runner import check_output, run_sweep, sweep_columns
     from poppy_ctrl.sweep.summary import write_summary
 
     check_output(sweep, args.out, args.resume)  # before any cluster starts

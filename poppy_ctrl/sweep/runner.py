@@ -55,6 +55,15 @@ class SweepOutcome:
     last_s: float | None = None
 
 
+def require_cluster_extra() -> None:
+    """:class:`InvalidInput` naming the `cluster` extra if Dask or pyarrow is missing."""
+    try:
+        import dask.distributed  # noqa: F401
+        import pyarrow  # noqa: F401
+    except ImportError as e:
+        raise InvalidInput(f"poppy-ctrl sweep needs the `cluster` extra (pip install -e '.[cluster]'): {e}") from None
+
+
 def sweep_columns(sweep: Sweep) -> dict[str, str]:
     return columns(sweep.names, sweep.pushes["directions"] if sweep.pushes else ())
 
