@@ -150,11 +150,12 @@ def load_walk_scenario(path: str | Path, model: str | None = None) -> WalkScenar
         raise TaskFileError(f"{path}: not UTF-8 text ({e.reason} at byte {e.start})") from None
     except tomllib.TOMLDecodeError as e:
         raise TaskFileError(f"{path}: not valid TOML: {e}") from None
-    return walk_scenario_from_dict(data, path)
+    return walk_scenario_from_dict(data, path, model)
 
 
-def walk_scenario_from_dict(data: dict, path: str | Path) -> WalkScenario:
-    """Validate the parsed TOML ``data`` of a walk scenario (``path`` names it in errors; schema above)."""
+def walk_scenario_from_dict(data: dict, path: str | Path, model: str | None = None) -> WalkScenario:
+    """Validate the parsed TOML ``data`` of a walk scenario (``path`` names it in errors; ``model`` as in
+    :func:`load_walk_scenario`; schema above)."""
     _table(path, "", data, TOP_KEYS)
     if data.get("kind") != KIND:
         _fail(path, "kind", f'= {data.get("kind")!r} must be "{KIND}" for a walk scenario')
