@@ -237,3 +237,45 @@ def test_push_force_ladder(tmp_path):
     text = SWEEP.replace('directions = ["forward"]', 'directions = ["forward"]\nforce = [5, 10.0]')
     assert load_sweep(write(tmp_path, text)).pushes["forces"] == (5.0, 10.0)
     assert load_sweep(write(tmp_path)).pushes["forces"] == (5.0,)
+
+
+COMMAND_SWEEP = """
+kind = "sweep"
+schema = 1
+name = "command"
+[command]
+model = "real"
+vx = 0.04
+duration = 2.0
+[[parameter]]
+name = "command.vx"
+values = [0.03, 0.06]
+[[parameter]]
+name = "timing.single"
+values = [0.5]
+"""
+
+
+def test_a_velocity_command_base(tmp_path):
+    s = load_sweep(write(tmp_path, COMMAND_SWEEP))
+    assert s.command == {"vx": 0.04, "vy": 0.0, "yaw_rate_deg": 0.0, "duration": 2.0, "model": "real"}
+    assert s.size == 2 and s.base == {} and s.point(1) == {"command.vx": 0.06, "timing.single": 0.5}
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (("[command]", 'base = "walk.toml"\n[command]'), "exactly one"),  # both a walk file and a command
+        (("values = [0.03, 0.06]", "values = [0.03, 0.9]"), r"command\.vx"),  # outside the command's range
+        (('name = "timing.single"', 'name = "walk.length"'), "walk file's key"),  # a walk-file key with a command
+        (('model = "real"', 'model = "huge"'), r"command\.model"),
+    ],
+)
+def test_bad_command_bases(tmp_path, edit, message):
+    with pytest.raises(TaskFileError, match=message):
+        load_sweep(write(tmp_path, COMMAND_SWEEP.replace(*edit, 1)))
+
+
+def test_command_parameters_need_a_command_base(tmp_path):
+    with pytest.raises(TaskFileError, match=r"needs a \[command\] base"):
+        load_sweep(write(tmp_path, SWEEP.replace("walk.length", "command.vx")))

@@ -92,3 +92,29 @@ def test_an_unexpected_error_is_a_row(sweep, monkeypatch):
     monkeypatch.setattr(T, "cached_generator", broken)
     row = T.run_point(task(sweep, 0))
     assert row["status"] == "error" and row["reason"] == "RuntimeError: boom"
+
+
+def test_a_velocity_command_point(tmp_path):
+    (tmp_path / "sweep.toml").write_text(
+        textwrap.dedent("""
+        kind = "sweep"
+        schema = 1
+        name = "command"
+        [command]
+        model = "real"
+        duration = 2.0
+        [[parameter]]
+        name = "command.vx"
+        values = [0.05]
+        [simulate]
+        loop = "closed"
+        p_gain = 128
+        hold = 0.2
+        """)
+    )
+    s = load_sweep(tmp_path / "sweep.toml")
+    row = T.run_point(T.PointTask(0, s.point_seed(0), s.point(0), s.base, s.base_path, s.simulate, s.pushes,
+                                  s.command))  # fmt: skip
+    assert row["status"] == "ok", row["reason"]
+    assert row["generated"] is True and row["fell"] is False and row["sims"] == 1
+    assert row["distance_m"] > 0.05 and row["steady_speed_m_s"] > 0.01  # it walked forward

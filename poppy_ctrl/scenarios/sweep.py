@@ -6,7 +6,7 @@ Schema 1 (units in the comments; unknown keys are errors; the full description i
     schema = 1                         # required
     name = "forward_real"              # required
     description = "..."
-    base = "walk_forward_real.toml"    # required: a walk scenario file, relative to this file's folder
+    base = "walk_forward_real.toml"    # a walk scenario file, relative to this file's folder; or [command]
     samples = 0                        # random points (of the `uniform` parameters), 0 .. 10^9; default 0
     seed = 0                           # seed of the random points and of each point's task
 
@@ -16,6 +16,15 @@ Schema 1 (units in the comments; unknown keys are errors; the full description i
     # range = [0.02, 0.05]             # a grid: `count` evenly spaced values from lo to hi (count 1 .. 10^6)
     # count = 4
     # uniform = [0.02, 0.05]           # random: `samples` values drawn uniformly (with `seed`)
+
+    [command]                          # instead of base: the walk engine (poppy_ctrl.walking.engine, as
+    model = "paper"                    # poppy-ctrl walk --command) steered by one velocity from t = 0,
+    vx = 0.05                          # [m/s] forward, -0.2 .. 0.2
+    vy = 0.0                           # [m/s] leftward, -0.05 .. 0.05
+    yaw_rate_deg = 0.0                 # [deg/s], -30 .. 30
+    duration = 4.0                     # [s] of command (then stopped, on until at rest), 0.5 .. 60
+                                       # parameters: command.vx, command.vy, command.yaw_rate_deg,
+                                       # command.duration, timing.* (the engine's timing)
 
     [simulate]                         # each point's replay (poppy-ctrl simulate's options and defaults)
     loop = "closed"                    # "open" | "closed"; default "closed"
@@ -61,8 +70,8 @@ from poppy_ctrl.scenarios.kinds import TaskFileError
 
 KIND = "sweep"
 SCHEMA = 1
-TOP_KEYS = {"kind", "schema", "name", "description", "base", "samples", "seed", "parameter", "simulate", "pushes",
-            "summary"}  # fmt: skip
+TOP_KEYS = {"kind", "schema", "name", "description", "base", "command", "samples", "seed", "parameter", "simulate",
+            "pushes", "summary"}  # fmt: skip
 PARAM_KEYS = {"name", "values", "range", "count", "uniform"}
 # Parameters a sweep can vary: the walk file's keys (section.key; checked by the walk loader per point) and the
 # replay's options. Integers: walk.steps only.
@@ -91,7 +100,17 @@ SIMULATE = {
     "hold": (0.5, 0.0, 60.0),
 }
 SIMULATE_PARAMETERS = tuple(f"simulate.{k}" for k in ("p_gain", "dcm_gain"))
-PARAMETERS = WALK_PARAMETERS + SIMULATE_PARAMETERS
+# [command] key: (default, lower, upper), for a base walk made by the walk engine from a velocity command
+COMMAND = {
+    "vx": (0.05, -0.2, 0.2),
+    "vy": (0.0, -0.05, 0.05),
+    "yaw_rate_deg": (0.0, -30.0, 30.0),
+    "duration": (4.0, 0.5, 60.0),
+}
+COMMAND_PARAMETERS = tuple(f"command.{k}" for k in COMMAND)
+ENGINE_TIMING = {"single": (0.6, 0.2, 5.0), "double": (0.3, 0.05, 5.0), "start": (0.8, 0.2, 10.0),
+                 "end": (0.8, 0.2, 10.0)}  # fmt: skip  # poppy_ctrl.walking.engine.DEFAULT_TIMING; walk file ranges
+PARAMETERS = WALK_PARAMETERS + SIMULATE_PARAMETERS + COMMAND_PARAMETERS
 DIRECTIONS = ("forward", "backward", "outward", "inward")  # poppy_ctrl.sim.robustness.DIRECTIONS
 PUSH_MODES = ("threshold", "largest")
 PUSHES = {
@@ -137,6 +156,7 @@ class Sweep:
     pushes: dict | None
     summary: dict
     digest: str = field(default="")
+    command: dict | None = None  # the [command] base (model, vx, vy, yaw_rate_deg, duration), or None
 
     @property
     def grid(self) -> tuple[Parameter, ...]:
@@ -325,17 +345,31 @@ def load_sweep(path: str | Path) -> Sweep:
     description = data.get("description", "")
     if not isinstance(description, str):
         _fail(path, "description", "must be a string")
-    base_name = data.get("base")
-    if not isinstance(base_name, str) or not base_name:
-        _fail(path, "base", "is required: the base walk scenario file, relative to the sweep file's folder")
-    base_path = (path.parent / base_name).resolve()
-    from poppy_ctrl.scenarios.walk import load_walk_scenario
+    if ("base" in data) == ("command" in data):
+        _fail(path, "base", "or [command]: give exactly one of them (a walk file, or a velocity command)")
+    command = None
+    base: dict = {}
+    base_path = Path()
+    if "command" in data:
+        c = _table(path, "command", data["command"], set(COMMAND) | {"model"})
+        command = {k: _number(path, f"command.{k}", c.get(k, d), lo, hi) for k, (d, lo, hi) in COMMAND.items()}
+        from poppy_ctrl.model.params import MODELS
 
-    try:
-        load_walk_scenario(base_path)
-        base = tomllib.loads(base_path.read_text(encoding="utf-8"))
-    except TaskFileError as e:
-        _fail(path, "base", f"= {base_name!r}: {e}")
+        command["model"] = c.get("model", "paper")
+        if command["model"] not in MODELS:
+            _fail(path, "command.model", f"= {command['model']!r} must be one of {list(MODELS)}")
+    else:
+        base_name = data.get("base")
+        if not isinstance(base_name, str) or not base_name:
+            _fail(path, "base", "must name the base walk scenario file, relative to the sweep file's folder")
+        base_path = (path.parent / base_name).resolve()
+        from poppy_ctrl.scenarios.walk import load_walk_scenario
+
+        try:
+            load_walk_scenario(base_path)
+            base = tomllib.loads(base_path.read_text(encoding="utf-8"))
+        except TaskFileError as e:
+            _fail(path, "base", f"= {base_name!r}: {e}")
     samples = _integer(path, "samples", data.get("samples", 0), 0, MAX_SAMPLES)
     seed = _integer(path, "seed", data.get("seed", 0), 0, 2**63 - 1)
     raw = data.get("parameter")
@@ -402,7 +436,20 @@ def load_sweep(path: str | Path) -> Sweep:
             _fail(path, f"summary.{k}", f"= {v!r} must be one of the sweep's parameters {names}")
         summary[k] = v
     for p in params:
-        _check_against_base(path, base, base_path, p)
-    digest = hashlib.sha256(text.encode() + base_path.read_bytes()).hexdigest()[:16]
-    return Sweep(str(path), name.strip(), description, str(base_path), base, params, samples, seed, simulate, pushes,
-                 summary, digest)  # fmt: skip
+        values = p.values if p.values is not None else p.uniform
+        if command is not None:
+            section, key = p.name.split(".")
+            if p.name in COMMAND_PARAMETERS or (section == "timing" and key in ENGINE_TIMING):
+                ranges = COMMAND if section == "command" else ENGINE_TIMING
+                for v in values:
+                    _number(path, f"parameter {p.name}", v, *ranges[key][1:])
+            elif p.name not in SIMULATE_PARAMETERS:
+                _fail(path, f"parameter {p.name}", "varies a walk file's key: with [command], vary command.* or "
+                      "timing.*")  # fmt: skip
+        elif p.name in COMMAND_PARAMETERS:
+            _fail(path, f"parameter {p.name}", "needs a [command] base, not a walk file")
+        else:
+            _check_against_base(path, base, base_path, p)
+    digest = hashlib.sha256(text.encode() + (base_path.read_bytes() if command is None else b"")).hexdigest()[:16]
+    return Sweep(str(path), name.strip(), description, "" if command else str(base_path), base, params, samples,
+                 seed, simulate, pushes, summary, digest, command)  # fmt: skip

@@ -112,7 +112,8 @@ def _tasks(sweep: Sweep, done: set):
     for i, values in sweep.points():
         if point_key(values, sweep.names) in done:
             continue
-        yield PointTask(i, sweep.point_seed(i), values, sweep.base, sweep.base_path, sweep.simulate, sweep.pushes)
+        yield PointTask(i, sweep.point_seed(i), values, sweep.base, sweep.base_path, sweep.simulate, sweep.pushes,
+                        sweep.command)  # fmt: skip
 
 
 def _error_row(task: PointTask, e: BaseException) -> dict:

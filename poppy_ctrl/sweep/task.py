@@ -40,6 +40,7 @@ class PointTask:
     base_path: str
     simulate: dict
     pushes: dict | None
+    command: dict | None = None  # a velocity-command base (poppy_ctrl.walking.engine) instead of a walk file
 
 
 @functools.lru_cache(maxsize=8)
@@ -79,6 +80,20 @@ def steady_speed(t, phase, com, plan_com) -> float | None:
     return float((com[b, 0] - com[a, 0]) * u[0] + (com[b, 1] - com[a, 1]) * u[1]) / float(t[b] - t[a])
 
 
+def _engine_walk(task: PointTask):
+    """The walk engine steered by the point's velocity command (as ``poppy-ctrl walk --command``), checked."""
+    from poppy_ctrl.walking.checked import check_generated
+    from poppy_ctrl.walking.engine import DEFAULT_TIMING, WalkEngine, run_commands
+    from poppy_ctrl.walking.footsteps import Timing
+
+    c = {**task.command, **{k.split(".", 1)[1]: v for k, v in task.values.items() if k.startswith("command.")}}
+    timing = {f: getattr(DEFAULT_TIMING, f) for f in ("single", "double", "start", "end")}
+    timing.update({k.split(".", 1)[1]: v for k, v in task.values.items() if k.startswith("timing.")})
+    with WalkEngine(model=c["model"], timing=Timing(**timing)) as engine:
+        ticks = run_commands(engine, [(0.0, c["vx"], c["vy"], math.radians(c["yaw_rate_deg"]))], c["duration"])
+        return check_generated(engine.walk(ticks))
+
+
 def run_point(task: PointTask) -> dict:
     """The row of one point (columns: :func:`poppy_ctrl.sweep.results.columns`; absent keys are empty)."""
     row: dict = {"point": task.index, "seed": task.seed, **task.values, "status": "ok", "reason": ""}
@@ -98,16 +113,20 @@ def _run(task: PointTask, row: dict) -> None:
     from poppy_ctrl.scenarios.walk import walk_scenario_from_dict
     from poppy_ctrl.walking.checked import checked_walk
 
-    scenario = walk_scenario_from_dict(with_walk_values(task.base, task.values), task.base_path)
-    spec = scenario.spec
     t0 = time.perf_counter()
-    result = checked_walk(spec, scenario.stepper, generator=cached_generator(spec.model, scenario.stepper))
+    if task.command is not None:
+        result, name, stepper = _engine_walk(task), "command", "qp"
+    else:
+        scenario = walk_scenario_from_dict(with_walk_values(task.base, task.values), task.base_path)
+        name, stepper = scenario.name, scenario.stepper
+        result = checked_walk(scenario.spec, stepper, generator=cached_generator(scenario.spec.model, stepper))
+    spec = result.walk.spec
     row["generation_s"] = time.perf_counter() - t0
     report = result.report
     failed = [c.name for c in report.failed]
     row["generated"] = not failed
     row["failed_checks"] = ";".join(failed)
-    summary = result.summary(scenario.name, scenario.stepper)
+    summary = result.summary(name, stepper)
     row["duration_s"] = summary["duration_s"]
     row["distance_m"] = summary["distance_m"]
     row["plan_speed_m_s"] = summary["speed_m_s"]
