@@ -24,7 +24,9 @@ if TYPE_CHECKING:  # annotations only: the scene module is above this one (Scene
 
 ROOT = "/poppy"
 CYLINDER_TO_Z = np.array([[1.0, 0, 0, 0], [0, 0, -1.0, 0], [0, 1.0, 0, 0], [0, 0, 0, 1.0]])  # three.js y -> z
-CAMERA_POSITION = (0.7, 0.5, 0.7)  # [m] in Meshcat's y-up camera frame: in front, to the right, above
+CAMERA_DIRECTION = (0.7, 0.5, 0.7)  # Meshcat's y-up camera frame: in front, to the right, above the scene's centre
+CAMERA_FOV = math.radians(75.0)  # Meshcat's default perspective camera (vertical field of view)
+CAMERA_MARGIN = 1.15  # the framed sphere's radius is the scene's half-diagonal times this
 
 
 def _path(name: str) -> MeshcatPath:
@@ -41,7 +43,9 @@ def _material(rgba, lit: bool = True):
     return g.MeshLambertMaterial(**kw) if lit else g.MeshBasicMaterial(**kw)
 
 
-def _geometry(kind: str, size):
+def _geometry(kind: str, size, mesh: bytes | None = None):
+    if kind == "mesh":  # the STL's bytes, parsed by three.js's STLLoader (as meshcat's StlMeshGeometry.from_file)
+        return g.MeshGeometry(umsgpack.Ext(0x12, bytes(mesh)), "stl")
     if kind == "box":
         return g.Box(list(size))
     if kind == "cylinder":
@@ -72,10 +76,12 @@ def scene_commands(scene: Scene, speed: float = 1.0) -> list[dict]:
 
         raise InvalidInput(f"speed {speed!r} must be a positive finite number (1 = real time)")
     camera = MeshcatPath(("Cameras", "default", "rotated", "<object>"))
+    target, position = camera_framing(scene)
     cmds: list[dict] = [
         SetProperty("visible", False, MeshcatPath(("Axes",))).lower(),
         SetProperty("visible", bool(scene.ground), MeshcatPath(("Grid",))).lower(),
-        SetProperty("position", list(CAMERA_POSITION), camera).lower(),
+        SetTransform(target, MeshcatPath(("Cameras", "default"))).lower(),  # the orbit centre
+        SetProperty("position", position, camera).lower(),
     ]
     if scene.ground:
         lo, hi = _extent(scene)
@@ -105,7 +111,7 @@ def scene_commands(scene: Scene, speed: float = 1.0) -> list[dict]:
     fps = 1000.0  # keyframe times are in "frames": 1 frame = 1 ms of display time
     for s in scene.solids:
         path = _path(s.name)
-        cmds.append(SetObject(_geometry(s.kind, s.size), _material(s.rgba), path).lower())
+        cmds.append(SetObject(_geometry(s.kind, s.size, s.mesh), _material(s.rgba), path).lower())
         M = solid_matrices(s.kind, s.transforms)
         cmds.append(SetTransform(M[0], path).lower())
         if s.visible is not None:
@@ -132,6 +138,21 @@ def scene_commands(scene: Scene, speed: float = 1.0) -> list[dict]:
             }
         )
     return cmds
+
+
+def camera_framing(scene: Scene) -> tuple[np.ndarray, list[float]]:
+    """The camera rig's placement (4x4, world: a translation to the centre of everything drawn over the whole
+    animation) and the camera's position in it (Meshcat's y-up frame, along :data:`CAMERA_DIRECTION`) at the
+    distance where a sphere around it all (the solids' sizes included) fits the field of view."""
+    lo, hi = _extent(scene)
+    pad = max((0.5 * float(np.linalg.norm(s.size[:3])) for s in scene.solids if s.kind == "box"), default=0.0)
+    lo, hi = lo - pad, hi + pad
+    lo[2] = max(lo[2], 0.0) if scene.ground else lo[2]
+    centre = np.eye(4)
+    centre[:3, 3] = (lo + hi) / 2
+    radius = CAMERA_MARGIN * max(float(np.linalg.norm(hi - lo)) / 2, 0.05)
+    d = np.asarray(CAMERA_DIRECTION) / np.linalg.norm(CAMERA_DIRECTION)
+    return centre, [float(v) for v in d * radius / math.sin(CAMERA_FOV / 2)]
 
 
 def _extent(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
