@@ -114,6 +114,7 @@ def test_walk_values_replace_the_base_keys(tmp_path):
         (("schema = 1", "schema = 2"), "schema"),
         (('loop = "closed"', 'loop = "half"'), "simulate.loop"),
         (("p_gain = 128", "p_gain = 300"), "simulate.p_gain"),
+        (("p_gain = 128", "p_gain = 100.5"), "simulate.p_gain"),  # the register is an integer
         (('directions = ["forward"]', 'directions = ["up"]'), "pushes.directions"),
         (("[pushes]", "[pushes]\nmode = 'max'"), "pushes.mode"),
         (("[simulate]", "[simulate]\nservo = 'bam'"), "simulate.servo"),  # unknown key
@@ -219,11 +220,12 @@ def test_restated_ranges_match_their_owners():
     from poppy_ctrl.sim import robustness
     from poppy_ctrl.walking.stabilizer import DCM_GAIN_MAX
 
-    assert S.SIMULATE["p_gain"] == (32.0, 1.0, cli_sim.P_GAIN_MAX)  # 32: the firmware default
+    assert S.SIMULATE["p_gain"] == (32.0, 1.0, cli_sim.REGISTER_MAX)  # 32: the firmware default
     assert S.SIMULATE["dcm_gain"] == (cli_sim.DEFAULT_DCM_GAIN, 0.0, DCM_GAIN_MAX)
     assert S.SIMULATE["timestep"] == (cli_sim.DEFAULT_TIMESTEP, *cli_sim.TIMESTEP_RANGE)
     assert S.SIMULATE["hold"][2] == cli_sim.MAX_HOLD
     assert S.DIRECTIONS == robustness.DIRECTIONS
+    assert S.STATES == cli_sim.STATES and S.SERVO_MODELS == cli_sim.SERVO_MODELS
 
 
 @pytest.mark.parametrize("force", ["[10.0, 5.0]", "[]", "[5.0, 2000.0]", "'5'"])

@@ -28,9 +28,11 @@ Schema 1 (units in the comments; unknown keys are errors; the full description i
 
     [simulate]                         # each point's replay (poppy-ctrl simulate's options and defaults)
     loop = "closed"                    # "open" | "closed"; default "closed"
-    p_gain = 32.0                      # servo firmware P register, 1 .. 254
+    p_gain = 32                        # servo firmware P register, an integer 1 .. 254
     dcm_gain = 0.2                     # closed loop: CoM shift per DCM error [m/m], 0 .. 5
     servo_feedforward = true           # closed loop: compensate the servos' compliance
+    state = "estimated"                # closed loop: "estimated" (IMU + encoders, seeded per point) | "exact"
+    servo = "m1"                       # servo model: "m1" | "m6" (poppy-ctrl simulate --servo)
     timestep = 0.002                   # [s] physics, 0.001 .. 0.002
     hold = 0.5                         # [s] the last goal held after the walk, 0 .. 60
 
@@ -92,6 +94,8 @@ WALK_PARAMETERS = (
 )
 INTEGER_PARAMETERS = ("walk.steps",)
 LOOPS = ("open", "closed")
+STATES = ("estimated", "exact")  # restated from poppy_ctrl/cli/simulate.py (checked by a test)
+SERVO_MODELS = ("m1", "m6")  # restated from poppy_ctrl/cli/simulate.py (checked by a test)
 # [simulate] key: (default, lower, upper); the ranges are poppy-ctrl simulate's (poppy_ctrl/cli/simulate.py)
 SIMULATE = {
     "p_gain": (32.0, 1.0, 254.0),
@@ -385,7 +389,8 @@ def load_sweep(path: str | Path) -> Sweep:
     if samples and not any(p.uniform is not None for p in params):
         _fail(path, "samples", f"= {samples} needs a uniform parameter to draw")
 
-    s = _table(path, "simulate", data.get("simulate", {}), set(SIMULATE) | {"loop", "servo_feedforward"})
+    s = _table(path, "simulate", data.get("simulate", {}), set(SIMULATE) | {"loop", "servo_feedforward", "state",
+                                                                             "servo"})  # fmt: skip
     simulate = {k: _number(path, f"simulate.{k}", s.get(k, d), lo, hi) for k, (d, lo, hi) in SIMULATE.items()}
     simulate["loop"] = s.get("loop", "closed")
     if simulate["loop"] not in LOOPS:
@@ -394,13 +399,22 @@ def load_sweep(path: str | Path) -> Sweep:
     if not isinstance(ff, bool):
         _fail(path, "simulate.servo_feedforward", f"= {ff!r} must be true or false")
     simulate["servo_feedforward"] = ff
-    if simulate["loop"] == "open" and ("dcm_gain" in s or "servo_feedforward" in s or "simulate.dcm_gain" in names):
-        _fail(path, "simulate.loop", '= "open": dcm_gain and servo_feedforward apply to the closed loop only')
+    for key, choices in (("state", STATES), ("servo", SERVO_MODELS)):
+        simulate[key] = s.get(key, choices[0])
+        if simulate[key] not in choices:
+            _fail(path, f"simulate.{key}", f"= {simulate[key]!r} must be one of {list(choices)}")
+    if simulate["loop"] == "open" and ("dcm_gain" in s or "servo_feedforward" in s or "state" in s
+                                       or "simulate.dcm_gain" in names):  # fmt: skip
+        _fail(path, "simulate.loop", '= "open": dcm_gain, servo_feedforward and state apply to the closed loop only')
+    if simulate["p_gain"] != round(simulate["p_gain"]):
+        _fail(path, "simulate.p_gain", f"= {simulate['p_gain']!r} must be an integer (the firmware's register)")
     for p in params:
         if p.name in SIMULATE_PARAMETERS:
             _, lo, hi = SIMULATE[p.name.split(".")[1]]
             for v in p.values if p.values is not None else p.uniform:
                 _number(path, f"parameter {p.name}", v, lo, hi)
+                if p.name == "simulate.p_gain" and (p.values is None or v != round(v)):
+                    _fail(path, f"parameter {p.name}", f"= {v:g}: the firmware's register takes integers (a grid)")
 
     pushes = None
     if "pushes" in data:

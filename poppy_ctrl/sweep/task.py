@@ -59,11 +59,12 @@ def cached_robot(model: str):
 
 
 @functools.lru_cache(maxsize=32)
-def cached_sim_model(model: str, timestep: float, p_gain: float):
-    """The process's MuJoCo model of ``model`` at ``timestep`` [s] and firmware P gain ``p_gain``."""
+def cached_sim_model(model: str, timestep: float, p_gain: int, servo: str = "m1"):
+    """The process's MuJoCo model of ``model`` at ``timestep`` [s], firmware P register ``p_gain`` and servo
+    model ``servo``."""
     from poppy_ctrl.sim.model import default_model
 
-    return default_model(model, timestep=timestep, p_gain=p_gain)
+    return default_model(model, timestep=timestep, p_gain=p_gain, servo_model=servo)
 
 
 def steady_speed(t, phase, com, plan_com) -> float | None:
@@ -146,7 +147,7 @@ def _run(task: PointTask, row: dict) -> None:
 
     settings = {**task.simulate, **{k.split(".", 1)[1]: v for k, v in task.values.items() if k.startswith("simulate.")}}
     model = spec.model
-    sm = cached_sim_model(model, float(settings["timestep"]), float(settings["p_gain"]))
+    sm = cached_sim_model(model, float(settings["timestep"]), round(settings["p_gain"]), settings["servo"])
     walk = planned_walk(result.trajectory, cached_robot(model))
     gains = None
     if settings["loop"] == "closed":
@@ -156,7 +157,8 @@ def _run(task: PointTask, row: dict) -> None:
 
     def simulate(pushes=()):
         nonlocal sims, sim_s
-        r = replay(sm, walk, pushes=pushes, hold=hold, closed_loop=gains, model=model)
+        loop = {} if gains is None else {"state": settings["state"], "seed": task.seed}
+        r = replay(sm, walk, pushes=pushes, hold=hold, closed_loop=gains, model=model, **loop)
         sims, sim_s = sims + 1, sim_s + r.wall_time
         return r
 
@@ -188,7 +190,8 @@ def _run(task: PointTask, row: dict) -> None:
             else:
                 t1 = time.perf_counter()
                 res = largest_push(sm, walk, d, support=support, closed_loop=gains, model=model,
-                                   push_max=float(p["push_max"]), resolution=float(p["resolution"]))  # fmt: skip
+                                   push_max=float(p["push_max"]), resolution=float(p["resolution"]),
+                                   state=settings["state"])  # fmt: skip
                 sims, sim_s = sims + res.runs, sim_s + (time.perf_counter() - t1)
                 margins[d] = float(res.survived)
             row[f"push_{d}_n"] = margins[d]
