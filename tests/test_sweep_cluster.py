@@ -39,8 +39,11 @@ INTERRUPT_AT_ROWS = 6  # SIGINT the sweep once the output has this many rows
 RUN_TIMEOUT = 600.0  # [s] a whole sweep, on a loaded 2-core machine
 START_TIMEOUT = 120.0  # [s] scheduler and workers up
 EXIT_TIMEOUT = 60.0  # [s] from SIGINT to exit
-FLOAT_RTOL = 1e-9  # the same point computed in another process
-FLOAT_ATOL = 1e-12
+# The same point computed in another process, after other points: the walk generation and the replay are not
+# bit-for-bit independent of what the process ran before (seen: 2e-8 relative on a steady speed); every
+# categorical column (status, fell, failed checks, push margins' ladder rungs) must be equal.
+FLOAT_RTOL = 1e-6
+FLOAT_ATOL = 1e-9
 
 WALK = """
 kind = "walk"
