@@ -64,7 +64,7 @@ from poppy_ctrl.exceptions import PoppyCtrlError
 PROG = "poppy-ctrl"
 INTERRUPTED = f"{PROG}: interrupted"
 # Sub-command modules, in the order --help lists them.
-COMMANDS = ("fk", "ik", "demo", "swing", "walk", "view", "simulate", "play")
+COMMANDS = ("fk", "ik", "demo", "swing", "walk", "view", "simulate", "play", "sweep")
 # The optional dependencies (pyproject.toml's extras) by the top-level module a command imports from them.
 EXTRA_OF_MODULE = {
     "mujoco": "sim",
@@ -78,6 +78,9 @@ EXTRA_OF_MODULE = {
     "tornado": "robot",
     "cv2": "robot",
     "jupyterlab": "notebooks",
+    "dask": "cluster",
+    "distributed": "cluster",
+    "pyarrow": "cluster",
 }
 
 
