@@ -8,6 +8,7 @@ loaded); :func:`load_any` reads a file of any kind. Errors are :class:`TaskFileE
 from __future__ import annotations
 
 import importlib
+import math
 import tomllib
 from pathlib import Path
 
@@ -24,6 +25,31 @@ KINDS = {
 
 class TaskFileError(InvalidInput):
     """A scenario file is missing, is not TOML, or breaks the schema (the message names file and key)."""
+
+
+def fail(path, key: str, msg: str):
+    """Raise the :class:`TaskFileError` of ``key`` in the file ``path``."""
+    raise TaskFileError(f'{path}: "{key}" {msg}')
+
+
+def table(path, key: str, value, allowed: set[str]) -> dict:
+    """``value`` as a TOML table of only the ``allowed`` keys (``key``: its dotted name, "" at the top)."""
+    if not isinstance(value, dict):
+        fail(path, key, f"must be a table, got {type(value).__name__}")
+    unknown = sorted(set(value) - allowed)
+    if unknown:
+        fail(path, f"{key}.{unknown[0]}" if key else unknown[0], f"is not a known key; allowed: {sorted(allowed)}")
+    return value
+
+
+def number(path, key: str, value, lo: float, hi: float) -> float:
+    """``value`` as a finite number in [lo, hi] (a bool is not a number)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        fail(path, key, f"= {value!r} must be a number in [{lo}, {hi}]")
+    v = float(value)
+    if not (math.isfinite(v) and lo <= v <= hi):
+        fail(path, key, f"= {value!r} is outside the allowed range [{lo}, {hi}]")
+    return v
 
 
 def file_kind(path: str | Path) -> str:

@@ -69,6 +69,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from poppy_ctrl.scenarios.kinds import TaskFileError
+from poppy_ctrl.scenarios.kinds import fail as _fail
+from poppy_ctrl.scenarios.kinds import number as _number
+from poppy_ctrl.scenarios.kinds import table as _table
 
 KIND = "sweep"
 SCHEMA = 1
@@ -216,28 +219,6 @@ class Sweep:
         """The seed of point ``index``'s task (from the sweep's seed and the index; 0 .. 2^31 - 1)."""
         h = hashlib.sha256(f"{self.seed}:{index}".encode()).digest()
         return int.from_bytes(h[:4], "little") & 0x7FFFFFFF
-
-
-def _fail(path, key: str, msg: str):
-    raise TaskFileError(f'{path}: "{key}" {msg}')
-
-
-def _table(path, key: str, value, allowed: set[str]) -> dict:
-    if not isinstance(value, dict):
-        _fail(path, key, f"must be a table, got {type(value).__name__}")
-    unknown = sorted(set(value) - allowed)
-    if unknown:
-        _fail(path, f"{key}.{unknown[0]}" if key else unknown[0], f"is not a known key; allowed: {sorted(allowed)}")
-    return value
-
-
-def _number(path, key: str, value, lo: float, hi: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        _fail(path, key, f"= {value!r} must be a number in [{lo:g}, {hi:g}]")
-    v = float(value)
-    if not (math.isfinite(v) and lo <= v <= hi):
-        _fail(path, key, f"= {value!r} is outside the allowed range [{lo:g}, {hi:g}]")
-    return v
 
 
 def _integer(path, key: str, value, lo: int, hi: int) -> int:

@@ -57,6 +57,9 @@ from pathlib import Path
 
 from poppy_ctrl.model import params as P
 from poppy_ctrl.scenarios.kinds import TaskFileError
+from poppy_ctrl.scenarios.kinds import fail as _fail
+from poppy_ctrl.scenarios.kinds import number as _number
+from poppy_ctrl.scenarios.kinds import table as _table
 from poppy_ctrl.walking.footsteps import Footstep, SolePose, Timing, walk_command
 from poppy_ctrl.walking.generator import WalkSpec
 
@@ -100,28 +103,6 @@ class WalkScenario:
     description: str
     stepper: str
     spec: WalkSpec
-
-
-def _fail(path, key: str, msg: str):
-    raise TaskFileError(f'{path}: "{key}" {msg}')
-
-
-def _table(path, key: str, value, allowed: set[str]) -> dict:
-    if not isinstance(value, dict):
-        _fail(path, key, f"must be a table, got {type(value).__name__}")
-    unknown = sorted(set(value) - allowed)
-    if unknown:
-        _fail(path, f"{key}.{unknown[0]}" if key else unknown[0], f"is not a known key; allowed: {sorted(allowed)}")
-    return value
-
-
-def _number(path, key: str, value, lo: float, hi: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        _fail(path, key, f"= {value!r} must be a number in [{lo}, {hi}]")
-    v = float(value)
-    if not (math.isfinite(v) and lo <= v <= hi):
-        _fail(path, key, f"= {value!r} is outside the allowed range [{lo}, {hi}]")
-    return v
 
 
 def _choice(path, key: str, value, choices) -> str:
