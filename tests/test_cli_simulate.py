@@ -5,6 +5,7 @@ Walk files are written and read with the project's walk CSV (poppy_ctrl.walking.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import subprocess
 import sys
@@ -224,3 +225,29 @@ def test_subprocess_exit_codes_and_stderr(tmp_path, walks):
     )
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
     assert not out2.exists()
+
+
+class _Terminal(io.StringIO):
+    """A stderr that says it is a terminal."""
+
+    def isatty(self) -> bool:
+        return True
+
+
+@pytest.mark.parametrize("terminal", [True, False], ids=["terminal", "pipe"])
+def test_a_long_run_shows_its_stages_on_a_terminal_only(monkeypatch, tmp_path, walks, terminal):
+    """Long runs (inputs of PROGRESS_MIN_BYTES or more; lowered here so a short walk counts) report their stages
+    on stderr when it is a terminal, and say nothing off a terminal (a pipe, a log)."""
+    import poppy_ctrl.cli.common as common
+
+    monkeypatch.setattr(common, "PROGRESS_MIN_BYTES", 0)
+    err = _Terminal() if terminal else io.StringIO()
+    monkeypatch.setattr(sys, "stderr", err)
+    assert main(["simulate", str(walks / "stand.csv"), "--out", str(tmp_path / "sim.csv")]) == 0
+    text = err.getvalue()
+    if terminal:
+        for stage in ("simulate: reading", "MB)", "simulate: simulating 2 s (open loop)", "simulate: writing"):
+            assert stage in text, f"{stage!r} missing from the terminal's stage lines: {text!r}"
+        assert "simulate: done [" in text and text.endswith("\n"), "the last stage line ends the line"
+    else:
+        assert text == "", f"nothing on a stderr that is not a terminal: {text!r}"

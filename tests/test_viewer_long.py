@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 
 from poppy_ctrl.cli import main
-from poppy_ctrl.cli.view import MAX_FRAMES, PROGRESS_MIN_BYTES
+from poppy_ctrl.cli.common import PROGRESS_MIN_BYTES
+from poppy_ctrl.cli.view import MAX_FRAMES
 from poppy_ctrl.viewer.marching import write_marching_walk
 
 ROOT = Path(__file__).resolve().parents[1]

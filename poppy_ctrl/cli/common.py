@@ -117,3 +117,37 @@ def from_rad(values: np.ndarray, units: str) -> np.ndarray:
     import numpy as np
 
     return np.degrees(values) if units == "deg" else np.asarray(values, dtype=float)
+
+
+PROGRESS_MIN_BYTES = 5_000_000  # inputs at least this large report their stages on a terminal
+
+
+class StageProgress:
+    """Stage lines on a terminal (stderr, one line rewritten in place) while a command works on an input of at
+    least ``min_bytes``; silent otherwise (off a terminal, or for a small input)."""
+
+    def __init__(self, prog: str, path: str, min_bytes: int | None = None):
+        import os
+        import sys
+        import time
+
+        try:
+            size = os.path.getsize(path)
+        except OSError:
+            size = 0
+        self.prog, self.size, self.clock = prog, size, time.perf_counter
+        self.on = size >= (PROGRESS_MIN_BYTES if min_bytes is None else min_bytes) and sys.stderr.isatty()
+        self.t0 = self.clock()
+
+    def _line(self, text: str, end: str) -> None:
+        import sys
+
+        if self.on:
+            print(f"\r{self.prog}: {text} [{self.clock() - self.t0:.1f} s]\033[K", end=end, file=sys.stderr, flush=True)
+
+    def stage(self, what: str) -> None:
+        extra = f" ({self.size / 1e6:.0f} MB)" if what.startswith("reading") else ""
+        self._line(f"{what}{extra}...", "")
+
+    def done(self, what: str = "ready") -> None:
+        self._line(what, "\n")

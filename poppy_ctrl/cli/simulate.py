@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from poppy_ctrl.cli.common import UNITS, check_files, check_range, check_vector_ranges, parse_vector
+from poppy_ctrl.cli.common import UNITS, StageProgress, check_files, check_range, check_vector_ranges, parse_vector
 from poppy_ctrl.exceptions import InvalidInput
 
 MODELS = ("paper", "real")
@@ -207,8 +207,12 @@ def run(args: argparse.Namespace) -> int:
     from poppy_ctrl.sim.walk_csv import read_walk
 
     motor = MotorGains(p=p_gain, i=i_gain, d=d_gain, torque_limit=float(args.torque_limit))
+    progress = StageProgress("simulate", args.walk)  # a long walk's stages on a terminal
+    progress.stage("building the MuJoCo model")
     sm = default_model(args.model, timestep=args.timestep, servo_model=args.servo, gains=motor)
+    progress.stage(f"reading {args.walk}")
     walk = read_walk(args.walk, args.model, args.units)
+    progress.stage(f"simulating {walk.t[-1] - walk.t[0] + args.hold:.0f} s ({args.loop} loop)")
     result = replay(
         sm,
         walk,
@@ -221,12 +225,14 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
     )
     report = build_report(result, source=args.walk, model=args.model, sm=sm, stance=args.report is not None)
+    progress.stage(f"writing {args.out}")
     with staged_outputs([args.out, args.report, args.save_model]) as (out, report_path, model_path):
         write_sim_csv(out, result, args.units, args.model)  # every output or none
         if report_path is not None:
             write_report(report_path, report)
         if model_path is not None:
             sm.save(model_path)
+    progress.done("done")
     fell = f"FELL at {result.fall_time:.2f} s ({report['fall_cause']})" if report["fell"] else "stayed up"
     loop = "open loop" if args.loop == "open" else f"closed loop, {state} state{' with IMU' if args.imu else ''}"
     wrote = ", ".join(p for p in (args.out, args.report, args.save_model) if p is not None)

@@ -18,7 +18,7 @@ import signal
 import sys
 import time
 
-from poppy_ctrl.cli.common import UNITS, check_files, check_range
+from poppy_ctrl.cli.common import UNITS, StageProgress, check_files, check_range
 from poppy_ctrl.exceptions import InvalidInput
 from poppy_ctrl.model.params import MODELS
 
@@ -31,7 +31,6 @@ STYLES = ("boxes", "meshes")
 # so this bounds an export near 40 MB and a live scene's upload alike. Beyond it: --every N or a lower --rate.
 MAX_FRAMES = 10_000
 KB_PER_FRAME = 4.1  # [kB] the larger measured figure above (an overlay), for the refusal's size estimate
-PROGRESS_MIN_BYTES = 5_000_000  # inputs at least this large report progress on a terminal
 SPEED_RANGE = (0.01, 100.0)  # playback speed, 1 = real time
 RATE_RANGE = (0.1, 1000.0)  # [Hz] display frame rate (a file's own rate is at most its control rate)
 DISPLAY_RATE = 25.0  # [Hz] restated from poppy_ctrl.viewer.scene (Pinocchio); tests/test_cli_startup.py checks it
@@ -129,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
     if args.plan is None and args.offset != 0.0:
         raise InvalidInput("--offset places the simulated robot beside its plan; give --plan WALK.csv too")
     check_files({"trajectory": args.trajectory, "--plan": args.plan}, {"--html": args.html})
-    progress = _Progress(args.trajectory)
+    progress = StageProgress("view", args.trajectory)
     progress.stage(f"reading {args.trajectory}")
     pelvis_from_plan = args.plan is not None and _is_unmeasured_play_log(args.trajectory)
     if pelvis_from_plan:  # a play log from pypot or its dummy: joints measured, pelvis pose not
@@ -234,31 +233,6 @@ def _check_frames(args, traj, rate: float) -> None:
             f"{rate:g} Hz (up to about {n * KB_PER_FRAME / 1e3:.0f} MB of scene); at most {MAX_FRAMES} are drawn: give "
             f"--every {every} (or a lower --rate)"
         )
-
-
-class _Progress:
-    """Stage lines on a terminal (stderr) for inputs of at least :data:`PROGRESS_MIN_BYTES`; silent otherwise."""
-
-    def __init__(self, path: str):
-        import os
-
-        try:
-            big = os.path.getsize(path) >= PROGRESS_MIN_BYTES
-        except OSError:
-            big = False
-        self.on = big and sys.stderr.isatty()
-        self.t0 = time.perf_counter()
-        self.size = os.path.getsize(path) if big else 0
-
-    def stage(self, what: str) -> None:
-        if self.on:
-            extra = f" ({self.size / 1e6:.0f} MB)" if what.startswith("reading") else ""
-            print(f"\rview: {what}{extra}... [{time.perf_counter() - self.t0:.1f} s]\033[K", end="", file=sys.stderr)
-            sys.stderr.flush()
-
-    def done(self) -> None:
-        if self.on:
-            print(f"\rview: ready [{time.perf_counter() - self.t0:.1f} s]\033[K", file=sys.stderr, flush=True)
 
 
 def _is_unmeasured_play_log(path: str) -> bool:
