@@ -30,7 +30,7 @@ from poppy_ctrl.viewer import build_scene, export_html, overlay_scene, read_traj
 from poppy_ctrl.viewer.marching import write_marching_walk
 
 CHROMIUM = Path("/usr/bin/chromium")
-# FACTS.md section 3: software WebGL, and no background networking.
+# Headless Chromium: software WebGL (SwiftShader), and no background networking (the machine has no network).
 FLAGS = [
     "--no-sandbox",
     "--use-angle=swiftshader",

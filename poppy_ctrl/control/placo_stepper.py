@@ -5,7 +5,7 @@ of mass, the pelvis orientation and a joint posture. Hard constraints: joint pos
 motors' velocity limits over one tick (``|dq| <= v_max dt``, Placo's ``enable_velocity_limits``).
 The feet are soft on purpose: with 5-DOF legs (no ankle roll) two 6-D foot tasks are rank-deficient
 (rank 11 of 12), and as hard constraints they would make the QP infeasible whenever a target cannot
-be met exactly (FACTS.md section 3).
+be met exactly (measured with placo 0.10.2 on the project's model).
 
 Configurations are the Pinocchio free-flyer ones of :mod:`poppy_ctrl.control.api`; they are mapped
 in and out of Placo's state by joint name (:class:`~poppy_ctrl.ik.placo_ik.PlacoModelMap`).

@@ -108,7 +108,7 @@ UPPER_BODY_BOTTOM = PELVIS_SIZE[2] / 2  # [m] above the pelvis centre
 UPPER_BODY_TOP = ROBOT_HEIGHT - SOLE_DEPTH  # [m] above the pelvis centre
 UPPER_BODY_SIZE = (0.10, LOWER_BODY_SIZE[1], UPPER_BODY_TOP - UPPER_BODY_BOTTOM)  # ASSUMED depth
 
-# Motors at 12 V (FACTS.md section 2). Effort = stall torque, velocity = no-load speed.
+# Motors at 12 V (Robotis MX-28AT / MX-64AT datasheets). Effort = stall torque, velocity = no-load speed.
 RPM_TO_RAD_S = 2 * math.pi / 60
 
 
