@@ -29,6 +29,28 @@ def test_the_real_demo_steps_have_their_scripts():
     assert {"table4", "workspace"} <= {s.name for s in DEMO_STEPS}
 
 
+class _Parsed(Exception):
+    """Raised once a script's arguments have parsed: the test stops it before it computes anything."""
+
+
+@pytest.mark.parametrize("step", DEMO_STEPS, ids=[s.name for s in DEMO_STEPS])
+def test_every_demo_step_s_arguments_are_accepted_by_its_script(step, tmp_path, monkeypatch):
+    """``make demo`` passes each step's arguments to its script: a script that drops or renames an option must
+    fail here (argparse exits 2), not in a user's demo."""
+    import argparse
+
+    original = argparse.ArgumentParser.parse_args
+
+    def parse_then_stop(self, args=None, namespace=None):
+        original(self, args, namespace)
+        raise _Parsed
+
+    monkeypatch.setattr(argparse.ArgumentParser, "parse_args", parse_then_stop)
+    main = demo._load_main(step, experiments_dir() / step.script)
+    with pytest.raises(_Parsed):
+        main(["--out", str(tmp_path / step.name), *step.args])
+
+
 def test_demo_runs_end_to_end_on_tiny_sizes(tmp_path, monkeypatch, capsys):
     tiny = (
         DemoStep("table4", "table4.py", ("--smoke",)),

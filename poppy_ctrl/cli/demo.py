@@ -59,11 +59,12 @@ DEMO_STEPS: tuple[DemoStep, ...] = (
     DemoStep("swing_benchmark", "swing_benchmark.py", ("--smoke",)),
     DemoStep("swing_example", "swing_example.py"),  # one swing per leg: CSV + pypot Move files (~2 s)
     DemoStep("walk_example", "walk_example.py"),  # the forward walk on both models, checked, with plots (~20 s)
-    # the paper's balance question in MuJoCo: both forward walks open vs closed loop, a forward push (~1 min)
+    # the paper's balance question in MuJoCo: both forward walks closed loop on the estimated state, stance
+    # stability, 5 N pushes in 4 directions, at poppy-humanoid's stand gains and the recommended ones (~20 s)
     DemoStep(
         "balance",
         "closed_loop_benchmark.py",
-        ("--walk", "walk_forward_paper", "--walk", "walk_forward_real", "--reps", "1", "--direction", "forward"),
+        ("--walk", "walk_forward_paper", "--walk", "walk_forward_real", "--servo", "m1", "--no-min-p"),
     ),
     DemoStep("viewer_example", "viewer_example.py"),  # HTML animations: a swing, Figure 2 in 3-D, a walk (~5 s)
 )
