@@ -150,6 +150,9 @@ class ResultsWriter:
         except OSError as e:
             raise OutputError(f"cannot write {path}: {e}") from None
         self._csv = csv.writer(self._f, lineterminator="\n")
+        # A valid Parquet file from the start, and pyarrow's writer imported now: a Ctrl-C that lands inside an
+        # import ends the CLI at once (poppy_ctrl.interrupt), so no import may wait for the first snapshot.
+        self.snapshot()
 
     def append(self, row: dict) -> None:
         """Write one point's row now (the CSV line is flushed); snapshot the Parquet file when it is due."""
