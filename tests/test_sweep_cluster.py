@@ -25,6 +25,7 @@ pytest.importorskip("distributed")
 pytest.importorskip("pyarrow")
 
 import pyarrow.parquet as pq
+from sweep_fixtures import WALK
 
 from poppy_ctrl.sweep.results import TIMING_COLUMNS, csv_path
 
@@ -45,20 +46,6 @@ EXIT_TIMEOUT = 60.0  # [s] from SIGINT to exit
 FLOAT_RTOL = 1e-6
 FLOAT_ATOL = 1e-9
 
-WALK = """
-kind = "walk"
-schema = 1
-name = "short"
-model = "real"
-[walk]
-steps = 2
-length = 0.02
-[timing]
-single = 0.4
-double = 0.2
-start = 0.4
-end = 0.4
-"""
 
 SWEEP = """
 kind = "sweep"

@@ -7,6 +7,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from sweep_fixtures import WALK
 
 from poppy_ctrl.cli import main
 from poppy_ctrl.scenarios.kinds import KINDS, TaskFileError, file_kind, load_any
@@ -17,20 +18,6 @@ from poppy_ctrl.sweep.runner import check_output
 ROOT = Path(__file__).resolve().parents[1]
 TASKS = ROOT / "tasks"
 
-WALK = """
-kind = "walk"
-schema = 1
-name = "short"
-model = "real"
-[walk]
-steps = 2
-length = 0.02
-[timing]
-single = 0.4
-double = 0.2
-start = 0.4
-end = 0.4
-"""
 
 SWEEP = """
 kind = "sweep"

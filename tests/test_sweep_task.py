@@ -9,24 +9,11 @@ import pytest
 
 pytest.importorskip("mujoco")
 
+from sweep_fixtures import WALK
+
 from poppy_ctrl.scenarios.sweep import load_sweep
 from poppy_ctrl.sweep import task as T
 from poppy_ctrl.sweep.results import columns
-
-WALK = """
-kind = "walk"
-schema = 1
-name = "short"
-model = "real"
-[walk]
-steps = 2
-length = 0.02
-[timing]
-single = 0.4
-double = 0.2
-start = 0.4
-end = 0.4
-"""
 
 SWEEP = """
 kind = "sweep"
