@@ -42,6 +42,22 @@ def table(path, key: str, value, allowed: set[str]) -> dict:
     return value
 
 
+def header(path, data: dict, kind: str, schema: int, what: str) -> tuple[str, str]:
+    """Check a scenario file's ``kind``, ``schema``, ``name`` and ``description``; return (name, description).
+    ``what`` names the kind in the message ("a walk scenario", "a sweep")."""
+    if data.get("kind") != kind:
+        fail(path, "kind", f'= {data.get("kind")!r} must be "{kind}" for {what}')
+    if data.get("schema") != schema or isinstance(data.get("schema"), bool):
+        fail(path, "schema", f"= {data.get('schema')!r} must be {schema}")
+    name = data.get("name")
+    if not isinstance(name, str) or not name.strip():
+        fail(path, "name", "is required: a non-empty string")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        fail(path, "description", "must be a string")
+    return name, description
+
+
 def number(path, key: str, value, lo: float, hi: float) -> float:
     """``value`` as a finite number in [lo, hi] (a bool is not a number)."""
     if isinstance(value, bool) or not isinstance(value, int | float):

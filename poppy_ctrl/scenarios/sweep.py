@@ -70,6 +70,7 @@ from pathlib import Path
 
 from poppy_ctrl.scenarios.kinds import TaskFileError
 from poppy_ctrl.scenarios.kinds import fail as _fail
+from poppy_ctrl.scenarios.kinds import header as _header
 from poppy_ctrl.scenarios.kinds import number as _number
 from poppy_ctrl.scenarios.kinds import table as _table
 
@@ -320,16 +321,7 @@ def load_sweep(path: str | Path) -> Sweep:
     except tomllib.TOMLDecodeError as e:
         raise TaskFileError(f"{path}: not valid TOML: {e}") from None
     _table(path, "", data, TOP_KEYS)
-    if data.get("kind") != KIND:
-        _fail(path, "kind", f'= {data.get("kind")!r} must be "{KIND}" for a sweep')
-    if data.get("schema") != SCHEMA or isinstance(data.get("schema"), bool):
-        _fail(path, "schema", f"= {data.get('schema')!r} must be {SCHEMA}")
-    name = data.get("name")
-    if not isinstance(name, str) or not name.strip():
-        _fail(path, "name", "is required: a non-empty string")
-    description = data.get("description", "")
-    if not isinstance(description, str):
-        _fail(path, "description", "must be a string")
+    name, description = _header(path, data, KIND, SCHEMA, "a sweep")
     if ("base" in data) == ("command" in data):
         _fail(path, "base", "or [command]: give exactly one of them (a walk file, or a velocity command)")
     command = None

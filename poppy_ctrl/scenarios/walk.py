@@ -58,6 +58,7 @@ from pathlib import Path
 from poppy_ctrl.model import params as P
 from poppy_ctrl.scenarios.kinds import TaskFileError
 from poppy_ctrl.scenarios.kinds import fail as _fail
+from poppy_ctrl.scenarios.kinds import header as _header
 from poppy_ctrl.scenarios.kinds import number as _number
 from poppy_ctrl.scenarios.kinds import table as _table
 from poppy_ctrl.walking.footsteps import Footstep, SolePose, Timing, walk_command
@@ -140,16 +141,7 @@ def walk_scenario_from_dict(data: dict, path: str | Path, model: str | None = No
     """Validate the parsed TOML ``data`` of a walk scenario (``path`` names it in errors; ``model`` as in
     :func:`load_walk_scenario`; schema above)."""
     _table(path, "", data, TOP_KEYS)
-    if data.get("kind") != KIND:
-        _fail(path, "kind", f'= {data.get("kind")!r} must be "{KIND}" for a walk scenario')
-    if data.get("schema") != SCHEMA or isinstance(data.get("schema"), bool):
-        _fail(path, "schema", f"= {data.get('schema')!r} must be {SCHEMA}")
-    name = data.get("name")
-    if not isinstance(name, str) or not name.strip():
-        _fail(path, "name", "is required: a non-empty string")
-    description = data.get("description", "")
-    if not isinstance(description, str):
-        _fail(path, "description", "must be a string")
+    name, description = _header(path, data, KIND, SCHEMA, "a walk scenario")
     file_model = _choice(path, "model", data.get("model", "paper"), P.MODELS)
     model = file_model if model is None else model
     if model != file_model and "footsteps" in data:
