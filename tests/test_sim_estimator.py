@@ -2,7 +2,9 @@
 
 A closed-loop run of a shipped walk (exact state, P 48) logs what the robot measures (encoders quantised and
 one tick late, a BNO055-like IMU) and the truth; the estimator, run offline over the arrays, meets every bound of
-``ESTIMATOR_BOUNDS``; a corrupted stream breaks each bound in turn.
+``ESTIMATOR_BOUNDS`` (encoders only) and the tighter ``ESTIMATOR_BOUNDS_IMU`` (with the IMU); a corrupted stream
+breaks each bound in turn. A sideways push makes the stance sole roll on its edge: the encoders miss it, the IMU
+does not.
 """
 
 from __future__ import annotations
@@ -19,14 +21,16 @@ from poppy_ctrl.robot_io.interface import MotorGains, Sensors
 from poppy_ctrl.scenarios.walk import load_walk_scenario
 from poppy_ctrl.sim.estimation import (
     ESTIMATOR_BOUNDS,
+    ESTIMATOR_BOUNDS_IMU,
     check_estimator,
     estimate_stream,
     estimator_errors,
     stream_from_log,
 )
 from poppy_ctrl.sim.model import default_model
-from poppy_ctrl.sim.replay import replay
-from poppy_ctrl.sim.sensors import ImuSpec
+from poppy_ctrl.sim.replay import Push, replay
+from poppy_ctrl.sim.robustness import PUSH_DURATION, TARGET_PUSH, push_vector, single_support_middles
+from poppy_ctrl.sim.sensors import ImuSpec, SimSensors
 from poppy_ctrl.sim.walk_csv import planned_walk, walk_robot
 from poppy_ctrl.walking.checked import checked_walk
 from poppy_ctrl.walking.estimator import StateEstimator
@@ -38,32 +42,98 @@ P_GAIN = 48
 ENCODER_OFFSET = math.radians(5.0)  # [rad] mis-calibrated l_knee_y and r_hip_y encoders
 ENCODER_NOISE = math.radians(0.4)  # [rad] white noise on every encoder (a faulty bus)
 IMU_TILT_STEP = math.radians(8.0)  # [rad] the IMU's orientation jumps by this after calibration
+GYRO_OFFSET = math.radians(3.0)  # [rad/s] an extra zero-rate offset on every gyroscope axis (3x the BNO055's)
+# After the outward push the encoder-only estimate misses at least this much lateral CoM in single support
+# (14 mm measured: the sole rolls ~1.4 deg on its outer edge), the IMU's at most PUSHED_LATERAL_IMU (3.4 mm).
+PUSHED_LATERAL_UNSEEN = 0.010  # [m]
+PUSHED_LATERAL_IMU = 0.005  # [m]
+RATE_TOLERANCE = 1e-9  # [rad/s] the gyroscope's rate against the orientation change over the tick
 
 
 @pytest.fixture(scope="module")
-def run():
+def recording():
     sc = load_walk_scenario(ROOT / "tasks" / f"{WALK}.toml")
     cw = checked_walk(sc.spec)
     walk = planned_walk(cw.trajectory, cw.walk.robot)
     sm = default_model(sc.spec.model, gains=MotorGains(p=P_GAIN))
-    log: list = []
-    r = replay(
-        sm, walk, closed_loop=StabilizerGains(), model=sc.spec.model, state="exact", imu=ImuSpec(), sensor_log=log
-    )
-    assert r.fall_time is None, f"the recording run fell at {r.fall_time} s"
-    stream = stream_from_log(log, r.phase)
     robot = walk_robot(sc.spec.model)
     names = list(robot.model.names[2:])
     cols = [walk.joint_names.index(j) for j in names]
     q0 = np.concatenate([walk.base[0], walk.q[0, cols]])
-    return sm, stream, StateEstimator(robot, list(sm.joint_names), q0)
+
+    def record(pushes=()):
+        log: list = []
+        r = replay(sm, walk, pushes=pushes, closed_loop=StabilizerGains(), model=sc.spec.model, state="exact",
+                   imu=ImuSpec(), sensor_log=log)  # fmt: skip
+        assert r.fall_time is None, f"the recording run fell at {r.fall_time} s"
+        return stream_from_log(log, r.phase)
+
+    return sm, walk, record, StateEstimator(robot, list(sm.joint_names), q0)
+
+
+@pytest.fixture(scope="module")
+def run(recording):
+    sm, _, record, est = recording
+    return sm, record(), est
 
 
 @pytest.mark.parametrize("use_imu", [False, True])
 def test_estimator_meets_its_bounds_on_a_recorded_walk(run, use_imu):
     _, stream, est = run
+    bounds = ESTIMATOR_BOUNDS_IMU if use_imu else ESTIMATOR_BOUNDS
     errors = estimator_errors(stream, estimate_stream(est, stream, use_imu=use_imu))
-    assert check_estimator(errors) == [], f"imu={use_imu}: {errors} vs {ESTIMATOR_BOUNDS}"
+    assert check_estimator(errors, bounds) == [], f"imu={use_imu}: {errors} vs {bounds}"
+
+
+def test_a_sole_rolling_after_a_sideways_push_is_seen_by_the_imu_not_by_the_encoders(recording):
+    _, walk, record, est = recording
+    phase, t_mid = single_support_middles(walk)[1]
+    push = Push(t_mid - PUSH_DURATION / 2, *push_vector("outward", phase, TARGET_PUSH), PUSH_DURATION)
+    stream = record([push])
+    key = "com_lateral_single_support_max_m"
+    blind = estimator_errors(stream, estimate_stream(est, stream, use_imu=False))[key]
+    seen = estimator_errors(stream, estimate_stream(est, stream, use_imu=True))[key]
+    assert blind > PUSHED_LATERAL_UNSEEN, blind  # the encoders alone cannot see the roll
+    assert seen <= PUSHED_LATERAL_IMU, seen
+
+
+def test_a_gyroscope_offset_is_calibrated_away(run):
+    _, stream, est = run
+    offset = np.array([GYRO_OFFSET, -GYRO_OFFSET, GYRO_OFFSET])
+    errors = estimator_errors(stream, estimate_stream(est, _broken(stream, imu_rate=stream.imu_rate + offset)))
+    assert check_estimator(errors, ESTIMATOR_BOUNDS_IMU) == [], errors
+    assert np.abs(est.gyro_bias - offset).max() < GYRO_OFFSET / 2  # the sensor's own offset (<= 1 deg/s) remains
+
+
+def test_the_gyroscope_reads_the_mean_rate_over_the_tick(run):
+    """A band-limited gyroscope: its rate integrates to the pelvis's orientation change over the tick, not the
+    instantaneous rate at the read (which carries vibrations a 50 Hz read aliases)."""
+    import mujoco
+
+    from poppy_ctrl.sim.model import ROOT_JOINT
+
+    sm = run[0]
+    m = sm.model
+    d = mujoco.MjData(m)
+    root_q, root_v = sm.qpos_index(ROOT_JOINT), sm.dof_index(ROOT_JOINT)
+    d.qpos[root_q + 2] = 1.0  # in the air: no contact
+    d.qvel[root_v + 3 : root_v + 6] = [0.5, -1.0, 2.0]
+    d.qvel[[sm.dof_index(j) for j in sm.joint_names]] = 3.0  # the legs swing: the pelvis rate changes
+    qadr = np.array([sm.qpos_index(j) for j in sm.joint_names])
+    quiet = ImuSpec(gyro_noise_density=0.0, gyro_bias=0.0, tilt_noise_density=0.0, tilt_bias=0.0)
+    sensors = SimSensors(d, qadr, root_q, root_v, imu=quiet, delay=0)
+    mujoco.mj_forward(m, d)
+    sensors.read(0.0)
+    q_before = d.qpos[root_q + 3 : root_q + 7].copy()
+    for _ in range(round(0.02 / m.opt.timestep)):
+        mujoco.mj_step(m, d)
+    rate = sensors.read(0.02).imu.angular_rate
+    inv, dq, mean = np.empty(4), np.empty(4), np.empty(3)
+    mujoco.mju_negQuat(inv, q_before)
+    mujoco.mju_mulQuat(dq, inv, d.qpos[root_q + 3 : root_q + 7])
+    mujoco.mju_quat2Vel(mean, dq, 0.02)
+    assert np.abs(rate - mean).max() < RATE_TOLERANCE, (rate, mean)
+    assert np.abs(d.qvel[root_v + 3 : root_v + 6] - mean).max() > 0.05  # the instantaneous rate is another value
 
 
 def _broken(stream, **changes):

@@ -3,8 +3,8 @@
 A :class:`SensorStream` is what a robot run gives the estimator (per tick: time, encoder positions, IMU
 orientation and rate if any, the planned support phase) next to the truth (MuJoCo's CoM, CoM velocity and
 pelvis pose). :func:`estimate_stream` runs :class:`poppy_ctrl.walking.estimator.StateEstimator` over it,
-:func:`estimator_errors` measures it and :func:`check_estimator` names each bound of ``ESTIMATOR_BOUNDS`` it
-breaks. Plain arrays, so a stream can be saved (``np.savez``) and replayed offline.
+:func:`estimator_errors` measures it and :func:`check_estimator` names each bound of ``ESTIMATOR_BOUNDS`` (encoders
+only) or ``ESTIMATOR_BOUNDS_IMU`` it breaks. Plain arrays, so a stream can be saved (``np.savez``) and replayed offline.
 """
 
 from __future__ import annotations
@@ -18,12 +18,26 @@ from poppy_ctrl.exceptions import InvalidInput
 from poppy_ctrl.robot_io.interface import Imu, Sensors
 from poppy_ctrl.walking.estimator import StateEstimate, StateEstimator
 
-# Bounds the estimator meets on the shipped walks while the robot is up (tests/test_sim_estimator.py):
+# Bounds the estimator meets on a recorded shipped walk while the robot is up (tests/test_sim_estimator.py).
+# Encoders only: a stance sole rolling on its edge is invisible (the kinematics assume it flat), so the CoM's
+# lateral error in single support reaches 5-6 mm unpushed and 14-32 mm after a 5 N, 0.1 s sideways push.
 ESTIMATOR_BOUNDS = {
-    "com_xy_max_m": 0.025,  # CoM horizontal error, worst tick (a sole rocking on its edge is not seen)
+    "com_xy_max_m": 0.025,  # CoM horizontal error, worst tick
     "com_xy_rms_m": 0.006,
     "com_vel_xy_rms_mps": 0.06,  # CoM horizontal velocity error, RMS
     "tilt_max_rad": math.radians(3.0),  # pelvis z axis vs the truth's
+    "com_lateral_single_support_max_m": 0.010,  # CoM error across the pelvis heading, worst single-support tick
+}
+# With the pelvis IMU (its orientation offset and gyroscope offset calibrated, roll and pitch from it): the
+# rolling sole is seen. On the recorded walk the estimate is within 1.5 mm (0.7 mm RMS) and 0.2 deg; the
+# estimator before the IMU calibration and the band-limited gyroscope model broke these bounds (3.6 mm,
+# 2.5 mm RMS, 0.37 deg) and, with a 3 deg/s gyroscope offset, missed the lateral CoM by 15-21 mm.
+ESTIMATOR_BOUNDS_IMU = {
+    "com_xy_max_m": 0.003,
+    "com_xy_rms_m": 0.0015,
+    "com_vel_xy_rms_mps": 0.03,
+    "tilt_max_rad": math.radians(0.3),
+    "com_lateral_single_support_max_m": 0.003,
 }
 
 
@@ -95,14 +109,20 @@ def estimator_errors(stream: SensorStream, estimates: list[StateEstimate], skip:
     com = np.array([e.com for e in estimates])[sl]
     vel = np.array([e.com_velocity for e in estimates])[sl]
     base = np.array([e.base for e in estimates])[sl]
-    e_com = np.linalg.norm(com[:, :2] - stream.com[sl, :2], axis=1)
+    d_com = com[:, :2] - stream.com[sl, :2]
+    e_com = np.linalg.norm(d_com, axis=1)
     e_vel = np.linalg.norm(vel[:, :2] - stream.com_velocity[sl, :2], axis=1)
     cos = np.clip(np.sum(_z_axis(base[:, 3:]) * _z_axis(stream.base[sl, 3:]), axis=1), -1, 1)
+    x, y, z, w = (stream.base[sl, i] for i in (3, 4, 5, 6))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))  # the true pelvis heading
+    lateral = np.abs(-np.sin(yaw) * d_com[:, 0] + np.cos(yaw) * d_com[:, 1])
+    single = np.array([p in ("left", "right") for p in stream.phase[sl]], dtype=bool)
     return {
         "com_xy_max_m": float(e_com.max()),
         "com_xy_rms_m": float(math.sqrt(np.mean(e_com**2))),
         "com_vel_xy_rms_mps": float(math.sqrt(np.mean(e_vel**2))),
         "tilt_max_rad": float(np.arccos(cos).max()),
+        "com_lateral_single_support_max_m": float(lateral[single].max()) if single.any() else 0.0,
     }
 
 

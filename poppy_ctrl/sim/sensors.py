@@ -11,7 +11,12 @@ controller that reads it (:class:`poppy_ctrl.walking.stabilizer.SensorFeedback`)
   pelvis orientation tilted by a constant bias (``tilt_bias``, ASSUMED 1 deg after calibration: the
   accelerometer's zero-g offset, up to +-80 mg = 4.6 deg uncalibrated, sets it) plus white noise of the
   accelerometer's noise density (150 ug/sqrt(Hz)) over the 50 Hz sample band. Biases are drawn once per run
-  with the given seed; the same seed gives the same stream.
+  with the given seed; the same seed gives the same stream. The angular rate is the gyroscope's band-limited
+  output: the pelvis's mean body rate over the last tick (its rotation between two reads / 20 ms), not the
+  simulator's instantaneous rate, which carries contact and servo vibrations far above the 25 Hz a 50 Hz read
+  can represent and which a real gyroscope's on-chip low-pass filter removes (the BNO055's is configurable from
+  12 to 523 Hz; a boxcar over the 20 ms tick, ASSUMED here, passes about 22 Hz). Sampled instantaneously, those
+  vibrations alias into a drift of 1-2 deg per single support when the rate is integrated.
 """
 
 from __future__ import annotations
@@ -80,6 +85,8 @@ class SimSensors:
             self._gyro_sigma = imu.gyro_noise_density * band
             self._tilt_sigma = imu.tilt_noise_density * band  # [g] ~ [rad] for small tilts
         self.nj = len(self.qadr)
+        self._prev_wxyz: np.ndarray | None = None  # the pelvis orientation at the previous read (gyro band limit)
+        self._prev_t: float | None = None
 
     def read(self, t: float) -> Sensors:
         """The sensors at time ``t`` [s]: call once per tick, in order."""
@@ -95,12 +102,24 @@ class SimSensors:
                 err, np.array([tilt[0], tilt[1], 0.0]) / max(np.linalg.norm(tilt), 1e-12), float(np.linalg.norm(tilt))
             )
             o = _quat_mul(err, wxyz)  # a world-frame tilt error
-            rate = (
-                d.qvel[self.root_v + 3 : self.root_v + 6] + self._gyro_bias + self.rng.normal(0.0, self._gyro_sigma, 3)
-            )
+            rate = self._band_limited_rate(wxyz, float(t)) + self._gyro_bias + self.rng.normal(0.0, self._gyro_sigma, 3)
             imu = Imu(orientation=np.array([o[1], o[2], o[3], o[0]]), angular_rate=rate.copy())
         self._buf.append((enc, imu))
         position, imu = self._buf[0]  # the sample ``delay`` ticks ago (the first one until the buffer fills)
         return Sensors(
             t=float(t), position=np.array(position), temperature=np.full(self.nj, np.nan), voltage=math.nan, imu=imu
         )
+
+    def _band_limited_rate(self, wxyz: np.ndarray, t: float) -> np.ndarray:
+        """The pelvis's mean angular rate [rad/s] in its own frame since the previous read (the instantaneous
+        rate at the first read)."""
+        prev, t_prev = self._prev_wxyz, self._prev_t
+        self._prev_wxyz, self._prev_t = wxyz, t
+        if prev is None or t_prev is None or not t > t_prev:
+            return self.d.qvel[self.root_v + 3 : self.root_v + 6].copy()
+        inv = np.empty(4)
+        mujoco.mju_negQuat(inv, prev)
+        dq = _quat_mul(inv, wxyz)  # the rotation from the previous orientation to this one, in the body frame
+        w = np.empty(3)
+        mujoco.mju_quat2Vel(w, dq, t - t_prev)
+        return w

@@ -12,9 +12,14 @@ Method (stance-foot kinematics with a complementary filter):
 2. **Base orientation.** Without IMU: from the anchored stance sole(s) and the leg's forward kinematics,
    ``R_base = R_sole R_sole_in_base^T`` (double support: the mean of the two). With IMU: roll and pitch from a
    complementary filter of the IMU's angular rate (high frequencies) and orientation (low frequencies, time
-   constant ``tilt_time_constant``); yaw from the kinematics (the IMU's heading drifts). The IMU's roll and
-   pitch bias is calibrated over the first ``calibration_ticks`` ticks, while both soles are flat on the floor
-   (the robot standing in its first pose): the mean difference between the IMU's tilt and the kinematics'.
+   constant ``tilt_time_constant``); yaw from the kinematics (the IMU's heading drifts). Over the first
+   ``calibration_ticks`` ticks, while both soles are flat on the floor (the robot standing in its first pose,
+   where the kinematics' orientation is the truth), the IMU is calibrated against the kinematics: its
+   orientation offset as one rotation of its world frame (``R_imu R_kin^T``, averaged; a tilt bias and a heading
+   offset, whatever the pelvis's yaw) and the gyroscope's zero-rate offset (the mean of its rate minus the
+   kinematics' rate). In single support the stance sole may roll on its edge, which the kinematics cannot see
+   (it assumes the sole flat) but the IMU does: its roll and pitch then replace the kinematics', and the base
+   and CoM follow from the stance sole's position with that orientation.
 3. **Base position.** ``p_base = p_sole - R_base p_sole_in_base`` from the anchored sole(s).
 4. **CoM** by Pinocchio's centre of mass of the estimated configuration; **velocities** by differences
    between ticks, low-passed (first order, ``velocity_time_constant``), and everything advanced by the
@@ -38,9 +43,9 @@ from poppy_ctrl.robot_io.interface import Sensors
 from poppy_ctrl.walking.trajectory import FEET, PHASES, STANCE
 
 VELOCITY_TIME_CONSTANT = 0.03  # [s] low-pass of the differentiated CoM / base position
-TILT_TIME_CONSTANT = 0.5  # [s] complementary filter: below 1/(2 pi tau) Hz the IMU's orientation is trusted
+TILT_TIME_CONSTANT = 0.1  # [s] complementary filter: below 1/(2 pi tau) Hz the IMU's orientation is trusted
 DELAY_TICKS = 1  # the encoders are read one 20 ms tick late (pypot's sync loop)
-CALIBRATION_TICKS = 10  # [ticks] the IMU's tilt bias is the mean offset from the kinematics over these
+CALIBRATION_TICKS = 10  # [ticks] the IMU's orientation and rate offsets are the mean over these (both soles flat)
 
 
 @dataclass(frozen=True)
@@ -143,11 +148,21 @@ class StateEstimator:
         self._com_vel = np.zeros(3)
         self._base_vel = np.zeros(6)
         self._tilt: tuple[float, float] | None = None
-        self._bias_sum = np.zeros(2)
+        self._bias_sum = np.zeros(3)  # sum of log3(R_imu R_kin^T) over the calibration ticks
+        self._rate_sum = np.zeros(3)
+        self._rate_n = 0
         self._bias_n = 0
-        self.tilt_bias = np.zeros(2)  # [rad] IMU roll, pitch minus the kinematics', once calibrated
+        self._R_kin_prev: np.ndarray | None = None
+        self.imu_offset = np.eye(3)  # the IMU's world frame in the estimator's (R_imu = offset R_true), calibrated
+        self.gyro_bias = np.zeros(3)  # [rad/s] the gyroscope's zero-rate offset (pelvis frame), calibrated
         self._t_prev: float | None = None
         self.last_feet: dict[str, pin.SE3] = {}
+
+    @property
+    def tilt_bias(self) -> np.ndarray:
+        """[rad] (roll, pitch) of the calibrated IMU orientation offset (its tilt bias, world axes)."""
+        v = pin.log3(self.imu_offset)
+        return np.array([v[0], v[1]])
 
     def update(self, sensors: Sensors, phase: str) -> StateEstimate:
         """The state estimate from this tick's ``sensors`` and the planned ``phase`` (one of ``PHASES``)."""
@@ -201,34 +216,35 @@ class StateEstimator:
         )
 
     def _fuse_imu(self, R_kin: np.ndarray, imu, t: float) -> np.ndarray:
-        """Roll and pitch from the complementary filter of the IMU; yaw from the kinematics."""
+        """Roll and pitch from the complementary filter of the calibrated IMU; yaw from the kinematics."""
         o = np.asarray(imu.orientation, dtype=float)
         w = np.asarray(imu.angular_rate, dtype=float)
         if o.shape != (4,) or w.shape != (3,) or not (np.isfinite(o).all() and np.isfinite(w).all()):
             raise InvalidInput("IMU orientation must be a finite (4,) quaternion and its rate a finite (3,) vector")
         R_imu = pin.Quaternion(o[3], o[0], o[1], o[2]).normalized().toRotationMatrix()
-        roll_m, pitch_m, _ = _tilt_yaw(R_imu)
+        R_kin_prev, self._R_kin_prev = self._R_kin_prev, R_kin
         if self._bias_n < self.calibration_ticks:
-            if self.stance == set(FEET):  # both soles flat: the kinematics' tilt is the truth
-                kr, kp, _ = _tilt_yaw(R_kin)
-                self._bias_sum += (roll_m - kr, pitch_m - kp)
+            if self.stance == set(FEET):  # both soles flat: the kinematics' orientation is the truth
+                self._bias_sum += pin.log3(R_imu @ R_kin.T)
                 self._bias_n += 1
-                self.tilt_bias = self._bias_sum / self._bias_n
+                self.imu_offset = pin.exp3(self._bias_sum / self._bias_n)
+                if R_kin_prev is not None:  # the rate over the last tick, as the gyroscope averages it
+                    self._rate_sum += w - pin.log3(R_kin_prev.T @ R_kin) / self.dt
+                    self._rate_n += 1
+                    self.gyro_bias = self._rate_sum / self._rate_n
             if self._bias_n < self.calibration_ticks:
                 self._tilt = None
                 return R_kin
-        roll_m -= self.tilt_bias[0]
-        pitch_m -= self.tilt_bias[1]
+        roll_m, pitch_m, _ = _tilt_yaw(self.imu_offset.T @ R_imu)
+        w = w - self.gyro_bias
         if self._tilt is None:
             roll, pitch = roll_m, pitch_m
         else:
             roll, pitch = self._tilt
             # Euler-rate of roll and pitch from the body rate (small-angle safe up to the fall threshold).
-            cr, sr, cp = math.cos(roll), math.sin(roll), math.cos(pitch)
-            tp = math.tan(pitch)
+            cr, sr, tp = math.cos(roll), math.sin(roll), math.tan(pitch)
             roll_dot = w[0] + (sr * w[1] + cr * w[2]) * tp
             pitch_dot = cr * w[1] - sr * w[2]
-            del cp
             a = self._alpha_tilt
             roll = (1 - a) * (roll + roll_dot * self.dt) + a * roll_m
             pitch = (1 - a) * (pitch + pitch_dot * self.dt) + a * pitch_m
