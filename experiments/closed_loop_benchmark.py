@@ -3,6 +3,7 @@
     .venv/bin/python experiments/closed_loop_benchmark.py --out outputs/closed_loop_benchmark   # ~30 min
     .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb --smoke                # ~1 min
     .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb --walk walk_forward_real --servo m6
+    .venv/bin/python experiments/closed_loop_benchmark.py --out outputs/clb_imu --no-min-p --imu  # with the IMU
 
 For each shipped walk (tasks/walk_*.toml, generated and checked as ``poppy-ctrl walk`` does) and servo model
 (BAM's m1 and m6, ``poppy_ctrl.sim.servo``):
@@ -68,6 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--walk", action="append", metavar="NAME", help="a shipped walk (tasks/NAME.toml); repeatable")
     ap.add_argument("--servo", action="append", choices=SERVO_MODELS, help="servo model; repeatable (all)")
     ap.add_argument("--no-min-p", action="store_true", help="skip the minimum-P bisections")
+    ap.add_argument("--imu", action="store_true", help="the estimator also reads a pelvis IMU (verdicts, heat, speed)")
     args = ap.parse_args(argv)
     shipped = sorted(p.stem for p in (ROOT / "tasks").glob("walk_*.toml"))
     unknown = [w for w in args.walk or () if w not in shipped]
@@ -80,6 +82,11 @@ def main(argv: list[str] | None = None) -> int:
     directions = DIRECTIONS[:1] if args.smoke else DIRECTIONS
     lo, hi = SMOKE_BRACKET if args.smoke else (8, 254)
     closed = StabilizerGains()
+    imu = None
+    if args.imu:
+        from poppy_ctrl.sim.sensors import ImuSpec
+
+        imu = ImuSpec()
     walks = generate(names)
     stance, min_p, verdicts, heats, speed = [], [], [], [], []
     for name, (model, walk) in walks.items():
@@ -94,12 +101,12 @@ def main(argv: list[str] | None = None) -> int:
                     min_p.append([name, servo, loop, "" if res.p is None else res.p, res.runs])
             for label, gains in (("P 32 / I 4 / 70 %", STAND), ("recommended", rec)):
                 sm = default_model(model, servo_model=servo, gains=gains)
-                v = verdict(sm, walk, closed_loop=closed, model=model, directions=directions)
+                v = verdict(sm, walk, closed_loop=closed, model=model, directions=directions, imu=imu)
                 cells = [("" if d not in v.pushes else int(v.pushes[d])) for d in DIRECTIONS]
                 verdicts.append([name, servo, label, int(v.up), v.fall_time or "", v.fall_cause or "", *cells,
                                  int(v.passed)])  # fmt: skip
             for loop, cl in (("open", None), ("closed", closed)):
-                r, total, sm = timed_replay(walk, model, servo, rec, cl)
+                r, total, sm = timed_replay(walk, model, servo, rec, cl, imu=imu)
                 speed.append([name, servo, loop, float(r.t[-1]), r.wall_time, total])
                 if loop == "closed":
                     h = heat(r, {j: sm.servos[j].stall_torque for j in sm.joint_names})
@@ -111,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
                                      *[f"push_{d}" for d in DIRECTIONS], "passed"), verdicts)  # fmt: skip
     write_csv(out / "heat.csv", ("walk", "servo", "joint", "rms_tau_over_stall"), heats)
     write_csv(out / "speed.csv", ("walk", "servo", "loop", "simulated_s", "loop_wall_s", "total_wall_s"), speed)
-    text = report(names, servos, stance, min_p, verdicts, heats, speed, argv, (lo, hi))
+    text = report(names, servos, stance, min_p, verdicts, heats, speed, argv, (lo, hi), args.imu)
     with atomic_write(out / "closed_loop_benchmark.md") as f:
         f.write(text)
     print(text)
@@ -122,9 +129,10 @@ def _yes(v) -> str:
     return "" if v == "" else ("yes" if v else "no")
 
 
-def report(names, servos, stance, min_p, verdicts, heats, speed, argv, bracket) -> str:
+def report(names, servos, stance, min_p, verdicts, heats, speed, argv, bracket, imu: bool = False) -> str:
     cmd = "experiments/closed_loop_benchmark.py " + " ".join(argv or sys.argv[1:])
-    lines = ["# Walks on the robot's servos in MuJoCo (closed loop on the estimated state)", "", f"Command: `{cmd}`"]
+    state = "estimated state, encoders and pelvis IMU" if imu else "estimated state, encoders only"
+    lines = [f"# Walks on the robot's servos in MuJoCo (closed loop on the {state})", "", f"Command: `{cmd}`"]
     lines += ["", f"Closed-loop gains: {StabilizerGains()}.", ""]
     lines += ["## Stance stability: linearised growth rate of the first stance [1/s] (> 0: a mode grows)", ""]
     lines += ["| walk | " + " | ".join(f"{s} P 32 | {s} recommended" for s in servos) + " |"]
@@ -141,7 +149,7 @@ def report(names, servos, stance, min_p, verdicts, heats, speed, argv, bracket) 
             cells = [f"{r[3]}" if r[3] != "" else f"> {bracket[1]}" for s in servos for r in min_p
                      if r[0] == n and r[1] == s]  # fmt: skip
             lines.append(f"| {n} | " + " | ".join(cells) + " |")
-    lines += ["", f"## Verdict, closed loop, estimated state; pushes {TARGET_PUSH:g} N x 0.1 s at mid single support",
+    lines += ["", f"## Verdict, closed loop, {state}; pushes {TARGET_PUSH:g} N x 0.1 s at mid single support",
               ""]  # fmt: skip
     lines += ["| walk | servo | gains | up | fall | " + " | ".join(DIRECTIONS) + " | passes |"]
     lines += ["|---|---|---|---|---|" + "---|" * len(DIRECTIONS) + "---|"]

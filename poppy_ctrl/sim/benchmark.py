@@ -90,9 +90,10 @@ def heat(r: SimResult, stall: dict[str, float]) -> dict[str, float]:
     return {j: float(math.sqrt(np.mean(tau[:, i] ** 2)) / stall[j]) for i, j in enumerate(r.joint_names)}
 
 
-def timed_replay(walk: PlannedWalk, model: str, servo: str, gains, closed_loop, state: str = "estimated"):
-    """(result, total wall time [s] including the model build and the closed loop's set-up)."""
+def timed_replay(walk: PlannedWalk, model: str, servo: str, gains, closed_loop, state: str = "estimated", imu=None):
+    """(result, total wall time [s] including the model build and the closed loop's set-up); ``imu``: an
+    :class:`~poppy_ctrl.sim.sensors.ImuSpec` for the closed loop's estimator (closed loop only)."""
     t0 = time.perf_counter()
     sm = default_model(model, servo_model=servo, gains=gains)
-    r = replay(sm, walk, closed_loop=closed_loop, model=model, state=state)
+    r = replay(sm, walk, closed_loop=closed_loop, model=model, state=state, imu=imu if closed_loop else None)
     return r, time.perf_counter() - t0, sm
