@@ -132,3 +132,27 @@ def test_m6_friction_loss_is_bams_budget():
         want = _bam_friction(sm.servos[j].friction, d.qfrc_actuator[dof], ext, d.qvel[dof])
         assert m.dof_frictionloss[dof] == pytest.approx(max(want, 1e-9), rel=1e-9, abs=1e-12), j
     assert isinstance(fw, Firmware)
+
+
+def test_a_replay_on_m6_does_not_depend_on_the_run_before_it():
+    """m6 writes its friction budget into the shared MuJoCo model every step; a new run starts from the rest
+    values, forwarded (Firmware.reset), so the same replay gives the same trajectory whatever ran before it
+    on the model (before: a fall left friction losses and a solver warm start that changed the next run)."""
+    from pathlib import Path
+
+    from poppy_ctrl.scenarios.walk import load_walk_scenario
+    from poppy_ctrl.sim.replay import Push, replay
+    from poppy_ctrl.sim.walk_csv import planned_walk
+    from poppy_ctrl.walking.checked import checked_walk
+    from poppy_ctrl.walking.stabilizer import StabilizerGains
+
+    sc = load_walk_scenario(Path(__file__).resolve().parents[1] / "tasks" / "walk_in_place_paper.toml")
+    cw = checked_walk(sc.spec)
+    walk = planned_walk(cw.trajectory, cw.walk.robot)
+    sm = default_model("paper", servo_model="m6", gains=MotorGains(p=48))
+    kw = {"closed_loop": StabilizerGains(), "model": "paper", "state": "exact"}
+    first = replay(sm, walk, **kw)
+    fell = replay(sm, walk, pushes=[Push(1.0, 60.0, 0.0, 0.3)], **kw)
+    assert fell.fall_time is not None
+    again = replay(sm, walk, **kw)
+    assert np.array_equal(first.q, again.q) and np.array_equal(first.base, again.base)

@@ -95,7 +95,8 @@ class Firmware:
         m.actuator_forcelimited[:] = 1
         m.dof_damping[self.dofs] = [s.damping for s in servos]
         m.dof_armature[self.dofs] = [s.armature for s in servos]
-        m.dof_frictionloss[self.dofs] = [s.friction_static for s in servos]
+        self._static_friction = np.array([s.friction_static for s in servos])
+        m.dof_frictionloss[self.dofs] = self._static_friction
         fr = [s.friction for s in servos]
         self.load_dependent = any(f.load_dependent for f in fr)
         if self.load_dependent:
@@ -145,9 +146,14 @@ class Firmware:
         self.m.actuator_forcerange[:, 1] = self.tmax
 
     def reset(self, goal) -> None:
-        """A new run: goals ``goal`` (n,) [rad], the integrator emptied."""
+        """A new run: goals ``goal`` (n,) [rad], the integrator emptied, the joints' friction losses back at
+        their rest values and ``d`` forwarded with them. (m6 writes its friction budget into the shared model
+        every step: without this, a run's first steps saw the last run's friction and the outcome of a replay
+        depended on what was simulated before it on the same model.)"""
         self.goal[:] = goal
         self.integral[:] = 0.0
+        self.m.dof_frictionloss[self.dofs] = self._static_friction
+        mujoco.mj_forward(self.m, self.d)
 
     def set_goal(self, goal) -> None:
         self.goal[:] = goal
