@@ -185,3 +185,19 @@ def test_largest_push_refuses_bad_arguments(in_place_paper, kwargs, needle):
 def test_pushes_apply_in_single_support_only():
     with pytest.raises(InvalidInput, match="single support"):
         push_vector("forward", "double", 5.0)
+
+
+def test_stiff_servos_on_the_encoders_alone_keep_the_walk_up():
+    """At P 128 the encoder-only closed loop, its DCM gain scaled to 0.2 x 48/128, keeps walk_in_place_real up
+    (with the gain unscaled it fell at 5.3 s: the stiff robot rolls on its sole edges, unseen by the encoders)."""
+    from poppy_ctrl.robot_io.interface import MotorGains
+    from poppy_ctrl.scenarios.walk import load_walk_scenario
+    from poppy_ctrl.sim.walk_csv import planned_walk
+    from poppy_ctrl.walking.checked import checked_walk
+
+    sc = load_walk_scenario(ROOT / "tasks" / "walk_in_place_real.toml")
+    cw = checked_walk(sc.spec)
+    walk = planned_walk(cw.trajectory, cw.walk.robot)
+    sm = default_model("real", gains=MotorGains(p=128))
+    r = replay(sm, walk, closed_loop=StabilizerGains(), model="real", state="estimated")
+    assert r.fall_time is None, r.fall_time

@@ -198,3 +198,52 @@ def test_bad_plan_shapes_and_period_are_refused(plan):
         WalkStabilizer(robot, names, phase, q[:-1], com, DT)
     with pytest.raises(InvalidInput, match="tick period"):
         WalkStabilizer(robot, names, phase, q, com, 0.0)
+
+
+class _FixedEstimator:
+    """An estimator stub: always the same CoM state (the plan's at tick k plus an offset)."""
+
+    def __init__(self, com, vel):
+        self.com, self.vel = com, vel
+
+    def reset(self):
+        pass
+
+    def update(self, sensors, phase):
+        from poppy_ctrl.walking.estimator import StateEstimate
+
+        return StateEstimate(t=sensors.t, base=np.zeros(7), base_velocity=np.zeros(6), com=self.com,
+                             com_velocity=self.vel)  # fmt: skip
+
+
+@pytest.mark.parametrize("p_register", [32, 48, 128])
+def test_on_the_encoders_alone_the_dcm_gain_falls_as_the_servos_stiffen(plan, p_register):
+    """SensorFeedback scales the proportional DCM gain by min(1, DCM_REFERENCE_P / P) on a tick without an IMU
+    reading (stiff servos carry out the correction of an estimate blind to the sole's roll); with one, not."""
+    from poppy_ctrl.robot_io.interface import Imu, Sensors
+    from poppy_ctrl.walking.stabilizer import DCM_REFERENCE_P, SensorFeedback
+
+    _, robot, phase, q, com = plan
+    k = len(q) // 2
+    offset = np.array([0.01, -0.004, 0.0])
+    gains = StabilizerGains(dcm=0.5, servo_feedforward=False, dcm_integral=0.0)
+    n = len(robot.model.names[2:])
+    enc = Sensors(t=0.0, position=np.zeros(n), temperature=np.zeros(n), voltage=12.0)
+    imu = Sensors(t=0.0, position=np.zeros(n), temperature=np.zeros(n), voltage=12.0,
+                  imu=Imu(orientation=np.array([0.0, 0.0, 0.0, 1.0]), angular_rate=np.zeros(3)))  # fmt: skip
+    vel = _plan_velocity(com)
+    for sensors, scale in ((enc, min(1.0, DCM_REFERENCE_P / p_register)), (imu, 1.0)):
+        fb = SensorFeedback(_stabilizer(plan, gains), _FixedEstimator(com[k] + offset, vel[k]), phase, p_register)
+        fb.goal(k, sensors)
+        np.testing.assert_allclose(fb.stabilizer.last_com_shift, -0.5 * scale * offset[:2], atol=1e-12)
+
+
+def test_bad_p_register_and_dcm_scale_are_refused(plan):
+    from poppy_ctrl.walking.stabilizer import SensorFeedback
+
+    _, _, phase, _, com = plan
+    st = _stabilizer(plan)
+    with pytest.raises(InvalidInput, match="p_register"):
+        SensorFeedback(st, _FixedEstimator(com[0], com[0]), phase, p_register=0)
+    with pytest.raises(InvalidInput, match="dcm_scale"):
+        st.goal(0, com[0], np.zeros(3), dcm_scale=1.5)

@@ -29,6 +29,7 @@ import numpy as np
 
 from poppy_ctrl import arguments as arg
 from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.model.params import TORSO_JOINT
 from poppy_ctrl.robot_io.interface import Sensors
 from poppy_ctrl.sim.model import FLOOR, ROOT_JOINT, SimModel
 from poppy_ctrl.sim.sensors import ImuSpec, SimSensors
@@ -412,7 +413,8 @@ def closed_loop_controller(
     if state == "exact":
         return ExactFeedback(stabilizer)
     estimator = StateEstimator(walk_robot(model), list(sm.joint_names), stabilizer.q_plan0, dt=goal_period)
-    return SensorFeedback(stabilizer, estimator, phase)
+    p_legs = float(np.median([sm.gains[j].p for j in sm.joint_names if j != TORSO_JOINT]))
+    return SensorFeedback(stabilizer, estimator, phase, p_register=max(p_legs, 1.0))
 
 
 def control_tick(k: int, controller: SensorFeedback, sensors: Sensors) -> np.ndarray:

@@ -44,6 +44,12 @@ from poppy_ctrl.model import params as P
 from poppy_ctrl.walking.trajectory import FEET, PHASES
 
 GRAVITY = 9.81  # [m/s^2]
+# The default DCM gain was tuned with the servos at this P register (pypot Kp 6). On the encoders alone the
+# estimate misses the stance sole rolling on its edge, and the stiffer the servos the more of a correction they
+# carry out and the more rigidly the robot rolls: the loop then drives that unseen roll. With encoders only,
+# SensorFeedback scales the proportional DCM gain by min(1, DCM_REFERENCE_P / P): measured on the fifteen shipped
+# walks (m1, unpushed), P 128 keeps 13 up with 0.2 x 48/128 (0.075) and none with 0.2; P 96 keeps 12 with 0.1.
+DCM_REFERENCE_P = 48
 DCM_GAIN_MAX = 5.0  # [m/m] beyond this the loop is unstable on every shipped walk (0.5 already falls)
 DCM_INTEGRAL_MAX = 20.0  # [1/s]
 
@@ -188,16 +194,18 @@ class WalkStabilizer:
     def __len__(self) -> int:
         return len(self.q_goal_plan)
 
-    def goal(self, k: int, com: np.ndarray, com_vel: np.ndarray) -> np.ndarray:
+    def goal(self, k: int, com: np.ndarray, com_vel: np.ndarray, dcm_scale: float = 1.0) -> np.ndarray:
         """The joint goals (n,) [rad] for tick ``k`` from the measured CoM (3,) [m] and CoM velocity (3,) [m/s]
-        (world frame), in ``joint_names`` order."""
+        (world frame), in ``joint_names`` order; ``dcm_scale`` in [0, 1] multiplies the proportional DCM gain."""
         k = min(max(int(k), 0), len(self) - 1)
         g = self.gains
         com, com_vel = np.asarray(com, float), np.asarray(com_vel, float)
         if com.shape != (3,) or com_vel.shape != (3,) or not (np.isfinite(com).all() and np.isfinite(com_vel).all()):
             raise InvalidInput(f"measured CoM {com} and CoM velocity {com_vel} must be finite 3-vectors")
+        if not (isinstance(dcm_scale, (int, float)) and 0.0 <= dcm_scale <= 1.0):
+            raise InvalidInput(f"dcm_scale {dcm_scale!r} must be a number in [0, 1]")
         err = com[:2] + com_vel[:2] / self.omega - self.dcm_plan[k]
-        dc = -g.dcm * err
+        dc = -g.dcm * dcm_scale * err
         if g.dcm_integral > 0:
             h = self.heading[k]
             self.dcm_error_integral += h * float(h @ err) * self.dt  # the sagittal part only
@@ -224,13 +232,18 @@ class SensorFeedback:
 
     ``goal(k, sensors)`` takes the tick's :class:`poppy_ctrl.robot_io.interface.Sensors` (encoders, IMU if
     any) and returns the joint goals; the estimator uses the stabiliser's planned support phase of tick ``k``.
+    ``p_register``: the servos' P register (the legs'); on a tick without IMU reading the proportional DCM gain
+    is scaled by ``min(1, DCM_REFERENCE_P / p_register)`` (see ``DCM_REFERENCE_P``); None: no scaling.
     The same object runs in the simulator and on the robot (no vendor library).
     """
 
-    def __init__(self, stabilizer: WalkStabilizer, estimator, phase):
+    def __init__(self, stabilizer: WalkStabilizer, estimator, phase, p_register: float | None = None):
         if len(phase) != len(stabilizer):
             raise InvalidInput(f"{len(phase)} phases for a plan of {len(stabilizer)} ticks")
+        if p_register is not None and not (isinstance(p_register, (int, float)) and 0 < p_register <= 254):
+            raise InvalidInput(f"p_register {p_register!r} must be a number in (0, 254]")
         self.stabilizer, self.estimator, self.phase = stabilizer, estimator, list(phase)
+        self.encoder_only_scale = 1.0 if p_register is None else min(1.0, DCM_REFERENCE_P / float(p_register))
         self.last_estimate = None
 
     def reset(self) -> None:
@@ -242,7 +255,8 @@ class SensorFeedback:
         k = min(max(int(k), 0), len(self.phase) - 1)
         est = self.estimator.update(sensors, self.phase[k])
         self.last_estimate = est
-        return self.stabilizer.goal(k, est.com, est.com_velocity)
+        scale = 1.0 if sensors.imu is not None else self.encoder_only_scale
+        return self.stabilizer.goal(k, est.com, est.com_velocity, dcm_scale=scale)
 
 
 class ExactFeedback:
