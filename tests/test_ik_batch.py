@@ -11,6 +11,7 @@ from poppy_ctrl.kinematics.robot import RobotModel
 
 SUCCESS_TOL = 1e-5  # [m]
 LIMIT_TOL = 1e-9  # [rad]
+NEAREST_MEDIAN_MAX = 0.02  # [m] median distance of the nearest table pose's tip (measured: 8 mm)
 
 
 @pytest.fixture(scope="module")
@@ -94,3 +95,62 @@ def test_one_start_per_target(leg):
         assert np.array_equal(b.q[i], r.q) and b.iterations[i] == r.iterations
     with pytest.raises(InvalidInput, match="one per target"):
         s.solve_batch(targets, q0=q0s[:5])
+
+
+def test_nearest_start_is_an_in_limit_table_pose_near_each_target(leg):
+    s = make_solver("qp", leg)
+    targets = fk_targets(leg, 500, seed=31)
+    q0 = s.nearest_start(targets)
+    assert q0.shape == (500, leg.n)
+    assert np.all(q0 >= leg.lower) and np.all(q0 <= leg.upper)
+    tips = np.array([leg.fk(q) for q in q0])
+    d = np.linalg.norm(tips - targets, axis=1)
+    zero = np.linalg.norm(leg.fk(leg.neutral()) - targets, axis=1)
+    assert np.median(d) < NEAREST_MEDIAN_MAX and np.all(d <= zero + 1e-12), "nearer than the zero pose"
+    assert np.array_equal(q0, make_solver("qp", leg).nearest_start(targets)), "a fixed, seeded table"
+    assert make_solver("qp", leg).nearest_start(np.zeros((0, 3))).shape == (0, leg.n)
+
+
+@pytest.mark.parametrize("options", [{}, {"compiled": False, "backend": "daqp_direct"}])
+def test_batch_from_the_nearest_start_equals_serial_from_it(leg, options):
+    s = make_solver("qp", leg, **options)
+    targets = np.vstack([fk_targets(leg, 200 if not options else 15, seed=32), [[0.0, 0.0, -3.0], [1e6, 0, 0]]])
+    b = s.solve_batch(targets, q0="nearest")
+    q0 = s.nearest_start(targets)
+    for i, t in enumerate(targets):
+        r = s.solve(t, q0[i])
+        assert np.array_equal(b.q[i], r.q), f"target {i}"
+        assert (b.converged[i], b.iterations[i], b.restarts[i]) == (r.converged, r.iterations, r.restarts)
+    assert b.converged[:-2].all() and not b.converged[-2:].any()
+
+
+def test_nearest_start_keeps_the_quality_with_fewer_iterations(leg):
+    s = make_solver("qp", leg)
+    targets = fk_targets(leg, 3000, seed=33)
+    near, zero = s.solve_batch(targets, q0="nearest"), s.solve_batch(targets)
+    err = np.linalg.norm(np.array([leg.fk(q) for q in near.q]) - targets, axis=1)
+    assert np.all(err <= SUCCESS_TOL) and near.converged.all()
+    assert np.all(near.q >= leg.lower - LIMIT_TOL) and np.all(near.q <= leg.upper + LIMIT_TOL)
+    assert near.iterations.mean() < 0.6 * zero.iterations.mean()
+    assert np.mean(near.restarts > 0) < np.mean(zero.restarts > 0)
+
+
+def test_nearest_start_for_a_solver_without_a_vectorised_batch(leg):
+    s = make_solver("jacobian", leg, max_iter=300)
+    targets = fk_targets(leg, 5, seed=34)
+    b = s.solve_batch(targets, q0="nearest")
+    for i, q in enumerate(s.nearest_start(targets)):
+        assert np.array_equal(b.q[i], s.solve(targets[i], q).q)
+
+
+def test_a_bad_row_of_starts_is_named(leg):
+    s = make_solver("qp", leg)
+    q0s = np.zeros((3, leg.n))
+    q0s[1, 2] = leg.upper[2] + 0.1
+    with pytest.raises(InvalidInput, match="outside the joint limits"):
+        s.solve_batch(np.zeros((3, 3)), q0=q0s)
+    q0s[1, 2] = np.nan
+    with pytest.raises(InvalidInput, match="NaN"):
+        s.solve_batch(np.zeros((3, 3)), q0=q0s)
+    with pytest.raises(InvalidInput):
+        s.solve_batch(np.zeros((3, 3)), q0="middle")

@@ -108,3 +108,21 @@ def test_random_legs_batch_equals_serial(legs):
             r = ik.solve(t)
             assert np.array_equal(b.q[i], r.q) and b.converged[i] == r.converged, f"leg {k}, target {i}"
             assert b.iterations[i] == r.iterations and b.restarts[i] == r.restarts, f"leg {k}, target {i}"
+
+
+def test_random_legs_batch_from_the_nearest_start(legs):
+    """q0="nearest" (a table pose per target) on every random leg: >= 99.9 % at 1e-5 m by Pinocchio's FK, every
+    result inside the limits, and each target what the serial solve gives from that start (on a few)."""
+    reached = total = 0
+    for k, chain in enumerate(legs):
+        ik = make_solver("qp", chain)
+        targets = np.array([chain.fk(q) for q in chain.random_q(np.random.default_rng(200 + k), N_TARGETS)])
+        b = ik.solve_batch(targets, q0="nearest")
+        err = np.linalg.norm(np.array([chain.fk(q) for q in b.q]) - targets, axis=1)
+        reached += int(np.sum(err <= SUCCESS_TOL))
+        total += len(targets)
+        assert np.all(b.q >= chain.lower - LIMIT_TOL) and np.all(b.q <= chain.upper + LIMIT_TOL)
+        q0 = ik.nearest_start(targets[:10])
+        for i in range(10):
+            assert np.array_equal(b.q[i], ik.solve(targets[i], q0[i]).q), f"leg {k}, target {i}"
+    assert reached >= MIN_SUCCESS * total, f"reached {reached} of {total}"

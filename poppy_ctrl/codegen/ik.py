@@ -36,7 +36,8 @@ from poppy_ctrl.codegen import cholesky_solve
 from poppy_ctrl.exceptions import ModelLoadError
 
 STEPS = 8  # LM iterations per call of the serial function (median solve: 6)
-BATCH_STEPS = 8  # LM iterations per call of the batch function (finished targets leave between calls)
+BATCH_STEPS = 4  # LM iterations per call of the batch function (finished targets leave between calls; 8 -> 4:
+# 261k -> 320k targets/s per CPU second from the q0="nearest" start, 2.5 iterations on average; 3: the same)
 BATCH = 128  # targets per call of the mapped batch function
 PASSES = 3  # active-set passes on the joint box after the unconstrained step
 RUNNING, CONVERGED, AT_LIMIT, STALLED = 0.0, 1.0, 2.0, 3.0

@@ -25,6 +25,11 @@ MAX_TARGET = 1e100  # [m] largest target coordinate accepted (beyond, distances 
 # the result (never converged) has the honest distance to the real target.
 FAR_FACTOR = 4.0
 FAR_MARGIN = 0.01  # [m]
+# The q0="nearest" start table: 16,384 configurations (1 MB with their k-d tree), 8 mm from a reachable target
+# (median, Poppy's leg); measured on 20,000 FK targets: mean iterations 6.8 -> 2.5, targets restarting 11 % -> 0.7 %
+# (4096: 2.7 and 1 %; 65,536: 2.3 and 0.4 % for a 60 ms build and slower queries).
+START_TABLE = 16_384
+START_TABLE_SEED = 20_261_220
 
 
 @dataclass(frozen=True)
@@ -235,6 +240,7 @@ class IKSolver(ABC):
         self._neutral.flags.writeable = False  # the default start is shared by every solve: never mutated
         centre, radius = chain.reach()
         self._far_centre, self._far_radius = centre, FAR_FACTOR * radius + FAR_MARGIN
+        self._start_table = None  # (configurations, k-d tree of their tips), built by nearest_start
 
     def _proxy(self, target: np.ndarray) -> np.ndarray:
         """``target`` itself, or for a far target the point toward it at the far radius (see FAR_FACTOR)."""
@@ -294,26 +300,50 @@ class IKSolver(ABC):
             )
         return self.chain.clamp(q0)
 
-    def _check_q0s(self, q0, count: int) -> np.ndarray:
-        """Start configurations (count, n): one ``q0`` (n,) for all, or one per target (count, n)."""
+    def _check_q0s(self, q0, count: int, targets: np.ndarray | None = None) -> np.ndarray:
+        """Start configurations (count, n): one ``q0`` (n,) for all, one per target (count, n), or
+        ``"nearest"``: :meth:`nearest_start` of ``targets``."""
+        if isinstance(q0, str) and q0 == "nearest" and targets is not None:
+            return self.nearest_start(targets)
         arr = None if q0 is None or isinstance(q0, str) else np.asarray(q0, dtype=float)
         if arr is None or arr.ndim != 2:
             return np.broadcast_to(self._check_q0(q0), (count, self.chain.n))  # a view: no (count, n) copy
         if arr.shape != (count, self.chain.n):
             raise InvalidInput(f"q0 has shape {arr.shape}; give one start ({self.chain.n},) or one per target "
                                f"({count}, {self.chain.n})")  # fmt: skip
-        return np.array([self._check_q0(q) for q in arr]).reshape(count, self.chain.n)
+        # Vectorised _check_q0 (a Python loop over the rows cost more than solving them): the first bad row
+        # gets _check_q0's message.
+        lo, hi = self.chain.lower - LIMIT_TOL, self.chain.upper + LIMIT_TOL
+        bad = ~((arr >= lo) & (arr <= hi)).all(axis=1)  # NaN fails too
+        if bad.any():
+            self._check_q0(arr[int(np.flatnonzero(bad)[0])])  # raises
+        return np.clip(arr, self.chain.lower, self.chain.upper)
+
+    def nearest_start(self, targets) -> np.ndarray:
+        """Per target (N, 3) [m, base frame], the configuration (N, n) of a fixed table of
+        :data:`START_TABLE` seeded in-limit configurations whose tip is nearest it (a k-d tree on the table's
+        tips): the start ``q0="nearest"`` of :meth:`solve_batch` (a few millimetres from most reachable
+        targets, so a local solve needs two or three iterations instead of six from the zero pose)."""
+        targets = check_targets(targets)
+        if self._start_table is None:
+            from scipy.spatial import cKDTree
+
+            qs = self.chain.random_q(np.random.default_rng(START_TABLE_SEED), START_TABLE)
+            tips = np.array([self.chain.fk(q) for q in qs]).reshape(-1, 3)
+            self._start_table = qs, cKDTree(tips)
+        qs, tree = self._start_table
+        return qs[tree.query(targets)[1]] if len(targets) else np.empty((0, self.chain.n))
 
     def solve_batch(self, targets, q0=None) -> BatchResult:
         """Solve every row of ``targets`` (N, 3) [m, base frame] from ``q0``: the zero pose (default), one start
-        (n,) for all, or one start per target (N, n).
+        (n,) for all, one start per target (N, n), or ``"nearest"`` (each target from :meth:`nearest_start`).
 
         Each target gets what :meth:`solve` would give it (the same guarantees: every configuration within
         the limits, ``converged`` iff within ``tol``). This generic version calls :meth:`solve` per target;
         solvers with a vectorised path override it.
         """
         targets = check_targets(targets)
-        q0s = self._check_q0s(q0, len(targets))
+        q0s = self._check_q0s(q0, len(targets), targets)
         out = _BatchArrays(len(targets), self.chain.n)
         for i, t in enumerate(targets):
             out.put(i, self.solve(t, q0s[i]))

@@ -431,7 +431,8 @@ class QPSolver(IKSolver):
         is bounded by the chunk, plus the (N, n) result), with the restarts of :meth:`solve` (the middle of
         the ranges, then the pool's configurations nearest the target first) as long as no restart-ending
         rule can apply (fewer local solves than ``agree``); a target still unsolved then (and a far target)
-        is solved by :meth:`solve` itself. Each target gets what :meth:`solve` gives it.
+        is solved by :meth:`solve` itself. Each target gets what :meth:`solve` gives it (from its own start:
+        with ``q0="nearest"``, :meth:`nearest_start`'s, found chunk by chunk).
         """
         if self.compiled is None:
             return super().solve_batch(targets, q0)
@@ -439,7 +440,8 @@ class QPSolver(IKSolver):
 
         chunk = check_positive("chunk", chunk, integer=True)
         targets = check_targets(targets)
-        q0s = self._check_q0s(q0, len(targets))
+        nearest = isinstance(q0, str) and q0 == "nearest"  # per chunk below: no (N, n) array of starts
+        q0s = None if nearest else self._check_q0s(q0, len(targets))
         n, N = self.chain.n, len(targets)
         out = _BatchArrays(N, n)
         base = np.array([self.tol * self.tol, 0.0, self.damping])
@@ -449,9 +451,10 @@ class QPSolver(IKSolver):
             t0 = time.perf_counter()
             T = targets[start : start + chunk]
             m = len(T)
+            q0c = self.nearest_start(T) if nearest else q0s[start : start + m]
             near = np.linalg.norm(T - self._far_centre, axis=1) <= self._far_radius
             X = np.repeat(x0[None, :], m, axis=0)  # states, one row per target
-            X[:, :n] = q0s[start : start + m]
+            X[:, :n] = q0c
             P = np.repeat(base[None, :], m, axis=0)
             tips = np.empty((m, 3))
             used = np.zeros(m)  # evaluations spent (the max_iter budget)
@@ -459,7 +462,7 @@ class QPSolver(IKSolver):
             restarts = np.zeros(m, dtype=np.int64)
             done = np.zeros(m, dtype=bool)
             todo = np.flatnonzero(near)
-            orders: dict[int, np.ndarray] = {}
+            orders: dict[int, np.ndarray] = {}  # the pool's order per target, from its first pooled restart
             P[:, 1] = min(self.local_max_iter, self.max_iter)
             while todo.size:
                 active = todo
@@ -478,14 +481,17 @@ class QPSolver(IKSolver):
                 # A restart as solve() makes it; other ends (no budget, restart rules) are left to solve().
                 again = ~conv & (restarts[todo] < self.max_restarts) & (left > 0) & (restarts[todo] + 1 < self.agree)
                 todo = todo[again]
-                for i in todo.tolist():
-                    r = int(restarts[i])
-                    if r == 0:
-                        seed = self.middle
-                        orders[i] = np.argsort(np.sum((self.seed_tips - T[i]) ** 2, axis=1), kind="stable")
-                    else:
-                        seed = self.seed_pool[orders[i][r - 1]]
-                    X[i, :n] = seed
+                # Restart r = 0 from the middle of the ranges, r >= 1 from the pool's r-th configuration nearest
+                # the target (solve's order: a stable sort of the squared distances), for all targets at once.
+                first = todo[restarts[todo] == 0]
+                X[first, :n] = self.middle
+                pooled = todo[restarts[todo] == 1].tolist()
+                for k in range(0, len(pooled), 1024):  # bounded temporaries: (1024, pool, 3)
+                    new = pooled[k : k + 1024]
+                    d2 = np.sum((self.seed_tips[None, :, :] - T[new, None, :]) ** 2, axis=2)
+                    orders.update(zip(new, np.argsort(d2, axis=1, kind="stable")))
+                for i in todo[restarts[todo] > 0].tolist():
+                    X[i, :n] = self.seed_pool[orders[i][restarts[i] - 1]]
                 X[todo, n:] = x0[n:]
                 P[todo, 1] = np.minimum(self.local_max_iter, self.max_iter - used[todo])
                 restarts[todo] += 1
@@ -499,7 +505,7 @@ class QPSolver(IKSolver):
             share = (time.perf_counter() - t0) / m
             out.time_s[sl] = share
             for i in np.flatnonzero(~out.converged[sl]):
-                r = self.solve(T[i], q0s[start + i])
+                r = self.solve(T[i], q0c[i])
                 out.put(start + int(i), r)
                 out.time_s[start + int(i)] = r.time_s + share
         return out.result(self)
