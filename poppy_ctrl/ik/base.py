@@ -197,6 +197,14 @@ class PathRecorder:
         self.qs.append(q.copy())
         self.tips.append(tip.copy())
 
+    def add_owned(self, q: np.ndarray, tip: np.ndarray) -> None:
+        """:meth:`add` for arrays the caller hands over (never written again): kept without a copy."""
+        for lo, v, hi in zip(self._lo, q.tolist(), self._hi):
+            if not lo <= v <= hi:
+                self.add(q, tip)  # raises
+        self.qs.append(q)
+        self.tips.append(tip)
+
     def add_many(self, qs: np.ndarray, tips: np.ndarray) -> None:
         """:meth:`add` for several iterates at once: ``qs`` (m, n), ``tips`` (m, 3)."""
         if self._lo_a is None:
@@ -238,6 +246,7 @@ class IKSolver(ABC):
         self._bounds = limit_bounds(chain)
         self._neutral = chain.neutral()
         self._neutral.flags.writeable = False  # the default start is shared by every solve: never mutated
+        self._neutral_tip = chain.fk(self._neutral)
         centre, radius = chain.reach()
         self._far_centre, self._far_radius = centre, FAR_FACTOR * radius + FAR_MARGIN
         self._start_table = None  # (configurations, k-d tree of their tips), built by nearest_start
@@ -254,7 +263,8 @@ class IKSolver(ABC):
         target = check_target(target)
         q0 = self._check_q0(q0)
         t0 = time.perf_counter()
-        rec = PathRecorder(self.chain, q0, self.chain.fk(q0), self._bounds)
+        tip0 = self._neutral_tip if q0 is self._neutral else self.chain.fk(q0)
+        rec = PathRecorder(self.chain, q0, tip0, self._bounds)
         goal = self._proxy(target)
         status, restarts, extra = self._solve(goal, q0, rec)
         if goal is not target:

@@ -97,8 +97,17 @@ def limit_box(
         lb = np.empty(state.nv)
     if ub is None:
         ub = np.empty(state.nv)
-    lb.fill(-np.inf)
-    ub.fill(np.inf)
-    for limit in limits:
-        limit.tighten(state, lb, ub, dt)
+    rest = limits
+    if limits and type(limits[0]) is ConfigurationLimit and state.joints_are_tangent:
+        # The first limit on the unbounded box is the box itself (max(-inf, x) = x): written, not intersected.
+        q = state.joint_q()
+        np.subtract(state.joint_lower, q, out=lb)
+        np.subtract(state.joint_upper, q, out=ub)
+        rest = limits[1:]
+    else:
+        lb.fill(-np.inf)
+        ub.fill(np.inf)
+    for limit in rest:
+        if dt is not None or type(limit) is not VelocityLimit:  # a velocity limit acts only with a period
+            limit.tighten(state, lb, ub, dt)
     return lb, ub

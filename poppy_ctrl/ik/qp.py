@@ -85,7 +85,10 @@ class IKProblemBuilder:
         self.nv = nv
         self.limits = default_limits() if limits is None else list(limits)
         self.problem = QPProblem(np.eye(nv), np.zeros(nv), lb=np.zeros(nv), ub=np.zeros(nv))
-        self._eye = np.eye(nv)
+        self._diag = np.einsum("ii->i", self.problem.P)  # a writeable view of P's diagonal
+        self._stack_dims: tuple | None = None  # the stacked tasks' sizes of the buffers below
+        self._stack: tuple = ()
+        self._slices: list[slice] = []
 
     def linearise(self, state: KinematicState, tasks, scales=None) -> tuple[np.ndarray, np.ndarray, float, list]:
         """Weighted task model at the state's configuration.
@@ -98,23 +101,38 @@ class IKProblemBuilder:
             w = tasks[0].weight
             Jw = J.T * w
             return Jw @ J, Jw @ e, float(e @ (w * e)), [e]
-        residuals, jacobians, weights = [], [], []
-        for k, task in enumerate(tasks):
-            e, J = task.compute(state)
-            residuals.append(e)
-            jacobians.append(J)
-            weights.append(task.weight if scales is None else task.weight * scales[k])
         if not tasks:
-            return np.zeros((self.nv, self.nv)), np.zeros(self.nv), 0.0, residuals
-        # One stacked product instead of one per task: fewer (small, overhead-bound) numpy calls.
-        e, J, w = np.concatenate(residuals), np.vstack(jacobians), np.concatenate(weights)
-        Jw = J.T * w
+            return np.zeros((self.nv, self.nv)), np.zeros(self.nv), 0.0, []
+        # One stacked product instead of one per task: fewer (small, overhead-bound) numpy calls. The stack
+        # is written into buffers kept while the tasks' sizes stay (the values np.concatenate/np.vstack gave).
+        dims = tuple(t.dim for t in tasks)
+        if dims != self._stack_dims:
+            m = sum(dims)
+            # Jw is F-ordered, as J.T * w makes it (the layout decides the matrix products' rounding).
+            self._stack = np.empty(m), np.empty((m, self.nv)), np.empty(m), np.empty((m, self.nv)).T
+            ends = np.cumsum(dims).tolist()
+            self._slices = [slice(a, b) for a, b in zip([0, *ends[:-1]], ends)]
+            self._stack_dims = dims
+        e, J, w, Jw = self._stack
+        residuals = []
+        for k, (task, sl) in enumerate(zip(tasks, self._slices)):
+            ek, Jk = task.compute(state)
+            residuals.append(ek)
+            e[sl] = ek
+            J[sl] = Jk
+            if scales is None:
+                w[sl] = task.weight
+            else:
+                np.multiply(task.weight, scales[k], out=w[sl])
+        np.multiply(J.T, w, out=Jw)
         return Jw @ J, Jw @ e, float(e @ (w * e)), residuals
 
     def fill(self, state: KinematicState, H: np.ndarray, g: np.ndarray, damping: float, dt: float | None) -> QPProblem:
         """Write ``H + damping I``, ``g`` and the limit box at the state's configuration into the problem."""
         p = self.problem
-        np.add(H, damping * self._eye, out=p.P)
+        P = p.P
+        P[...] = H
+        self._diag += damping  # H + damping I (off the diagonal, H + 0 = H: the same numbers)
         p.q[:] = g
         limit_box(state, self.limits, dt, p.lb, p.ub)
         return p
@@ -230,6 +248,7 @@ class QPSolver(IKSolver):
         )
         self.seed_tips = np.array([chain.fk(q) for q in self.seed_pool]).reshape(-1, 3)
         self.middle = 0.5 * (chain.lower + chain.upper)
+        self._middle_tip = chain.fk(self.middle)  # the restarts' tips: the middle's, and seed_tips for the pool
         self.compiled = None  # poppy_ctrl.ik.compiled.CompiledIK when the compiled iteration is used
         why_not = [
             why
@@ -288,7 +307,7 @@ class QPSolver(IKSolver):
             if local >= local_max:
                 return "stalled", p_err2
             # Marquardt-style: the LM damping is relative to the largest curvature of the task model.
-            problem = builder.fill(st, H, g, damping + mu_rel * max(H.diagonal().max(), 1e-12), dt)
+            problem = builder.fill(st, H, g, damping + mu_rel * max(*H.diagonal().tolist(), 1e-12), dt)
             budget[0] -= 1
             local += 1
             try:
@@ -308,7 +327,7 @@ class QPSolver(IKSolver):
             np.maximum(q_new, lower, out=q_new)  # removes the backend's <= 1e-9 box noise
             np.minimum(q_new, upper, out=q_new)
             step = q_new - q
-            predicted = -((g + g + H @ step) @ step)  # decrease of the linear model's cost
+            predicted = float(-((g + g + H @ step) @ step))  # decrease of the linear model's cost
             st.update(q_new)
             H_new, g_new, cost_new, res = builder.linearise(st, tasks, scales)
             actual = cost - cost_new
@@ -320,7 +339,7 @@ class QPSolver(IKSolver):
                 q, H, g, cost = q_new, H_new, g_new, cost_new
                 p_err2 = float(res[0] @ res[0])
                 tip = res[0] + target
-                rec.add(q, tip)
+                rec.add_owned(q, tip)  # q_new and tip are new arrays, never written again
                 if p_err2 < best[0]:
                     best[:] = [p_err2, q, tip]
                 if small and p_err2 > tol2:
@@ -528,12 +547,11 @@ class QPSolver(IKSolver):
                 status = "best_confirmed"  # several seeds end at the same distance: likely the closest point
                 break
             if restarts == 0:
-                seed = self.middle
+                seed, tip = self.middle, self._middle_tip
                 order = np.argsort(np.sum((self.seed_tips - target) ** 2, axis=1), kind="stable")
             else:
-                seed = self.seed_pool[order[restarts - 1]]
+                seed, tip = self.seed_pool[order[restarts - 1]], self.seed_tips[order[restarts - 1]]
             restarts += 1
-            tip = self.chain.fk(seed)
             rec.add(seed, tip)  # a jump between in-limit configurations
             if float((tip - target) @ (tip - target)) < best[0]:
                 best[:] = [float((tip - target) @ (tip - target)), seed, tip]

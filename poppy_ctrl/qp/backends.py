@@ -233,6 +233,7 @@ class DaqpBackend(QPBackend):
         self._daqp = daqp
         self.settings = settings
         self._dims: tuple | None = None
+        self._box_n = -1  # the box-only workspace's size (see _solve_box)
 
     def _workspace(self, problem: QPProblem):
         dims = (problem.n, problem.n_in, problem.n_eq)
@@ -245,7 +246,43 @@ class DaqpBackend(QPBackend):
             self._A = np.zeros((m_in + m_eq, n))
             self._dims = dims
 
+    def _solve_box(self, problem: QPProblem) -> QPSolution:
+        """A box-only QP (every IK iteration): the problem's own arrays passed to DAQP (it does not write
+        its inputs), no constraint matrix, and the box check written for the box (the checks of
+        :meth:`QPBackend._checked`, fewer small NumPy calls: this adapter's overhead was half the call)."""
+        n = problem.P.shape[0]
+        if self._box_n != n:
+            self._box_sense = np.zeros(n, dtype=np.intc)
+            self._box_A = np.zeros((0, n))
+            self._box_n = n
+        lb, ub = problem.lb, problem.ub
+        t0 = time.perf_counter()
+        try:
+            x, _, flag, info = self._daqp.solve(problem.P, problem.q, self._box_A, ub, lb, self._box_sense,
+                                                **self.settings)  # fmt: skip
+        except Exception as e:
+            msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise SolverFailed(f"QP backend {self.name} failed: {msg}", type(e).__name__) from e
+        elapsed = time.perf_counter() - t0
+        if flag != 1 and flag != 2:  # DAQP_SOLVED; every other flag, known or not, is a failure
+            status = daqp_status(flag)
+            raise SolverFailed(f"QP backend {self.name} did not solve the QP: {status} (DAQP exitflag {flag})", status)
+        if type(x) is not np.ndarray or x.shape != (n,):
+            return self._checked(problem, x, daqp_status(flag), int(info.get("iterations", -1)), elapsed)
+        # Plain floats: on a handful of variables several times cheaper than NumPy reductions; NaN fails.
+        violation, tol = 0.0, self.feasibility_tol
+        for lo, v, up in zip(lb.tolist(), x.tolist(), ub.tolist()):
+            if not (lo - tol <= v <= up + tol):
+                return self._checked(problem, x, daqp_status(flag), int(info.get("iterations", -1)), elapsed)
+            if lo - v > violation:
+                violation = lo - v
+            elif v - up > violation:
+                violation = v - up
+        return QPSolution(x, "solved", DAQP_EXITFLAGS[flag], info["iterations"], elapsed, violation)
+
     def solve(self, problem: QPProblem, x0: np.ndarray | None = None) -> QPSolution:
+        if problem.G is None and problem.A is None and problem.lb is not None and problem.ub is not None:
+            return self._solve_box(problem)
         self._workspace(problem)
         n, m_in, _ = self._dims
         # DAQP's layout: the first n rows of the bounds are simple bounds on x, then the rows of A.

@@ -26,8 +26,8 @@ class PositionTask(FrameTaskMixin, Task):
         self.target = check_vector(f"PositionTask({self.frame}) target", target, 3)
 
     def compute(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
-        fid = self.frame_index(state)
-        return state.position(fid) - self.target, state.jacobian(fid)[:3]
+        p, J = state.position_and_jacobian(self.frame_index(state))
+        return p - self.target, J
 
     def error(self, state: KinematicState) -> np.ndarray:
         return state.position(self.frame_index(state)) - self.target

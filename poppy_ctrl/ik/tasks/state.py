@@ -108,6 +108,10 @@ class KinematicState(ABC):
         """Frame Jacobian, shape (6, nv): (linear velocity of its origin, angular velocity),
         both in reference-frame axes."""
 
+    def position_and_jacobian(self, frame_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """(:meth:`position` (3,), the linear rows of :meth:`jacobian` (3, nv)): the same numbers, one query."""
+        return self.position(frame_id), self.jacobian(frame_id)[:3]
+
     def jacobian_local(self, frame_id: int) -> np.ndarray:
         """Frame Jacobian (6, nv) in the frame's own axes."""
         R, _ = self.placement(frame_id)
@@ -185,6 +189,14 @@ class ChainState(KinematicState):
         if self._base_identity:
             return J
         return np.vstack((self._Rb_T @ J[:3], self._Rb_T @ J[3:]))
+
+    def position_and_jacobian(self, frame_id):
+        # One frame update for both (the position task's every iteration): the numbers of position/jacobian.
+        t = pin.updateFramePlacement(self.model, self.data, frame_id).translation
+        J = pin.getFrameJacobian(self.model, self.data, frame_id, pin.LOCAL_WORLD_ALIGNED)[:3, self._v_idx]
+        if self._base_identity:
+            return t, J
+        return self._Rb_T @ (t - self._pb), self._Rb_T @ J
 
     def _compute_com(self):
         if not self._com_valid:
