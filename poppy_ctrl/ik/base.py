@@ -113,9 +113,10 @@ def check_targets(targets) -> np.ndarray:
 def check_target(target) -> np.ndarray:
     """A finite 3-vector [m], or :class:`InvalidInput` naming the bad value."""
     if type(target) is np.ndarray and target.dtype == np.float64 and target.shape == (3,):
-        if not np.isfinite(target).all():
+        x, y, z = target.tolist()  # plain floats: several times cheaper than NumPy reductions on 3 numbers
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             raise InvalidInput(f"target {target.tolist()} contains NaN or inf; give finite metres")
-        if np.abs(target).max() > MAX_TARGET:
+        if max(abs(x), abs(y), abs(z)) > MAX_TARGET:
             raise InvalidInput(
                 f"target {target.tolist()} m is out of range; each coordinate must be in "
                 f"[-{MAX_TARGET:g}, {MAX_TARGET:g}] m"

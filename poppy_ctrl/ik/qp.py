@@ -90,17 +90,20 @@ class IKProblemBuilder:
         self._stack: tuple = ()
         self._slices: list[slice] = []
 
-    def linearise(self, state: KinematicState, tasks, scales=None) -> tuple[np.ndarray, np.ndarray, float, list]:
+    def linearise(
+        self, state: KinematicState, tasks, scales=None, unit: bool = False
+    ) -> tuple[np.ndarray, np.ndarray, float, list]:
         """Weighted task model at the state's configuration.
 
         Returns (JtWJ (nv, nv), JtWr (nv,), cost = sum of w r^2, the tasks' residuals). ``scales`` (one
-        per task, optional) multiply the tasks' weights.
+        per task, optional) multiply the tasks' weights. ``unit``: the caller knows the one task's weights
+        are all 1 (the cost is then ``r . r``, the same number without the product by the weights).
         """
         if len(tasks) == 1 and scales is None:  # the plain position IK: skip the accumulation
             e, J = tasks[0].compute(state)
             w = tasks[0].weight
             Jw = J.T * w
-            return Jw @ J, Jw @ e, float(e @ (w * e)), [e]
+            return Jw @ J, Jw @ e, float(e @ e) if unit else float(e @ (w * e)), [e]
         if not tasks:
             return np.zeros((self.nv, self.nv)), np.zeros(self.nv), 0.0, []
         # One stacked product instead of one per task: fewer (small, overhead-bound) numpy calls. The stack
@@ -232,6 +235,8 @@ class QPSolver(IKSolver):
         self.time_budget_s = None if time_budget_s is None else check_positive("time_budget_s", time_budget_s)
         self.state = ChainState(chain)
         self.position_task = PositionTask(chain.tip, np.zeros(3), weight)
+        # The weight array when it is all ones (the general path's cost shortcut; a new weight is not this one).
+        self._unit_weight = self.position_task.weight if np.all(self.position_task.weight == 1.0) else None
         self.extra_tasks = check_tasks(tasks)
         for t in self.extra_tasks:  # resolve frame names now, so a bad one fails at construction
             t.compute(self.state)
@@ -294,9 +299,11 @@ class QPSolver(IKSolver):
         tol2 = self.tol * self.tol
         damping, dt, local_max = self.damping, self.dt, self.local_max_iter
         scales = None if not self.extra_tasks else np.ones(len(tasks))
+        # The position task alone with unit weights (the default): its cost is the squared tip error itself.
+        unit = scales is None and self.position_task.weight is self._unit_weight
         st.update(q)
-        H, g, cost, res = builder.linearise(st, tasks, scales)
-        p_err2 = float(res[0] @ res[0])  # the position task is first: its residual is tip - target
+        H, g, cost, res = builder.linearise(st, tasks, scales, unit)
+        p_err2 = cost if unit else float(res[0] @ res[0])  # the position task is first: residual tip - target
         mu_rel, nu = self.lm_damping, 2.0
         failures = local = 0
         while True:
@@ -327,9 +334,9 @@ class QPSolver(IKSolver):
             np.maximum(q_new, lower, out=q_new)  # removes the backend's <= 1e-9 box noise
             np.minimum(q_new, upper, out=q_new)
             step = q_new - q
-            predicted = float(-((g + g + H @ step) @ step))  # decrease of the linear model's cost
+            predicted = -float((g + g + H @ step) @ step)  # decrease of the linear model's cost
             st.update(q_new)
-            H_new, g_new, cost_new, res = builder.linearise(st, tasks, scales)
+            H_new, g_new, cost_new, res = builder.linearise(st, tasks, scales, unit)
             actual = cost - cost_new
             if actual > 0.0 and predicted > 0.0:
                 rho = actual / predicted
@@ -337,7 +344,7 @@ class QPSolver(IKSolver):
                 nu = 2.0
                 small = actual <= 1e-9 * cost
                 q, H, g, cost = q_new, H_new, g_new, cost_new
-                p_err2 = float(res[0] @ res[0])
+                p_err2 = cost if unit else float(res[0] @ res[0])
                 tip = res[0] + target
                 rec.add_owned(q, tip)  # q_new and tip are new arrays, never written again
                 if p_err2 < best[0]:
