@@ -160,3 +160,40 @@ def test_zero_is_feasible_for_ik_boxes(seed):
     p = QPProblem(M.T @ M + 1e-9 * np.eye(n), rng.normal(size=n), lb=lower - q, ub=upper - q)
     x = make_backend("proxsuite").solve(p).x
     assert np.all(q + x >= lower - 1e-9) and np.all(q + x <= upper + 1e-9), "the step must land inside the limits"
+
+
+def test_daqp_box_only_path_agrees_with_the_general_layout():
+    """daqp_direct's box-only fast path gives what the general layout (an explicit zero-row constraint block)
+    gives, bit for bit, and does not write the problem's arrays."""
+    from poppy_ctrl.qp.backends import DaqpBackend
+
+    rng = np.random.default_rng(41)
+    box, general = DaqpBackend(), DaqpBackend()
+    for _ in range(50):
+        p = random_problem(rng)
+        before = [a.copy() for a in (p.P, p.q, p.lb, p.ub)]
+        s = box.solve(p)
+        # The same problem with an inactive inequality row takes the general layout.
+        g = general.solve(QPProblem(p.P, p.q, G=np.zeros((1, 5)), h=np.ones(1), lb=p.lb, ub=p.ub))
+        assert np.allclose(s.x, g.x, atol=1e-12) and s.status == "solved" and s.iterations >= 0
+        assert 0.0 <= s.primal_violation <= 1e-9
+        assert all(np.array_equal(a, b) for a, b in zip(before, (p.P, p.q, p.lb, p.ub)))
+
+
+@pytest.mark.parametrize(
+    "x, flag, match",
+    [
+        (np.array([0.0, 0.0, 0.0, 0.0, 0.5]), 1, "violating the constraints"),
+        (np.array([0.0, np.nan, 0.0, 0.0, 0.0]), 1, "non-finite"),
+        (np.zeros(4), 1, "shape"),
+        (np.zeros(5), -4, "iteration limit"),
+        (np.zeros(5), 7, "unknown exitflag 7"),
+    ],
+)
+def test_daqp_box_only_path_refuses_bad_vendor_outputs(monkeypatch, x, flag, match):
+    from poppy_ctrl.qp.backends import DaqpBackend
+
+    backend = DaqpBackend()
+    monkeypatch.setattr(backend._daqp, "solve", lambda *a, **k: (x, 0.0, flag, {"iterations": 1}))
+    with pytest.raises(SolverFailed, match=match):
+        backend.solve(random_problem(np.random.default_rng(42)))
