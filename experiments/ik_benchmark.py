@@ -26,13 +26,18 @@ The methods take turns target by target (interleaved), so a shared machine's cha
 ``ratios.csv`` compares ours (the compiled default ``qp`` and the general path per backend) with Placo, Pink
 and ikpy by the ratio of median times over the targets both ran on.
 
-Batch: the compiled QP IK's ``solve_batch`` on ``--batch-n`` FK targets (success checked with Pinocchio's
-FK, limit violations of the results), against Placo's and our serial solves on the first ones, per wall and
-per CPU second (:mod:`poppy_ctrl.ik.throughput`); and its peak memory on ``--memory-n`` targets.
+Batch: the compiled QP IK's ``solve_batch`` on ``--batch-n`` FK targets, from the zero pose and from
+``q0="nearest"`` (success checked with Pinocchio's FK, limit violations of the results), against Placo's and
+our serial solves on the first ones, per wall and per CPU second, interleaved over ``--reps`` rounds
+(:mod:`poppy_ctrl.ik.throughput`); and its peak memory on ``--memory-n`` targets, from both starts.
+
+General path: the time per iteration (QP solve) of our general QP path with ``daqp_direct`` (the position task
+alone, and with a posture task, which the compiled path cannot take), with ProxSuite, and Placo's, over
+``--iter-n`` serial solves, interleaved over ``--reps`` rounds, wall and CPU time.
 
 Writes ``solves.csv`` (one row per solve), then ``summary.csv`` (one row per method x set, derived from
-solves.csv), ``ratios.csv``, ``batch.csv``, ``steps.csv`` (stepper tick times), then ``ik_benchmark.md``
-(tables from the CSVs, CPU and package versions).
+solves.csv), ``ratios.csv``, ``batch.csv``, ``iterations.csv``, ``steps.csv`` (stepper tick times), then
+``ik_benchmark.md`` (tables from the CSVs, CPU and package versions).
 """
 
 from __future__ import annotations
@@ -57,7 +62,13 @@ from poppy_ctrl.exceptions import PoppyCtrlError
 from poppy_ctrl.ik import SOLVERS, make_solver
 from poppy_ctrl.ik.base import LIMIT_TOL
 from poppy_ctrl.ik.qp import BATCH_CHUNK
-from poppy_ctrl.ik.throughput import batch_peak_memory, batch_throughput, serial_throughput
+from poppy_ctrl.ik.throughput import (
+    batch_peak_memory,
+    batch_throughput,
+    interleaved,
+    iteration_time,
+    serial_throughput,
+)
 from poppy_ctrl.io import atomic_write, write_csv
 from poppy_ctrl.kinematics.frames import paper_to_pelvis
 from poppy_ctrl.kinematics.robot import Chain, RobotModel
@@ -87,7 +98,10 @@ SOLVE_COLUMNS = (
     "status",
 )
 RATIO_COLUMNS = ("ours", "peer", "targets", "ours_us", "peer_us", "ratio")
-BATCH_COLUMNS = ("row", "n", "success", "violations", "per_wall_s", "per_cpu_s", "ratio_cpu", "peak_mb", "result_mb")
+BATCH_COLUMNS = (
+    "row", "n", "reps", "success", "violations", "per_wall_s", "per_cpu_s", "ratio_cpu", "load", "peak_mb", "result_mb"
+)  # fmt: skip
+ITERATION_COLUMNS = ("method", "targets", "reps", "iterations", "wall_us", "cpu_us", "load")
 SUMMARY_COLUMNS = (
     "method",
     "label",
@@ -419,26 +433,80 @@ def _errors(rs: list[dict]) -> str:
 
 
 # ----------------------------------------------------------------- batch
-def batch_rows(chain: Chain, n: int, memory_n: int, seed: int, tol: float, smoke: bool) -> list[list]:
-    """The compiled QP IK's solve_batch on n FK targets against Placo's serial solve (on the first ones)."""
+def batch_rows(chain: Chain, n: int, memory_n: int, seed: int, tol: float, smoke: bool, reps: int) -> list[list]:
+    """The compiled QP IK's solve_batch on n FK targets (from the zero pose and from q0="nearest") against
+    Placo's and our serial solves (on the first ones), interleaved over ``reps`` rounds: medians per row."""
     from poppy_ctrl.analysis import batch_fk
 
     rng = np.random.default_rng(seed + 1)
     targets = batch_fk(chain, chain.random_q(rng, n))
     ours = make_solver("qp", chain, tol=tol)
-    rows = []
     serial_n = min(n, 200 if smoke else 3000)
-    placo = None
+    measure = {}
     if "placo" in SOLVERS:
-        placo = serial_throughput(make_solver("placo", chain, tol=tol), targets[:serial_n], tol, "placo serial")
-    serial = serial_throughput(ours, targets[:serial_n], tol, "qp serial (compiled)")
-    batch = batch_throughput(ours, targets, tol, "qp solve_batch (compiled)")
-    for t in (x for x in (placo, serial, batch) if x is not None):
-        ratio = math.nan if placo is None else t.per_cpu_s / placo.per_cpu_s
-        rows.append([t.name, t.n, t.success, t.violations, t.per_wall_s, t.per_cpu_s, ratio, "", ""])
+        placo = make_solver("placo", chain, tol=tol)
+        measure["placo serial"] = lambda: serial_throughput(placo, targets[:serial_n], tol, "placo serial")
+    measure["qp serial (compiled)"] = lambda: serial_throughput(ours, targets[:serial_n], tol, "qp serial (compiled)")
+    measure["qp solve_batch (compiled)"] = lambda: batch_throughput(ours, targets, tol, "qp solve_batch (compiled)")
+    nearest = 'qp solve_batch q0="nearest" (compiled)'
+    measure[nearest] = lambda: batch_throughput(ours, targets, tol, nearest, q0="nearest")
+    runs = interleaved(measure, reps)
+    rows = []
+    for name, ts in runs.items():
+        ratio = math.nan
+        if "placo serial" in runs:  # per round, ours / Placo's in the same round; the median of those
+            ratio = float(np.median([t.per_cpu_s / p.per_cpu_s for t, p in zip(ts, runs["placo serial"])]))
+        rows.append(
+            [
+                name,
+                ts[0].n,
+                len(ts),
+                min(t.success for t in ts),
+                sum(t.violations for t in ts),
+                float(np.median([t.per_wall_s for t in ts])),
+                float(np.median([t.per_cpu_s for t in ts])),
+                ratio,
+                float(np.median([t.load for t in ts])),
+                "",
+                "",
+            ]
+        )
     big = batch_fk(chain, chain.random_q(rng, memory_n))
-    peak, result = batch_peak_memory(ours, big)
-    rows.append(["memory", memory_n, "", "", "", "", "", peak / 1e6, result / 1e6])
+    for label, q0 in (("memory", None), ('memory q0="nearest"', "nearest")):
+        peak, result = batch_peak_memory(ours, big, q0=q0)
+        rows.append([label, memory_n, 1, "", "", "", "", "", os.getloadavg()[0], peak / 1e6, result / 1e6])
+    return rows
+
+
+def iteration_rows(chain: Chain, n: int, seed: int, tol: float, reps: int) -> list[list]:
+    """Time per iteration of the general QP path (daqp_direct; the position task alone, and with a posture task
+    the compiled path cannot take) and of Placo, serial solves on n FK targets, interleaved over ``reps``."""
+    from poppy_ctrl.ik.tasks import PostureTask
+
+    targets = np.array([chain.fk(q) for q in chain.random_q(np.random.default_rng(seed + 2), n)])
+    solvers = {
+        "qp[daqp_direct] (general path)": make_solver("qp", chain, tol=tol, backend="daqp_direct"),
+        "qp[daqp_direct] + posture task (general path)": make_solver(
+            "qp", chain, tol=tol, backend="daqp_direct", tasks=[PostureTask(np.zeros(chain.n), 1e-2)]
+        ),
+        "qp[proxsuite] (general path)": make_solver("qp", chain, tol=tol, backend="proxsuite"),
+    }
+    if "placo" in SOLVERS:
+        solvers["placo"] = make_solver("placo", chain, tol=tol)
+    measure = {name: (lambda s=s, name=name: iteration_time(s, targets, name)) for name, s in solvers.items()}
+    rows = []
+    for name, ts in interleaved(measure, reps).items():
+        rows.append(
+            [
+                name,
+                n,
+                len(ts),
+                ts[0].iterations,
+                float(np.median([t.wall_us for t in ts])),
+                float(np.median([t.cpu_us for t in ts])),
+                float(np.median([t.load for t in ts])),
+            ]
+        )
     return rows
 
 
@@ -556,24 +624,43 @@ def write_markdown(out: Path, tables: dict[str, list[dict]], env, notes: list[st
         )
     lines += ["", "## Batch IK: throughput on FK targets (success by Pinocchio's FK), one process, one thread", ""]
     lines += [
-        "| solver | targets | success 1e-5 m | limit violations | targets/s (wall) | targets/s (CPU) "
-        "| batch / placo serial (CPU) |",
-        "|---|---|---|---|---|---|---|",
+        "Rows interleaved round by round; rates are medians over the rounds, the ratio the median of the rounds' "
+        "ours / Placo serial (per CPU second); success the worst round, violations summed; load = 1-minute load "
+        "average.",
+        "",
+        "| solver | targets | rounds | success 1e-5 m | limit violations | targets/s (wall) | targets/s (CPU) "
+        "| / placo serial (CPU) | load |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in tables["batch"]:
-        if r["row"] == "memory":
+        if r["row"].startswith("memory"):
             continue
         lines.append(
-            f"| {r['row']} | {r['n']} | {float(r['success']):.3%} | {r['violations']} | {float(r['per_wall_s']):.0f} "
-            f"| {float(r['per_cpu_s']):.0f} | {_fmt(r['ratio_cpu'])} |"
+            f"| {r['row']} | {r['n']} | {r['reps']} | {float(r['success']):.3%} | {r['violations']} "
+            f"| {float(r['per_wall_s']):.0f} | {float(r['per_cpu_s']):.0f} | {_fmt(r['ratio_cpu'])} "
+            f"| {float(r['load']):.1f} |"
         )
     for r in tables["batch"]:
-        if r["row"] == "memory":
+        if r["row"].startswith("memory"):
+            start = ' from q0="nearest"' if "nearest" in r["row"] else ""
             lines.append(
-                f"\nMemory: `solve_batch` on {int(r['n']):,} targets allocated at most {float(r['peak_mb']):.1f} MB "
-                f"(tracemalloc), of which {float(r['result_mb']):.1f} MB are the result's arrays (chunks of "
-                f"{BATCH_CHUNK:,} targets)."
+                f"\nMemory: `solve_batch`{start} on {int(r['n']):,} targets allocated at most "
+                f"{float(r['peak_mb']):.1f} MB (tracemalloc), of which {float(r['result_mb']):.1f} MB are the result's "
+                f"arrays (chunks of {BATCH_CHUNK:,} targets; load {float(r['load']):.1f})."
             )
+    lines += ["", "## General QP path: time per iteration (serial solves, FK targets)", ""]
+    lines += [
+        "Per iteration = total time of the solves / their QP solves (ours) or iterations (Placo), medians over the "
+        "interleaved rounds.",
+        "",
+        "| method | targets | rounds | iterations | us / iteration (wall) | us / iteration (CPU) | load |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in tables["iterations"]:
+        lines.append(
+            f"| {r['method']} | {r['targets']} | {r['reps']} | {r['iterations']} | {float(r['wall_us']):.1f} "
+            f"| {float(r['cpu_us']):.1f} | {float(r['load']):.1f} |"
+        )
     lines += ["", "## Floating-base stepping: one control tick (dt = 0.02 s, squat)", ""]
     lines += ["| stepper | ticks | median step [us] | p95 step [us] |", "|---|---|---|---|"]
     for name in dict.fromkeys(s["stepper"] for s in steps):
@@ -604,6 +691,9 @@ def get_argument_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--memory-n", type=int, default=None, help="targets of the batch memory measurement (default 1e6; smoke 2e4)"
     )
+    p.add_argument("--reps", type=int, default=None, help="interleaved rounds of the batch and iteration rows "
+                   "(default 3; smoke 1): medians")  # fmt: skip
+    p.add_argument("--iter-n", type=int, default=None, help="targets of the per-iteration rows (default 300; smoke 10)")
     return p
 
 
@@ -662,10 +752,14 @@ def main(argv: list[str] | None = None) -> int:
     write_csv(out / "ratios.csv", RATIO_COLUMNS, peer_ratios(solves))
     batch_n = args.batch_n if args.batch_n is not None else (2000 if args.smoke else 100_000)
     memory_n = args.memory_n if args.memory_n is not None else (20_000 if args.smoke else 1_000_000)
-    write_csv(out / "batch.csv", BATCH_COLUMNS, batch_rows(chain, batch_n, memory_n, args.seed, args.tol, args.smoke))
+    reps = args.reps if args.reps is not None else (1 if args.smoke else 3)
+    brows = batch_rows(chain, batch_n, memory_n, args.seed, args.tol, args.smoke, reps)
+    write_csv(out / "batch.csv", BATCH_COLUMNS, brows)
+    iter_n = args.iter_n if args.iter_n is not None else (10 if args.smoke else 300)
+    write_csv(out / "iterations.csv", ITERATION_COLUMNS, iteration_rows(chain, iter_n, args.seed, args.tol, reps))
     step_rows, step_notes = stepper_ticks(args.smoke)
     write_csv(out / "steps.csv", ("stepper", "rep", "tick", "step_us"), step_rows)
-    tables = {name: _read_csv(out / f"{name}.csv") for name in ("summary", "steps", "ratios", "batch")}
+    tables = {name: _read_csv(out / f"{name}.csv") for name in ("summary", "steps", "ratios", "batch", "iterations")}
     write_markdown(out, tables, environment(), notes + step_notes, args)
     print(f"ik_benchmark: {len(rows)} solves in {time.perf_counter() - t_start:.0f} s -> {out}/ik_benchmark.md")
     return 0

@@ -379,9 +379,10 @@ def test_ik_benchmark_smoke(tmp_path):
     finally:
         sys.modules.pop(spec.name, None)
     argv = ["--out", str(tmp_path), "--smoke", "--n", "6", "--m", "2", "--slow-n", "2", "--slow-m", "1"]
-    argv += ["--batch-n", "300", "--memory-n", "500"]
+    argv += ["--batch-n", "300", "--memory-n", "500", "--iter-n", "10"]
     assert bench.main(argv) == 0
-    for name in ("solves.csv", "summary.csv", "ratios.csv", "batch.csv", "steps.csv", "ik_benchmark.md"):
+    outputs = ("solves.csv", "summary.csv", "ratios.csv", "batch.csv", "iterations.csv", "steps.csv")
+    for name in (*outputs, "ik_benchmark.md"):
         assert (tmp_path / name).is_file(), f"{name} missing"
     with (tmp_path / "summary.csv").open(newline="") as f:
         summary = list(csv.DictReader(f))
@@ -394,9 +395,15 @@ def test_ik_benchmark_smoke(tmp_path):
     assert int(ratios[("qp", "placo")]["targets"]) == 6 and int(ratios[("qp", "pink")]["targets"]) == 2
     with (tmp_path / "batch.csv").open(newline="") as f:
         batch = {r["row"]: r for r in csv.DictReader(f)}
-    row = batch["qp solve_batch (compiled)"]
-    assert int(row["n"]) == 300 and float(row["success"]) == 1.0 and int(row["violations"]) == 0
-    assert float(batch["memory"]["peak_mb"]) > 0
+    for name in ("qp solve_batch (compiled)", 'qp solve_batch q0="nearest" (compiled)'):
+        row = batch[name]
+        assert int(row["n"]) == 300 and float(row["success"]) == 1.0 and int(row["violations"]) == 0, name
+        assert float(row["ratio_cpu"]) > 0 and float(row["load"]) >= 0, name
+    assert float(batch["memory"]["peak_mb"]) > 0 and float(batch['memory q0="nearest"']["peak_mb"]) > 0
+    with (tmp_path / "iterations.csv").open(newline="") as f:
+        iters = {r["method"]: r for r in csv.DictReader(f)}
+    assert {"qp[daqp_direct] (general path)", "qp[daqp_direct] + posture task (general path)", "placo"} <= set(iters)
+    assert all(float(r["cpu_us"]) > 0 and int(r["iterations"]) > 0 for r in iters.values())
     for r in summary:
         assert int(r["violations"]) == 0, f"{r['method']} on {r['set']}: joint-limit violations"
         if r["method"].startswith("qp[") and r["set"] in ("reachable", "paper"):
@@ -406,4 +413,5 @@ def test_ik_benchmark_smoke(tmp_path):
     md = (tmp_path / "ik_benchmark.md").read_text()
     assert "| qp[proxsuite] | reachable | 6 of 6 |" in md and "| ccd | reachable | 2 of 6 |" in md
     assert "median step [us]" in md and "| qp |" in md and "CPU" in md
-    assert "| qp | placo | 6 |" in md and "| qp solve_batch (compiled) | 300 | 100.000% | 0 |" in md
+    assert "| qp | placo | 6 |" in md and "| qp solve_batch (compiled) | 300 | 1 | 100.000% | 0 |" in md
+    assert "| qp[daqp_direct] + posture task (general path) | 10 | 1 |" in md

@@ -7,6 +7,7 @@ is what one core delivers, while the wall rate also counts the time the process 
 
 from __future__ import annotations
 
+import os
 import time
 import tracemalloc
 from dataclasses import dataclass
@@ -27,6 +28,7 @@ class Throughput:
     cpu_s: float
     success: float
     violations: int
+    load: float = float("nan")  # 1-minute load average right after the timed call
 
     @property
     def per_wall_s(self) -> float:
@@ -44,14 +46,16 @@ def _check(chain: Chain, targets: np.ndarray, qs: np.ndarray, tol: float) -> tup
     return success, int(np.count_nonzero(excess > LIMIT_TOL))
 
 
-def batch_throughput(solver: IKSolver, targets: np.ndarray, tol: float, name: str = "batch") -> Throughput:
-    """``solver.solve_batch(targets)`` timed (after an untimed warm-up on a few targets), then checked."""
-    solver.solve_batch(targets[:8])
+def batch_throughput(solver: IKSolver, targets: np.ndarray, tol: float, name: str = "batch", q0=None) -> Throughput:
+    """``solver.solve_batch(targets, q0)`` timed (after an untimed warm-up on a few targets: it builds what is
+    built once, e.g. the ``q0="nearest"`` table), then checked."""
+    solver.solve_batch(targets[:8], q0=q0)
     c0, t0 = time.process_time(), time.perf_counter()
-    b = solver.solve_batch(targets)
+    b = solver.solve_batch(targets, q0=q0)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    load = os.getloadavg()[0]
     success, viol = _check(solver.chain, targets, b.q, tol)
-    return Throughput(name, len(targets), wall, cpu, success, viol)
+    return Throughput(name, len(targets), wall, cpu, success, viol, load)
 
 
 def serial_throughput(solver: IKSolver, targets: np.ndarray, tol: float, name: str = "serial") -> Throughput:
@@ -62,23 +66,62 @@ def serial_throughput(solver: IKSolver, targets: np.ndarray, tol: float, name: s
     for i, t in enumerate(targets):
         qs[i] = solver.solve(t).q
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    load = os.getloadavg()[0]
     success, viol = _check(solver.chain, targets, qs, tol)
-    return Throughput(name, len(targets), wall, cpu, success, viol)
+    return Throughput(name, len(targets), wall, cpu, success, viol, load)
 
 
-def batch_peak_memory(solver: IKSolver, targets: np.ndarray) -> tuple[float, float]:
-    """(peak memory allocated during ``solve_batch(targets)`` [bytes], of which the result's arrays [bytes]).
+def batch_peak_memory(solver: IKSolver, targets: np.ndarray, q0=None) -> tuple[float, float]:
+    """(peak memory allocated during ``solve_batch(targets, q0)`` [bytes], of which the result's arrays [bytes]).
 
-    Measured with :mod:`tracemalloc` (NumPy reports its buffers to it); the targets themselves are not counted.
+    Measured with :mod:`tracemalloc` (NumPy reports its buffers to it); the targets themselves are not counted,
+    nor what the warm-up builds once (the ``q0="nearest"`` table: 16,384 x 5 joints + its k-d tree, ~1 MB).
     """
-    solver.solve_batch(targets[:8])
+    solver.solve_batch(targets[:8], q0=q0)
     tracemalloc.start()
     try:
         tracemalloc.reset_peak()
         base = tracemalloc.get_traced_memory()[0]
-        b = solver.solve_batch(targets)
+        b = solver.solve_batch(targets, q0=q0)
         peak = tracemalloc.get_traced_memory()[1] - base
     finally:
         tracemalloc.stop()
     result = b.q.nbytes + b.converged.nbytes + b.error_m.nbytes + b.iterations.nbytes + b.restarts.nbytes
     return float(peak), float(result + b.time_s.nbytes)
+
+
+@dataclass(frozen=True)
+class IterationTime:
+    """One solver's time per iteration (a QP solve for ours: ``extra["qp_solves"]``, else ``iterations``) over
+    ``targets`` serial solves: ``wall_us``/``cpu_us`` [us] are totals over the solves divided by ``iterations``
+    (so a solve's own overhead counts, shared by its iterations); ``load`` = 1-minute load average after."""
+
+    name: str
+    targets: int
+    iterations: int
+    wall_us: float
+    cpu_us: float
+    load: float
+
+
+def iteration_time(solver: IKSolver, targets: np.ndarray, name: str) -> IterationTime:
+    """Serial ``solver.solve(t)`` over ``targets``, timed as a whole (after one untimed warm-up solve)."""
+    solver.solve(targets[0])
+    count = 0
+    c0, t0 = time.process_time(), time.perf_counter()
+    for t in targets:
+        r = solver.solve(t)
+        count += int(r.extra.get("qp_solves", r.iterations))
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    count = max(count, 1)
+    return IterationTime(name, len(targets), count, wall / count * 1e6, cpu / count * 1e6, os.getloadavg()[0])
+
+
+def interleaved(measure: dict, reps: int) -> dict[str, list]:
+    """``reps`` rounds of every ``measure[name]()`` in turn (a shared machine's changing load slows all alike):
+    the results per name, in round order."""
+    out: dict[str, list] = {name: [] for name in measure}
+    for _ in range(reps):
+        for name, f in measure.items():
+            out[name].append(f())
+    return out
