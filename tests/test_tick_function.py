@@ -14,6 +14,7 @@ import os
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -254,6 +255,34 @@ def test_a_damaged_library_in_the_cache_is_built_again(tmp_path, monkeypatch):
     f = codegen.compiled("poppy_test_small", key, _small)
     assert codegen.last_outcome("poppy_test_small") == f"compiled: {library}"
     assert library.read_bytes().startswith(b"\x7fELF")
+    assert abs(float(f(np.ones(3))[0]) - 3 * math.sin(1.0)) < 1e-14
+
+
+@needs_compiler
+def test_a_damaged_library_another_process_removes_first_is_still_built_again(tmp_path, monkeypatch):
+    # Two processes find the same damaged library; the other one deletes it between our load and our unlink.
+    monkeypatch.setenv("POPPY_CTRL_CACHE", str(tmp_path))
+    monkeypatch.setenv("POPPY_CTRL_CODEGEN", "1")
+    key = _key("raced")
+    codegen.compiled("poppy_test_small", key, _small)
+    (library,) = tmp_path.glob("poppy_test_small_*.so")
+    library.unlink()
+    library.write_bytes(b"not a shared library")
+    codegen._loaded.clear()
+    external = codegen.ca.external
+    calls = []
+
+    def load_then_lose_the_race(name, path):
+        calls.append(path)
+        if len(calls) == 1:
+            Path(path).unlink()  # the other process got there first
+            raise RuntimeError("not a shared library")
+        return external(name, path)
+
+    monkeypatch.setattr(codegen.ca, "external", load_then_lose_the_race)
+    f = codegen.compiled("poppy_test_small", key, _small)
+    assert codegen.last_outcome("poppy_test_small") == f"compiled: {library}"
+    assert len(calls) == 2
     assert abs(float(f(np.ones(3))[0]) - 3 * math.sin(1.0)) < 1e-14
 
 

@@ -87,7 +87,7 @@ def compiled(name: str, key: str, build: Callable[[], ca.Function]) -> ca.Functi
             try:
                 g = ca.external(name, str(library))
             except RuntimeError:  # a library that does not load (a damaged cache): built again below
-                library.unlink()
+                library.unlink(missing_ok=True)  # another process may have removed it first
         if not library.is_file():
             f = build()
             if f.name() != name:
