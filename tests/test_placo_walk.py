@@ -164,6 +164,20 @@ def test_placo_wpg_on_the_same_footsteps(model):
         assert report.passed, [c.message() for c in report.failed]
 
 
+def test_placo_wpg_walks_a_right_foot_first_walk_where_its_soles_stand():
+    """A walk that starts with the right foot: Placo's robot starts with the left foot as its support, anchored
+    at the world's origin, so the adapter must re-anchor it on the stance sole (it once shifted the whole robot
+    by half the stance width in the first step: a 36 mm stance slip on the real model)."""
+    s = spec("real")
+    left, right, steps = walk_command(2, 0.04, 2 * P.GEOMETRIES["real"].sole_lateral, first="right")
+    w = placo_pattern_walk(WalkSpec(left, right, tuple(steps), s.timing, clearance=CLEARANCE, model="real"))
+    assert steps[0].side == "right"
+    assert_feet_and_limits(w)
+    traj = WalkTrajectory(w.t, w.phase, w.q, tuple(w.robot.model.names[2:]), w.zmp_plan, CLEARANCE)
+    report = check_walk(traj, w.robot)
+    assert report.passed, [c.message() for c in report.failed]
+
+
 def planned_zmp_excess(w) -> float:
     """Largest distance [m] of the planned ZMP beyond the stance sole shrunk by the margin (sole axes), over
     the samples strictly inside single supports (<= 0: always inside)."""

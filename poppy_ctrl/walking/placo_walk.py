@@ -238,7 +238,13 @@ def placo_pattern_walk(
         raise SolverFailed(f"Placo made {len(supports)} supports of the footsteps, the spec has {len(ours)} phases")
     for support, duration in zip(supports, ours):
         support.time_ratio = duration / wpg.support_default_duration(support)
-    humanoid.update_support_side(other)  # the first swing's stance foot carries the robot first
+    # The first swing's stance foot carries the robot first. Placo re-anchors the floating base on
+    # T_world_support, which update_support_side recomputes only when the support frame changes: the robot is
+    # built with the left foot as support at the identity, so a right-first walk (support "left" already)
+    # would keep that stale anchor and shift the whole robot onto the world origin. Selecting the other foot
+    # first makes the anchor the stance sole's present placement, whichever foot starts.
+    humanoid.update_support_side(first)
+    humanoid.update_support_side(other)
     humanoid.ensure_on_floor()
     t_plan = time.perf_counter()
     try:
