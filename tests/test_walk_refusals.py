@@ -3,7 +3,12 @@ check, and an infeasible request is refused with one line naming the parameter t
 limit nearby, found by bisection (the limit passes; just beyond it does not).
 
 The gate (poppy_ctrl.walking.checked) sets two thresholds of its own, ZMP_MARGIN and TORQUE_RATIO_MAX; the
-other checks use check_walk's defaults, which tests/test_walk_checks.py breaks one by one.
+other checks use check_walk's defaults, which tests/test_walk_checks.py breaks one by one on synthetic walks and
+which this file breaks at the gate: by a scenario where a walk fails it alone (zmp, torque, joint_speed,
+slip_position), else by a generated walk perturbed in exactly that quantity (ground, touchdown_height,
+slip_rotation, touchdown_tilt, clearance, joint_limits). Friction and contact_split fail only with zmp or torque on
+this robot (docs/walking.md: a tangential force past the cone moves the ZMP 0.16-0.22 m from the CoM unless the
+stance leg carries ~8 N m); real_range is not a gate check.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ import dataclasses
 import math
 import re
 
+import numpy as np
 import pytest
 
 from poppy_ctrl.exceptions import WalkInfeasible
@@ -82,6 +88,129 @@ def test_the_gate_refuses_a_walk_that_fails_only_its_torque_ratio(generators):
     assert [c.name for c in result.report.failed] == ["torque"]
     peak = max(result.report.peak_torque_ratio.values())
     assert checked.TORQUE_RATIO_MAX < peak < TORQUE_SLACK * checked.TORQUE_RATIO_MAX, peak
+
+
+# ---- the checks no generated walk fails alone: a generated walk perturbed in exactly that quantity, through the
+# gate's own entry point (checked.check_generated). The generator tracks flat, planted soles with a QP that keeps
+# every joint inside its limits, so these checks pass on every walk it makes by construction; each perturbation
+# below moves one quantity just past its threshold and leaves every other check passing.
+GATE_WALK = ("tasks/walk_in_place_paper.toml", {})  # 4 steps in place, 0.6 s single support
+GROUND_SINK = 3e-4  # [m] the whole walk lowered: 3x check_walk's ground tolerance (0.1 mm)
+HOVER = 1.5e-3  # [m] the whole walk raised: every touchdown 1.5x check_walk's touchdown height (1 mm) above
+SLIP_YAW = math.radians(0.15)  # [rad] the robot yawed about the stance sole during one single support (allowed 0.1)
+TILT = math.radians(1.3)  # [rad] the whole walk pitched about the first left sole (touchdown tilt allowed: 1 deg)
+ANKLE_DIP = 0.04  # [rad] the swing ankle pitched mid-swing in one single support: its toe dips 2 mm
+JOINT_EXCESS = math.radians(0.5)  # [rad] the swing hip yawed this far past its limit mid-swing (limit slack 1e-9)
+
+
+@pytest.fixture(scope="module")
+def gate_walk(generators):
+    spec = _spec(GATE_WALK)
+    walk = generators[spec.model].generate(spec)
+    assert checked.check_generated(walk).report.passed
+    return walk
+
+
+def _single_supports(walk):
+    from poppy_ctrl.walking.trajectory import support_phases
+
+    return [ph for ph in support_phases(walk.phase) if len(ph.swing) == 1]
+
+
+def _bumped(walk, joint: str, phase, amplitude: float):
+    """``walk`` with ``joint`` [rad] raised by ``amplitude`` sin^2 over ``phase`` (0 at its ends: the touchdown and
+    lift-off samples are the generated ones)."""
+    q = walk.q.copy()
+    j = 7 + list(walk.robot.model.names[2:]).index(joint)
+    n = phase.stop - phase.start
+    q[phase.start : phase.stop, j] += amplitude * np.sin(np.pi * np.arange(n) / n) ** 2
+    return dataclasses.replace(walk, q=q)
+
+
+def _moved(walk, rotation_of, pivot, lift: float = 0.0):
+    """``walk`` with the whole robot (its floating base) rotated by ``rotation_of(k)`` (3, 3) about ``pivot`` (3,)
+    [m] at sample k and raised ``lift`` [m]; the joints unchanged."""
+    import pinocchio as pin
+
+    q = walk.q.copy()
+    for k in range(len(q)):
+        R = rotation_of(k)
+        q[k, :3] = pivot + R @ (q[k, :3] - pivot) + [0.0, 0.0, lift]
+        quat = pin.Quaternion(R @ pin.Quaternion(q[k, 6], q[k, 3], q[k, 4], q[k, 5]).matrix())
+        q[k, 3:7] = [quat.x, quat.y, quat.z, quat.w]
+    return dataclasses.replace(walk, q=q)
+
+
+def _sunk(walk):
+    return _moved(walk, lambda k: np.eye(3), np.zeros(3), -GROUND_SINK), GROUND_SINK
+
+
+def _hovering(walk):
+    return _moved(walk, lambda k: np.eye(3), np.zeros(3), HOVER), HOVER
+
+
+def _yawed_in_single_support(walk):
+    import pinocchio as pin
+
+    ph = _single_supports(walk)[1]
+    pivot = walk.robot.frame_placement(walk.q[ph.start], ph.stance[0]).translation.copy()
+    n = ph.stop - ph.start
+
+    def rotation(k):
+        f = min(1.0, max(0.0, (k - ph.start) / n))  # ramped over the phase, then held: one slip, no other contact's
+        return pin.rpy.rpyToMatrix(0.0, 0.0, SLIP_YAW * (1 - math.cos(math.pi * f)) / 2)
+
+    return _moved(walk, rotation, pivot), SLIP_YAW
+
+
+def _pitched(walk):
+    """Pitched by TILT about the first left sole and raised so that no sole corner goes below the ground."""
+    import pinocchio as pin
+
+    from poppy_ctrl.walking.checks import sole_rectangle
+
+    pivot = walk.robot.frame_placement(walk.q[0], "l_sole").translation.copy()
+    half = max(abs(sole_rectangle(walk.robot, "l_sole")[:2]))  # [m] the sole's longest reach from its frame
+    R = pin.rpy.rpyToMatrix(0.0, TILT, 0.0)
+    return _moved(walk, lambda k: R, pivot, half * math.sin(TILT)), TILT
+
+
+def _low_swing(walk):
+    ph = _single_supports(walk)[1]
+    return _bumped(walk, f"{ph.swing[0][0]}_ankle_y", ph, ANKLE_DIP), walk.spec.clearance
+
+
+def _hip_past_its_limit(walk):
+    ph = _single_supports(walk)[1]
+    joint = f"{ph.swing[0][0]}_hip_z"
+    j = 7 + list(walk.robot.model.names[2:]).index(joint)
+    upper = walk.robot.model.upperPositionLimit[j]
+    return _bumped(walk, joint, ph, upper - walk.q[ph.start : ph.stop, j].max() + JOINT_EXCESS), JOINT_EXCESS
+
+
+PERTURBED = {
+    # check: (the perturbation, returning the walk and the quantity it sets; how the check's worst compares with it)
+    "ground": (_sunk, lambda worst, x: -x - 1e-6 < worst < -0.5 * x),
+    "touchdown_height": (_hovering, lambda worst, x: 0.5 * x < worst < x + 1e-6),
+    "slip_rotation": (_yawed_in_single_support, lambda worst, x: 0.9 * x < worst < x + 1e-9),
+    "touchdown_tilt": (_pitched, lambda worst, x: 0.9 * x < worst < 1.1 * x),
+    "clearance": (_low_swing, lambda worst, x: 0.5 * x < worst < x),
+    "joint_limits": (_hip_past_its_limit, lambda worst, x: 0.0 < worst <= x),
+}
+
+
+@pytest.mark.parametrize("check", sorted(PERTURBED))
+def test_the_gate_refuses_a_generated_walk_perturbed_past_only_one_check(gate_walk, check):
+    perturb, agrees = PERTURBED[check]
+    walk, amount = perturb(gate_walk)
+    result = checked.check_generated(walk)
+    report = result.report
+    assert [c.name for c in report.failed] == [check], [c.message() for c in report.failed]
+    assert agrees(report.check(check).worst, amount), (report.check(check).worst, amount)
+    with pytest.raises(WalkInfeasible) as e:  # the refusal try_walk gives: the check, its time and foot or joint
+        report.raise_if_failed()
+    assert e.value.requirement == check and str(e.value).startswith(f"walk check {check} FAILED"), str(e.value)
+    assert "\n" not in str(e.value) and e.value.where in str(e.value)
 
 
 def _passes(spec, gen) -> bool:
