@@ -362,6 +362,21 @@ def test_cli_ik_unknown_backend_exits_2(leg, tmp_path, capsys):
     assert not out.exists(), "no output file on error"
 
 
+@pytest.mark.parametrize("backend", ["quadprog", "osqp"])
+def test_cli_ik_backend_of_a_missing_qp_extra_names_the_extra(leg, tmp_path, capsys, monkeypatch, backend):
+    """The base install has no `qp` extra: its backends' packages do not import (None in sys.modules makes
+    ``import`` raise ImportError, as for a missing package, even after qpsolvers listed the solver)."""
+    import sys
+
+    monkeypatch.setitem(sys.modules, backend, None)
+    src = _write_targets(tmp_path / "in.csv", fk_targets(leg, 2, seed=1))
+    out = tmp_path / "out.csv"
+    rc, _, err = _cli(["ik", "--targets", str(src), "--out", str(out), "--solver", "qp", "--backend", backend], capsys)
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert "pip install 'poppy_ctrl[qp]'" in err and f'"{backend}"' in err and "Traceback" not in err, err
+    assert not out.exists(), "no output file on error"
+
+
 # ----------------------------------------------------------------- benchmark smoke
 def test_ik_benchmark_smoke(tmp_path):
     """experiments/ik_benchmark.py: CSV first, then the summary and the Markdown derived from it."""

@@ -391,8 +391,28 @@ def available_backends() -> list[str]:
     return direct + list(_qpsolvers_names())
 
 
+# The backends whose package comes with the `qp` extra (pyproject.toml), by the module each imports.
+QP_EXTRA_MODULES = {"quadprog": "quadprog", "osqp": "osqp"}
+
+
+def _extra_missing(name) -> str | None:
+    """The one-line reason backend ``name`` cannot run when its package (the `qp` extra) does not import."""
+    module = QP_EXTRA_MODULES.get(name) if isinstance(name, str) else None
+    if module is None:
+        return None
+    try:
+        __import__(module)
+    except ImportError:
+        return f"QP backend \"{name}\" needs the 'qp' extra ({module} is not installed): pip install 'poppy_ctrl[qp]'"
+    return None
+
+
 def make_backend(name: str, **settings) -> QPBackend:
-    """The backend registered as ``name``; :class:`UnknownName` lists the available ones."""
+    """The backend registered as ``name``; :class:`UnknownName` lists the available ones, :class:`InvalidInput`
+    names the `qp` extra for a backend of it whose package is missing."""
+    missing = _extra_missing(name)
+    if missing is not None:
+        raise InvalidInput(missing)
     direct_ok = (name == "proxsuite" and _proxsuite_ok()) or (name == "daqp_direct" and _daqp_ok())
     if not direct_ok and (not isinstance(name, str) or name not in available_backends()):  # qpsolvers: ~0.2 s
         raise UnknownName("QP backend", name, available_backends())
