@@ -290,6 +290,94 @@ def test_a_knee_refusal_names_the_least_flexion_that_passes(generators):
     assert not try_walk(dataclasses.replace(spec, knee=lim - math.radians(1)), generator=generators["real"]).passed
 
 
+# Phases shorter than the walk allows (paper model, 4 steps in place): a 0.2 s swing needs more than the knees'
+# no-load speed; a one-tick double support moves the ZMP within 1 mm of the sole's edge. A 20 deg turn on the spot
+# per step (paper) brings the ZMP 0.45 mm inside the gate's 5 mm.
+SHORT_PHASES = {"single": ("paper", {"steps": 4}, {"single": 0.2}), "double": ("paper", {"steps": 4}, {"double": 0.02})}
+WIDE_TURN = ("paper", {"steps": 6, "turn": math.radians(20.0)}, {}, {"fit_turns": True})
+
+
+@pytest.mark.parametrize("key", sorted(SHORT_PHASES))
+def test_a_short_phase_refusal_names_the_shortest_that_passes(generators, key):
+    spec = _command_spec(SHORT_PHASES[key])
+    value = getattr(spec.timing, key)
+    with pytest.raises(WalkInfeasible) as e:
+        walk_or_refuse(spec, generator=generators[spec.model])
+    message = str(e.value)
+    assert message.startswith(f"{key} {value:.2f} s: the shortest {key} support these steps and timings allow is "), (
+        message
+    )
+    assert "\n" not in message and "walk check" in message, message
+    lim = _limit(message, r"allow is ([0-9.]+) s")
+    tick = 1.0 / spec.rate  # the bisection's grid: one control tick
+
+    def at(d):
+        return dataclasses.replace(spec, timing=dataclasses.replace(spec.timing, **{key: d}))
+
+    assert value < lim < checked.TIMING_DEFAULT[key]
+    assert try_walk(at(lim), generator=generators[spec.model]).passed
+    assert not try_walk(at(lim - tick), generator=generators[spec.model]).passed
+
+
+def test_a_turn_refusal_names_the_largest_turn_that_passes(generators):
+    spec = _command_spec(WIDE_TURN)
+    with pytest.raises(WalkInfeasible) as e:
+        walk_or_refuse(spec, generator=generators[spec.model])
+    message = str(e.value)
+    assert message.startswith("turn_deg 20.0: the largest turn per step these steps (0.000 m) and timings allow is "), (
+        message
+    )
+    lim = _limit(message, r"allow is ([0-9.]+) deg")
+    assert 10.0 <= lim < 20.0, message  # the advertised range walks
+
+    def turned(deg):  # the same walk command, as a user would write it with turn_deg = deg
+        model, command, timing, more = WIDE_TURN
+        return _command_spec((model, {**command, "turn": math.radians(deg)}, timing, more))
+
+    assert try_walk(turned(lim), generator=generators[spec.model]).passed
+    assert not try_walk(turned(lim + BISECTION_TOL["turn_deg"]), generator=generators[spec.model]).passed
+
+
+def test_a_spec_is_recognised_as_the_walk_command_it_walks():
+    for path, (length, turn, lateral) in {
+        "tasks/walk_arc_real.toml": (0.04, 10.0, 0.0),
+        "tasks/walk_backward_arc_real.toml": (-0.04, -10.0, 0.0),
+        "tasks/walk_diagonal_real.toml": (0.04, 0.0, 0.01),
+        "tasks/walk_side_paper.toml": (0.0, 0.0, 0.01),
+    }.items():
+        cmd = checked._as_command(load_walk_scenario(path).spec)
+        assert cmd is not None, path
+        assert cmd["length"] == pytest.approx(length) and math.degrees(cmd["turn"]) == pytest.approx(turn), path
+        assert cmd["lateral"] == pytest.approx(lateral), path
+    spec = load_walk_scenario("tasks/walk_arc_real.toml").spec
+    moved = spec.steps[2].pose
+    other = dataclasses.replace(spec.steps[2], pose=dataclasses.replace(moved, x=moved.x + 1e-3))
+    assert checked._as_command(dataclasses.replace(spec, steps=(*spec.steps[:2], other, *spec.steps[3:]))) is None
+
+
+FAST_COMMAND = ("0:0.1,0,0", 4.0)  # paper: 8 cm steps (the engine's clip at 0.089 m/s) load a knee past 0.7 of stall
+
+
+def test_a_command_refusal_names_the_segments_parameter_and_its_limit(tmp_path):
+    import subprocess
+    import sys
+
+    from poppy_ctrl.walking.engine import parse_commands
+
+    text, duration = FAST_COMMAND
+    out = tmp_path / "walk.csv"
+    p = subprocess.run([sys.executable, "-m", "poppy_ctrl", "walk", "--command", text, "--duration", str(duration),
+                        "--out", str(out)], capture_output=True, text=True, timeout=600)  # fmt: skip
+    err = p.stderr.strip()
+    assert p.returncode == 2 and len(err.splitlines()) == 1 and not out.exists(), err
+    assert "--command segment 1 (from 0 s) vx 0.100 m/s: the fastest vx of it that passes is " in err, err
+    assert "walk check torque FAILED" in err, err
+    lim = _limit(err, r"passes is ([0-9.]+) m/s")
+    assert checked.command_walk("paper", parse_commands(f"0:{lim},0,0"), duration).passed
+    beyond = lim + checked.COMMAND_GRID["vx"]
+    assert not checked.command_walk("paper", parse_commands(f"0:{beyond},0,0"), duration).passed
+
+
 def _blocks(text: str, lang: str) -> list[str]:
     return re.findall(rf"^```{lang}\n(.*?)^```$", text, flags=re.M | re.S)
 

@@ -116,6 +116,10 @@ def run(args: argparse.Namespace) -> int:
         with WalkEngine(model=args.model or "paper", planner="process" if args.live else "inline") as engine:
             ticks = run_commands(engine, commands, args.duration, realtime=args.live)
         result = check_generated(engine.walk(ticks))
+        if not result.report.passed:  # one line naming the command parameter to change and its limit
+            from poppy_ctrl.walking.checked import raise_command_refusal
+
+            raise_command_refusal(args.model or "paper", commands, args.duration, result)
         ms = 1000 * np.array([tk.compute_s for tk in ticks])
         plan = 1000 * np.array(engine.plan_times)
         engine_times = {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99)), "max": float(ms.max()),
