@@ -101,9 +101,12 @@ class IKProblemBuilder:
         """
         if len(tasks) == 1 and scales is None:  # the plain position IK: skip the accumulation
             e, J = tasks[0].compute(state)
+            if unit:  # J.T * 1 is J.T: the same products (checked bit for bit on 20,000 leg configurations)
+                Jt = J.T
+                return Jt @ J, Jt @ e, float(e @ e), [e]
             w = tasks[0].weight
             Jw = J.T * w
-            return Jw @ J, Jw @ e, float(e @ e) if unit else float(e @ (w * e)), [e]
+            return Jw @ J, Jw @ e, float(e @ (w * e)), [e]
         if not tasks:
             return np.zeros((self.nv, self.nv)), np.zeros(self.nv), 0.0, []
         # One stacked product instead of one per task: fewer (small, overhead-bound) numpy calls. The stack
@@ -541,7 +544,8 @@ class QPSolver(IKSolver):
         deadline = None if self.time_budget_s is None else time.perf_counter() + self.time_budget_s
         budget = [self.max_iter]
         tip0 = rec.tips[0]
-        best = [float((tip0 - target) @ (tip0 - target)), q0, tip0]
+        d0 = tip0 - target
+        best = [float(d0 @ d0), q0, tip0]
         status, end = self._local(q0, rec, budget, deadline, best)
         ends = [math.sqrt(end)]  # where each local solve ended [m]
         restarts = 0

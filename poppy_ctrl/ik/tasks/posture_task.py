@@ -37,8 +37,16 @@ class PostureTask(Task):
         self._check(state)
         return state.joint_q() - self.target
 
+    def compute(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
+        # error() and jacobian() with one size check (an IK iteration calls this every time).
+        self._check(state)
+        return state.joint_q() - self.target, self._jacobian(state)
+
     def jacobian(self, state: KinematicState) -> np.ndarray:
         self._check(state)
+        return self._jacobian(state)
+
+    def _jacobian(self, state: KinematicState) -> np.ndarray:
         key = (id(state.model), state.nv)
         if self._jac_cache is None or self._jac_cache[0] != key:
             J = np.zeros((self.dim, state.nv))

@@ -140,7 +140,9 @@ class ChainState(KinematicState):
         v = chain.v_idx
         contiguous = bool(np.all(np.diff(v) == 1))
         self._v_idx = slice(int(v[0]), int(v[-1]) + 1) if contiguous else v  # a slice avoids a gather
-        self._q_idx = chain.q_idx
+        qi = chain.q_idx
+        contiguous_q = len(qi) > 0 and bool(np.all(np.diff(qi) == 1))
+        self._q_idx = slice(int(qi[0]), int(qi[-1]) + 1) if contiguous_q else qi  # a slice avoids a scatter
         self._full = chain.q_ref.copy()
         self._vmax = np.where(chain.velocity_limit > 0, chain.velocity_limit, np.inf)
         # Joints above the base frame are not in the chain: the base is fixed, its placement computed once.

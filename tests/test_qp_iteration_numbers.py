@@ -1,0 +1,76 @@
+"""The general QP path's lean iteration gives the numbers of the plain one: the unit-weight cost shortcut, the
+stacked tasks in kept buffers, the position limits written as the box, the fused position/Jacobian query."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from poppy_ctrl.ik import make_solver
+from poppy_ctrl.ik.limits import ConfigurationLimit, VelocityLimit, limit_box
+from poppy_ctrl.ik.qp import IKProblemBuilder
+from poppy_ctrl.ik.tasks import ChainState, OrientationTask, PositionTask, PostureTask
+from poppy_ctrl.kinematics.robot import RobotModel
+
+
+@pytest.fixture(scope="module")
+def leg():
+    return RobotModel.default("legs").chain("pelvis", "l_ankle")
+
+
+def fk_targets(chain, n, seed):
+    return np.array([chain.fk(q) for q in chain.random_q(np.random.default_rng(seed), n)])
+
+
+def test_unit_weight_shortcut_gives_the_weighted_products_numbers(leg):
+    fast = make_solver("qp", leg, backend="daqp_direct")
+    plain = make_solver("qp", leg, backend="daqp_direct")
+    assert fast._unit_weight is fast.position_task.weight
+    plain._unit_weight = None  # the weighted products J^T w J, J^T w r, r.(w r)
+    for t in fk_targets(leg, 40, seed=51):
+        a, b = fast.solve(t), plain.solve(t)
+        assert np.array_equal(a.q_path, b.q_path) and np.array_equal(a.tip_path, b.tip_path)
+    assert make_solver("qp", leg, backend="daqp_direct", weight=2.0)._unit_weight is None
+
+
+def test_stacked_model_equals_concatenated_products(leg):
+    st = ChainState(leg)
+    tasks = [
+        PositionTask(leg.tip, [0.05, 0.06, -0.3], [1.0, 2.0, 0.5]),
+        OrientationTask(leg.tip, np.eye(3), 0.1),
+        PostureTask(np.zeros(leg.n), 1e-2),
+    ]
+    b = IKProblemBuilder(leg.n)
+    for k, q in enumerate(leg.random_q(np.random.default_rng(52), 20)):
+        st.update(q)
+        scales = None if k % 2 else np.array([1.0, 0.0 if k % 4 else 1.0, 0.5])
+        H, g, cost, res = b.linearise(st, tasks, scales)
+        parts = [t.compute(st) for t in tasks]
+        w = np.concatenate([t.weight * (1.0 if scales is None else scales[i]) for i, t in enumerate(tasks)])
+        e, J = np.concatenate([p[0] for p in parts]), np.vstack([p[1] for p in parts])
+        Jw = J.T * w
+        assert np.array_equal(H, Jw @ J) and np.array_equal(g, Jw @ e) and cost == float(e @ (w * e))
+        assert all(np.array_equal(r, p[0]) for r, p in zip(res, parts))
+
+
+@pytest.mark.parametrize("dt", [None, 0.01])
+def test_position_limits_written_as_the_box_equal_the_intersection(leg, dt):
+    st = ChainState(leg)
+    for q in leg.random_q(np.random.default_rng(53), 20):
+        st.update(q)
+        lb, ub = limit_box(st, [ConfigurationLimit(), VelocityLimit()], dt)
+        # The other order takes the general intersection from the unbounded box.
+        lb2, ub2 = limit_box(st, [VelocityLimit(), ConfigurationLimit()], dt)
+        assert np.array_equal(lb, lb2) and np.array_equal(ub, ub2)
+        assert np.array_equal(lb, np.maximum(leg.lower - q, -np.inf if dt is None else -st.joint_velocity_limit * dt))
+
+
+def test_fused_position_and_jacobian_equal_the_separate_queries(leg):
+    robot = RobotModel.default("legs")
+    for chain in (leg, robot.chain("l_hip", "l_ankle")):  # base frame at the origin, and not
+        st = ChainState(chain)
+        fid = st.frame_id(chain.tip)
+        for q in chain.random_q(np.random.default_rng(54), 10):
+            st.update(q)
+            p, J = st.position_and_jacobian(fid)
+            assert np.array_equal(p, st.position(fid)) and np.array_equal(J, st.jacobian(fid)[:3])
