@@ -152,5 +152,6 @@ def test_a_bad_row_of_starts_is_named(leg):
     q0s[1, 2] = np.nan
     with pytest.raises(InvalidInput, match="NaN"):
         s.solve_batch(np.zeros((3, 3)), q0=q0s)
-    with pytest.raises(InvalidInput):
-        s.solve_batch(np.zeros((3, 3)), q0="middle")
+    for solver in (s, make_solver("jacobian", leg)):  # the compiled batch and the generic loop
+        with pytest.raises(InvalidInput, match=r"'middle' is not allowed.*nearest"):
+            solver.solve_batch(np.zeros((3, 3)), q0="middle")

@@ -314,8 +314,13 @@ class IKSolver(ABC):
     def _check_q0s(self, q0, count: int, targets: np.ndarray | None = None) -> np.ndarray:
         """Start configurations (count, n): one ``q0`` (n,) for all, one per target (count, n), or
         ``"nearest"``: :meth:`nearest_start` of ``targets``."""
-        if isinstance(q0, str) and q0 == "nearest" and targets is not None:
-            return self.nearest_start(targets)
+        if isinstance(q0, str):
+            if q0 == "nearest" and targets is not None:
+                return self.nearest_start(targets)
+            raise InvalidInput(
+                f"q0 = {q0!r} is not allowed; give one start ({self.chain.n},), one per target ({count}, "
+                f'{self.chain.n}), "nearest" or None (the zero pose)'
+            )
         arr = None if q0 is None or isinstance(q0, str) else np.asarray(q0, dtype=float)
         if arr is None or arr.ndim != 2:
             return np.broadcast_to(self._check_q0(q0), (count, self.chain.n))  # a view: no (count, n) copy
