@@ -86,7 +86,7 @@ class IKProblemBuilder:
         self.limits = default_limits() if limits is None else list(limits)
         self.problem = QPProblem(np.eye(nv), np.zeros(nv), lb=np.zeros(nv), ub=np.zeros(nv))
         self._diag = np.einsum("ii->i", self.problem.P)  # a writeable view of P's diagonal
-        self._stack_dims: tuple | None = None  # the stacked tasks' sizes of the buffers below
+        self._stack_dims: list | None = None  # the stacked tasks' sizes of the buffers below
         self._stack: tuple = ()
         self._slices: list[slice] = []
 
@@ -111,7 +111,7 @@ class IKProblemBuilder:
             return np.zeros((self.nv, self.nv)), np.zeros(self.nv), 0.0, []
         # One stacked product instead of one per task: fewer (small, overhead-bound) numpy calls. The stack
         # is written into buffers kept while the tasks' sizes stay (the values np.concatenate/np.vstack gave).
-        dims = tuple(t.dim for t in tasks)
+        dims = [t.dim for t in tasks]
         if dims != self._stack_dims:
             m = sum(dims)
             # Jw is F-ordered, as J.T * w makes it (the layout decides the matrix products' rounding).
@@ -301,9 +301,10 @@ class QPSolver(IKSolver):
         target = self.position_task.target
         tol2 = self.tol * self.tol
         damping, dt, local_max = self.damping, self.dt, self.local_max_iter
-        scales = None if not self.extra_tasks else np.ones(len(tasks))
+        # The tasks' weights as they are (scales of 1) until the secondary tasks are dropped (then scales 1, 0, ...).
+        scales = None
         # The position task alone with unit weights (the default): its cost is the squared tip error itself.
-        unit = scales is None and self.position_task.weight is self._unit_weight
+        unit = not self.extra_tasks and self.position_task.weight is self._unit_weight
         st.update(q)
         H, g, cost, res = builder.linearise(st, tasks, scales, unit)
         p_err2 = cost if unit else float(res[0] @ res[0])  # the position task is first: residual tip - target
@@ -353,7 +354,8 @@ class QPSolver(IKSolver):
                 if p_err2 < best[0]:
                     best[:] = [p_err2, q, tip]
                 if small and p_err2 > tol2:
-                    if scales is not None and scales[1:].any():
+                    if self.extra_tasks and scales is None:
+                        scales = np.ones(len(tasks))
                         scales[1:] = 0.0  # the secondary tasks have chosen: finish the position alone
                         H, g, cost, res = builder.linearise(st, tasks, scales)
                         local = 0
