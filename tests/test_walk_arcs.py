@@ -34,6 +34,8 @@ COMBINATIONS = [  # (name, length [m], turn_deg, lateral [m per pair])
     ("turn_right_on_the_spot", 0.0, -10.0, 0.0),
     ("diagonal_back_right", -0.04, 0.0, -0.01),
     ("arc_with_side_step", 0.04, 10.0, 0.01),
+    ("arc_left_at_the_turn_range_end", 0.04, 12.0, 0.01),  # the schema's turn_deg range: -12 .. 12
+    ("arc_right_backward_at_the_turn_range_end", -0.04, -12.0, -0.01),
 ]
 
 
@@ -97,7 +99,7 @@ def test_an_arc_s_turning_double_supports_are_fitted_to_close(tmp_path, model):
 @pytest.mark.parametrize(
     ("body", "needle"),
     [
-        ("[walk]\nsteps = 4\nturn_deg = 12\n", '"walk.turn_deg" = 12 is outside the allowed range [-10.0, 10.0]'),
+        ("[walk]\nsteps = 4\nturn_deg = 12.5\n", '"walk.turn_deg" = 12.5 is outside the allowed range [-12.0, 12.0]'),
         ("[walk]\nsteps = 4\nlength = 0.06\nturn_deg = 5\n", "at most 0.04 m forward or backward"),
         ("[walk]\nsteps = 4\nlength = -0.06\nlateral = 0.01\n", "at most 0.04 m forward or backward"),
         ('model = "real"\n[walk]\nsteps = 4\nlateral = 0.015\n', "[-0.011, 0.011]"),

@@ -13,7 +13,7 @@ Schema 1 (every key optional unless marked; units in the key names' comments; un
     steps = 6                          # number of footsteps, 1 .. 40 (the last one closes the stance)
     length = 0.04                      # [m] per step, -0.08 .. 0.08; -0.04 .. 0.04 with a turn or a side step
     lateral = 0.0                      # [m] leftward per pair of steps: paper -0.02 .. 0.02, real -0.011 .. 0.011
-    turn_deg = 0.0                     # [deg] per step, -10 .. 10
+    turn_deg = 0.0                     # [deg] per step, -12 .. 12
     width = 0.142                      # [m] between the soles' centres; default: the model's zero-pose width
     first = "left" | "right"           # the first swing foot, default "left"
 
@@ -83,7 +83,7 @@ MOTION = {
 # The walk command's ranges: each walks on its model, in combination with the others, at the default timing
 # (tests/test_walk_arcs.py; docs/walking.md has the table of what was measured).
 LENGTH = (-0.08, 0.08)  # [m] per step, straight ahead or back
-TURN_DEG = (-10.0, 10.0)  # [deg] per step
+TURN_DEG = (-12.0, 12.0)  # [deg] per step (13 walks too on the measured grid; 14 fails backward on the real model)
 COMBINED_LENGTH = 0.04  # [m] |length| at most with a turn or a side step
 LATERAL = {"paper": (-0.02, 0.02), "real": (-0.011, 0.011)}  # [m] per pair of steps (the hip_z ranges)
 # [m] the CoM heights that walk (the 6 x 4 cm forward walk at the default timing): lower bends the knees past

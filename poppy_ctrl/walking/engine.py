@@ -7,7 +7,7 @@ touchdown (and when a command starts a walk from rest) it replans:
 1. the command it walks is moved towards the one set by at most the acceleration limits per step
    (``max_accel``), then turned into the next steps of a walk command (:func:`footsteps.next_step`): per step
    the frame moves ``vx T`` and turns ``yaw_rate T`` (``T`` = single + double support), sideways
-   ``2 vy T`` per pair of steps, each clipped to the ranges that walk (8 cm per step straight; 4 cm, 10 deg
+   ``2 vy T`` per pair of steps, each clipped to the ranges that walk (8 cm per step straight; 4 cm, 12 deg
    and the model's side step per pair when combined: :mod:`poppy_ctrl.scenarios.walk`);
 2. the preview: ``horizon`` such steps, then a step that closes the stance and a stand, so that the CoM plan
    ends at rest (each replan keeps only the first step: the preview is the robot's way to stop if no new
@@ -65,7 +65,7 @@ from poppy_ctrl.walking.tracker import TickTargets, TrackerWeights, WholeBodyTra
 DEFAULT_TIMING = Timing(single=0.6, double=0.3, start=0.8, end=0.8)
 STEP_LENGTH = 0.08  # [m] per step, straight ahead or back
 COMBINED_LENGTH = 0.04  # [m] per step with a turn or a side step
-TURN = math.radians(10.0)  # [rad] per step
+TURN = math.radians(12.0)  # [rad] per step (the scenario schema's turn_deg range)
 LATERAL = {"paper": 0.02, "real": 0.011}  # [m] per pair of steps
 MAX_ACCEL = (0.05, 0.02, math.radians(10.0))  # [m/s^2, m/s^2, rad/s^2] default command acceleration limits
 FIT_ROUNDS = 2  # plan -> fit rounds per replan (turning steps)
