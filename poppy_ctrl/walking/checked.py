@@ -212,8 +212,10 @@ def refusal(spec: WalkSpec, stepper: str, failed: Trial, generator: WalkGenerato
     for name, search in (("com_height", _com_height_advice), ("knee_deg", _knee_advice), ("turn_deg", _turn_advice),
                          ("the step size", _step_advice), ("timing.single", _timing_advice("single")),
                          ("timing.double", _timing_advice("double")), ("zmp_margin", _zmp_margin_advice)):  # fmt: skip
-        if len(advice) == MAX_ADVICE or (name == "the step size" and any(a.startswith("turn_deg") for a in advice)):
+        if len(advice) == MAX_ADVICE:
             break
+        if name == "the step size" and any(a.startswith("turn_deg") for a in advice):
+            continue  # scaling the footsteps would shrink the same turn again
         found = search(spec, run, requirement)
         if found is None:
             continue
