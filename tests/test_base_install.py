@@ -1,9 +1,13 @@
 """The base install (``pip install .``, no extras) runs the walk, and a command whose extra is missing exits 2
 with one line naming the extra.
 
-A fresh virtual environment gets a real base install of a copy of the project (pinned by constraints.txt; pip's
-cache and its find-links make it offline). Measured on the shared 2-core machine (load 10-14): the install alone
-5 min wall (50 s CPU), the whole test 7.5 min, so it is ``slow``.
+A fresh virtual environment gets a real base install of a copy of the project: ``pip install .`` resolves the base
+dependencies from the configured indexes (pinned by constraints.txt, wheels from pip's cache) into an environment
+that holds nothing else. The installer is this environment's pip pointed at the new interpreter (``pip --python``),
+so the venv is made without pip (``venv --without-pip``: ensurepip's own install of pip is not what is tested),
+and without byte-compiling the installed packages (``--no-compile``: the interpreter compiles what the commands
+import). Measured on the shared 2-core machine at load 7-10: venv 0.3 s + install 36 s wall (14 s CPU), where
+a venv with pip and a compiling install took 8 s + 79 s (35 s CPU). It is ``slow``.
 """
 
 from __future__ import annotations
@@ -33,9 +37,10 @@ def base_venv(tmp_path_factory) -> Path:
         else:
             shutil.copy2(p, src / name)
     venv = d / "venv"
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=300)
+    install = ["install", "-q", "--no-compile", "-c", str(src / "constraints.txt"), str(src)]
     pip = subprocess.run(
-        [str(venv / "bin" / "python"), "-m", "pip", "install", "-q", "-c", str(src / "constraints.txt"), str(src)],
+        [sys.executable, "-m", "pip", "--python", str(venv / "bin" / "python"), *install],
         capture_output=True,
         text=True,
         timeout=INSTALL_TIMEOUT,
