@@ -3,6 +3,10 @@
 The notebooks are executed with nbclient on an ipykernel started from *this* interpreter (the venv's),
 through a kernel-spec manager that needs no installed Jupyter kernel spec. The working directory is the
 repository root and ``POPPY_NOTEBOOK_OUT`` points the notebooks' outputs at a temporary folder.
+
+``make test`` runs them with ``POPPY_NOTEBOOK_QUICK=1``: a notebook that reads it runs the same cells on less work
+(02: 8 targets and a 2,000-iteration budget for the baselines, ~15 s instead of ~60 s on the shared 2-core
+machine); their full-size runs are marked ``minutes`` (``make test-all``).
 """
 
 from __future__ import annotations
@@ -23,6 +27,8 @@ NOTEBOOK_DIR = ROOT / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
 CELL_TIMEOUT = 300  # [s] per cell, generous for a loaded shared machine; a notebook runs in well under 30 s alone
 KERNEL = "python3"
+QUICK = "POPPY_NOTEBOOK_QUICK"  # set: the notebook's smaller run (the same cells on less work)
+QUICK_NOTEBOOKS = [p for p in NOTEBOOKS if QUICK in p.read_text()]
 
 
 class ThisInterpreterKernelSpecs(KernelSpecManager):
@@ -56,8 +62,27 @@ def test_notebook_is_stored_without_outputs(path):
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_runs(path, tmp_path, monkeypatch):
+    _run(path, tmp_path, monkeypatch, quick=True)
+
+
+@pytest.mark.minutes
+@pytest.mark.parametrize("path", QUICK_NOTEBOOKS, ids=[p.stem for p in QUICK_NOTEBOOKS])
+def test_notebook_runs_full_size(path, tmp_path, monkeypatch):
+    _run(path, tmp_path, monkeypatch, quick=False)
+
+
+def test_the_quick_run_is_read_by_the_notebook_it_shortens():
+    assert NOTEBOOK_DIR / "02_qp_ik.ipynb" in QUICK_NOTEBOOKS
+
+
+def _run(path: Path, tmp_path: Path, monkeypatch, *, quick: bool) -> None:
+    """Executes the notebook top to bottom (``POPPY_NOTEBOOK_QUICK`` set when ``quick``) and checks its outputs."""
     out = tmp_path / "out"
     monkeypatch.setenv("POPPY_NOTEBOOK_OUT", str(out))  # inherited by the kernel process
+    if quick:
+        monkeypatch.setenv(QUICK, "1")
+    else:
+        monkeypatch.delenv(QUICK, raising=False)
     before = sorted(p.name for p in NOTEBOOK_DIR.iterdir())
     nb = nbformat.read(path, as_version=4)
     km = AsyncKernelManager(kernel_name=KERNEL, kernel_spec_manager=ThisInterpreterKernelSpecs())
