@@ -24,7 +24,8 @@ Schema 1 (every key optional unless marked; units in the key names' comments; un
     yaw_deg = 0.0                      # [deg]
 
     [timing]                           # [s]
-    single = 0.6                       # single support (one swing), 0.2 .. 5
+    single = 0.6                       # single support (one swing), 0.2 .. 5; the shortest that walks is
+                                       # ~0.26 s in place, more for longer steps (refused below, naming it)
     double = 0.3                       # double support between steps, 0.05 .. 5
     start = 0.8                        # first stand (weight shift), 0.2 .. 10
     end = 0.8                          # last stand, 0.2 .. 10
