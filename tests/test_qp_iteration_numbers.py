@@ -74,3 +74,18 @@ def test_fused_position_and_jacobian_equal_the_separate_queries(leg):
             st.update(q)
             p, J = st.position_and_jacobian(fid)
             assert np.array_equal(p, st.position(fid)) and np.array_equal(J, st.jacobian(fid)[:3])
+
+
+@pytest.mark.parametrize("dt", [None, 0.01])
+def test_builder_box_equals_limit_box(leg, dt):
+    """IKProblemBuilder.fill's one-subtraction box (position limits alone) is limit_box's; with a period the
+    velocity limit is intersected as before."""
+    st = ChainState(leg)
+    for limits in (None, [ConfigurationLimit()], [ConfigurationLimit(), VelocityLimit()]):
+        b = IKProblemBuilder(leg.n, limits)
+        for q in leg.random_q(np.random.default_rng(55), 10):
+            st.update(q)
+            p = b.fill(st, np.eye(leg.n), np.zeros(leg.n), 1e-3, dt)
+            lb, ub = limit_box(st, b.limits, dt)
+            assert np.array_equal(p.lb, lb) and np.array_equal(p.ub, ub), (limits, dt)
+            assert np.array_equal(p.P, np.eye(leg.n) + 1e-3 * np.eye(leg.n))

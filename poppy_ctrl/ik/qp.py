@@ -42,7 +42,7 @@ from poppy_ctrl.ik.base import (
     check_targets,
     distance,
 )
-from poppy_ctrl.ik.limits import Limit, check_dt, default_limits, limit_box
+from poppy_ctrl.ik.limits import ConfigurationLimit, Limit, VelocityLimit, check_dt, default_limits, limit_box
 from poppy_ctrl.ik.tasks import ChainState, KinematicState, PositionTask, Task
 from poppy_ctrl.kinematics.robot import Chain
 from poppy_ctrl.qp import QPProblem, make_backend
@@ -84,8 +84,13 @@ class IKProblemBuilder:
     def __init__(self, nv: int, limits: list[Limit] | None = None):
         self.nv = nv
         self.limits = default_limits() if limits is None else list(limits)
-        self.problem = QPProblem(np.eye(nv), np.zeros(nv), lb=np.zeros(nv), ub=np.zeros(nv))
+        # The box's bounds are the two rows of one (2, nv) buffer: the position limits alone write both with one
+        # subtraction from the limits stacked [lower; upper] (the numbers of limit_box).
+        self._box = np.zeros((2, nv))
+        self.problem = QPProblem(np.eye(nv), np.zeros(nv), lb=self._box[0], ub=self._box[1])
         self._diag = np.einsum("ii->i", self.problem.P)  # a writeable view of P's diagonal
+        self._bounds_of: KinematicState | None = None  # the state whose [lower; upper] _bounds2 stacks
+        self._bounds2 = self._box
         self._stack_dims: list | None = None  # the stacked tasks' sizes of the buffers below
         self._stack: tuple = ()
         self._slices: list[slice] = []
@@ -140,7 +145,22 @@ class IKProblemBuilder:
         P[...] = H
         self._diag += damping  # H + damping I (off the diagonal, H + 0 = H: the same numbers)
         p.q[:] = g
-        limit_box(state, self.limits, dt, p.lb, p.ub)
+        limits = self.limits
+        if (
+            state.joints_are_tangent
+            and (dt is None or len(limits) == 1)
+            and 1 <= len(limits) <= 2
+            and type(limits[0]) is ConfigurationLimit
+            and (len(limits) == 1 or type(limits[1]) is VelocityLimit)
+            and p.lb.base is self._box
+            and p.ub.base is self._box
+        ):  # the position limits alone act (a velocity limit only with a period)
+            if self._bounds_of is not state:
+                self._bounds2 = np.vstack((state.joint_lower, state.joint_upper))
+                self._bounds_of = state
+            np.subtract(self._bounds2, state.joint_q(), out=self._box)
+        else:
+            limit_box(state, limits, dt, p.lb, p.ub)
         return p
 
 
