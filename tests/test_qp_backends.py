@@ -197,3 +197,14 @@ def test_daqp_box_only_path_refuses_bad_vendor_outputs(monkeypatch, x, flag, mat
     monkeypatch.setattr(backend._daqp, "solve", lambda *a, **k: (x, 0.0, flag, {"iterations": 1}))
     with pytest.raises(SolverFailed, match=match):
         backend.solve(random_problem(np.random.default_rng(42)))
+
+
+def test_daqp_box_only_path_without_an_iteration_count():
+    from poppy_ctrl.qp.backends import DaqpBackend
+
+    backend = DaqpBackend()
+    p = random_problem(np.random.default_rng(43))
+    x = backend.solve(p).x.copy()
+    backend._daqp = type("Daqp", (), {"solve": staticmethod(lambda *a, **k: (x, 0.0, 1, {}))})
+    s = backend.solve(p)
+    assert np.array_equal(s.x, x) and s.iterations == -1 and s.status == "solved"

@@ -278,7 +278,7 @@ class DaqpBackend(QPBackend):
                 violation = lo - v
             elif v - up > violation:
                 violation = v - up
-        return QPSolution(x, "solved", DAQP_EXITFLAGS[flag], info["iterations"], elapsed, violation)
+        return QPSolution(x, "solved", DAQP_EXITFLAGS[flag], int(info.get("iterations", -1)), elapsed, violation)
 
     def solve(self, problem: QPProblem, x0: np.ndarray | None = None) -> QPSolution:
         if problem.G is None and problem.A is None and problem.lb is not None and problem.ub is not None:
