@@ -109,6 +109,27 @@ def test_q0_changes_the_start(tmp_path, capsys):
     assert res["knee1"]["converged"] == 1 and res["zero"]["converged"] == 0, res
 
 
+def test_q0_nearest_starts_each_target_from_the_nearest_table_pose(left_leg, tmp_path, capsys):
+    """--q0 nearest: the rows are solve_batch(targets, "nearest")'s, every target converged in fewer
+    iterations than from the zero pose."""
+    from poppy_ctrl.ik.qp import QPSolver
+
+    qs = left_leg.random_q(np.random.default_rng(47), 40)
+    src = write_targets(tmp_path / "t.csv", [left_leg.fk(q) for q in qs])
+    iterations = {}
+    for name, extra in (("zero", []), ("nearest", ["--q0", "nearest"])):
+        out = tmp_path / f"{name}.csv"
+        rc, _, err = run_cli(["ik", "--targets", str(src), "--out", str(out), *extra], capsys)
+        assert rc == 0, err
+        _, rows = read_rows(out)
+        assert all(r["converged"] == 1 for r in rows)
+        iterations[name] = sum(r["iterations"] for r in rows)
+    expected = QPSolver(left_leg).solve_batch(np.array([[r["x"], r["y"], r["z"]] for r in rows]), "nearest")
+    got = np.array([[r[j] for j in JOINTS] for r in rows])
+    assert np.allclose(got, expected.q, atol=1e-12)
+    assert iterations["nearest"] < iterations["zero"], iterations
+
+
 def test_other_chain_and_urdf(tmp_path, capsys, robot):
     urdf = Path(__file__).resolve().parents[1] / "urdf" / "poppy_legs.urdf"
     chain = robot.chain("pelvis", "r_sole")

@@ -45,7 +45,12 @@ def add_parser(sub) -> None:
     p.add_argument("--tol", type=float, metavar="M", help="stop when the tip is within M metres of the target")
     p.add_argument("--max-iter", type=int, metavar="N", help="maximum number of iterations per target")
     p.add_argument("--backend", metavar="NAME", help="backend of the solver (only for solvers that have backends)")
-    p.add_argument("--q0", metavar="Q1,Q2,...", help="start configuration [rad] in chain order (default: zero pose)")
+    p.add_argument(
+        "--q0",
+        metavar="Q1,Q2,...|nearest",
+        help="start configuration [rad] in chain order (default: zero pose), or 'nearest': each target from the "
+        "nearest pose of a seeded table of in-limit poses (fewer iterations on many targets)",
+    )
     p.add_argument("--summary", action="store_true", help="print one summary line (targets, converged, median time)")
     p.set_defaults(func=run)
 
@@ -99,7 +104,9 @@ def run(args: argparse.Namespace) -> int:
         options["backend"] = args.backend
     solver = cls(chain, **options)
     q0 = None
-    if args.q0 is not None:
+    if args.q0 == "nearest":
+        q0 = "nearest"
+    elif args.q0 is not None:
         q0 = parse_vector(args.q0, "--q0", chain.n)
         if not chain.within_limits(q0, 1e-9):
             raise InvalidInput(
