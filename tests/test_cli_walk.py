@@ -1,6 +1,12 @@
 """``poppy-ctrl walk``: every shipped scenario generates and passes the independent checks read back from the
 written CSV, and replays truthfully in MuJoCo (open and closed loop); the CLI contract (exit 2, one line on
-stderr, nothing written) for bad files and failed checks."""
+stderr, nothing written) for bad files and failed checks.
+
+Most commands run in-process (the ``cli`` fixture: ``poppy_ctrl.cli.main``, stderr captured at the file
+descriptor), which saves the ~0.8 s CPU start-up of each of ~70 commands; a sample goes through the installed
+program, a subprocess, for the real process's exit code, stderr and files: one shipped walk
+(:data:`SUBPROCESS_WALK`: its walk and both replays) and at least one command of each refusal test.
+"""
 
 from __future__ import annotations
 
@@ -24,10 +30,18 @@ ZMP_MARGIN = 0.005  # [m] this test's own requirement on the written walks
 SIDE_TOL = 1e-4  # [m] the side walk's soles where its command puts them
 SIDE_COM_TOL = 1e-3  # [m] its CoM at the end, at rest, over the middle of the feet
 TORQUE_MAX = 0.7  # peak torque / stall torque (issue 9)
+SUBPROCESS_WALK = "walk_in_place_paper"  # the shipped walk whose commands run as the installed program
 
 
 def run(*argv, timeout=600):
+    """The installed ``poppy-ctrl`` as a subprocess (cwd: the repository)."""
     return subprocess.run([POPPY, *argv], capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+
+
+@pytest.fixture
+def inproc(cli):
+    """``inproc(*argv)``: the command in this process, the same result fields as :func:`run` (cwd: the repository)."""
+    return lambda *argv: cli(argv, cwd=ROOT)
 
 
 def test_the_required_scenarios_are_shipped():
@@ -39,9 +53,10 @@ def test_the_required_scenarios_are_shipped():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])
-def test_every_shipped_walk_passes_the_checks_read_back_from_its_csv(path, tmp_path):
+def test_every_shipped_walk_passes_the_checks_read_back_from_its_csv(path, tmp_path, inproc):
+    poppy = run if path.stem == SUBPROCESS_WALK else inproc
     out, report = tmp_path / "walk.csv", tmp_path / "report.json"
-    r = run("walk", str(path), "--out", str(out), "--report", str(report))
+    r = poppy("walk", str(path), "--out", str(out), "--report", str(report))
     assert r.returncode == 0, r.stderr
     sc = load_walk_scenario(path)
     robot = RobotModel.default("lumped", floating=True, model=sc.spec.model)
@@ -57,7 +72,7 @@ def test_every_shipped_walk_passes_the_checks_read_back_from_its_csv(path, tmp_p
     model = ["--model", sc.spec.model, "--p-gain", "128"]
     for loop, state in (("open", []), ("closed", ["--state", "exact"])):
         sim, sim_rep = tmp_path / f"{loop}.csv", tmp_path / f"{loop}.json"
-        r = run("simulate", str(out), "--out", str(sim), "--report", str(sim_rep), "--loop", loop, *state, *model)
+        r = poppy("simulate", str(out), "--out", str(sim), "--report", str(sim_rep), "--loop", loop, *state, *model)
         assert r.returncode == 0, r.stderr
         rep_sim = assert_report_truthful(sim, out, sim_rep)
         if loop == "closed":
@@ -117,34 +132,35 @@ def _assert_moves_sideways(scenario: Path, csv_path: Path, model: str) -> None:
         assert lo[j] <= col[j].min() and col[j].max() <= hi[j], f"{j} outside its range"
 
 
+BAD_SCENARIOS = [
+    ("[walk]\nsteps = 2\nspeed = 1\n", '"walk.speed" is not a known key'),
+    ("[walk]\nsteps = 0\n", '"walk.steps" = 0 must be an integer in [1, 40]'),
+    ("[walk]\nsteps = 2\n[timing]\nsingle = 0.01\n", '"timing.single" = 0.01 is outside the allowed range'),
+    ("[walk]\nsteps = 2\n[motion]\nclearance = 'high'\n", '"motion.clearance"'),
+    ('model = "sim"\n[walk]\nsteps = 2\n', '"model"'),
+    ("", '"walk" or [[footsteps]]'),
+    (
+        '[[footsteps]]\nside = "left"\nx = 0.0\ny = 0.07\n[[footsteps]]\nside = "left"\nx = 0.0\ny = 0.07\n',
+        "alternate",
+    ),
+]
+
+
 def _scenario(tmp_path, body: str) -> Path:
     p = tmp_path / "s.toml"
     p.write_text('kind = "walk"\nschema = 1\nname = "t"\n' + body)
     return p
 
 
-@pytest.mark.parametrize(
-    ("body", "needle"),
-    [
-        ("[walk]\nsteps = 2\nspeed = 1\n", '"walk.speed" is not a known key'),
-        ("[walk]\nsteps = 0\n", '"walk.steps" = 0 must be an integer in [1, 40]'),
-        ("[walk]\nsteps = 2\n[timing]\nsingle = 0.01\n", '"timing.single" = 0.01 is outside the allowed range'),
-        ("[walk]\nsteps = 2\n[motion]\nclearance = 'high'\n", '"motion.clearance"'),
-        ('model = "sim"\n[walk]\nsteps = 2\n', '"model"'),
-        ("", '"walk" or [[footsteps]]'),
-        (
-            '[[footsteps]]\nside = "left"\nx = 0.0\ny = 0.07\n[[footsteps]]\nside = "left"\nx = 0.0\ny = 0.07\n',
-            "alternate",
-        ),
-    ],
-)
-def test_bad_scenarios_are_named_errors(tmp_path, body, needle):
+@pytest.mark.parametrize(("body", "needle"), BAD_SCENARIOS)
+def test_bad_scenarios_are_named_errors(tmp_path, body, needle, inproc):
+    poppy = run if body == BAD_SCENARIOS[0][0] else inproc  # one case through the installed program
     p = _scenario(tmp_path, body)
     with pytest.raises(TaskFileError, match=None) as e:
         load_walk_scenario(p)
     assert needle in str(e.value) and str(p) in str(e.value)
     out = tmp_path / "w.csv"
-    r = run("walk", str(p), "--out", str(out))
+    r = poppy("walk", str(p), "--out", str(out))
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and needle in r.stderr
     assert not out.exists()
 
@@ -160,40 +176,44 @@ def test_a_walk_failing_a_check_exits_2_naming_it_and_writes_nothing(tmp_path):
     assert not out.exists() and report.read_text() == "old", "nothing written, an existing report untouched"
 
 
-def test_a_side_step_beyond_the_hip_yaw_range_exits_2_naming_it(tmp_path):
+def test_a_side_step_beyond_the_hip_yaw_range_exits_2_naming_it(tmp_path, inproc):
+    poppy = inproc  # exit 2 through the installed program: test_bad_scenarios_are_named_errors
     # The real robot turns its toes out by at most 25 deg: a 15 mm narrower double support needs ~27.5 deg;
     # the schema's range (11 mm per pair) says so.
     p = _scenario(tmp_path, 'model = "real"\n[walk]\nsteps = 2\nlateral = 0.015\n')
     out = tmp_path / "w.csv"
-    r = run("walk", str(p), "--out", str(out))
+    r = poppy("walk", str(p), "--out", str(out))
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert "walk.lateral" in r.stderr and "[-0.011, 0.011]" in r.stderr and not out.exists()
 
 
-def test_outputs_are_checked_before_any_work(tmp_path):
+def test_outputs_are_checked_before_any_work(tmp_path, inproc):
+    poppy = inproc  # the first command runs as the installed program, the others in-process
     p = ROOT / "tasks" / "walk_in_place_paper.toml"
     r = run("walk", str(p), "--out", str(tmp_path / "missing" / "w.csv"))
     assert r.returncode == 2 and "does not exist" in r.stderr
-    r = run("walk", str(p), "--out", str(tmp_path / "w.csv"), "--report", str(tmp_path / "w.csv"))
+    r = poppy("walk", str(p), "--out", str(tmp_path / "w.csv"), "--report", str(tmp_path / "w.csv"))
     assert r.returncode == 2 and "its own file" in r.stderr
     copy = tmp_path / "s.toml"
     copy.write_text(p.read_text())
-    r = run("walk", str(copy), "--out", str(copy))
+    r = poppy("walk", str(copy), "--out", str(copy))
     assert r.returncode == 2 and "scenario file" in r.stderr and copy.read_text() == p.read_text()
 
 
-def test_move_options_are_checked_before_any_work(tmp_path):
+def test_move_options_are_checked_before_any_work(tmp_path, inproc):
+    poppy = inproc  # the first command runs as the installed program, the others in-process
     p = ROOT / "tasks" / "walk_in_place_paper.toml"
     out = tmp_path / "w.csv"
     r = run("walk", str(p), "--out", str(out), "--lead-in", "stand")
     assert r.returncode == 2 and "give --move" in r.stderr and not out.exists()
-    r = run("walk", str(p), "--out", str(out), "--move", str(tmp_path / "w.csv"))
+    r = poppy("walk", str(p), "--out", str(out), "--move", str(tmp_path / "w.csv"))
     assert r.returncode == 2 and "its own file" in r.stderr and not out.exists()
 
 
-def test_placo_stepper_walks_pass_the_same_checks(tmp_path):
+def test_placo_stepper_walks_pass_the_same_checks(tmp_path, inproc):
+    poppy = inproc
     out = tmp_path / "w.csv"
-    r = run("walk", str(ROOT / "tasks" / "walk_in_place_real.toml"), "--stepper", "placo", "--out", str(out))
+    r = poppy("walk", str(ROOT / "tasks" / "walk_in_place_real.toml"), "--stepper", "placo", "--out", str(out))
     assert r.returncode == 0, r.stderr
     robot = RobotModel.default("lumped", floating=True, model="real")
     rep = check_walk(WalkTrajectory.read_csv(out, robot), robot, zmp_margin=ZMP_MARGIN, torque_ratio_max=TORQUE_MAX)
