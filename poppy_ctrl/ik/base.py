@@ -25,6 +25,11 @@ MAX_TARGET = 1e100  # [m] largest target coordinate accepted (beyond, distances 
 # the result (never converged) has the honest distance to the real target.
 FAR_FACTOR = 4.0
 FAR_MARGIN = 0.01  # [m]
+# The q0="nearest" start table: 16,384 configurations (1 MB with their k-d tree), 8 mm from a reachable target
+# (median, Poppy's leg); measured on 20,000 FK targets: mean iterations 6.8 -> 2.5, targets restarting 11 % -> 0.7 %
+# (4096: 2.7 and 1 %; 65,536: 2.3 and 0.4 % for a 60 ms build and slower queries).
+START_TABLE = 16_384
+START_TABLE_SEED = 20_261_220
 
 
 @dataclass(frozen=True)
@@ -108,9 +113,10 @@ def check_targets(targets) -> np.ndarray:
 def check_target(target) -> np.ndarray:
     """A finite 3-vector [m], or :class:`InvalidInput` naming the bad value."""
     if type(target) is np.ndarray and target.dtype == np.float64 and target.shape == (3,):
-        if not np.isfinite(target).all():
+        x, y, z = target.tolist()  # plain floats: several times cheaper than NumPy reductions on 3 numbers
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             raise InvalidInput(f"target {target.tolist()} contains NaN or inf; give finite metres")
-        if np.abs(target).max() > MAX_TARGET:
+        if max(abs(x), abs(y), abs(z)) > MAX_TARGET:
             raise InvalidInput(
                 f"target {target.tolist()} m is out of range; each coordinate must be in "
                 f"[-{MAX_TARGET:g}, {MAX_TARGET:g}] m"
@@ -192,6 +198,14 @@ class PathRecorder:
         self.qs.append(q.copy())
         self.tips.append(tip.copy())
 
+    def add_owned(self, q: np.ndarray, tip: np.ndarray) -> None:
+        """:meth:`add` for arrays the caller hands over (never written again): kept without a copy."""
+        for lo, v, hi in zip(self._lo, q.tolist(), self._hi):
+            if not lo <= v <= hi:
+                self.add(q, tip)  # raises
+        self.qs.append(q)
+        self.tips.append(tip)
+
     def add_many(self, qs: np.ndarray, tips: np.ndarray) -> None:
         """:meth:`add` for several iterates at once: ``qs`` (m, n), ``tips`` (m, 3)."""
         if self._lo_a is None:
@@ -233,8 +247,10 @@ class IKSolver(ABC):
         self._bounds = limit_bounds(chain)
         self._neutral = chain.neutral()
         self._neutral.flags.writeable = False  # the default start is shared by every solve: never mutated
+        self._neutral_tip = chain.fk(self._neutral)
         centre, radius = chain.reach()
         self._far_centre, self._far_radius = centre, FAR_FACTOR * radius + FAR_MARGIN
+        self._start_table = None  # (configurations, k-d tree of their tips), built by nearest_start
 
     def _proxy(self, target: np.ndarray) -> np.ndarray:
         """``target`` itself, or for a far target the point toward it at the far radius (see FAR_FACTOR)."""
@@ -248,7 +264,8 @@ class IKSolver(ABC):
         target = check_target(target)
         q0 = self._check_q0(q0)
         t0 = time.perf_counter()
-        rec = PathRecorder(self.chain, q0, self.chain.fk(q0), self._bounds)
+        tip0 = self._neutral_tip if q0 is self._neutral else self.chain.fk(q0)
+        rec = PathRecorder(self.chain, q0, tip0, self._bounds)
         goal = self._proxy(target)
         status, restarts, extra = self._solve(goal, q0, rec)
         if goal is not target:
@@ -294,26 +311,55 @@ class IKSolver(ABC):
             )
         return self.chain.clamp(q0)
 
-    def _check_q0s(self, q0, count: int) -> np.ndarray:
-        """Start configurations (count, n): one ``q0`` (n,) for all, or one per target (count, n)."""
+    def _check_q0s(self, q0, count: int, targets: np.ndarray | None = None) -> np.ndarray:
+        """Start configurations (count, n): one ``q0`` (n,) for all, one per target (count, n), or
+        ``"nearest"``: :meth:`nearest_start` of ``targets``."""
+        if isinstance(q0, str):
+            if q0 == "nearest" and targets is not None:
+                return self.nearest_start(targets)
+            raise InvalidInput(
+                f"q0 = {q0!r} is not allowed; give one start ({self.chain.n},), one per target ({count}, "
+                f'{self.chain.n}), "nearest" or None (the zero pose)'
+            )
         arr = None if q0 is None or isinstance(q0, str) else np.asarray(q0, dtype=float)
         if arr is None or arr.ndim != 2:
             return np.broadcast_to(self._check_q0(q0), (count, self.chain.n))  # a view: no (count, n) copy
         if arr.shape != (count, self.chain.n):
             raise InvalidInput(f"q0 has shape {arr.shape}; give one start ({self.chain.n},) or one per target "
                                f"({count}, {self.chain.n})")  # fmt: skip
-        return np.array([self._check_q0(q) for q in arr]).reshape(count, self.chain.n)
+        # Vectorised _check_q0 (a Python loop over the rows cost more than solving them): the first bad row
+        # gets _check_q0's message.
+        lo, hi = self.chain.lower - LIMIT_TOL, self.chain.upper + LIMIT_TOL
+        bad = ~((arr >= lo) & (arr <= hi)).all(axis=1)  # NaN fails too
+        if bad.any():
+            self._check_q0(arr[int(np.flatnonzero(bad)[0])])  # raises
+        return np.clip(arr, self.chain.lower, self.chain.upper)
+
+    def nearest_start(self, targets) -> np.ndarray:
+        """Per target (N, 3) [m, base frame], the configuration (N, n) of a fixed table of
+        :data:`START_TABLE` seeded in-limit configurations whose tip is nearest it (a k-d tree on the table's
+        tips): the start ``q0="nearest"`` of :meth:`solve_batch` (a few millimetres from most reachable
+        targets, so a local solve needs two or three iterations instead of six from the zero pose)."""
+        targets = check_targets(targets)
+        if self._start_table is None:
+            from scipy.spatial import cKDTree
+
+            qs = self.chain.random_q(np.random.default_rng(START_TABLE_SEED), START_TABLE)
+            tips = np.array([self.chain.fk(q) for q in qs]).reshape(-1, 3)
+            self._start_table = qs, cKDTree(tips)
+        qs, tree = self._start_table
+        return qs[tree.query(targets)[1]] if len(targets) else np.empty((0, self.chain.n))
 
     def solve_batch(self, targets, q0=None) -> BatchResult:
         """Solve every row of ``targets`` (N, 3) [m, base frame] from ``q0``: the zero pose (default), one start
-        (n,) for all, or one start per target (N, n).
+        (n,) for all, one start per target (N, n), or ``"nearest"`` (each target from :meth:`nearest_start`).
 
         Each target gets what :meth:`solve` would give it (the same guarantees: every configuration within
         the limits, ``converged`` iff within ``tol``). This generic version calls :meth:`solve` per target;
         solvers with a vectorised path override it.
         """
         targets = check_targets(targets)
-        q0s = self._check_q0s(q0, len(targets))
+        q0s = self._check_q0s(q0, len(targets), targets)
         out = _BatchArrays(len(targets), self.chain.n)
         for i, t in enumerate(targets):
             out.put(i, self.solve(t, q0s[i]))

@@ -108,6 +108,10 @@ class KinematicState(ABC):
         """Frame Jacobian, shape (6, nv): (linear velocity of its origin, angular velocity),
         both in reference-frame axes."""
 
+    def position_and_jacobian(self, frame_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """(:meth:`position` (3,), the linear rows of :meth:`jacobian` (3, nv)): the same numbers, one query."""
+        return self.position(frame_id), self.jacobian(frame_id)[:3]
+
     def jacobian_local(self, frame_id: int) -> np.ndarray:
         """Frame Jacobian (6, nv) in the frame's own axes."""
         R, _ = self.placement(frame_id)
@@ -136,7 +140,9 @@ class ChainState(KinematicState):
         v = chain.v_idx
         contiguous = bool(np.all(np.diff(v) == 1))
         self._v_idx = slice(int(v[0]), int(v[-1]) + 1) if contiguous else v  # a slice avoids a gather
-        self._q_idx = chain.q_idx
+        qi = chain.q_idx
+        contiguous_q = len(qi) > 0 and bool(np.all(np.diff(qi) == 1))
+        self._q_idx = slice(int(qi[0]), int(qi[-1]) + 1) if contiguous_q else qi  # a slice avoids a scatter
         self._full = chain.q_ref.copy()
         self._vmax = np.where(chain.velocity_limit > 0, chain.velocity_limit, np.inf)
         # Joints above the base frame are not in the chain: the base is fixed, its placement computed once.
@@ -185,6 +191,14 @@ class ChainState(KinematicState):
         if self._base_identity:
             return J
         return np.vstack((self._Rb_T @ J[:3], self._Rb_T @ J[3:]))
+
+    def position_and_jacobian(self, frame_id):
+        # One frame update for both (the position task's every iteration): the numbers of position/jacobian.
+        t = pin.updateFramePlacement(self.model, self.data, frame_id).translation
+        J = pin.getFrameJacobian(self.model, self.data, frame_id, pin.LOCAL_WORLD_ALIGNED)[:3, self._v_idx]
+        if self._base_identity:
+            return t, J
+        return self._Rb_T @ (t - self._pb), self._Rb_T @ J
 
     def _compute_com(self):
         if not self._com_valid:
