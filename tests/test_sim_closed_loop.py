@@ -163,6 +163,7 @@ def test_cli_closed_loop_without_feedforward_is_reported(tmp_path, in_place_pape
     a, b = json.loads(rep.read_text()), json.loads((tmp_path / "r2.json").read_text())
     assert a["closed_loop"]["servo_feedforward"] is True and b["closed_loop"]["servo_feedforward"] is False
     assert b["closed_loop"]["dcm"] == 0.2
+    assert b["closed_loop"]["dcm_applied_encoders_only"] == pytest.approx(0.2 * 48 / int(P_GAIN))  # no IMU
 
 
 @pytest.mark.parametrize(

@@ -103,7 +103,8 @@ def add_parser(sub) -> None:
         type=float,
         default=None,
         metavar="K",
-        help=f"closed loop: CoM shift per DCM error [m/m], 0 to {DCM_GAIN_MAX:g} (default {DEFAULT_DCM_GAIN:g})",
+        help=f"closed loop: CoM shift per DCM error [m/m], 0 to {DCM_GAIN_MAX:g} (default {DEFAULT_DCM_GAIN:g}; "
+        "on the encoders alone scaled by min(1, 48 / P))",
     )
     p.add_argument(
         "--state",

@@ -413,8 +413,12 @@ def closed_loop_controller(
     if state == "exact":
         return ExactFeedback(stabilizer)
     estimator = StateEstimator(walk_robot(model), list(sm.joint_names), stabilizer.q_plan0, dt=goal_period)
-    p_legs = float(np.median([sm.gains[j].p for j in sm.joint_names if j != TORSO_JOINT]))
-    return SensorFeedback(stabilizer, estimator, phase, p_register=max(p_legs, 1.0))
+    return SensorFeedback(stabilizer, estimator, phase, p_register=legs_p_register(sm))
+
+
+def legs_p_register(sm: SimModel) -> float:
+    """The legs' median P register (at least 1): what the encoder-only DCM gain schedule reads."""
+    return max(float(np.median([sm.gains[j].p for j in sm.joint_names if j != TORSO_JOINT])), 1.0)
 
 
 def control_tick(k: int, controller: SensorFeedback, sensors: Sensors) -> np.ndarray:

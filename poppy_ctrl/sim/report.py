@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from poppy_ctrl.io import atomic_write, write_csv
-from poppy_ctrl.sim.replay import FALL_HEIGHT_DROP, FALL_TILT, SimResult
+from poppy_ctrl.sim.replay import FALL_HEIGHT_DROP, FALL_TILT, SimResult, legs_p_register
+from poppy_ctrl.walking.stabilizer import encoder_only_dcm_scale
 from poppy_ctrl.walking.trajectory import BASE_COLUMNS, COM_COLUMNS, SOLE_COLUMNS, UNITS, ZMP_COLUMNS
 
 FORCE_COLUMNS = ("l_force_x", "l_force_y", "l_force_z", "r_force_x", "r_force_y", "r_force_z")
@@ -92,6 +93,16 @@ def _stats(err: np.ndarray) -> dict:
     return {"max_m": float(np.max(err)), "rms_m": float(math.sqrt(np.mean(err**2)))}
 
 
+def _closed_loop_record(r, sm) -> dict | None:
+    """The closed loop's gains, and on the encoders alone the DCM gain actually applied (scaled with P)."""
+    if r.gains is None:
+        return None
+    out = dataclasses.asdict(r.gains)
+    if r.state == "estimated" and not r.imu:
+        out["dcm_applied_encoders_only"] = r.gains.dcm * encoder_only_dcm_scale(legs_p_register(sm))
+    return out
+
+
 def _gains_record(sm) -> dict:
     """The firmware registers and torque limit: one entry if every joint has the same, else per joint."""
     if sm is None:
@@ -153,7 +164,7 @@ def build_report(r: SimResult, source: str = "", model: str = "", sm=None, stanc
         "loop": r.loop,
         "state": r.state,
         "imu": r.imu,
-        "closed_loop": None if r.gains is None else dataclasses.asdict(r.gains),
+        "closed_loop": _closed_loop_record(r, sm),
         "estimator": est,
         "timestep_s": r.timestep,
         "goal_period_s": r.goal_period,

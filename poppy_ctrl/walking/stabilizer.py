@@ -50,6 +50,15 @@ GRAVITY = 9.81  # [m/s^2]
 # SensorFeedback scales the proportional DCM gain by min(1, DCM_REFERENCE_P / P): measured on the fifteen shipped
 # walks (m1, unpushed), P 128 keeps 13 up with 0.2 x 48/128 (0.075) and none with 0.2; P 96 keeps 12 with 0.1.
 DCM_REFERENCE_P = 48
+
+
+def encoder_only_dcm_scale(p_register: float) -> float:
+    """The factor on the proportional DCM gain when the estimate has no IMU: min(1, DCM_REFERENCE_P / P)."""
+    if not (isinstance(p_register, (int, float)) and 0 < p_register <= 254):
+        raise InvalidInput(f"p_register {p_register!r} must be a number in (0, 254]")
+    return min(1.0, DCM_REFERENCE_P / float(p_register))
+
+
 DCM_GAIN_MAX = 5.0  # [m/m] beyond this the loop is unstable on every shipped walk (0.5 already falls)
 DCM_INTEGRAL_MAX = 20.0  # [1/s]
 
@@ -240,10 +249,8 @@ class SensorFeedback:
     def __init__(self, stabilizer: WalkStabilizer, estimator, phase, p_register: float | None = None):
         if len(phase) != len(stabilizer):
             raise InvalidInput(f"{len(phase)} phases for a plan of {len(stabilizer)} ticks")
-        if p_register is not None and not (isinstance(p_register, (int, float)) and 0 < p_register <= 254):
-            raise InvalidInput(f"p_register {p_register!r} must be a number in (0, 254]")
+        self.encoder_only_scale = 1.0 if p_register is None else encoder_only_dcm_scale(p_register)
         self.stabilizer, self.estimator, self.phase = stabilizer, estimator, list(phase)
-        self.encoder_only_scale = 1.0 if p_register is None else min(1.0, DCM_REFERENCE_P / float(p_register))
         self.last_estimate = None
 
     def reset(self) -> None:
