@@ -25,7 +25,8 @@ format: $(STAMP)
 	$(VENV)/bin/ruff format .
 	$(VENV)/bin/ruff check --fix .
 
-# The suite on every core (pytest-xdist); tests marked `minutes` (full-size benchmarks) only in test-all.
+# The suite on every core (pytest-xdist; `-n auto` is one worker per core plus one, tests/conftest.py: the suite
+# waits ~40 % of its time); tests marked `minutes` (full-size benchmarks) only in test-all.
 PYTEST_XDIST ?= -n auto --dist loadgroup
 
 test: lint

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -27,6 +28,19 @@ settings.load_profile("poppy")
 # with a handler start with the default disposition.
 if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto`` (``make test``): one worker per core plus one. About 40 % of the suite's worker time is spent
+    waiting, not computing (real-time playback on pypot's dummy robot, Ctrl-C moments, notebook kernels, browsers,
+    child processes): the extra worker computes meanwhile. Measured on the shared 2-core machine (docs/development.md):
+    3 workers 31 % faster than 2 on the waiting-heavy files, 4 slower than 3. ``PYTEST_XDIST_AUTO_NUM_WORKERS`` or an
+    explicit ``-n N`` still decide."""
+    if config.option.numprocesses != "auto" or os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
+        return None  # xdist's own rules
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return cores + 1
 
 
 @pytest.hookimpl(tryfirst=True)

@@ -42,3 +42,21 @@ def test_a_test_using_a_module_fixture_is_grouped_by_its_module(request, shared)
 
 def test_a_test_without_one_is_not_grouped(request, tmp_path):
     assert request.node.get_closest_marker("xdist_group") is None
+
+
+@pytest.mark.parametrize(
+    ("option", "env", "expected"), [("auto", None, "cores+1"), (3, None, None), ("auto", "2", None)]
+)
+def test_auto_workers_are_one_per_core_plus_one(monkeypatch, option, env, expected):
+    import os
+    from types import SimpleNamespace
+
+    from conftest import pytest_xdist_auto_num_workers
+
+    if env is None:
+        monkeypatch.delenv("PYTEST_XDIST_AUTO_NUM_WORKERS", raising=False)
+    else:
+        monkeypatch.setenv("PYTEST_XDIST_AUTO_NUM_WORKERS", env)
+    config = SimpleNamespace(option=SimpleNamespace(numprocesses=option))
+    want = len(os.sched_getaffinity(0)) + 1 if expected == "cores+1" else None  # None: xdist's own rules decide
+    assert pytest_xdist_auto_num_workers(config) == want
