@@ -42,7 +42,7 @@ from poppy_ctrl.ik.base import (
     check_targets,
     distance,
 )
-from poppy_ctrl.ik.limits import Limit, check_dt, default_limits, limit_box
+from poppy_ctrl.ik.limits import ConfigurationLimit, Limit, VelocityLimit, check_dt, default_limits, limit_box
 from poppy_ctrl.ik.tasks import ChainState, KinematicState, PositionTask, Task
 from poppy_ctrl.kinematics.robot import Chain
 from poppy_ctrl.qp import QPProblem, make_backend
@@ -84,39 +84,83 @@ class IKProblemBuilder:
     def __init__(self, nv: int, limits: list[Limit] | None = None):
         self.nv = nv
         self.limits = default_limits() if limits is None else list(limits)
-        self.problem = QPProblem(np.eye(nv), np.zeros(nv), lb=np.zeros(nv), ub=np.zeros(nv))
-        self._eye = np.eye(nv)
+        # The box's bounds are the two rows of one (2, nv) buffer: the position limits alone write both with one
+        # subtraction from the limits stacked [lower; upper] (the numbers of limit_box).
+        self._box = np.zeros((2, nv))
+        self.problem = QPProblem(np.eye(nv), np.zeros(nv), lb=self._box[0], ub=self._box[1])
+        self._diag = np.einsum("ii->i", self.problem.P)  # a writeable view of P's diagonal
+        self._bounds_of: KinematicState | None = None  # the state whose [lower; upper] _bounds2 stacks
+        self._bounds2 = self._box
+        self._stack_dims: list | None = None  # the stacked tasks' sizes of the buffers below
+        self._stack: tuple = ()
+        self._slices: list[slice] = []
 
-    def linearise(self, state: KinematicState, tasks, scales=None) -> tuple[np.ndarray, np.ndarray, float, list]:
+    def linearise(
+        self, state: KinematicState, tasks, scales=None, unit: bool = False
+    ) -> tuple[np.ndarray, np.ndarray, float, list]:
         """Weighted task model at the state's configuration.
 
         Returns (JtWJ (nv, nv), JtWr (nv,), cost = sum of w r^2, the tasks' residuals). ``scales`` (one
-        per task, optional) multiply the tasks' weights.
+        per task, optional) multiply the tasks' weights. ``unit``: the caller knows the one task's weights
+        are all 1 (the cost is then ``r . r``, the same number without the product by the weights).
         """
         if len(tasks) == 1 and scales is None:  # the plain position IK: skip the accumulation
             e, J = tasks[0].compute(state)
+            if unit:  # J.T * 1 is J.T: the same products (checked bit for bit on 20,000 leg configurations)
+                Jt = J.T
+                return Jt @ J, Jt @ e, float(e @ e), [e]
             w = tasks[0].weight
             Jw = J.T * w
             return Jw @ J, Jw @ e, float(e @ (w * e)), [e]
-        residuals, jacobians, weights = [], [], []
-        for k, task in enumerate(tasks):
-            e, J = task.compute(state)
-            residuals.append(e)
-            jacobians.append(J)
-            weights.append(task.weight if scales is None else task.weight * scales[k])
         if not tasks:
-            return np.zeros((self.nv, self.nv)), np.zeros(self.nv), 0.0, residuals
-        # One stacked product instead of one per task: fewer (small, overhead-bound) numpy calls.
-        e, J, w = np.concatenate(residuals), np.vstack(jacobians), np.concatenate(weights)
-        Jw = J.T * w
+            return np.zeros((self.nv, self.nv)), np.zeros(self.nv), 0.0, []
+        # One stacked product instead of one per task: fewer (small, overhead-bound) numpy calls. The stack
+        # is written into buffers kept while the tasks' sizes stay (the values np.concatenate/np.vstack gave).
+        dims = [t.dim for t in tasks]
+        if dims != self._stack_dims:
+            m = sum(dims)
+            # Jw is F-ordered, as J.T * w makes it (the layout decides the matrix products' rounding).
+            self._stack = np.empty(m), np.empty((m, self.nv)), np.empty(m), np.empty((m, self.nv)).T
+            ends = np.cumsum(dims).tolist()
+            self._slices = [slice(a, b) for a, b in zip([0, *ends[:-1]], ends)]
+            self._stack_dims = dims
+        e, J, w, Jw = self._stack
+        residuals = []
+        for k, (task, sl) in enumerate(zip(tasks, self._slices)):
+            ek, Jk = task.compute(state)
+            residuals.append(ek)
+            e[sl] = ek
+            J[sl] = Jk
+            if scales is None:
+                w[sl] = task.weight
+            else:
+                np.multiply(task.weight, scales[k], out=w[sl])
+        np.multiply(J.T, w, out=Jw)
         return Jw @ J, Jw @ e, float(e @ (w * e)), residuals
 
     def fill(self, state: KinematicState, H: np.ndarray, g: np.ndarray, damping: float, dt: float | None) -> QPProblem:
         """Write ``H + damping I``, ``g`` and the limit box at the state's configuration into the problem."""
         p = self.problem
-        np.add(H, damping * self._eye, out=p.P)
+        P = p.P
+        P[...] = H
+        self._diag += damping  # H + damping I (off the diagonal, H + 0 = H: the same numbers)
         p.q[:] = g
-        limit_box(state, self.limits, dt, p.lb, p.ub)
+        limits = self.limits
+        if (
+            state.joints_are_tangent
+            and (dt is None or len(limits) == 1)
+            and 1 <= len(limits) <= 2
+            and type(limits[0]) is ConfigurationLimit
+            and (len(limits) == 1 or type(limits[1]) is VelocityLimit)
+            and p.lb.base is self._box
+            and p.ub.base is self._box
+        ):  # the position limits alone act (a velocity limit only with a period)
+            if self._bounds_of is not state:
+                self._bounds2 = np.vstack((state.joint_lower, state.joint_upper))
+                self._bounds_of = state
+            np.subtract(self._bounds2, state.joint_q(), out=self._box)
+        else:
+            limit_box(state, limits, dt, p.lb, p.ub)
         return p
 
 
@@ -214,6 +258,8 @@ class QPSolver(IKSolver):
         self.time_budget_s = None if time_budget_s is None else check_positive("time_budget_s", time_budget_s)
         self.state = ChainState(chain)
         self.position_task = PositionTask(chain.tip, np.zeros(3), weight)
+        # The weight array when it is all ones (the general path's cost shortcut; a new weight is not this one).
+        self._unit_weight = self.position_task.weight if np.all(self.position_task.weight == 1.0) else None
         self.extra_tasks = check_tasks(tasks)
         for t in self.extra_tasks:  # resolve frame names now, so a bad one fails at construction
             t.compute(self.state)
@@ -230,6 +276,7 @@ class QPSolver(IKSolver):
         )
         self.seed_tips = np.array([chain.fk(q) for q in self.seed_pool]).reshape(-1, 3)
         self.middle = 0.5 * (chain.lower + chain.upper)
+        self._middle_tip = chain.fk(self.middle)  # the restarts' tips: the middle's, and seed_tips for the pool
         self.compiled = None  # poppy_ctrl.ik.compiled.CompiledIK when the compiled iteration is used
         why_not = [
             why
@@ -274,10 +321,13 @@ class QPSolver(IKSolver):
         target = self.position_task.target
         tol2 = self.tol * self.tol
         damping, dt, local_max = self.damping, self.dt, self.local_max_iter
-        scales = None if not self.extra_tasks else np.ones(len(tasks))
+        # The tasks' weights as they are (scales of 1) until the secondary tasks are dropped (then scales 1, 0, ...).
+        scales = None
+        # The position task alone with unit weights (the default): its cost is the squared tip error itself.
+        unit = not self.extra_tasks and self.position_task.weight is self._unit_weight
         st.update(q)
-        H, g, cost, res = builder.linearise(st, tasks, scales)
-        p_err2 = float(res[0] @ res[0])  # the position task is first: its residual is tip - target
+        H, g, cost, res = builder.linearise(st, tasks, scales, unit)
+        p_err2 = cost if unit else float(res[0] @ res[0])  # the position task is first: residual tip - target
         mu_rel, nu = self.lm_damping, 2.0
         failures = local = 0
         while True:
@@ -288,7 +338,7 @@ class QPSolver(IKSolver):
             if local >= local_max:
                 return "stalled", p_err2
             # Marquardt-style: the LM damping is relative to the largest curvature of the task model.
-            problem = builder.fill(st, H, g, damping + mu_rel * max(H.diagonal().max(), 1e-12), dt)
+            problem = builder.fill(st, H, g, damping + mu_rel * max(*H.diagonal().tolist(), 1e-12), dt)
             budget[0] -= 1
             local += 1
             try:
@@ -308,9 +358,9 @@ class QPSolver(IKSolver):
             np.maximum(q_new, lower, out=q_new)  # removes the backend's <= 1e-9 box noise
             np.minimum(q_new, upper, out=q_new)
             step = q_new - q
-            predicted = -((g + g + H @ step) @ step)  # decrease of the linear model's cost
+            predicted = -float((g + g + H @ step) @ step)  # decrease of the linear model's cost
             st.update(q_new)
-            H_new, g_new, cost_new, res = builder.linearise(st, tasks, scales)
+            H_new, g_new, cost_new, res = builder.linearise(st, tasks, scales, unit)
             actual = cost - cost_new
             if actual > 0.0 and predicted > 0.0:
                 rho = actual / predicted
@@ -318,13 +368,14 @@ class QPSolver(IKSolver):
                 nu = 2.0
                 small = actual <= 1e-9 * cost
                 q, H, g, cost = q_new, H_new, g_new, cost_new
-                p_err2 = float(res[0] @ res[0])
+                p_err2 = cost if unit else float(res[0] @ res[0])
                 tip = res[0] + target
-                rec.add(q, tip)
+                rec.add_owned(q, tip)  # q_new and tip are new arrays, never written again
                 if p_err2 < best[0]:
                     best[:] = [p_err2, q, tip]
                 if small and p_err2 > tol2:
-                    if scales is not None and scales[1:].any():
+                    if self.extra_tasks and scales is None:
+                        scales = np.ones(len(tasks))
                         scales[1:] = 0.0  # the secondary tasks have chosen: finish the position alone
                         H, g, cost, res = builder.linearise(st, tasks, scales)
                         local = 0
@@ -431,7 +482,8 @@ class QPSolver(IKSolver):
         is bounded by the chunk, plus the (N, n) result), with the restarts of :meth:`solve` (the middle of
         the ranges, then the pool's configurations nearest the target first) as long as no restart-ending
         rule can apply (fewer local solves than ``agree``); a target still unsolved then (and a far target)
-        is solved by :meth:`solve` itself. Each target gets what :meth:`solve` gives it.
+        is solved by :meth:`solve` itself. Each target gets what :meth:`solve` gives it (from its own start:
+        with ``q0="nearest"``, :meth:`nearest_start`'s, found chunk by chunk).
         """
         if self.compiled is None:
             return super().solve_batch(targets, q0)
@@ -439,7 +491,8 @@ class QPSolver(IKSolver):
 
         chunk = check_positive("chunk", chunk, integer=True)
         targets = check_targets(targets)
-        q0s = self._check_q0s(q0, len(targets))
+        nearest = isinstance(q0, str) and q0 == "nearest"  # per chunk below: no (N, n) array of starts
+        q0s = None if nearest else self._check_q0s(q0, len(targets))
         n, N = self.chain.n, len(targets)
         out = _BatchArrays(N, n)
         base = np.array([self.tol * self.tol, 0.0, self.damping])
@@ -449,9 +502,10 @@ class QPSolver(IKSolver):
             t0 = time.perf_counter()
             T = targets[start : start + chunk]
             m = len(T)
+            q0c = self.nearest_start(T) if nearest else q0s[start : start + m]
             near = np.linalg.norm(T - self._far_centre, axis=1) <= self._far_radius
             X = np.repeat(x0[None, :], m, axis=0)  # states, one row per target
-            X[:, :n] = q0s[start : start + m]
+            X[:, :n] = q0c
             P = np.repeat(base[None, :], m, axis=0)
             tips = np.empty((m, 3))
             used = np.zeros(m)  # evaluations spent (the max_iter budget)
@@ -459,7 +513,7 @@ class QPSolver(IKSolver):
             restarts = np.zeros(m, dtype=np.int64)
             done = np.zeros(m, dtype=bool)
             todo = np.flatnonzero(near)
-            orders: dict[int, np.ndarray] = {}
+            orders: dict[int, np.ndarray] = {}  # the pool's order per target, from its first pooled restart
             P[:, 1] = min(self.local_max_iter, self.max_iter)
             while todo.size:
                 active = todo
@@ -478,14 +532,17 @@ class QPSolver(IKSolver):
                 # A restart as solve() makes it; other ends (no budget, restart rules) are left to solve().
                 again = ~conv & (restarts[todo] < self.max_restarts) & (left > 0) & (restarts[todo] + 1 < self.agree)
                 todo = todo[again]
-                for i in todo.tolist():
-                    r = int(restarts[i])
-                    if r == 0:
-                        seed = self.middle
-                        orders[i] = np.argsort(np.sum((self.seed_tips - T[i]) ** 2, axis=1), kind="stable")
-                    else:
-                        seed = self.seed_pool[orders[i][r - 1]]
-                    X[i, :n] = seed
+                # Restart r = 0 from the middle of the ranges, r >= 1 from the pool's r-th configuration nearest
+                # the target (solve's order: a stable sort of the squared distances), for all targets at once.
+                first = todo[restarts[todo] == 0]
+                X[first, :n] = self.middle
+                pooled = todo[restarts[todo] == 1].tolist()
+                for k in range(0, len(pooled), 1024):  # bounded temporaries: (1024, pool, 3)
+                    new = pooled[k : k + 1024]
+                    d2 = np.sum((self.seed_tips[None, :, :] - T[new, None, :]) ** 2, axis=2)
+                    orders.update(zip(new, np.argsort(d2, axis=1, kind="stable")))
+                for i in todo[restarts[todo] > 0].tolist():
+                    X[i, :n] = self.seed_pool[orders[i][restarts[i] - 1]]
                 X[todo, n:] = x0[n:]
                 P[todo, 1] = np.minimum(self.local_max_iter, self.max_iter - used[todo])
                 restarts[todo] += 1
@@ -499,7 +556,7 @@ class QPSolver(IKSolver):
             share = (time.perf_counter() - t0) / m
             out.time_s[sl] = share
             for i in np.flatnonzero(~out.converged[sl]):
-                r = self.solve(T[i], q0s[start + i])
+                r = self.solve(T[i], q0c[i])
                 out.put(start + int(i), r)
                 out.time_s[start + int(i)] = r.time_s + share
         return out.result(self)
@@ -509,7 +566,8 @@ class QPSolver(IKSolver):
         deadline = None if self.time_budget_s is None else time.perf_counter() + self.time_budget_s
         budget = [self.max_iter]
         tip0 = rec.tips[0]
-        best = [float((tip0 - target) @ (tip0 - target)), q0, tip0]
+        d0 = tip0 - target
+        best = [float(d0 @ d0), q0, tip0]
         status, end = self._local(q0, rec, budget, deadline, best)
         ends = [math.sqrt(end)]  # where each local solve ended [m]
         restarts = 0
@@ -522,12 +580,11 @@ class QPSolver(IKSolver):
                 status = "best_confirmed"  # several seeds end at the same distance: likely the closest point
                 break
             if restarts == 0:
-                seed = self.middle
+                seed, tip = self.middle, self._middle_tip
                 order = np.argsort(np.sum((self.seed_tips - target) ** 2, axis=1), kind="stable")
             else:
-                seed = self.seed_pool[order[restarts - 1]]
+                seed, tip = self.seed_pool[order[restarts - 1]], self.seed_tips[order[restarts - 1]]
             restarts += 1
-            tip = self.chain.fk(seed)
             rec.add(seed, tip)  # a jump between in-limit configurations
             if float((tip - target) @ (tip - target)) < best[0]:
                 best[:] = [float((tip - target) @ (tip - target)), seed, tip]
