@@ -242,16 +242,23 @@ def test_without_a_working_compiler_the_virtual_machine_serves(tmp_path, monkeyp
     assert not list(tmp_path.rglob("*.so"))
 
 
-@needs_compiler
-def test_a_damaged_library_in_the_cache_is_built_again(tmp_path, monkeypatch):
+def _damaged_cache(tmp_path, monkeypatch, key: str) -> Path:
+    """A cache in ``tmp_path`` whose compiled ``poppy_test_small`` for ``key`` was replaced by garbage, seen by
+    a process that has not loaded it yet; returns the library's path."""
     monkeypatch.setenv("POPPY_CTRL_CACHE", str(tmp_path))
     monkeypatch.setenv("POPPY_CTRL_CODEGEN", "1")
-    key = _key("damaged")
     codegen.compiled("poppy_test_small", key, _small)
     (library,) = tmp_path.glob("poppy_test_small_*.so")
     library.unlink()  # a new file (the loaded one stays mapped in this process)
     library.write_bytes(b"not a shared library")
     codegen._loaded.clear()  # a new process, as far as the memory goes
+    return library
+
+
+@needs_compiler
+def test_a_damaged_library_in_the_cache_is_built_again(tmp_path, monkeypatch):
+    key = _key("damaged")
+    library = _damaged_cache(tmp_path, monkeypatch, key)
     f = codegen.compiled("poppy_test_small", key, _small)
     assert codegen.last_outcome("poppy_test_small") == f"compiled: {library}"
     assert library.read_bytes().startswith(b"\x7fELF")
@@ -261,14 +268,8 @@ def test_a_damaged_library_in_the_cache_is_built_again(tmp_path, monkeypatch):
 @needs_compiler
 def test_a_damaged_library_another_process_removes_first_is_still_built_again(tmp_path, monkeypatch):
     # Two processes find the same damaged library; the other one deletes it between our load and our unlink.
-    monkeypatch.setenv("POPPY_CTRL_CACHE", str(tmp_path))
-    monkeypatch.setenv("POPPY_CTRL_CODEGEN", "1")
     key = _key("raced")
-    codegen.compiled("poppy_test_small", key, _small)
-    (library,) = tmp_path.glob("poppy_test_small_*.so")
-    library.unlink()
-    library.write_bytes(b"not a shared library")
-    codegen._loaded.clear()
+    library = _damaged_cache(tmp_path, monkeypatch, key)
     external = codegen.ca.external
     calls = []
 
