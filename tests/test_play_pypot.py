@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -27,6 +28,7 @@ from poppy_ctrl.robot_io.pypot_robot import PypotRobot  # noqa: E402
 
 GOAL_TOL = 0.05  # [deg] goals on pypot's motors vs the file's, interpolated
 TIMEOUT = 120  # [s] a subprocess
+STARVE_S = 0.1  # [s] longer than 10 deg at the dummy's 360 deg/s
 CORRECTION_MIN = np.radians(0.1)  # [rad] the closed loop's goals differ from the plan by more than this somewhere
 
 
@@ -81,6 +83,29 @@ def test_whole_sequence_on_pypots_dummy(move):
     assert robot.pids[-1] == ((g.p / 8, 0.0, 0.0), 100.0 * g.torque_limit)  # the walk's gains in force
     assert after == before and result.gains_restored
     assert pids_after[0][1] == 70.0 and before[motion.joint_names[0]] == MotorGains(p=32, i=4, torque_limit=0.7)
+
+
+def test_the_dummys_positions_follow_their_goals_even_when_pypots_thread_starves():
+    """pypot's dummy moves its motors in its own loop thread; a loaded host can starve it for 100 ms and more
+    (a CI run froze the positions for 6 ticks, and the tracking monitor aborted a closed-loop walk). Starved
+    here for good: its loop stopped. Each reading still moves the motors toward their goals at the dummy's
+    360 deg/s."""
+    from pypot.robot.controller import DummyController
+
+    names = ("l_knee_y", "r_knee_y")
+    robot = PypotRobot(names, simulator="dummy")
+    try:
+        loops = [c for c in robot.robot._controllers if isinstance(c, DummyController)]
+        assert loops
+        for c in loops:
+            c.stop()  # pypot's thread no longer updates anything
+        start = robot.read().position
+        goal = start + np.radians([10.0, -10.0])
+        robot.write_goals(goal)
+        time.sleep(STARVE_S)
+        np.testing.assert_allclose(robot.read().position, goal, atol=np.radians(GOAL_TOL))
+    finally:
+        robot.close()
 
 
 def test_pypot_without_a_robot_is_one_typed_line():

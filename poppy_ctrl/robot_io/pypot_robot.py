@@ -17,6 +17,11 @@ writes the firmware registers P = 8 Kp, I = Ki * 2048 / 1000, D = Kd * 1000 / 4 
 - A motor that stops answering: pypot's loop logs a timeout naming the motor ids (and keeps the stale value);
   this back end listens to pypot's logger and reports those motors' positions as NaN for ``LOST_WINDOW`` s.
 - The dummy robot measures no temperature or voltage (pypot reports 0): they are NaN here.
+- The dummy robot's motors follow their goals at 360 deg/s, moved by pypot's own loop thread. On a loaded host
+  that thread can starve for 100 ms and more while the control loop runs, and its positions then freeze: the
+  closed loop reacts to a robot that does not move, and the tracking monitor aborts. So :meth:`read` also runs
+  the dummy's update, synchronised with pypot's thread by a lock: the dummy is up to date at every reading,
+  whatever the host's load. The real robot's readings are never touched (a stale sync loop stays a fault there).
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import io
 import logging
 import math
 import re
+import threading
 import time
 from collections.abc import Mapping, Sequence
 
@@ -74,6 +80,26 @@ class _TimeoutListener(logging.Handler):
             self.last[int(i)] = now
 
 
+def _synchronised_dummy_updates(robot) -> list:
+    """The update methods of ``robot``'s dummy motor controllers, each wrapped with a lock that pypot's own loop
+    thread takes too (it calls ``self.update()``, which now finds the wrapper): callable from the control loop
+    with no race on the motors' positions."""
+    from pypot.robot.controller import DummyController
+
+    updates = []
+    for c in getattr(robot, "_controllers", []):
+        if isinstance(c, DummyController):
+            lock, update = threading.Lock(), c.update
+
+            def locked(lock=lock, update=update):
+                with lock:
+                    update()
+
+            c.update = locked
+            updates.append(locked)
+    return updates
+
+
 class PypotRobot:
     """A Poppy through pypot (see the module docstring).
 
@@ -113,6 +139,7 @@ class PypotRobot:
                 else f"{where} could not start: {first}"
             ) from None
         self.simulated = simulator is not None
+        self._dummy_updates = _synchronised_dummy_updates(self._robot) if self.simulated else []
         motors = {m.name: m for m in self._robot.motors}
         unknown = [j for j in joint_names if j not in motors]
         if unknown:
@@ -141,6 +168,8 @@ class PypotRobot:
 
     def read(self) -> Sensors:
         try:
+            for update in self._dummy_updates:
+                update()
             pos = np.radians([float(m.present_position) for m in self._motors])
             if self.simulated:
                 temp = np.full(len(self._motors), np.nan)
