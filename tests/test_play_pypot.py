@@ -28,6 +28,7 @@ from poppy_ctrl.robot_io.pypot_robot import PypotRobot  # noqa: E402
 
 GOAL_TOL = 0.05  # [deg] goals on pypot's motors vs the file's, interpolated
 TIMEOUT = 120  # [s] a subprocess
+THREAD_EXIT_S = 5.0  # [s] a stopped pypot thread ends within this
 STARVE_S = 0.1  # [s] longer than 10 deg at the dummy's 360 deg/s
 CORRECTION_MIN = np.radians(0.1)  # [rad] the closed loop's goals differ from the plan by more than this somewhere
 
@@ -106,6 +107,23 @@ def test_the_dummys_positions_follow_their_goals_even_when_pypots_thread_starves
         np.testing.assert_allclose(robot.read().position, goal, atol=np.radians(GOAL_TOL))
     finally:
         robot.close()
+
+
+def test_closing_the_dummy_leaves_no_pypot_thread_running():
+    """pypot's close() leaves the safe-compliance watchers (one 50 Hz thread per such motor) running; a closed
+    dummy robot leaves none (a test session opens dozens)."""
+    import threading
+
+    before = {t.ident for t in threading.enumerate()}
+    for _ in range(2):
+        robot = PypotRobot(("l_knee_y",), simulator="dummy")
+        robot.read()
+        robot.close()
+    deadline = time.monotonic() + THREAD_EXIT_S
+    while time.monotonic() < deadline and [t for t in threading.enumerate() if t.ident not in before]:
+        time.sleep(0.05)
+    left = [t.name for t in threading.enumerate() if t.ident not in before]
+    assert not left, left
 
 
 def test_pypot_without_a_robot_is_one_typed_line():

@@ -223,6 +223,12 @@ class PypotRobot:
             return
         self._closed = True
         try:
+            if self.simulated:
+                # pypot's close() leaves each 'safe'-compliance motor's 50 Hz watcher thread running (5 per dummy
+                # robot, for the process's lifetime); the 'dummy' behaviour stops it. Never on the real robot:
+                # it also makes the motor compliant.
+                for m in self._robot.motors:
+                    m.compliant_behavior = "dummy"
             self._robot.close()
         finally:
             self._unhook()
