@@ -5,6 +5,7 @@ safety property (goals inside the joint bounds and the motors' speeds) on every 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pinocchio as pin
@@ -21,6 +22,8 @@ DT = 0.02  # [s] the walk's control period (50 Hz)
 SHIFT = np.array([0.002, -0.001])  # [m] a small CoM shift for the first-order check
 SHIFT_TOL = 0.1  # relative error of the CoM shift achieved (first order in a 2 mm shift)
 SOLE_TOL = 5e-5  # [m] the soles must stay put to this (second order)
+STEP = 0.002  # [m] a small touchdown shift for the first-order check of the step map
+STEP_TOL = 1e-9  # [m] the touchdown shift commanded at the end of a single support
 BOUND_TOL = 1e-12  # [rad]
 # Robotis datasheets at 12 V: no-load speeds (MX-28AT 55 rpm, MX-64AT 63 rpm), restated by this test.
 NO_LOAD_SPEED = {"MX-28AT": 55 * 2 * math.pi / 60, "MX-64AT": 63 * 2 * math.pi / 60}
@@ -121,6 +124,54 @@ def test_the_com_shift_map_moves_the_com_with_the_soles_held(plan, which):
     assert np.linalg.norm(r1 - r0) < SOLE_TOL, "the other sole must stay put"
 
 
+@pytest.mark.parametrize("which", ["left", "right"])
+def test_the_step_map_moves_the_swing_sole_along_the_heading(plan, which):
+    """Joints + S_k d in single support, the base re-placed so the stance sole keeps its world pose: the swing
+    sole moves by d along the planned heading (first order), the CoM stays (its share is 0 in single support)."""
+    _, robot, phase, q, _ = plan
+    st = _stabilizer(plan, StabilizerGains(dcm=0.0, servo_feedforward=False))
+    ks = [i for i, p in enumerate(phase) if p == which]
+    k = ks[len(ks) // 2]
+    m, d = robot.model, robot.model.createData()
+    stance, swing = (m.getFrameId("l_sole"), m.getFrameId("r_sole"))[:: 1 if which == "left" else -1]
+    q0 = q[k].copy()
+    q1 = q0.copy()
+    q1[7:] += st.step_maps[k] * STEP
+    pin.framesForwardKinematics(m, d, q0)
+    target, s0, c0 = d.oMf[stance].copy(), d.oMf[swing].translation.copy(), pin.centerOfMass(m, d, q0)
+    pin.framesForwardKinematics(m, d, q1)
+    q1[:7] = pin.SE3ToXYZQUAT(target * d.oMf[stance].inverse() * pin.XYZQUATToSE3(q1[:7]))
+    pin.framesForwardKinematics(m, d, q1)
+    moved = d.oMf[swing].translation - s0
+    want = STEP * np.array([*st.heading[k], 0.0])
+    assert np.linalg.norm(moved - want) < SHIFT_TOL * STEP, moved
+    assert np.linalg.norm(pin.centerOfMass(m, d, q1) - c0) < SHIFT_TOL * STEP, "the CoM must stay"
+
+
+@pytest.mark.parametrize("error", [-0.025, 0.025, -0.015])
+def test_a_sagittal_dcm_error_moves_the_touchdown_beyond_the_deadband(plan, error):
+    """A sagittal DCM error held through the first single support moves the swing sole's touchdown by that
+    error (the sign of the error: a robot pushed back steps back), clipped; below the deadband it moves nothing
+    and the goals are the step-less loop's."""
+    _, _, phase, _q, com = plan
+    gains = StabilizerGains(dcm=0.2, dcm_integral=0.0, servo_feedforward=False)
+    st, ref = _stabilizer(plan, gains), _stabilizer(plan, replace(gains, step=0.0))
+    vel = _plan_velocity(com)
+    ss = [i for i, p in enumerate(phase) if p != "double"]
+    last = next(i for i in ss if phase[i + 1] == "double")
+    for k in range(last + 1):
+        c = com[k].copy()
+        if phase[k] != "double":
+            c[:2] += error * st.heading[k]
+        goal, goal_ref = st.goal(k, c, vel[k]), ref.goal(k, c, vel[k])
+    want = 0.0 if abs(error) <= gains.step_deadband else float(np.clip(error, -gains.max_step, gains.max_step))
+    assert st.step_shift == pytest.approx(want, abs=STEP_TOL)
+    if want == 0.0:
+        np.testing.assert_allclose(goal, goal_ref, atol=BOUND_TOL)
+    else:
+        assert np.abs(goal - goal_ref).max() > 10 * BOUND_TOL
+
+
 def test_goals_stay_inside_the_bounds_and_speeds_on_every_tick(plan):
     """Adversarial measurements (the CoM metres away, 10 m/s) with the largest gain: every goal is inside the
     joint bounds and within the motor's no-load speed x one tick of the previous goal."""
@@ -171,6 +222,10 @@ def test_feedforward_is_added_and_the_joint_order_is_the_callers(plan):
         {"max_com_shift": -1.0},
         {"dcm_integral": -1.0},
         {"dcm_integral": 21.0},
+        {"step": -1.0},
+        {"max_step": 0.5},
+        {"step_deadband": math.nan},
+        {"step_freeze": 1.5},
     ],
 )
 def test_bad_gains_are_refused(kwargs):

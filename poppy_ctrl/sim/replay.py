@@ -313,7 +313,7 @@ def replay(
             est_com[k] = feedback.last_estimate.com
         elif stabilizer is not None:
             mujoco.mj_subtreeVel(m, d)
-            goal[k] = stabilizer.goal(k, com[k], d.subtree_linvel[root_body])
+            goal[k] = stabilizer.goal(k, com[k], d.subtree_linvel[root_body], soles=soles[k])
         else:
             goal[k] = plan_q[k]
         fw.set_goal(goal[k])

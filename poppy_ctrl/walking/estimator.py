@@ -51,13 +51,15 @@ CALIBRATION_TICKS = 10  # [ticks] the IMU's orientation and rate offsets are the
 @dataclass(frozen=True)
 class StateEstimate:
     """The estimated state at the tick's time. base: (7,) [x, y, z, qx, qy, qz, qw] (world); base_velocity:
-    (6,) [m/s, rad/s] linear and angular, world axes; com, com_velocity: (3,) [m, m/s] world."""
+    (6,) [m/s, rad/s] linear and angular, world axes; com, com_velocity: (3,) [m, m/s] world; soles: (2, 3) [m]
+    where each sole (``FEET`` order) was anchored when it last touched down (None: not estimated)."""
 
     t: float
     base: np.ndarray
     base_velocity: np.ndarray
     com: np.ndarray
     com_velocity: np.ndarray
+    soles: np.ndarray | None = None
 
 
 def _yaw_only(R: np.ndarray) -> np.ndarray:
@@ -213,6 +215,7 @@ class StateEstimator:
             base_velocity=self._base_vel.copy(),
             com=com + self._com_vel * lag,
             com_velocity=self._com_vel.copy(),
+            soles=np.array([self.anchor[f].translation for f in FEET]),
         )
 
     def _fuse_imu(self, R_kin: np.ndarray, imu, t: float) -> np.ndarray:

@@ -16,7 +16,17 @@ The plan (a walk from :mod:`poppy_ctrl.walking.generator`) gives, per 20 ms tick
    An integral term ``-K_i integral(e_sagittal)`` along the planned heading (``dcm_integral``) removes the slow
    lag of the CoM behind the plan that soft servos accumulate step after step (anti-windup: its part of the
    shift never exceeds the clip).
-2. **Servo compensation (feedforward).** A Dynamixel's P-only position loop gives the torque
+2. **Step adjustment (sagittal).** A push the ankles cannot absorb is caught by stepping: while a single
+   support is under way (up to ``step_freeze`` of it), a sagittal DCM error (along the planned heading, against
+   the plan shifted to the soles' actual touchdowns) larger than ``step_deadband`` moves the swing sole's
+   touchdown by ``step`` times that error (clipped to ``max_step``), ramped in smoothly over the swing; the rest
+   of the plan is re-anchored to where the soles actually land (the estimator's anchors, i.e. measured): the
+   DCM reference shifts with the stance sole in single support and with the CoM's planned share of the way
+   from one sole to the other in double support, and the next swing starts from where its sole stands. The
+   sole's shift is made by a joint motion precomputed per tick on the plan (``S_k``: the moving sole along the
+   heading, the other fixed, the pelvis upright, the CoM moved by that share), so the robot does not have to
+   catch up with a plan it was pushed away from.
+3. **Servo compensation (feedforward).** A Dynamixel's P-only position loop gives the torque
    ``tau = kp (goal - q) - d q_dot`` (:mod:`poppy_ctrl.sim.servo`): a low P gain sags under load (Poppy's
    knees and ankles in single support) and lags in motion. With the plan's joint torques ``tau_k`` (inverse
    dynamics with the contact forces, the walk checker's) and velocities, the goal
@@ -41,7 +51,7 @@ import pinocchio as pin
 from poppy_ctrl.exceptions import InvalidInput
 from poppy_ctrl.kinematics.robot import RobotModel
 from poppy_ctrl.model import params as P
-from poppy_ctrl.walking.trajectory import FEET, PHASES
+from poppy_ctrl.walking.trajectory import FEET, PHASES, STANCE
 
 GRAVITY = 9.81  # [m/s^2]
 # The default DCM gain was tuned with the servos at this P register (pypot Kp 6). On the encoders alone the
@@ -71,9 +81,14 @@ class StabilizerGains:
     max_com_shift: float = 0.03  # [m] clip of the CoM shift
     servo_feedforward: bool = True  # add the caller's servo compensation to the goals
     dcm_integral: float = 0.25  # [1/s] CoM shift per (sagittal DCM error x s): removes the slow lag behind the plan
+    step: float = 1.0  # [m/m] sagittal touchdown shift per predicted DCM error at touchdown (0: no step adjustment)
+    max_step: float = 0.03  # [m] clip of the touchdown shift relative to the stance sole's
+    step_deadband: float = 0.02  # [m] a sagittal DCM error below this moves no touchdown
+    step_freeze: float = 0.85  # fraction of the single support after which the touchdown shift is kept
 
     def __post_init__(self):
-        for name, hi in (("dcm", DCM_GAIN_MAX), ("max_com_shift", 0.1), ("dcm_integral", DCM_INTEGRAL_MAX)):
+        for name, hi in (("dcm", DCM_GAIN_MAX), ("max_com_shift", 0.1), ("dcm_integral", DCM_INTEGRAL_MAX),
+                         ("step", 5.0), ("max_step", 0.1), ("step_deadband", 0.1), ("step_freeze", 1.0)):  # fmt: skip
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= hi):
                 raise InvalidInput(f"stabilizer {name} = {v!r} must be a number in [0, {hi}]")
@@ -167,7 +182,73 @@ class WalkStabilizer:
         x, y, z, w = q_plan[:, 3], q_plan[:, 4], q_plan[:, 5], q_plan[:, 6]
         yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
         self.heading = np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
+        self._step_schedule(list(phase), com_plan)
+        self.step_maps = self._step_maps(robot, q_plan) if self.gains.step > 0 else np.zeros_like(self.maps[:, :, 0])
         self.reset()
+
+    def _step_schedule(self, phase: list[str], com_plan: np.ndarray) -> None:
+        """Per tick: the moving sole (the swing sole in single support, the sole that last touched down in double
+        support; -1 before the first step), the segment number (one per support phase) and the single support's
+        progress in (0, 1]."""
+        n = len(phase)
+        self._moving = np.full(n, -1)
+        self._seg = np.zeros(n, dtype=int)
+        self._ss = np.zeros(n, dtype=bool)
+        self._progress = np.zeros(n)
+        self._com_plan = com_plan
+        self._lam = np.zeros(n)
+        seg, start, last_swing = 0, 0, -1
+        for k in range(n + 1):
+            if k == n or (k > 0 and phase[k] != phase[k - 1]):
+                kind, stop = phase[start], k
+                if kind != "double":
+                    last_swing = 1 - FEET.index(STANCE[kind][0])
+                    for i in range(start, stop):
+                        self._ss[i] = True
+                        self._progress[i] = (i - start + 1) / (stop - start)
+                self._moving[start:stop] = last_swing
+                self._seg[start:stop] = seg
+                seg, start = seg + 1, k
+
+    def _step_maps(self, robot: RobotModel, q_plan: np.ndarray) -> np.ndarray:
+        """S_k (M, n): joint displacement per unit sagittal (planned heading) shift of tick k's moving sole, the
+        other sole fixed, the pelvis orientation kept (weighted), the CoM moved by lambda_k times the shift (its
+        planned share of the way from the other sole to the moving one in double support, 0 in single support)."""
+        m, d = robot.model, robot.model.createData()
+        feet = [m.getFrameId(f) for f in FEET]
+        pelvis = m.getFrameId("pelvis")
+        out = np.zeros((len(q_plan), len(self._v_idx)))
+
+        W = np.zeros(m.nv)
+        W[self._v_idx] = _W_JOINT
+        self.plan_soles = np.zeros((len(q_plan), 2, 2))
+        for k, q in enumerate(q_plan):
+            pin.framesForwardKinematics(m, d, q)
+            self.plan_soles[k] = [d.oMf[fid].translation[:2] for fid in feet]
+            f = int(self._moving[k])
+            if f < 0:
+                continue
+            o = 1 - f
+            pin.computeJointJacobians(m, d, q)
+            if not self._ss[k]:
+                pf, po = d.oMf[feet[f]].translation[:2], d.oMf[feet[o]].translation[:2]
+                v = pf - po
+                self._lam[k] = float(np.clip((self._com_plan[k, :2] - po) @ v / max(float(v @ v), 1e-6), 0.0, 1.0))
+            h = np.array([*self.heading[k], 0.0])
+            Jc = pin.jacobianCenterOfMass(m, d, q, False)
+            A = np.vstack([pin.getFrameJacobian(m, d, feet[f], pin.LOCAL_WORLD_ALIGNED),
+                           pin.getFrameJacobian(m, d, feet[o], pin.LOCAL_WORLD_ALIGNED)])  # fmt: skip
+            b = np.concatenate([h, np.zeros(9)])
+            Jp = pin.getFrameJacobian(m, d, pelvis, pin.LOCAL_WORLD_ALIGNED)[3:]
+            _, s, vt = np.linalg.svd(A)
+            rank = int((s > 1e-9 * s[0]).sum())
+            N = vt[rank:].T
+            dv0 = np.linalg.lstsq(A, b, rcond=None)[0]
+            Q = _W_COM * Jc.T @ Jc + _W_PELVIS * Jp.T @ Jp + np.diag(W)
+            r = _W_COM * Jc.T @ (self._lam[k] * h)
+            z = np.linalg.solve(N.T @ Q @ N, N.T @ (r - Q @ dv0))
+            out[k] = (dv0 + N @ z)[self._v_idx]
+        return out
 
     def _com_shift_maps(self, robot: RobotModel, q_plan: np.ndarray) -> np.ndarray:
         """M_k (M, n, 2): joint displacement per unit horizontal CoM shift at each planned configuration."""
@@ -199,13 +280,22 @@ class WalkStabilizer:
         self.prev_goal: np.ndarray | None = None
         self.last_com_shift = np.zeros(2)
         self.dcm_error_integral = np.zeros(2)
+        self.sole_offset = np.zeros(2)  # [m] each sole's touchdown shift along the heading (FEET order)
+        self.step_shift = 0.0  # [m] the moving sole's shift relative to the other one, this tick
+        self._target = 0.0  # [m] the swing sole's touchdown shift relative to the stance sole
+        self._start_rel = 0.0
+        self._seg_prev = -1
 
     def __len__(self) -> int:
         return len(self.q_goal_plan)
 
-    def goal(self, k: int, com: np.ndarray, com_vel: np.ndarray, dcm_scale: float = 1.0) -> np.ndarray:
+    def goal(
+        self, k: int, com: np.ndarray, com_vel: np.ndarray, dcm_scale: float = 1.0, soles: np.ndarray | None = None
+    ) -> np.ndarray:
         """The joint goals (n,) [rad] for tick ``k`` from the measured CoM (3,) [m] and CoM velocity (3,) [m/s]
-        (world frame), in ``joint_names`` order; ``dcm_scale`` in [0, 1] multiplies the proportional DCM gain."""
+        (world frame), in ``joint_names`` order; ``dcm_scale`` in [0, 1] multiplies the proportional DCM gain.
+        ``soles`` (2, >= 2) [m, world]: where the soles stand (``FEET`` order, the estimator's anchors), read at
+        each touchdown by the step adjustment; None: a sole is taken to land where it was sent."""
         k = min(max(int(k), 0), len(self) - 1)
         g = self.gains
         com, com_vel = np.asarray(com, float), np.asarray(com_vel, float)
@@ -214,6 +304,10 @@ class WalkStabilizer:
         if not (isinstance(dcm_scale, (int, float)) and 0.0 <= dcm_scale <= 1.0):
             raise InvalidInput(f"dcm_scale {dcm_scale!r} must be a number in [0, 1]")
         err = com[:2] + com_vel[:2] / self.omega - self.dcm_plan[k]
+        rel = 0.0
+        if g.step > 0:
+            rel, ref_shift = self._step_update(k, err, soles)
+            err = err - self.heading[k] * ref_shift
         dc = -g.dcm * dcm_scale * err
         if g.dcm_integral > 0:
             h = self.heading[k]
@@ -228,12 +322,42 @@ class WalkStabilizer:
         if norm > g.max_com_shift:
             dc *= g.max_com_shift / norm
         self.last_com_shift = dc
-        goal = np.clip(self.q_goal_plan[k] + self.maps[k] @ dc, self.lower, self.upper)
+        goal = np.clip(self.q_goal_plan[k] + self.maps[k] @ dc + self.step_maps[k] * rel, self.lower, self.upper)
         if self.prev_goal is not None:
             goal = np.clip(goal, self.prev_goal - self.step_max, self.prev_goal + self.step_max)
             goal = np.clip(goal, self.lower, self.upper)
         self.prev_goal = goal
         return goal.copy()
+
+    def _step_update(self, k: int, err: np.ndarray, soles) -> tuple[float, float]:
+        """Step adjustment: (the moving sole's shift relative to the other [m], the DCM reference's shift along
+        the heading [m]) at tick k, from the DCM error ``err`` against the unshifted plan."""
+        g, f = self.gains, int(self._moving[k])
+        if f < 0:
+            return 0.0, 0.0
+        o = 1 - f
+        seg = int(self._seg[k])
+        if seg != self._seg_prev:
+            if self._seg_prev >= 0 and not self._ss[k]:  # touchdown: the swing sole lands where it was sent
+                if soles is None:
+                    self.sole_offset[f] = self.sole_offset[o] + self.step_shift
+                else:  # where the estimator anchored it
+                    self.sole_offset[f] = float(self.heading[k] @ (np.asarray(soles)[f, :2] - self.plan_soles[k, f]))
+            if self._ss[k]:  # lift-off: the swing sole starts from where it stood
+                self._start_rel = float(self.sole_offset[f] - self.sole_offset[o])
+                self._target = 0.0
+            self._seg_prev = seg
+        if self._ss[k]:
+            e = float(self.heading[k] @ err) - self.sole_offset[o]
+            if self._progress[k] <= g.step_freeze:
+                e = e if abs(e) > g.step_deadband else 0.0
+                self._target = float(np.clip(g.step * e, -g.max_step, g.max_step))
+            s = self._progress[k]
+            b = s * s * (3 - 2 * s)
+            self.step_shift = (1 - b) * self._start_rel + b * self._target
+            return self.step_shift, float(self.sole_offset[o])
+        self.step_shift = float(self.sole_offset[f] - self.sole_offset[o])
+        return self.step_shift, float(self.sole_offset[o] + self._lam[k] * self.step_shift)
 
 
 class SensorFeedback:
@@ -263,7 +387,7 @@ class SensorFeedback:
         est = self.estimator.update(sensors, self.phase[k])
         self.last_estimate = est
         scale = 1.0 if sensors.imu is not None else self.encoder_only_scale
-        return self.stabilizer.goal(k, est.com, est.com_velocity, dcm_scale=scale)
+        return self.stabilizer.goal(k, est.com, est.com_velocity, dcm_scale=scale, soles=est.soles)
 
 
 class ExactFeedback:
