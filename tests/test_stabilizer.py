@@ -238,6 +238,9 @@ def test_bad_inputs_are_refused(plan):
     st = _stabilizer(plan)
     with pytest.raises(InvalidInput, match="finite"):
         st.goal(0, np.array([math.nan, 0, 0]), np.zeros(3))
+    for soles in (np.zeros(3), np.full((2, 3), math.nan)):
+        with pytest.raises(InvalidInput, match="soles"):
+            st.goal(0, com[0], np.zeros(3), soles=soles)
     with pytest.raises(InvalidInput, match="feedforward"):
         _stabilizer(plan, feedforward=np.zeros((3, 3)))
     with pytest.raises(InvalidInput, match="do not match"):

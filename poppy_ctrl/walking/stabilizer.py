@@ -81,7 +81,7 @@ class StabilizerGains:
     max_com_shift: float = 0.03  # [m] clip of the CoM shift
     servo_feedforward: bool = True  # add the caller's servo compensation to the goals
     dcm_integral: float = 0.25  # [1/s] CoM shift per (sagittal DCM error x s): removes the slow lag behind the plan
-    step: float = 1.0  # [m/m] sagittal touchdown shift per predicted DCM error at touchdown (0: no step adjustment)
+    step: float = 1.0  # [m/m] sagittal touchdown shift per sagittal DCM error (0: no step adjustment)
     max_step: float = 0.03  # [m] clip of the touchdown shift relative to the stance sole's
     step_deadband: float = 0.02  # [m] a sagittal DCM error below this moves no touchdown
     step_freeze: float = 0.85  # fraction of the single support after which the touchdown shift is kept
@@ -218,7 +218,6 @@ class WalkStabilizer:
         feet = [m.getFrameId(f) for f in FEET]
         pelvis = m.getFrameId("pelvis")
         out = np.zeros((len(q_plan), len(self._v_idx)))
-
         W = np.zeros(m.nv)
         W[self._v_idx] = _W_JOINT
         self.plan_soles = np.zeros((len(q_plan), 2, 2))
@@ -303,6 +302,10 @@ class WalkStabilizer:
             raise InvalidInput(f"measured CoM {com} and CoM velocity {com_vel} must be finite 3-vectors")
         if not (isinstance(dcm_scale, (int, float)) and 0.0 <= dcm_scale <= 1.0):
             raise InvalidInput(f"dcm_scale {dcm_scale!r} must be a number in [0, 1]")
+        if soles is not None:
+            soles = np.asarray(soles, dtype=float)
+            if soles.ndim != 2 or soles.shape[0] != 2 or soles.shape[1] < 2 or not np.isfinite(soles).all():
+                raise InvalidInput(f"soles must be finite with shape (2, 2) or (2, 3) [m], got {soles.shape}")
         err = com[:2] + com_vel[:2] / self.omega - self.dcm_plan[k]
         rel = 0.0
         if g.step > 0:
