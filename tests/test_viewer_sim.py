@@ -134,6 +134,37 @@ def test_sim_csv_in_degrees(runs, tmp_path):
     assert np.abs(a.q - b.q).max() < 1e-9
 
 
+@pytest.mark.parametrize("beyond_deg, read", [(0.5, True), (3.0, False)])
+def test_a_simulated_joint_may_pass_its_limit_by_what_a_stop_allows_a_planned_one_not(runs, tmp_path, beyond_deg, read):
+    """A simulation's present positions may press a joint past its model limit (MuJoCo's soft limits, a knee on
+    its stop in a fall: 0.16 deg seen): up to MEASURED_LIMIT_SLACK they are read; further is refused. A plan's
+    joints get no such slack."""
+    from poppy_ctrl.viewer.trajectory import MEASURED_LIMIT_SLACK
+
+    m = RobotModel.default("lumped", floating=True).model  # the paper model, the runs' own
+    lower = m.lowerPositionLimit[m.joints[m.getJointId("r_knee_y")].idx_q]
+    value = repr(float(lower - np.radians(beyond_deg)))
+    assert np.radians(0.5) < MEASURED_LIMIT_SLACK < np.radians(3.0)
+    robot = RobotModel.default("lumped", floating=True)
+    for source, name in ((runs["sim"], "sim.csv"), (runs["walk"], "walk.csv")):
+        rows = _rows(source)
+        row = rows[len(rows) // 2]
+        row["r_knee_y"] = value
+        q = pin.neutral(m)
+        q[:7] = [float(row[c]) for c in ("base_x", "base_y", "base_z", "base_qx", "base_qy", "base_qz", "base_qw")]
+        for j in robot.joint_names[1:]:
+            q[m.joints[m.getJointId(j)].idx_q] = float(row[j])
+        for side in "lr":  # the sole columns stay the FK of the edited joints
+            p = robot.frame_placement(q, f"{side}_sole").translation
+            row.update({f"{side}_sole_{a}": repr(float(v)) for a, v in zip("xyz", p)})
+        edited = _write(tmp_path / name, rows)
+        if read and name == "sim.csv":
+            assert read_trajectory(edited).kind == "sim"
+        else:
+            with pytest.raises(InvalidInput, match=r"r_knee_y .* is outside its limits"):
+                read_trajectory(edited)
+
+
 # ---------------------------------------------------------------------------------------------- overlay
 def test_overlay_puts_each_robot_at_its_own_rows_time_aligned(runs):
     sim_rows, plan_rows = _rows(runs["sim"]), _rows(runs["walk"])

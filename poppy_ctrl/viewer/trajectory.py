@@ -41,6 +41,8 @@ from poppy_ctrl.model.urdf_gen import MODELS
 
 UNITS = ("rad", "deg")
 LIMIT_SLACK = 1e-6  # [rad] rounding allowed on joint values read from a file
+MEASURED_LIMIT_SLACK = 0.035  # [rad] (2 deg) a simulated joint may pass its limit by this: MuJoCo's joint limits are
+# soft, as a servo's mechanical stop is not exact, and a fall presses a knee on its stop (a goal never passes it)
 IK_FRAME_TIME = 1.0  # [s] an ik CSV is shown one target per second
 PATH_FRAME_TIME = 0.05  # [s] per displayed iterate of an ik_paths file
 WALK_BASE = ("base_x", "base_y", "base_z", "base_qx", "base_qy", "base_qz", "base_qw")
@@ -131,13 +133,16 @@ def _joint_q_index(robot: RobotModel) -> dict[str, int]:
     return {m.names[j]: m.joints[j].idx_q for j in range(1, m.njoints) if m.joints[j].nq == 1}
 
 
-def _check_limits(robot: RobotModel, names: Sequence[str], values: np.ndarray, units: str, path: str) -> None:
-    """Refuse joint values outside the limits, naming the first and suggesting the other unit."""
+def _check_limits(
+    robot: RobotModel, names: Sequence[str], values: np.ndarray, units: str, path: str, slack: float = LIMIT_SLACK
+) -> None:
+    """Refuse joint values more than ``slack`` [rad] outside the limits, naming the first and suggesting the other
+    unit."""
     idx = _joint_q_index(robot)
     lo, hi = robot.model.lowerPositionLimit, robot.model.upperPositionLimit
     for k, name in enumerate(names):
         i = idx[name]
-        bad = np.flatnonzero((values[:, k] < lo[i] - LIMIT_SLACK) | (values[:, k] > hi[i] + LIMIT_SLACK))
+        bad = np.flatnonzero((values[:, k] < lo[i] - slack) | (values[:, k] > hi[i] + slack))
         if bad.size:
             other = "deg" if units == "rad" else "rad"
             v = values[bad[0], k]
@@ -260,10 +265,10 @@ def read_trajectory(path: str | Path, units: str | None = None, model: str | Non
     return traj
 
 
-def _angles(cols: _Columns, robot: RobotModel, names: list[str], units: str) -> np.ndarray:
+def _angles(cols: _Columns, robot: RobotModel, names: list[str], units: str, slack: float = LIMIT_SLACK) -> np.ndarray:
     vals = cols.numbers(names)
     rad = np.radians(vals) if units == "deg" else vals
-    _check_limits(robot, names, rad, units, cols.path)
+    _check_limits(robot, names, rad, units, cols.path, slack)
     return rad
 
 
@@ -287,7 +292,8 @@ def _walk(cols: _Columns, units: str, model: str, kind: str = "walk") -> Traject
     q[:, :3] = base[:, :3]
     q[:, 3:7] = base[:, 3:] / norms[:, None]
     idx = _joint_q_index(robot)
-    q[:, [idx[n] for n in joints]] = _angles(cols, robot, joints, units)
+    slack = MEASURED_LIMIT_SLACK if kind == "sim" else LIMIT_SLACK  # a simulation's present positions
+    q[:, [idx[n] for n in joints]] = _angles(cols, robot, joints, units, slack)
     traj = Trajectory(kind, robot, t, q, phase=phase)
     if {"com_x", "com_y", "com_z"} <= set(cols.header):
         traj.com = cols.numbers(["com_x", "com_y", "com_z"])
