@@ -95,6 +95,7 @@ class Sensors:
     A motor that did not answer this tick has a NaN position. ``fallen`` is the simulator's fall flag (None
     where the back end cannot tell); ``com`` / ``com_velocity`` (3,) [m, m/s, world] are the CoM state where a
     back end measures it (the simulator's truth; None on a real robot, which needs the state estimator);
+    ``soles`` (2, 3) [m, world] the left and right sole centres where a back end measures them (the simulator);
     ``extra`` other named values a back end measures (the simulator's pelvis pose and sole forces), logged as is."""
 
     t: float
@@ -105,6 +106,7 @@ class Sensors:
     fallen: bool | None = None
     com: np.ndarray | None = None
     com_velocity: np.ndarray | None = None
+    soles: np.ndarray | None = None
     extra: Mapping[str, float] = field(default_factory=dict)
 
 

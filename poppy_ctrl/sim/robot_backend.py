@@ -147,6 +147,7 @@ class SimRobot:
             fallen=self._fall is not None,
             com=com,
             com_velocity=com_vel,
+            soles=np.array([d.site_xpos[site] for site in self.sm.sole_sites]),
             extra=extra,
         )
 

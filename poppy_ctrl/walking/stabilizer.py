@@ -394,7 +394,7 @@ class SensorFeedback:
 
 
 class ExactFeedback:
-    """The closed loop on the CoM state a back end measures itself (``Sensors.com`` / ``com_velocity``: the
+    """The closed loop on the state a back end measures itself (``Sensors.com`` / ``com_velocity`` / ``soles``: the
     simulator's exact state; a real robot has none and needs :class:`SensorFeedback`). Same ``goal(k, sensors)``."""
 
     def __init__(self, stabilizer: WalkStabilizer):
@@ -408,4 +408,4 @@ class ExactFeedback:
         if sensors.com is None or sensors.com_velocity is None:
             raise InvalidInput("the exact state needs a robot that measures its CoM state (the simulator)")
         k = min(max(int(k), 0), len(self.stabilizer) - 1)
-        return self.stabilizer.goal(k, sensors.com, sensors.com_velocity)
+        return self.stabilizer.goal(k, sensors.com, sensors.com_velocity, soles=sensors.soles)
