@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from ik_targets import fk_targets
 
 from poppy_ctrl.exceptions import InvalidInput
 from poppy_ctrl.ik import make_solver
@@ -17,10 +18,6 @@ NEAREST_MEDIAN_MAX = 0.02  # [m] median distance of the nearest table pose's tip
 @pytest.fixture(scope="module")
 def leg():
     return RobotModel.default("legs").chain("pelvis", "l_ankle")
-
-
-def fk_targets(chain, n, seed):
-    return np.array([chain.fk(q) for q in chain.random_q(np.random.default_rng(seed), n)])
 
 
 @pytest.mark.parametrize("options", [{}, {"compiled": False, "backend": "daqp_direct"}])

@@ -9,6 +9,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 import pytest
+from ik_targets import fk_targets
 
 from poppy_ctrl import codegen
 from poppy_ctrl.codegen.ik import tip_and_jacobian
@@ -26,10 +27,6 @@ ARM = Path(__file__).parent / "data" / "arm7_mixed.urdf"
 @pytest.fixture(scope="module")
 def leg():
     return RobotModel.default("legs").chain("pelvis", "l_ankle")
-
-
-def fk_targets(chain, n, seed):
-    return np.array([chain.fk(q) for q in chain.random_q(np.random.default_rng(seed), n)])
 
 
 def test_default_solver_is_compiled_and_options_select_the_general_path(leg):

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from ik_targets import fk_targets
 
 from poppy_ctrl.exceptions import FrameNotFound, InvalidInput, UnknownName
 from poppy_ctrl.ik import make_solver
@@ -45,11 +46,6 @@ def assert_path_in_limits(chain, result, what=""):
         f"{what}: an iterate leaves the joint limits by {max(below.max(), above.max()):.3g} rad"
     )
     assert chain.within_limits(result.q, LIMIT_TOL), f"{what}: the returned q leaves the limits"
-
-
-def fk_targets(chain, n, seed):
-    qs = chain.random_q(np.random.default_rng(seed), n)
-    return np.array([chain.fk(q) for q in qs])
 
 
 # ----------------------------------------------------------------- convergence and safety

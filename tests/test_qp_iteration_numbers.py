@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from ik_targets import fk_targets
 
 from poppy_ctrl.ik import make_solver
 from poppy_ctrl.ik.limits import ConfigurationLimit, VelocityLimit, limit_box
@@ -16,10 +17,6 @@ from poppy_ctrl.kinematics.robot import RobotModel
 @pytest.fixture(scope="module")
 def leg():
     return RobotModel.default("legs").chain("pelvis", "l_ankle")
-
-
-def fk_targets(chain, n, seed):
-    return np.array([chain.fk(q) for q in chain.random_q(np.random.default_rng(seed), n)])
 
 
 def test_unit_weight_shortcut_gives_the_weighted_products_numbers(leg):
