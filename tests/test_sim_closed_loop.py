@@ -137,6 +137,7 @@ def _run(*argv):
     [
         (["--dcm-gain", "0.2"], "--loop closed only"),
         (["--no-servo-feedforward"], "--loop closed only"),
+        (["--no-step"], "--loop closed only"),
         (["--loop", "closed", "--dcm-gain", "9"], "--dcm-gain 9.0 is outside [0, 5]"),
         (["--loop", "closed", "--dcm-gain", "nan"], "--dcm-gain nan"),
         (["--loop", "closed", "--dcm-gain", "-1"], "--dcm-gain -1.0"),
@@ -151,18 +152,19 @@ def test_cli_bad_closed_loop_options_exit_2_with_one_line_and_no_output(tmp_path
     assert not out.exists() and not rep.exists()
 
 
-def test_cli_closed_loop_without_feedforward_is_reported(tmp_path, in_place_paper):
+def test_cli_closed_loop_without_feedforward_or_stepping_is_reported(tmp_path, in_place_paper):
     out, rep = tmp_path / "sim.csv", tmp_path / "rep.json"
     r = _run(str(in_place_paper), "--out", str(out), "--report", str(rep), "--loop", "closed", "--p-gain", P_GAIN)
     r2 = _run(
         str(in_place_paper), "--out", str(tmp_path / "s2.csv"), "--loop", "closed", "--no-servo-feedforward",
-        "--dcm-gain", "0.2", "--report", str(tmp_path / "r2.json"), "--p-gain", P_GAIN,
+        "--no-step", "--dcm-gain", "0.2", "--report", str(tmp_path / "r2.json"), "--p-gain", P_GAIN,
     )  # fmt: skip
     assert r.returncode == 0 and r2.returncode == 0, r.stderr + r2.stderr
     assert "closed loop" in r.stdout
     a, b = json.loads(rep.read_text()), json.loads((tmp_path / "r2.json").read_text())
     assert a["closed_loop"]["servo_feedforward"] is True and b["closed_loop"]["servo_feedforward"] is False
     assert b["closed_loop"]["dcm"] == 0.2
+    assert a["closed_loop"]["step"] == StabilizerGains().step > 0 and b["closed_loop"]["step"] == 0.0  # --no-step
     assert b["closed_loop"]["dcm_applied_encoders_only"] == pytest.approx(0.2 * 48 / int(P_GAIN))  # no IMU
 
 

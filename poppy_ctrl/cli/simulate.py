@@ -7,7 +7,8 @@ tick, the walk columns (t, phase, base pose, joints, CoM, zmp_* = the CoP measur
 sole positions) plus each sole's contact force and a fallen flag. The report (JSON) says whether and when
 the robot fell, sole slip per support phase, joint tracking error, actuator saturation time per joint and the
 CoM/ZMP deviation from the plan. With --loop closed the goals are corrected every tick from the CoM state
-(DCM feedback, --dcm-gain) and compensate the servos' compliance (--no-servo-feedforward to leave it out);
+(DCM feedback, --dcm-gain; the swing sole's touchdown moved by the sagittal DCM error, --no-step to leave it
+out) and compensate the servos' compliance (--no-servo-feedforward to leave it out);
 the state is estimated from the joint encoders (and a pelvis IMU with --imu) by default, or MuJoCo's exact
 one with --state exact. Servos: --servo m1|m6 (Rhoban BAM's MX-64 models), the firmware's P/I/D registers and
 torque limit. Needs the `sim` extra (mujoco).
@@ -16,6 +17,7 @@ torque limit. Needs the `sim` extra (mujoco).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 
 from poppy_ctrl.cli.common import UNITS, StageProgress, check_files, check_range, check_vector_ranges, parse_vector
@@ -123,6 +125,11 @@ def add_parser(sub) -> None:
         action="store_true",
         help="closed loop: do not add the servo compensation (tau + d qd) / kp to the goals",
     )
+    p.add_argument(
+        "--no-step",
+        action="store_true",
+        help="closed loop: do not move the touchdowns by the DCM error (no step adjustment; the loop before it)",
+    )
     p.add_argument("--save-model", metavar="MODEL.xml", help="also write the generated MuJoCo model (MJCF)")
     p.add_argument("--report", metavar="REPORT.json", help="also write the report as JSON")
     p.set_defaults(func=run)
@@ -184,9 +191,11 @@ def run(args: argparse.Namespace) -> int:
     args.units = resolve_meta(meta, "units", args.units, "rad", args.walk, "--units")
     pushes = [parse_push(s) for s in args.push]
     if args.loop == "open" and (
-        args.dcm_gain is not None or args.no_servo_feedforward or args.state is not None or args.imu
+        args.dcm_gain is not None or args.no_servo_feedforward or args.no_step or args.state is not None or args.imu
     ):
-        raise InvalidInput("--dcm-gain, --no-servo-feedforward, --state and --imu apply to --loop closed only")
+        raise InvalidInput(
+            "--dcm-gain, --no-servo-feedforward, --no-step, --state and --imu apply to --loop closed only"
+        )
     state = args.state or "estimated"
     if args.imu and state != "estimated":
         raise InvalidInput("--imu applies to --state estimated only (the exact state reads no sensor)")
@@ -198,6 +207,8 @@ def run(args: argparse.Namespace) -> int:
         if not (math.isfinite(k) and 0 <= k <= DCM_GAIN_MAX):
             raise InvalidInput(f"--dcm-gain {k} is outside [0, {DCM_GAIN_MAX:g}] m/m")
         gains = StabilizerGains(dcm=k, servo_feedforward=not args.no_servo_feedforward)
+        if args.no_step:
+            gains = dataclasses.replace(gains, step=0.0)
 
     from poppy_ctrl.io import staged_outputs
     from poppy_ctrl.robot_io.interface import MotorGains
@@ -259,6 +270,7 @@ def run_goals(args: argparse.Namespace) -> int:
         ("--loop closed", args.loop != "open"),
         ("--dcm-gain", args.dcm_gain is not None),
         ("--no-servo-feedforward", args.no_servo_feedforward),
+        ("--no-step", args.no_step),
         ("--state", args.state is not None),
         ("--imu", args.imu),
     )
