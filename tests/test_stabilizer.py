@@ -172,6 +172,34 @@ def test_a_sagittal_dcm_error_moves_the_touchdown_beyond_the_deadband(plan, erro
         assert np.abs(goal - goal_ref).max() > 10 * BOUND_TOL
 
 
+LAG = -0.025  # [m] a steady sagittal lag behind the plan, beyond the deadband
+PUSH_ERROR = 0.05  # [m] a sagittal DCM error that appears in single support only (a push), on top of the lag
+LAG_LEARNT_TOL = 0.25  # relative: the lag learnt over the walk's first double supports (0.3 s time constant)
+
+
+@pytest.mark.parametrize("lag_time, push", [(0.0, 0.0), (0.3, 0.0), (0.3, PUSH_ERROR)])
+def test_the_deadband_is_measured_from_the_double_supports_lag(plan, lag_time, push):
+    """A steady lag held from the start (double supports included): with step_lag_time > 0 it is learnt and moves
+    no touchdown (the integral's business), with 0 the absolute deadband steps on it; an error that appears in
+    single support on top of the lag clears the deadband from the lag and moves the touchdown by the whole error."""
+    _, _, phase, _q, com = plan
+    gains = StabilizerGains(dcm=0.2, dcm_integral=0.0, servo_feedforward=False, step_lag_time=lag_time)
+    st = _stabilizer(plan, gains)
+    vel = _plan_velocity(com)
+    ss = [i for i, p in enumerate(phase) if p != "double"]
+    last = next(i for i in ss if phase[i + 1] == "double")
+    for k in range(last + 1):
+        c = com[k].copy()
+        c[:2] += (LAG + (push if phase[k] != "double" else 0.0)) * st.heading[k]
+        st.goal(k, c, vel[k])
+    assert st.step_lag == (0.0 if lag_time == 0 else pytest.approx(LAG, rel=LAG_LEARNT_TOL))
+    e = LAG + push
+    stepped = abs(e - st.step_lag) > gains.step_deadband
+    want = float(np.clip(e, -gains.max_step, gains.max_step)) if stepped else 0.0
+    assert st.step_shift == pytest.approx(want, abs=STEP_TOL)
+    assert stepped == (lag_time == 0.0 or push != 0.0)
+
+
 def test_goals_stay_inside_the_bounds_and_speeds_on_every_tick(plan):
     """Adversarial measurements (the CoM metres away, 10 m/s) with the largest gain: every goal is inside the
     joint bounds and within the motor's no-load speed x one tick of the previous goal."""
@@ -226,6 +254,8 @@ def test_feedforward_is_added_and_the_joint_order_is_the_callers(plan):
         {"max_step": 0.5},
         {"step_deadband": math.nan},
         {"step_freeze": 1.5},
+        {"step_lag_time": -0.1},
+        {"step_lag_time": 11.0},
     ],
 )
 def test_bad_gains_are_refused(kwargs):

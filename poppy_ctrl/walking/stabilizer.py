@@ -19,7 +19,9 @@ The plan (a walk from :mod:`poppy_ctrl.walking.generator`) gives, per 20 ms tick
 2. **Step adjustment (sagittal).** A push the ankles cannot absorb is caught by stepping: while a single
    support is under way (up to ``step_freeze`` of it), a sagittal DCM error (along the planned heading, against
    the plan shifted to the soles' actual touchdowns) larger than ``step_deadband`` moves the swing sole's
-   touchdown by ``step`` times that error (clipped to ``max_step``), ramped in smoothly over the swing; the rest
+   touchdown by ``step`` times that error (clipped to ``max_step``), ramped in smoothly over the swing (with
+   ``step_lag_time`` > 0 the deadband is measured from the tracking lag, the error low-passed over the double
+   supports with that time constant, so a slow lag alone moves no touchdown); the rest
    of the plan is re-anchored to where the soles actually land (the estimator's anchors, i.e. measured): the
    DCM reference shifts with the stance sole in single support and with the CoM's planned share of the way
    from one sole to the other in double support, and the next swing starts from where its sole stands. The
@@ -71,6 +73,7 @@ def encoder_only_dcm_scale(p_register: float) -> float:
 
 DCM_GAIN_MAX = 5.0  # [m/m] beyond this the loop is unstable on every shipped walk (0.5 already falls)
 DCM_INTEGRAL_MAX = 20.0  # [1/s]
+STEP_LAG_TIME_MAX = 10.0  # [s]
 
 
 @dataclass(frozen=True)
@@ -85,10 +88,13 @@ class StabilizerGains:
     max_step: float = 0.03  # [m] clip of the touchdown shift relative to the stance sole's
     step_deadband: float = 0.02  # [m] a sagittal DCM error below this moves no touchdown
     step_freeze: float = 0.85  # fraction of the single support after which the touchdown shift is kept
+    step_lag_time: float = 0.0  # [s] low-pass of the double supports' sagittal DCM error (the tracking lag) the
+    # deadband is measured from (0: an absolute deadband); off by default: on the shipped walks it trades pushes
 
     def __post_init__(self):
         for name, hi in (("dcm", DCM_GAIN_MAX), ("max_com_shift", 0.1), ("dcm_integral", DCM_INTEGRAL_MAX),
-                         ("step", 5.0), ("max_step", 0.1), ("step_deadband", 0.1), ("step_freeze", 1.0)):  # fmt: skip
+                         ("step", 5.0), ("max_step", 0.1), ("step_deadband", 0.1), ("step_freeze", 1.0),
+                         ("step_lag_time", STEP_LAG_TIME_MAX)):  # fmt: skip
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= hi):
                 raise InvalidInput(f"stabilizer {name} = {v!r} must be a number in [0, {hi}]")
@@ -284,6 +290,7 @@ class WalkStabilizer:
         self._target = 0.0  # [m] the swing sole's touchdown shift relative to the stance sole
         self._start_rel = 0.0
         self._seg_prev = -1
+        self.step_lag = 0.0  # [m] the low-passed sagittal DCM error of the double supports (step_lag_time)
 
     def __len__(self) -> int:
         return len(self.q_goal_plan)
@@ -337,6 +344,7 @@ class WalkStabilizer:
         the heading [m]) at tick k, from the DCM error ``err`` against the unshifted plan."""
         g, f = self.gains, int(self._moving[k])
         if f < 0:
+            self._learn_lag(k, err, 0.0)
             return 0.0, 0.0
         o = 1 - f
         seg = int(self._seg[k])
@@ -353,14 +361,23 @@ class WalkStabilizer:
         if self._ss[k]:
             e = float(self.heading[k] @ err) - self.sole_offset[o]
             if self._progress[k] <= g.step_freeze:
-                e = e if abs(e) > g.step_deadband else 0.0
+                e = e if abs(e - self.step_lag) > g.step_deadband else 0.0
                 self._target = float(np.clip(g.step * e, -g.max_step, g.max_step))
             s = self._progress[k]
             b = s * s * (3 - 2 * s)
             self.step_shift = (1 - b) * self._start_rel + b * self._target
             return self.step_shift, float(self.sole_offset[o])
         self.step_shift = float(self.sole_offset[f] - self.sole_offset[o])
-        return self.step_shift, float(self.sole_offset[o] + self._lam[k] * self.step_shift)
+        ref = float(self.sole_offset[o] + self._lam[k] * self.step_shift)
+        self._learn_lag(k, err, ref)
+        return self.step_shift, ref
+
+    def _learn_lag(self, k: int, err: np.ndarray, ref: float) -> None:
+        """Low-pass the sagittal DCM error against the reference shifted by ``ref`` [m] into ``step_lag`` (double
+        support only: the tracking lag a single support's push is measured from)."""
+        if self.gains.step_lag_time > 0:
+            a = self.dt / (self.gains.step_lag_time + self.dt)
+            self.step_lag += a * (float(self.heading[k] @ err) - ref - self.step_lag)
 
 
 class SensorFeedback:
