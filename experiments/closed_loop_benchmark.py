@@ -4,6 +4,7 @@
     .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb --smoke                # ~1 min
     .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb --walk walk_forward_real --servo m6
     .venv/bin/python experiments/closed_loop_benchmark.py --out outputs/clb_imu --no-min-p --imu  # with the IMU
+    .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb_a --no-min-p --imu --p-register ankle_y=128
 
 For each shipped walk (tasks/walk_*.toml, generated and checked as ``poppy-ctrl walk`` does) and servo model
 (BAM's m1 and m6, ``poppy_ctrl.sim.servo``):
@@ -19,7 +20,9 @@ For each shipped walk (tasks/walk_*.toml, generated and checked as ``poppy-ctrl 
 5. real-time factors at the recommended gains: open loop, closed loop with the estimator, set-up included.
 
 Writes ``stance.csv``, ``min_p.csv``, ``verdicts.csv``, ``heat.csv``, ``speed.csv`` and
-``closed_loop_benchmark.md`` (the tables, the command line, CPU, package versions and load).
+``closed_loop_benchmark.md`` (the tables, the command line, CPU, package versions and load). ``--p-register
+KIND=P`` replaces the recommended P register of one joint kind (``poppy_ctrl.sim.benchmark.with_p_registers``) in
+every "recommended" row.
 """
 
 from __future__ import annotations
@@ -31,10 +34,11 @@ import sys
 from pathlib import Path
 
 from poppy_ctrl.environment import environment as machine_environment
+from poppy_ctrl.exceptions import InvalidInput
 from poppy_ctrl.io import atomic_write, write_csv
 from poppy_ctrl.robot_io.interface import MotorGains
 from poppy_ctrl.scenarios.walk import load_walk_scenario
-from poppy_ctrl.sim.benchmark import heat, min_p_gain, timed_replay
+from poppy_ctrl.sim.benchmark import heat, min_p_gain, timed_replay, with_p_registers
 from poppy_ctrl.sim.model import default_model
 from poppy_ctrl.sim.robustness import DIRECTIONS, TARGET_PUSH, verdict
 from poppy_ctrl.sim.servo import SERVO_MODELS
@@ -70,7 +74,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--servo", action="append", choices=SERVO_MODELS, help="servo model; repeatable (all)")
     ap.add_argument("--no-min-p", action="store_true", help="skip the minimum-P bisections")
     ap.add_argument("--imu", action="store_true", help="the estimator also reads a pelvis IMU (verdicts, heat, speed)")
+    ap.add_argument("--p-register", action="append", default=[], metavar="KIND=P",
+                    help="replace the recommended P register of a joint kind (ankle_y=128); repeatable")  # fmt: skip
     args = ap.parse_args(argv)
+    overrides = {}
+    for item in args.p_register:
+        kind, _, p = item.partition("=")
+        if not p.strip().isdigit():
+            ap.error(f"--p-register {item!r} must be KIND=P with P an integer in [0, 254]")
+        overrides[kind.strip()] = int(p)
+    try:
+        with_p_registers(recommended_gains("paper"), overrides)
+    except InvalidInput as e:
+        ap.error(f"--p-register: {e}")
     shipped = sorted(p.stem for p in (ROOT / "tasks").glob("walk_*.toml"))
     unknown = [w for w in args.walk or () if w not in shipped]
     if unknown:
@@ -90,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     walks = generate(names)
     stance, min_p, verdicts, heats, speed = [], [], [], [], []
     for name, (model, walk) in walks.items():
-        rec = recommended_gains(model)
+        rec = with_p_registers(recommended_gains(model), overrides)
         for servo in servos:
             for label, gains in (("P 32", MotorGains(p=32)), ("recommended", rec)):
                 st = stance_growth_rate(default_model(model, servo_model=servo, gains=gains), walk)
@@ -118,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
                                      *[f"push_{d}" for d in DIRECTIONS], "passed"), verdicts)  # fmt: skip
     write_csv(out / "heat.csv", ("walk", "servo", "joint", "rms_tau_over_stall"), heats)
     write_csv(out / "speed.csv", ("walk", "servo", "loop", "simulated_s", "loop_wall_s", "total_wall_s"), speed)
-    text = report(names, servos, stance, min_p, verdicts, heats, speed, argv, (lo, hi), args.imu)
+    text = report(names, servos, stance, min_p, verdicts, heats, speed, argv, (lo, hi), args.imu, overrides)
     with atomic_write(out / "closed_loop_benchmark.md") as f:
         f.write(text)
     print(text)
@@ -129,11 +145,15 @@ def _yes(v) -> str:
     return "" if v == "" else ("yes" if v else "no")
 
 
-def report(names, servos, stance, min_p, verdicts, heats, speed, argv, bracket, imu: bool = False) -> str:
+def report(names, servos, stance, min_p, verdicts, heats, speed, argv, bracket, imu: bool = False,
+           overrides=None) -> str:  # fmt: skip
     cmd = "experiments/closed_loop_benchmark.py " + " ".join(argv or sys.argv[1:])
     state = "estimated state, encoders and pelvis IMU" if imu else "estimated state, encoders only"
     lines = [f"# Walks on the robot's servos in MuJoCo (closed loop on the {state})", "", f"Command: `{cmd}`"]
     lines += ["", f"Closed-loop gains: {StabilizerGains()}.", ""]
+    if overrides:
+        lines += ["Recommended gains with these P registers replaced: "
+                  + ", ".join(f"{k} P {v}" for k, v in overrides.items()) + ".", ""]  # fmt: skip
     lines += ["## Stance stability: linearised growth rate of the first stance [1/s] (> 0: a mode grows)", ""]
     lines += ["| walk | " + " | ".join(f"{s} P 32 | {s} recommended" for s in servos) + " |"]
     lines += ["|---|" + "---|---|" * len(servos)]

@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import csv
 import importlib.util
+import re
 from pathlib import Path
+
+import pytest
+
+from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.sim.benchmark import with_p_registers
+from poppy_ctrl.walking.gains import recommended_gains
 
 
 def _rows(path: Path) -> list[dict]:
@@ -34,3 +41,38 @@ def test_closed_loop_benchmark_smoke(tmp_path):
     text = (tmp_path / "closed_loop_benchmark.md").read_text()
     for title in ("Stance stability", "Minimum P", "Verdict", "Heat", "Real-time factor", "Command:"):
         assert title in text, title
+
+
+def _bench():
+    path = Path(__file__).resolve().parents[1] / "experiments" / "closed_loop_benchmark.py"
+    spec = importlib.util.spec_from_file_location("closed_loop_benchmark", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    return bench
+
+
+def test_p_registers_replace_one_joint_kind_on_both_sides():
+    rec = recommended_gains("real")
+    out = with_p_registers(rec, {"ankle_y": 128})
+    assert out["l_ankle_y"].p == out["r_ankle_y"].p == 128
+    assert all(out[j] == rec[j] for j in rec if not j.endswith("ankle_y")), "other joints keep their gains"
+    assert with_p_registers(rec, {"abs_x": 64})["abs_x"].p == 64
+
+
+@pytest.mark.parametrize(
+    ("overrides", "needle"),
+    [({"ankle": 96}, "joint kind 'ankle'"), ({"ankle_y": 255}, "[0, 254]"), ({"ankle_y": 96.0}, "integer"),
+     ({"ankle_y": True}, "integer")],
+)  # fmt: skip
+def test_bad_p_registers_are_refused(overrides, needle):
+    with pytest.raises(InvalidInput, match=re.escape(needle)):
+        with_p_registers(recommended_gains("paper"), overrides)
+
+
+@pytest.mark.parametrize("item", ["ankle_y=1.5", "knee=64", "ankle_y=300"])
+def test_the_benchmark_refuses_a_bad_p_register_and_writes_nothing(tmp_path, item, capsys):
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as e:
+        _bench().main(["--out", str(out), "--p-register", item])
+    assert e.value.code == 2 and "--p-register" in capsys.readouterr().err
+    assert not out.exists()

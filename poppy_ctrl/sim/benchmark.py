@@ -9,10 +9,13 @@
   sustained; the issue's target is a worst knee <= 0.30.
 - :func:`timed_replay`: a replay with its wall time including the closed loop's set-up (servo
   compensation, CoM-shift maps, estimator), for the real-time factors.
+- :func:`with_p_registers`: per-joint gains with the P register of some joint kinds replaced (e.g. stiffer
+  stance ankles, ``{"ankle_y": 128}``), to measure a gain table other than the recommended one.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -97,3 +100,19 @@ def timed_replay(walk: PlannedWalk, model: str, servo: str, gains, closed_loop, 
     sm = default_model(model, servo_model=servo, gains=gains)
     r = replay(sm, walk, closed_loop=closed_loop, model=model, state=state, imu=imu if closed_loop else None)
     return r, time.perf_counter() - t0, sm
+
+
+def with_p_registers(gains: dict, p_registers: dict) -> dict:
+    """``gains`` (joint -> MotorGains) with the P register of every joint of each kind in ``p_registers`` (kind: the
+    joint name without its side prefix, e.g. ``ankle_y``, or ``abs_x``; value: an integer 0-254) replaced."""
+    kinds = sorted({j.split("_", 1)[1] if j[:2] in ("l_", "r_") else j for j in gains})
+    out = dict(gains)
+    for kind, p in p_registers.items():
+        if kind not in kinds:
+            raise InvalidInput(f"joint kind {kind!r} is not one of {kinds}")
+        if isinstance(p, bool) or not isinstance(p, int) or not (0 <= p <= P_MAX):
+            raise InvalidInput(f"P register {p!r} for {kind} must be an integer in [0, {P_MAX}]")
+        for j in gains:
+            if j == kind or (j[2:] == kind and j[:2] in ("l_", "r_")):
+                out[j] = dataclasses.replace(gains[j], p=p)
+    return out
