@@ -208,3 +208,42 @@ def test_daqp_box_only_path_without_an_iteration_count():
     backend._daqp = type("Daqp", (), {"solve": staticmethod(lambda *a, **k: (x, 0.0, 1, {}))})
     s = backend.solve(p)
     assert np.array_equal(s.x, x) and s.iterations == -1 and s.status == "solved"
+
+
+# A row of magnitude ~70 (|row| . |x| + |rhs|, a CoM plan's end-state row) violated by 1.7e-6: the absolute
+# check (1e-6) refuses it, the scaled one accepts it; a violation of SCALED_REFUSED stays refused either way.
+ROW_SCALE = 70.0
+ROUNDING_MISS = 1.7e-6
+SCALED_REFUSED = 1e-3
+
+
+def _big_row_problem(miss: float) -> tuple[QPProblem, np.ndarray]:
+    """One equality row 35 x0 - 35 x1 = 0 and one inequality, with x = (1 + miss/35, 1) returned by 'DAQP'."""
+    p = QPProblem(np.eye(2), np.zeros(2), G=np.array([[1.0, 1.0]]), h=np.array([3.0]),
+                  A=np.array([[ROW_SCALE / 2, -ROW_SCALE / 2]]), b=np.zeros(1))  # fmt: skip
+    return p, np.array([1.0 + miss / (ROW_SCALE / 2), 1.0])
+
+
+def test_scaled_violation_is_relative_to_each_row():
+    p, x = _big_row_problem(ROUNDING_MISS)
+    assert p.primal_violation(x) == pytest.approx(ROUNDING_MISS)
+    assert p.scaled_violation(x) == pytest.approx(ROUNDING_MISS / (ROW_SCALE + ROUNDING_MISS), rel=1e-6)
+    # Rows below magnitude 1 are checked in their units; +inf bounds are no row.
+    q = QPProblem(np.eye(1), np.zeros(1), G=np.array([[0.1]]), h=np.array([0.0]), ub=np.array([np.inf]))
+    assert q.scaled_violation(np.array([0.5])) == pytest.approx(0.05)
+
+
+@pytest.mark.parametrize("scaled, miss, refused", [
+    (False, ROUNDING_MISS, True), (True, ROUNDING_MISS, False), (True, SCALED_REFUSED, True)
+])  # fmt: skip
+def test_daqp_scaled_check_accepts_rounding_on_big_rows_only(monkeypatch, scaled, miss, refused):
+    from poppy_ctrl.qp.backends import DaqpBackend
+
+    backend = DaqpBackend(scaled=scaled)
+    p, x = _big_row_problem(miss)
+    monkeypatch.setattr(backend._daqp, "solve", lambda *a, **k: (x, 0.0, 1, {"iterations": 1}))
+    if refused:
+        with pytest.raises(SolverFailed, match="violating the constraints"):
+            backend.solve(p)
+    else:
+        assert backend.solve(p).primal_violation == pytest.approx(miss / ROW_SCALE, rel=1e-3)

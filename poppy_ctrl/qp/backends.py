@@ -46,7 +46,7 @@ class QPSolution(NamedTuple):
         vendor_status: the vendor's own status (e.g. ``"PROXQP_SOLVED"``).
         iterations: solver iterations (-1 when the vendor does not say).
         solve_time_s: wall time of the vendor call [s].
-        primal_violation: largest constraint violation of ``x``.
+        primal_violation: largest constraint violation of ``x`` (relative to each row with ``scaled``).
     """
 
     x: np.ndarray
@@ -62,8 +62,12 @@ class QPBackend(ABC):
 
     name: str = "abstract"
 
-    def __init__(self, feasibility_tol: float = FEASIBILITY_TOL):
+    def __init__(self, feasibility_tol: float = FEASIBILITY_TOL, scaled: bool = False):
+        """``scaled``: on problems with ``G`` or ``A`` rows, check each row's violation relative to its own
+        magnitude (:meth:`QPProblem.scaled_violation`), not in the constraints' units (box-only problems, the
+        IK's, are checked in their units either way)."""
         self.feasibility_tol = feasibility_tol
+        self.scaled = scaled
 
     @abstractmethod
     def solve(self, problem: QPProblem, x0: np.ndarray | None = None) -> QPSolution:
@@ -83,7 +87,7 @@ class QPBackend(ABC):
             # Box only (every IK iteration): NaN or inf in x propagate to NaN/inf here and fail below.
             violation = float(np.maximum(problem.lb - x, x - problem.ub).max())
         elif np.isfinite(x).all():
-            violation = problem.primal_violation(x)
+            violation = problem.scaled_violation(x) if self.scaled else problem.primal_violation(x)
         else:
             violation = math.nan
         if not violation <= self.feasibility_tol:
@@ -92,8 +96,9 @@ class QPBackend(ABC):
                     f"QP backend {self.name} returned a non-finite solution (status {vendor_status})", vendor_status
                 )
             raise SolverFailed(
-                f"QP backend {self.name} returned a solution violating the constraints by {violation:.3g} "
-                f"(> {self.feasibility_tol:.1g}; status {vendor_status})",
+                f"QP backend {self.name} returned a solution violating the constraints by {violation:.3g}"
+                f"{' (relative to each row)' if self.scaled else ''} (> {self.feasibility_tol:.1g}; "
+                f"status {vendor_status})",
                 vendor_status,
             )
         return QPSolution(x, "solved", vendor_status, iterations, elapsed, max(violation, 0.0))
@@ -226,8 +231,8 @@ class DaqpBackend(QPBackend):
 
     name = "daqp_direct"
 
-    def __init__(self, feasibility_tol: float = FEASIBILITY_TOL, **settings):
-        super().__init__(feasibility_tol)
+    def __init__(self, feasibility_tol: float = FEASIBILITY_TOL, scaled: bool = False, **settings):
+        super().__init__(feasibility_tol, scaled)
         import daqp
 
         self._daqp = daqp

@@ -111,3 +111,25 @@ class QPProblem:
         if self.A is not None and self.A.shape[0]:
             worst = max(worst, float(np.abs(self.A @ x - self.b).max()))
         return worst
+
+    def scaled_violation(self, x: np.ndarray) -> float:
+        """Largest constraint violation of a finite ``x``, each row's divided by ``max(1, |row| . |x| + |rhs|)``
+        (dimensionless; 0 when feasible): the violation against the row's own rounding scale, for problems
+        whose rows are sums of many large terms (a CoM plan's end state is a sum over every jerk)."""
+        ax = np.abs(x)
+        worst = 0.0
+        for bound, sign in ((self.lb, -1.0), (self.ub, 1.0)):
+            if bound is not None:
+                fin = np.isfinite(bound)
+                if fin.any():
+                    r = sign * (x[fin] - bound[fin]) / np.maximum(1.0, ax[fin] + np.abs(bound[fin]))
+                    worst = max(worst, float(r.max()))
+        if self.G is not None and self.G.shape[0]:
+            fin = np.isfinite(self.h)
+            if fin.any():
+                G, h = self.G[fin], self.h[fin]
+                worst = max(worst, float(((G @ x - h) / np.maximum(1.0, np.abs(G) @ ax + np.abs(h))).max()))
+        if self.A is not None and self.A.shape[0]:
+            scale = np.maximum(1.0, np.abs(self.A) @ ax + np.abs(self.b))
+            worst = max(worst, float((np.abs(self.A @ x - self.b) / scale).max()))
+        return worst

@@ -370,14 +370,20 @@ def _solve_screened(st: _Structure, q: np.ndarray, h: np.ndarray, working: np.nd
         x = solve_triangular(L, -qt - At.T @ mu, lower=True, trans="T", check_finite=False)
         slack = st.G @ x - h
         if not (slack > SCREEN_TOL).any():
-            eq = float(np.abs(st.A @ x - st.b).max())
+            eq = float((np.abs(st.A @ x - st.b) / np.maximum(1.0, np.abs(st.A) @ np.abs(x) + np.abs(st.b))).max())
             if not eq <= FEASIBILITY_TOL:
-                raise SolverFailed(f"the CoM plan's equality constraints are violated by {eq:.3g}", "equality")
+                raise SolverFailed(
+                    f"the CoM plan's equality constraints are violated by {eq:.3g} (relative to each row)", "equality"
+                )
             return x, np.flatnonzero(slack >= -SCREEN_TOL)
         work |= slack > SCREEN_TOL
     else:
         work[working] = True
-    backend = make_backend("daqp_direct")
+    # Each row of this QP sums every jerk of the plan (|row| . |x| of 30-70 on the shipped walks), and DAQP
+    # accepts a primal violation of 1e-6 itself (its default primal_tol), so an absolute 1e-6 check sat on
+    # the solver's own edge (it refused a 4 cm, 20 deg arc over 1.7e-6 m). The check is relative to each
+    # row's magnitude; the walk checker then checks the walk itself, in metres.
+    backend = make_backend("daqp_direct", scaled=True)
     for _ in range(SCREEN_ROUNDS):
         idx = np.flatnonzero(work)
         if len(idx):
