@@ -19,11 +19,16 @@ def _rows(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def test_closed_loop_benchmark_smoke(tmp_path):
+def _bench():
     path = Path(__file__).resolve().parents[1] / "experiments" / "closed_loop_benchmark.py"
     spec = importlib.util.spec_from_file_location("closed_loop_benchmark", path)
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
+    return bench
+
+
+def test_closed_loop_benchmark_smoke(tmp_path):
+    bench = _bench()
     assert bench.main(["--out", str(tmp_path), "--smoke"]) == 0
     stance = _rows(tmp_path / "stance.csv")
     assert {r["gains"] for r in stance} == {"P 32", "recommended"}
@@ -41,14 +46,6 @@ def test_closed_loop_benchmark_smoke(tmp_path):
     text = (tmp_path / "closed_loop_benchmark.md").read_text()
     for title in ("Stance stability", "Minimum P", "Verdict", "Heat", "Real-time factor", "Command:"):
         assert title in text, title
-
-
-def _bench():
-    path = Path(__file__).resolve().parents[1] / "experiments" / "closed_loop_benchmark.py"
-    spec = importlib.util.spec_from_file_location("closed_loop_benchmark", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    return bench
 
 
 def test_p_registers_replace_one_joint_kind_on_both_sides():
