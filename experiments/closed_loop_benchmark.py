@@ -4,6 +4,7 @@
     .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb --smoke                # ~1 min
     .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb --walk walk_forward_real --servo m6
     .venv/bin/python experiments/closed_loop_benchmark.py --out outputs/clb_imu --no-min-p --imu  # with the IMU
+    .venv/bin/python experiments/closed_loop_benchmark.py --out outputs/fastest --fastest  # ~10 min
 
 For each shipped walk (tasks/walk_*.toml, generated and checked as ``poppy-ctrl walk`` does) and servo model
 (BAM's m1 and m6, ``poppy_ctrl.sim.servo``):
@@ -20,6 +21,11 @@ For each shipped walk (tasks/walk_*.toml, generated and checked as ``poppy-ctrl 
 
 Writes ``stance.csv``, ``min_p.csv``, ``verdicts.csv``, ``heat.csv``, ``speed.csv`` and
 ``closed_loop_benchmark.md`` (the tables, the command line, CPU, package versions and load).
+
+``--fastest`` runs only the fastest-robust-walk search instead (``poppy_ctrl.sweep.fastest``): the real forward
+walk's gaits, fastest first, until one meets target A under both servo models, encoders only and with the IMU;
+then the shipped ``tasks/walk_fast_real.toml``'s full verdict (every push, both servo models, both sensings).
+Writes ``fastest.csv`` and ``fastest.md``.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ import argparse
 import os
 import statistics
 import sys
+import time
 from pathlib import Path
 
 from poppy_ctrl.environment import environment as machine_environment
@@ -48,6 +55,7 @@ ROOT = Path(__file__).resolve().parents[1]
 STAND = MotorGains(p=32, i=4, torque_limit=0.7)  # poppy-humanoid's stand_position: pid (4, 2, 0), 70 %
 SMOKE_WALKS = ("walk_in_place_real",)
 SMOKE_BRACKET = (32, 64)
+FAST_WALK = "walk_fast_real"  # the shipped fastest robust walk (the --fastest search's winner)
 
 
 def generate(names) -> dict:
@@ -70,7 +78,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--servo", action="append", choices=SERVO_MODELS, help="servo model; repeatable (all)")
     ap.add_argument("--no-min-p", action="store_true", help="skip the minimum-P bisections")
     ap.add_argument("--imu", action="store_true", help="the estimator also reads a pelvis IMU (verdicts, heat, speed)")
+    ap.add_argument("--fastest", action="store_true", help=f"only the fastest-robust-walk search and {FAST_WALK}")
     args = ap.parse_args(argv)
+    if args.fastest:
+        return fastest(Path(args.out), argv)
     shipped = sorted(p.stem for p in (ROOT / "tasks").glob("walk_*.toml"))
     unknown = [w for w in args.walk or () if w not in shipped]
     if unknown:
@@ -122,6 +133,61 @@ def main(argv: list[str] | None = None) -> int:
     with atomic_write(out / "closed_loop_benchmark.md") as f:
         f.write(text)
     print(text)
+    return 0
+
+
+def fastest(out: Path, argv) -> int:
+    """The fastest-robust-walk table (module docstring): the search's trials, then the shipped walk's."""
+    from poppy_ctrl.sweep import fastest as fw
+
+    out.mkdir(parents=True, exist_ok=True)
+    rows, lines, trials = [], [], []
+    t0 = time.perf_counter()
+
+    def add(name, trial):
+        trials.append((name, trial))
+        rows.append(fw.csv_row(name, trial))
+        lines.append(fw.table_row(name, trial))
+        print(lines[-1], flush=True)
+
+    for sensing in fw.SENSINGS:
+        fw.search(ROOT / "tasks" / fw.BASE, fw.default_grid(), sensing, log=lambda t: add("search", t))
+    from poppy_ctrl.walking.generator import WalkGenerator
+
+    shipped = ROOT / "tasks" / f"{FAST_WALK}.toml"
+    for sensing in fw.SENSINGS:  # a new generator: the walk `poppy-ctrl walk` writes, bit for bit
+        add(FAST_WALK, fw.try_gait(shipped, fw.gait_of(shipped), sensing, stop_early=False,
+                                   generator=WalkGenerator("real")))  # fmt: skip
+    write_csv(out / "fastest.csv", fw.CSV_HEAD, rows)
+    cmd = "experiments/closed_loop_benchmark.py " + " ".join(argv or sys.argv[1:])
+    text = [
+        "# The fastest robust forward walk (target A: closed loop, estimated state, P 48, m1 and m6, four 5 N pushes)",
+        "",
+        f"Command: `{cmd}` ({time.perf_counter() - t0:.0f} s)",
+        "",
+        fw.describe_search(),
+        "",
+    ]
+    for sensing in fw.SENSINGS:
+        top = fw.best([t for r, t in trials if r == "search" and t.sensing == sensing])
+        text.append(
+            f"- {sensing}: "
+            + (
+                "no gait meets target A"
+                if top is None
+                else f"{top.gait.label()}, {100 * top.speed:.1f} cm/s simulated ({100 * top.gait.speed:.1f} planned)"
+            )
+        )
+    odd = fw.faster_than_planned([t for _, t in trials])
+    text += [f"- trials faster than planned under both servo models (the search assumes none): {len(odd)}", "",
+             fw.TABLE_HEAD, "|---|---|---|---|---|---|---|---|---|", *lines, ""]  # fmt: skip
+    text += ["| item | value |", "|---|---|"]
+    text += [f"| {k} | {v} |" for k, v in machine_environment(["mujoco", "numpy", "pin"])]
+    load = os.getloadavg()
+    text.append(f"| load average at the end (1/5/15 min) | {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} |")
+    with atomic_write(out / "fastest.md") as f:
+        f.write("\n".join(text) + "\n")
+    print("\n".join(text))
     return 0
 
 

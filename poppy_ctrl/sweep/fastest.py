@@ -1,0 +1,331 @@
+"""The fastest robust forward walk: a search of a forward walk's gait for the fastest that meets target A.
+
+Target A (issue 15): the walk passes every check of the generator's gate (:func:`poppy_ctrl.walking.checked
+.checked_walk`), and in MuJoCo, closed loop on the estimated state at the recommended gains (P 48 on every
+joint, :func:`poppy_ctrl.walking.gains.recommended_gains`) under both servo models (``m1``, ``m6``), it stays
+up unpushed and survives a 5 N, 0.1 s push on the pelvis at mid single support (the second) forward,
+backward, outward and inward. It is :func:`poppy_ctrl.sim.robustness.verdict`, run here direction by
+direction so that a search stops at the first failure (``stop_early``); with ``stop_early=False``
+:func:`target_a` gives the same verdict as that function (``tests/test_fastest_walk.py``).
+
+``sensing``: the estimator reads the joint encoders only (``"encoders"``) or also the pelvis IMU (``"imu"``,
+:class:`poppy_ctrl.sim.sensors.ImuSpec`, seed 0 as in the benchmark).
+
+The speed of a walk is the robot's, not the plan's: its simulated steady-state speed
+(:func:`poppy_ctrl.sweep.task.steady_speed`, the CoM from the first to the last single support of the unpushed
+run), the slower of the two servo models (under m6 the step adjustment shortens the steps of some gaits to
+half the plan's). The search (:func:`search`) tries the gaits (:class:`Gait`: step length, single and double
+support, optionally the CoM height and the swing clearance, in place of the base walk file's) in order of their
+planned steady-state speed ``length / (single + double)``, fastest first: each is generated and checked, then
+run under ``m1``, then ``m6`` (a servo model only when the one before passed; a verdict stops at its first
+failed push), and a gait whose unpushed run is no faster than the best walk found so far gets no pushes
+(``Trial.slower``). It stops at the first gait planned no faster than the best walk found: it assumes that
+no gait walks faster than planned under both servo models (:func:`faster_than_planned` lists the trials that
+did, so the assumption is checked on every trial run). The simulations are deterministic, so a trial's
+outcome is a function of the gait alone. MuJoCo runs in ``poppy_ctrl.sim``; this module only orders the trials
+(no Dask).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from poppy_ctrl.exceptions import InvalidInput, PoppyCtrlError
+
+SERVOS = ("m1", "m6")  # the servo models target A names (poppy_ctrl.sim.servo.SERVO_MODELS)
+SENSINGS = ("encoders", "imu")  # what the estimator reads besides the encoders
+
+
+@dataclass(frozen=True)
+class Gait:
+    """A forward walk's gait: ``length`` [m] per step, ``single`` / ``double`` support [s], and (None: the
+    base file's) ``com_height`` [m] and swing ``clearance`` [m]."""
+
+    length: float
+    single: float
+    double: float
+    com_height: float | None = None
+    clearance: float | None = None
+
+    @property
+    def speed(self) -> float:
+        """[m/s] the planned steady-state speed: one step per single + double support."""
+        return self.length / (self.single + self.double)
+
+    def values(self) -> dict[str, float]:
+        """The walk-file keys this gait sets (``poppy_ctrl.scenarios.sweep.with_walk_values``)."""
+        out = {"walk.length": self.length, "timing.single": self.single, "timing.double": self.double}
+        if self.com_height is not None:
+            out["motion.com_height"] = self.com_height
+        if self.clearance is not None:
+            out["motion.clearance"] = self.clearance
+        return out
+
+    def extras(self) -> str:
+        """The CoM height and clearance set, as ``", CoM 515 mm, clearance 30 mm"`` ('' for neither)."""
+        pairs = (("CoM", self.com_height), ("clearance", self.clearance))
+        return "".join(f", {k} {1000 * v:g} mm" for k, v in pairs if v is not None)
+
+    def label(self) -> str:
+        return f"{100 * self.length:g} cm / {self.single:g} + {self.double:g} s{self.extras()}"
+
+
+def gait_grid(lengths, singles, doubles, com_heights=(None,), clearances=(None,)) -> list[Gait]:
+    """Every combination, fastest (planned steady-state speed) first; ties: the longer single support first."""
+    gaits = [Gait(float(a), float(s), float(d), None if h is None else float(h), None if c is None else float(c))
+             for a in lengths for s in singles for d in doubles for h in com_heights for c in clearances]  # fmt: skip
+    for g in gaits:
+        if not all(math.isfinite(v) and v > 0 for v in (g.length, g.single, g.double)):
+            raise InvalidInput(f"gait {g}: length, single and double must be finite and > 0")
+    return sorted(gaits, key=lambda g: (-round(g.speed, 9), -g.single))
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One gait tried with one sensing: the gate's failed checks (empty: it passed them), the target-A
+    verdict per servo model tried (:class:`poppy_ctrl.sim.robustness.Verdict`), the simulated steady-state
+    speed [m/s] of the unpushed run per servo model (None if it fell), ``slower``: no push was run, the
+    unpushed run being no faster than the best walk found before it; the simulations run and their wall
+    time [s]."""
+
+    gait: Gait
+    sensing: str
+    failed_checks: tuple[str, ...]
+    verdicts: dict = field(default_factory=dict)
+    sim_speed: dict = field(default_factory=dict)
+    runs: int = 0
+    wall_s: float = 0.0
+    slower: bool = False
+
+    @property
+    def passed(self) -> bool:
+        return not self.failed_checks and all(s in self.verdicts and self.verdicts[s].passed for s in SERVOS)
+
+    @property
+    def speed(self) -> float | None:
+        """[m/s] the slower simulated steady-state speed of the two servo models (None unless both ran up)."""
+        v = [self.sim_speed.get(s) for s in SERVOS]
+        return None if None in v else min(v)
+
+
+def gait_walk(base: str | Path, gait: Gait, generator=None):
+    """(model, :class:`~poppy_ctrl.walking.checked.CheckedWalk`) of the walk file ``base`` with ``gait`` in
+    place (the walk loader validates the values; a refused value raises its TaskFileError)."""
+    from poppy_ctrl.scenarios.sweep import with_walk_values
+    from poppy_ctrl.scenarios.walk import walk_scenario_from_dict
+    from poppy_ctrl.sweep.task import cached_generator
+    from poppy_ctrl.walking.checked import checked_walk
+
+    base = Path(base)
+    data = tomllib.loads(base.read_text(encoding="utf-8"))
+    if "walk" not in data:
+        raise InvalidInput(f"{base}: a gait search needs a [walk] command, not [[footsteps]]")
+    sc = walk_scenario_from_dict(with_walk_values(data, gait.values()), base)
+    gen = generator or cached_generator(sc.spec.model, sc.stepper)
+    return sc.spec.model, checked_walk(sc.spec, sc.stepper, generator=gen)
+
+
+def sim_speed(r) -> float | None:
+    """[m/s] the simulated steady-state speed of a replay (None if it fell)."""
+    from poppy_ctrl.sweep.task import steady_speed
+
+    return None if r.fall_time is not None else steady_speed(r.t, r.phase, r.com, r.plan_com)
+
+
+def target_a(walk, model: str, servo: str, sensing: str = "encoders", stop_early: bool = True, directions=None,
+             floor: float | None = None):  # fmt: skip
+    """(:class:`~poppy_ctrl.sim.robustness.Verdict`, the unpushed :class:`~poppy_ctrl.sim.replay.SimResult`,
+    simulations run) of target A for the planned ``walk`` of ``model`` under ``servo``; ``stop_early``: no
+    push after the first that fells it (its verdict then lists only the directions tried); ``directions``:
+    a subset of the four (default all); ``floor`` [m/s]: if the unpushed run stays up no faster than this,
+    no push is run and the verdict is None."""
+    from poppy_ctrl.sim import robustness as rb
+    from poppy_ctrl.sim.model import default_model
+    from poppy_ctrl.sim.replay import Push, replay
+    from poppy_ctrl.sim.report import fall_cause
+    from poppy_ctrl.walking.gains import recommended_gains
+    from poppy_ctrl.walking.stabilizer import StabilizerGains
+
+    if servo not in SERVOS:
+        raise InvalidInput(f"servo {servo!r} is not one of {list(SERVOS)}")
+    if sensing not in SENSINGS:
+        raise InvalidInput(f"sensing {sensing!r} is not one of {list(SENSINGS)}")
+    directions = rb.DIRECTIONS if directions is None else tuple(directions)
+    if not directions or any(d not in rb.DIRECTIONS for d in directions):
+        raise InvalidInput(f"directions {directions!r} must be some of {list(rb.DIRECTIONS)}")
+    imu = None
+    if sensing == "imu":
+        from poppy_ctrl.sim.sensors import ImuSpec
+
+        imu = ImuSpec()
+    sm = default_model(model, servo_model=servo, gains=recommended_gains(model))
+    loop = {"closed_loop": StabilizerGains(), "model": model, "state": "estimated", "imu": imu}
+    r = replay(sm, walk, **loop)
+    if r.fall_time is not None:
+        return rb.Verdict(False, r.fall_time, fall_cause(r), rb.TARGET_PUSH, {}), r, 1
+    if floor is not None and sim_speed(r) <= floor:
+        return None, r, 1
+    middles = rb.single_support_middles(walk)
+    if not middles:
+        return rb.Verdict(True, None, None, rb.TARGET_PUSH, {}), r, 1
+    phase, t_mid = middles[min(1, len(middles) - 1)]  # the second single support, as verdict()'s default
+    t0 = max(0.0, t_mid - rb.PUSH_DURATION / 2)
+    pushes, runs = {}, 1
+    for d in directions:
+        push = Push(t0, *rb.push_vector(d, phase, rb.TARGET_PUSH), rb.PUSH_DURATION)
+        pushes[d] = replay(sm, walk, pushes=[push], **loop).fall_time is None
+        runs += 1
+        if stop_early and not pushes[d]:
+            break
+    return rb.Verdict(True, None, None, rb.TARGET_PUSH, pushes), r, runs
+
+
+def try_gait(base: str | Path, gait: Gait, sensing: str, servos=SERVOS, stop_early: bool = True,
+             floor: float | None = None, generator=None) -> Trial:  # fmt: skip
+    """Generate and check ``gait`` on the walk file ``base``, then target A under each of ``servos`` in
+    turn (the next only if the one before passed, with ``stop_early``; none after one no faster than
+    ``floor`` [m/s], :func:`target_a`). ``generator``: the walk generator (default: the process's cached
+    one, whose warm starts make a walk differ by ~1e-10 rad with the walks generated before it; a new
+    ``WalkGenerator`` gives the walk ``poppy-ctrl walk`` writes)."""
+    from poppy_ctrl.sim.walk_csv import planned_walk
+
+    t0 = time.perf_counter()
+    try:
+        model, cw = gait_walk(base, gait, generator)
+    except PoppyCtrlError as e:
+        return Trial(gait, sensing, (f"refused: {e}",), wall_s=time.perf_counter() - t0)
+    failed = tuple(c.name for c in cw.report.failed)
+    if failed:
+        return Trial(gait, sensing, failed, wall_s=time.perf_counter() - t0)
+    walk = planned_walk(cw.trajectory, cw.walk.robot)
+    verdicts, speeds, runs, slower = {}, {}, 0, False
+    for servo in servos:
+        v, r, n = target_a(walk, model, servo, sensing, stop_early, floor=floor)
+        speeds[servo], runs = sim_speed(r), runs + n
+        if v is None:
+            slower = True
+            break
+        verdicts[servo] = v
+        if stop_early and not v.passed:
+            break
+    return Trial(gait, sensing, (), verdicts, speeds, runs, time.perf_counter() - t0, slower)
+
+
+def search(base: str | Path, gaits, sensing: str, stop_early: bool = True, log=None) -> list[Trial]:
+    """The trials of ``gaits`` with ``sensing``, planned-fastest first, until the best walk found is at least
+    as fast (simulated) as the next gait's plan (module docstring); ``log(trial)`` is called after each. The
+    winner: :func:`best`."""
+    trials: list[Trial] = []
+    top = None
+    for gait in sorted(gaits, key=lambda g: -round(g.speed, 9)):  # stable: the grid's tie order kept
+        if top is not None and gait.speed <= top.speed:
+            break
+        trial = try_gait(base, gait, sensing, stop_early=stop_early, floor=None if top is None else top.speed)
+        trials.append(trial)
+        if log is not None:
+            log(trial)
+        if trial.passed and (top is None or trial.speed > top.speed):
+            top = trial
+    return trials
+
+
+def best(trials) -> Trial | None:
+    """The trial that meets target A with the fastest simulated steady-state speed (None if none does)."""
+    return max((t for t in trials if t.passed), key=lambda t: t.speed, default=None)
+
+
+def faster_than_planned(trials) -> list[Trial]:
+    """The trials that walked faster than planned under both servo models (the search assumes none does)."""
+    return [t for t in trials if t.speed is not None and t.speed > t.gait.speed]
+
+
+# The benchmark's search (experiments/closed_loop_benchmark.py --fastest): the real model's forward walk (6
+# steps) from the generator's fastest accepted gait (8 cm per 0.35 + 0.1 s, 17.8 cm/s) down.
+BASE = "walk_forward_real.toml"  # in tasks/
+LENGTHS = (0.08, 0.07, 0.06, 0.05, 0.04)  # [m]
+SINGLES = (0.35, 0.4, 0.45, 0.5)  # [s]
+DOUBLES = (0.1, 0.15, 0.2, 0.3)  # [s]
+COM_HEIGHTS = (None, 0.522)  # [m] None: the base file's (20 deg knees: 0.524 m on the real model)
+CLEARANCES = (None, 0.015)  # [m] None: the base file's 0.02
+
+
+def default_grid() -> list[Gait]:
+    return gait_grid(LENGTHS, SINGLES, DOUBLES, COM_HEIGHTS, CLEARANCES)
+
+
+def describe_search() -> str:
+    """The benchmark's search in one paragraph (the grid, the order, the stop, the speeds)."""
+    cm = ", ".join(f"{100 * v:g}" for v in LENGTHS)
+    opt = lambda vals, unit: ", ".join("the file's" if v is None else f"{1000 * v:g} {unit}" for v in vals)  # noqa: E731
+    return (
+        f"Search: `tasks/{BASE}` (6 steps, real model) with step length {cm} cm x single support "
+        f"{', '.join(f'{v:g}' for v in SINGLES)} s x double support {', '.join(f'{v:g}' for v in DOUBLES)} s x "
+        f"CoM height {opt(COM_HEIGHTS, 'mm')} x clearance {opt(CLEARANCES, 'mm')}, in order of planned speed "
+        "(step / (single + double)), fastest first, until the next gait is planned no faster than the best walk "
+        "found; m6 runs only after m1 passed, a verdict stops at its first failed push, and a gait whose unpushed "
+        "run is no faster than the best walk found is not pushed. Speed of a walk: the simulated steady-state "
+        "speed (unpushed, CoM from the first to the last single support), the slower servo model's. Then the "
+        "shipped walk with every push, generated by a new generator (the walk `poppy-ctrl walk` writes)."
+    )
+
+
+def gait_of(path: str | Path) -> Gait:
+    """The gait of the walk file ``path`` (its [walk] length, [timing] and [motion] keys, loader defaults)."""
+    from poppy_ctrl.scenarios.walk import load_walk_scenario
+
+    path = Path(path)
+    data = tomllib.loads(path.read_text(encoding="utf-8"))
+    if "walk" not in data:
+        raise InvalidInput(f"{path}: a gait needs a [walk] command, not [[footsteps]]")
+    spec = load_walk_scenario(path).spec
+    motion = data.get("motion", {})
+    return Gait(float(data["walk"].get("length", 0.0)), float(spec.timing.single), float(spec.timing.double),
+                motion.get("com_height"), motion.get("clearance"))  # fmt: skip
+
+
+def verdict_text(v) -> str:
+    """A target-A verdict in words: yes, 'falls at T s', 'no: <the pushes that fell it>', '-' (not run)."""
+    if v is None:
+        return "-"
+    if not v.up:
+        return f"falls at {v.fall_time:.2f} s"
+    failed = [d for d, ok in v.pushes.items() if not ok]
+    return "yes" if not failed else "no: " + ", ".join(failed)
+
+
+TABLE_HEAD = ("| walk | sensing | step [cm] | single + double [s] | plan [cm/s] | simulated m1 / m6 [cm/s] | "
+              "target A m1 | target A m6 | meets A |")  # fmt: skip
+
+
+def table_row(name: str, trial: Trial) -> str:
+    """A Markdown row of :data:`TABLE_HEAD` (speeds: planned ``length / (single + double)``, and simulated
+    unpushed, :func:`poppy_ctrl.sweep.task.steady_speed`; a verdict '-' was not run)."""
+    g = trial.gait
+    sims = " / ".join("-" if trial.sim_speed.get(s) is None else f"{100 * trial.sim_speed[s]:.1f}" for s in SERVOS)
+    if trial.failed_checks:
+        cells = [f"checks fail: {', '.join(trial.failed_checks)}", "-"]
+    else:  # a servo model run unpushed only: slower than the best walk already found
+        cells = [verdict_text(trial.verdicts[s]) if s in trial.verdicts else "slower, not pushed"
+                 if s in trial.sim_speed else "-" for s in SERVOS]  # fmt: skip
+    meets = "yes" if trial.passed else "no"
+    return (f"| {name} | {trial.sensing} | {100 * g.length:g}{g.extras()} | {g.single:g} + {g.double:g} | "
+            f"{100 * g.speed:.1f} | {sims} | {cells[0]} | {cells[1]} | {meets} |")  # fmt: skip
+
+
+CSV_HEAD = ("walk", "sensing", "length_m", "single_s", "double_s", "com_height_m", "clearance_m", "plan_speed_m_s",
+            *(f"sim_speed_{s}_m_s" for s in SERVOS), "failed_checks", *(f"target_a_{s}" for s in SERVOS), "passed",
+            "slower", "runs", "wall_s")  # fmt: skip
+
+
+def csv_row(name: str, trial: Trial) -> list:
+    """A row of :data:`CSV_HEAD` ('' for a value not set or not measured)."""
+    g = trial.gait
+    blank = lambda v: "" if v is None else v  # noqa: E731
+    return [name, trial.sensing, g.length, g.single, g.double, blank(g.com_height), blank(g.clearance), g.speed,
+            *(blank(trial.sim_speed.get(s)) for s in SERVOS), ";".join(trial.failed_checks),
+            *(verdict_text(trial.verdicts.get(s)) for s in SERVOS), int(trial.passed), int(trial.slower),
+            trial.runs, trial.wall_s]  # fmt: skip

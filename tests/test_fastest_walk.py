@@ -1,0 +1,141 @@
+"""The fastest robust walk (poppy_ctrl.sweep.fastest): the shipped tasks/walk_fast_real.toml passes the gate and
+stays up in closed loop; target_a is robustness.verdict; the search's order and stop; refusals.
+
+The full target-A proof of the shipped walk (both servo models, every push, both sensings) is the benchmark's:
+``experiments/closed_loop_benchmark.py --out DIR --fastest`` (docs/physics.md).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from poppy_ctrl.exceptions import InvalidInput
+from poppy_ctrl.sweep import fastest as fw
+
+ROOT = Path(__file__).resolve().parents[1]
+FAST = ROOT / "tasks" / "walk_fast_real.toml"
+BASE = ROOT / "tasks" / fw.BASE
+SPEED_MIN = 0.08  # [m/s] the issue's aim: the shipped walk's simulated steady speed (m1) at least this
+SPEED_TOL = 1e-9  # [m/s] a gait's planned speed, recomputed
+
+
+def test_shipped_fast_walk_is_the_gait_in_its_file_and_passes_the_gate():
+    from poppy_ctrl.scenarios.walk import load_walk_scenario
+    from poppy_ctrl.sweep.task import cached_generator
+    from poppy_ctrl.walking.checked import checked_walk
+
+    gait = fw.gait_of(FAST)
+    assert abs(gait.speed - gait.length / (gait.single + gait.double)) < SPEED_TOL
+    assert gait.speed >= SPEED_MIN, "planned faster than the aim"
+    shipped = checked_walk(load_walk_scenario(FAST).spec, generator=cached_generator("real", "qp"))
+    assert shipped.report.passed, [c.message() for c in shipped.report.failed]
+    # The search's walk of that gait (the forward walk's file with the gait in place) is the shipped walk.
+    _, searched = fw.gait_walk(BASE, gait)
+    assert searched.report.passed
+    assert np.array_equal(searched.trajectory.q, shipped.trajectory.q)
+
+
+@pytest.mark.slow
+def test_shipped_fast_walk_stays_up_closed_loop_m1_and_target_a_is_verdict():
+    """Unpushed on the encoders alone under m1 it stays up and walks at >= SPEED_MIN; and target_a with
+    every push run agrees with poppy_ctrl.sim.robustness.verdict (two directions, to keep it short)."""
+    pytest.importorskip("mujoco")
+    from poppy_ctrl.sim.model import default_model
+    from poppy_ctrl.sim.robustness import verdict
+    from poppy_ctrl.sim.walk_csv import planned_walk
+    from poppy_ctrl.sweep.task import steady_speed
+    from poppy_ctrl.walking.gains import recommended_gains
+    from poppy_ctrl.walking.generator import WalkGenerator
+    from poppy_ctrl.walking.stabilizer import StabilizerGains
+
+    # A new generator: the walk `poppy-ctrl walk` writes, bit for bit (the cached one's warm starts depend on
+    # the walks generated before it in this process, by ~1e-10 rad).
+    model, cw = fw.gait_walk(FAST, fw.gait_of(FAST), WalkGenerator("real"))
+    walk = planned_walk(cw.trajectory, cw.walk.robot)
+    dirs = ("backward", "inward")
+    v, r, runs = fw.target_a(walk, model, "m1", "encoders", stop_early=False, directions=dirs)
+    assert r.fall_time is None, f"fell at {r.fall_time} s: {r.fall_cause}"
+    assert steady_speed(r.t, r.phase, r.com, r.plan_com) >= SPEED_MIN
+    assert runs == 1 + len(dirs) and set(v.pushes) == set(dirs)
+    sm = default_model(model, servo_model="m1", gains=recommended_gains(model))
+    ref = verdict(sm, walk, closed_loop=StabilizerGains(), model=model, directions=dirs)
+    assert (v.up, v.fall_time, v.pushes) == (ref.up, ref.fall_time, ref.pushes)
+
+
+def _passed(gait, sensing, speed=None):
+    from poppy_ctrl.sim.robustness import DIRECTIONS, Verdict
+
+    ok = Verdict(True, None, None, 5.0, dict.fromkeys(DIRECTIONS, True))
+    sims = {} if speed is None else dict.fromkeys(fw.SERVOS, speed)
+    return fw.Trial(gait, sensing, (), dict.fromkeys(fw.SERVOS, ok), sims, 10)
+
+
+def test_search_runs_fastest_first_and_stops_once_nothing_slower_can_beat_the_best(monkeypatch):
+    """Passing gaits walk at 0.8 of their plan (a fake try_gait); the search ends at the first gait planned
+    no faster than the best walk found, and hands that walk's speed to later trials as their floor."""
+    grid = fw.gait_grid([0.04, 0.06, 0.08], [0.4, 0.35], [0.1])
+    speeds = [g.speed for g in grid]
+    assert speeds == sorted(speeds, reverse=True) and len(grid) == 6
+    calls = []
+
+    def try_gait(base, gait, sensing, servos=fw.SERVOS, stop_early=True, floor=None):
+        calls.append((gait, floor))
+        if gait.length > 0.06:
+            return fw.Trial(gait, sensing, ("zmp",))
+        return _passed(gait, sensing, 0.8 * gait.speed)
+
+    monkeypatch.setattr(fw, "try_gait", try_gait)
+    trials = fw.search(BASE, list(reversed(grid)), "imu")
+    assert [t.gait for t in trials] == [c[0] for c in calls] == grid[: len(calls)]
+    first = next(t for t in trials if t.passed)
+    assert first.gait == fw.Gait(0.06, 0.35, 0.1), "the fastest gait that passes"
+    assert fw.best(trials) is first and grid[len(calls)].speed <= first.speed < trials[-1].gait.speed
+    assert [c[1] for c in calls] == [None] * (trials.index(first) + 1) + [first.speed] * (
+        len(calls) - 1 - trials.index(first)
+    )
+    assert fw.faster_than_planned(trials) == []
+    assert fw.faster_than_planned([_passed(first.gait, "imu", 1.01 * first.gait.speed)])
+
+
+def test_a_trial_passes_only_with_both_servo_models_passing():
+    from poppy_ctrl.sim.robustness import Verdict
+
+    g = fw.Gait(0.06, 0.35, 0.1)
+    good = _passed(g, "encoders", 0.1)
+    assert good.passed and good.speed == 0.1
+    pushed = Verdict(True, None, None, 5.0, {"forward": True, "backward": False})
+    assert not fw.Trial(g, "encoders", (), {"m1": good.verdicts["m1"], "m6": pushed}).passed
+    assert not fw.Trial(g, "encoders", (), {"m1": good.verdicts["m1"]}).passed, "m6 not run"
+    assert not fw.Trial(g, "encoders", ("torque",), good.verdicts).passed
+    assert fw.verdict_text(pushed) == "no: backward"
+    assert fw.verdict_text(Verdict(False, 3.25, "tilt", 5.0, {})) == "falls at 3.25 s"
+    assert fw.verdict_text(None) == "-"
+    assert fw.table_row("x", good).endswith("| 13.3 | 10.0 / 10.0 | yes | yes | yes |")
+    slow = fw.Trial(g, "encoders", (), {}, {"m1": 0.05}, 1, slower=True)
+    assert not slow.passed and slow.speed is None
+    assert fw.table_row("x", slow).endswith("| 5.0 / - | slower, not pushed | - | no |")
+    assert len(fw.csv_row("x", slow)) == len(fw.CSV_HEAD)
+
+
+def test_a_gait_the_walk_loader_refuses_is_a_trial_without_simulation():
+    t = fw.try_gait(BASE, fw.Gait(0.09, 0.35, 0.1), "encoders")  # steps are at most 8 cm
+    assert (
+        not t.passed
+        and t.runs == 0
+        and t.failed_checks[0].startswith("refused: ")
+        and "walk.length" in (t.failed_checks[0])
+    )
+
+
+def test_bad_input_is_refused_by_name():
+    with pytest.raises(InvalidInput, match="must be finite and > 0"):
+        fw.gait_grid([0.06], [0.0], [0.1])
+    with pytest.raises(InvalidInput, match="servo 'm9'"):
+        fw.target_a(None, "real", "m9")
+    with pytest.raises(InvalidInput, match="sensing 'lidar'"):
+        fw.target_a(None, "real", "m1", "lidar")
+    with pytest.raises(InvalidInput, match="directions"):
+        fw.target_a(None, "real", "m1", directions=("up",))
