@@ -180,7 +180,7 @@ def fastest(out: Path, argv) -> int:
         )
     odd = fw.faster_than_planned([t for _, t in trials])
     text += [f"- trials faster than planned under both servo models (the search assumes none): {len(odd)}", "",
-             fw.TABLE_HEAD, "|---|---|---|---|---|---|---|---|---|", *lines, ""]  # fmt: skip
+             fw.TABLE_HEAD, fw.TABLE_RULE, *lines, ""]  # fmt: skip
     text += ["| item | value |", "|---|---|"]
     text += [f"| {k} | {v} |" for k, v in machine_environment(["mujoco", "numpy", "pin"])]
     load = os.getloadavg()

@@ -41,7 +41,7 @@ def test_shipped_fast_walk_is_the_gait_in_its_file_and_passes_the_gate():
 @pytest.mark.slow
 def test_shipped_fast_walk_stays_up_closed_loop_m1_and_target_a_is_verdict():
     """Unpushed on the encoders alone under m1 it stays up and walks at >= SPEED_MIN; and target_a with
-    every push run agrees with poppy_ctrl.sim.robustness.verdict (two directions, to keep it short)."""
+    every push run agrees with poppy_ctrl.sim.robustness.verdict (two directions, one failing, to keep it short)."""
     pytest.importorskip("mujoco")
     from poppy_ctrl.sim.model import default_model
     from poppy_ctrl.sim.robustness import verdict
@@ -55,7 +55,7 @@ def test_shipped_fast_walk_stays_up_closed_loop_m1_and_target_a_is_verdict():
     # the walks generated before it in this process, by ~1e-10 rad).
     model, cw = fw.gait_walk(FAST, fw.gait_of(FAST), WalkGenerator("real"))
     walk = planned_walk(cw.trajectory, cw.walk.robot)
-    dirs = ("backward", "inward")
+    dirs = ("forward", "inward")  # on the encoders alone under m1 the forward push fells it, the inward not
     v, r, runs = fw.target_a(walk, model, "m1", "encoders", stop_early=False, directions=dirs)
     assert r.fall_time is None, f"fell at {r.fall_time} s: {r.fall_cause}"
     assert steady_speed(r.t, r.phase, r.com, r.plan_com) >= SPEED_MIN
@@ -63,6 +63,7 @@ def test_shipped_fast_walk_stays_up_closed_loop_m1_and_target_a_is_verdict():
     sm = default_model(model, servo_model="m1", gains=recommended_gains(model))
     ref = verdict(sm, walk, closed_loop=StabilizerGains(), model=model, directions=dirs)
     assert (v.up, v.fall_time, v.pushes) == (ref.up, ref.fall_time, ref.pushes)
+    assert v.pushes == {"forward": False, "inward": True}, "both outcomes compared"
 
 
 def _passed(gait, sensing, speed=None):
@@ -81,7 +82,8 @@ def test_search_runs_fastest_first_and_stops_once_nothing_slower_can_beat_the_be
     assert speeds == sorted(speeds, reverse=True) and len(grid) == 6
     calls = []
 
-    def try_gait(base, gait, sensing, servos=fw.SERVOS, stop_early=True, floor=None):
+    def try_gait(base, gait, sensing, servos=fw.SERVOS, stop_early=True, floor=None, force=None):
+        assert force == fw.SEARCH_PUSH > 5.0, "the search pushes harder than target A's 5 N"
         calls.append((gait, floor))
         if gait.length > 0.06:
             return fw.Trial(gait, sensing, ("zmp",))
@@ -113,10 +115,10 @@ def test_a_trial_passes_only_with_both_servo_models_passing():
     assert fw.verdict_text(pushed) == "no: backward"
     assert fw.verdict_text(Verdict(False, 3.25, "tilt", 5.0, {})) == "falls at 3.25 s"
     assert fw.verdict_text(None) == "-"
-    assert fw.table_row("x", good).endswith("| 13.3 | 10.0 / 10.0 | yes | yes | yes |")
+    assert fw.table_row("x", good).endswith("| 13.3 | 10.0 / 10.0 | 5 | yes | yes | yes |")
     slow = fw.Trial(g, "encoders", (), {}, {"m1": 0.05}, 1, slower=True)
     assert not slow.passed and slow.speed is None
-    assert fw.table_row("x", slow).endswith("| 5.0 / - | slower, not pushed | - | no |")
+    assert fw.table_row("x", slow).endswith("| 5.0 / - | - | slower, not pushed | - | no |")
     assert len(fw.csv_row("x", slow)) == len(fw.CSV_HEAD)
 
 
@@ -137,5 +139,7 @@ def test_bad_input_is_refused_by_name():
         fw.target_a(None, "real", "m9")
     with pytest.raises(InvalidInput, match="sensing 'lidar'"):
         fw.target_a(None, "real", "m1", "lidar")
+    with pytest.raises(InvalidInput, match="push force -1 N"):
+        fw.target_a(None, "real", "m1", force=-1)
     with pytest.raises(InvalidInput, match="directions"):
         fw.target_a(None, "real", "m1", directions=("up",))

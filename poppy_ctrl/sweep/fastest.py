@@ -37,6 +37,11 @@ from pathlib import Path
 from poppy_ctrl.exceptions import InvalidInput, PoppyCtrlError
 
 SERVOS = ("m1", "m6")  # the servo models target A names (poppy_ctrl.sim.servo.SERVO_MODELS)
+# [N] the search's pushes: target A's 5 N and a 20 % margin. A walk that takes 5 N with no margin is one 1e-10 rad
+# change of its plan away from falling: the first winner at 5 N (this module's walk_fast_real candidate, m6,
+# encoders) survived 5.0 N backward and fell at 5.5 N in memory, and fell at 5 N once its plan went through the
+# walk CSV (`poppy-ctrl walk` then `simulate`).
+SEARCH_PUSH = 6.0
 SENSINGS = ("encoders", "imu")  # what the estimator reads besides the encoders
 
 
@@ -137,12 +142,12 @@ def sim_speed(r) -> float | None:
 
 
 def target_a(walk, model: str, servo: str, sensing: str = "encoders", stop_early: bool = True, directions=None,
-             floor: float | None = None):  # fmt: skip
+             floor: float | None = None, force: float | None = None):  # fmt: skip
     """(:class:`~poppy_ctrl.sim.robustness.Verdict`, the unpushed :class:`~poppy_ctrl.sim.replay.SimResult`,
     simulations run) of target A for the planned ``walk`` of ``model`` under ``servo``; ``stop_early``: no
     push after the first that fells it (its verdict then lists only the directions tried); ``directions``:
     a subset of the four (default all); ``floor`` [m/s]: if the unpushed run stays up no faster than this,
-    no push is run and the verdict is None."""
+    no push is run and the verdict is None; ``force`` [N]: the pushes' (default target A's 5 N)."""
     from poppy_ctrl.sim import robustness as rb
     from poppy_ctrl.sim.model import default_model
     from poppy_ctrl.sim.replay import Push, replay
@@ -154,6 +159,9 @@ def target_a(walk, model: str, servo: str, sensing: str = "encoders", stop_early
         raise InvalidInput(f"servo {servo!r} is not one of {list(SERVOS)}")
     if sensing not in SENSINGS:
         raise InvalidInput(f"sensing {sensing!r} is not one of {list(SENSINGS)}")
+    force = rb.TARGET_PUSH if force is None else force
+    if not (isinstance(force, (int, float)) and math.isfinite(force) and force > 0):
+        raise InvalidInput(f"push force {force!r} N must be a number > 0")
     directions = rb.DIRECTIONS if directions is None else tuple(directions)
     if not directions or any(d not in rb.DIRECTIONS for d in directions):
         raise InvalidInput(f"directions {directions!r} must be some of {list(rb.DIRECTIONS)}")
@@ -166,31 +174,31 @@ def target_a(walk, model: str, servo: str, sensing: str = "encoders", stop_early
     loop = {"closed_loop": StabilizerGains(), "model": model, "state": "estimated", "imu": imu}
     r = replay(sm, walk, **loop)
     if r.fall_time is not None:
-        return rb.Verdict(False, r.fall_time, fall_cause(r), rb.TARGET_PUSH, {}), r, 1
+        return rb.Verdict(False, r.fall_time, fall_cause(r), force, {}), r, 1
     if floor is not None and sim_speed(r) <= floor:
         return None, r, 1
     middles = rb.single_support_middles(walk)
     if not middles:
-        return rb.Verdict(True, None, None, rb.TARGET_PUSH, {}), r, 1
+        return rb.Verdict(True, None, None, force, {}), r, 1
     phase, t_mid = middles[min(1, len(middles) - 1)]  # the second single support, as verdict()'s default
     t0 = max(0.0, t_mid - rb.PUSH_DURATION / 2)
     pushes, runs = {}, 1
     for d in directions:
-        push = Push(t0, *rb.push_vector(d, phase, rb.TARGET_PUSH), rb.PUSH_DURATION)
+        push = Push(t0, *rb.push_vector(d, phase, force), rb.PUSH_DURATION)
         pushes[d] = replay(sm, walk, pushes=[push], **loop).fall_time is None
         runs += 1
         if stop_early and not pushes[d]:
             break
-    return rb.Verdict(True, None, None, rb.TARGET_PUSH, pushes), r, runs
+    return rb.Verdict(True, None, None, force, pushes), r, runs
 
 
 def try_gait(base: str | Path, gait: Gait, sensing: str, servos=SERVOS, stop_early: bool = True,
-             floor: float | None = None, generator=None) -> Trial:  # fmt: skip
+             floor: float | None = None, generator=None, force: float | None = None) -> Trial:  # fmt: skip
     """Generate and check ``gait`` on the walk file ``base``, then target A under each of ``servos`` in
     turn (the next only if the one before passed, with ``stop_early``; none after one no faster than
     ``floor`` [m/s], :func:`target_a`). ``generator``: the walk generator (default: the process's cached
     one, whose warm starts make a walk differ by ~1e-10 rad with the walks generated before it; a new
-    ``WalkGenerator`` gives the walk ``poppy-ctrl walk`` writes)."""
+    ``WalkGenerator`` gives the walk ``poppy-ctrl walk`` writes); ``force`` [N]: the pushes' (target A's 5 N)."""
     from poppy_ctrl.sim.walk_csv import planned_walk
 
     t0 = time.perf_counter()
@@ -204,7 +212,7 @@ def try_gait(base: str | Path, gait: Gait, sensing: str, servos=SERVOS, stop_ear
     walk = planned_walk(cw.trajectory, cw.walk.robot)
     verdicts, speeds, runs, slower = {}, {}, 0, False
     for servo in servos:
-        v, r, n = target_a(walk, model, servo, sensing, stop_early, floor=floor)
+        v, r, n = target_a(walk, model, servo, sensing, stop_early, floor=floor, force=force)
         speeds[servo], runs = sim_speed(r), runs + n
         if v is None:
             slower = True
@@ -215,16 +223,18 @@ def try_gait(base: str | Path, gait: Gait, sensing: str, servos=SERVOS, stop_ear
     return Trial(gait, sensing, (), verdicts, speeds, runs, time.perf_counter() - t0, slower)
 
 
-def search(base: str | Path, gaits, sensing: str, stop_early: bool = True, log=None) -> list[Trial]:
+def search(base: str | Path, gaits, sensing: str, stop_early: bool = True, log=None, force: float = SEARCH_PUSH
+           ) -> list[Trial]:  # fmt: skip
     """The trials of ``gaits`` with ``sensing``, planned-fastest first, until the best walk found is at least
-    as fast (simulated) as the next gait's plan (module docstring); ``log(trial)`` is called after each. The
-    winner: :func:`best`."""
+    as fast (simulated) as the next gait's plan (module docstring), pushed with ``force`` [N] (default
+    :data:`SEARCH_PUSH`); ``log(trial)`` is called after each. The winner: :func:`best`."""
     trials: list[Trial] = []
     top = None
     for gait in sorted(gaits, key=lambda g: -round(g.speed, 9)):  # stable: the grid's tie order kept
         if top is not None and gait.speed <= top.speed:
             break
-        trial = try_gait(base, gait, sensing, stop_early=stop_early, floor=None if top is None else top.speed)
+        floor = None if top is None else top.speed
+        trial = try_gait(base, gait, sensing, stop_early=stop_early, floor=floor, force=force)
         trials.append(trial)
         if log is not None:
             log(trial)
@@ -298,7 +308,13 @@ def verdict_text(v) -> str:
 
 
 TABLE_HEAD = ("| walk | sensing | step [cm] | single + double [s] | plan [cm/s] | simulated m1 / m6 [cm/s] | "
-              "target A m1 | target A m6 | meets A |")  # fmt: skip
+              "push [N] | m1 | m6 | passes |")  # fmt: skip
+TABLE_RULE = "|---|---|---|---|---|---|---|---|---|---|"
+
+
+def push_force(trial: Trial) -> float | None:
+    """[N] the pushes of a trial's verdicts (None if it has none)."""
+    return next((v.force for v in trial.verdicts.values()), None)
 
 
 def table_row(name: str, trial: Trial) -> str:
@@ -312,13 +328,14 @@ def table_row(name: str, trial: Trial) -> str:
         cells = [verdict_text(trial.verdicts[s]) if s in trial.verdicts else "slower, not pushed"
                  if s in trial.sim_speed else "-" for s in SERVOS]  # fmt: skip
     meets = "yes" if trial.passed else "no"
+    force = "-" if push_force(trial) is None else f"{push_force(trial):g}"
     return (f"| {name} | {trial.sensing} | {100 * g.length:g}{g.extras()} | {g.single:g} + {g.double:g} | "
-            f"{100 * g.speed:.1f} | {sims} | {cells[0]} | {cells[1]} | {meets} |")  # fmt: skip
+            f"{100 * g.speed:.1f} | {sims} | {force} | {cells[0]} | {cells[1]} | {meets} |")  # fmt: skip
 
 
 CSV_HEAD = ("walk", "sensing", "length_m", "single_s", "double_s", "com_height_m", "clearance_m", "plan_speed_m_s",
-            *(f"sim_speed_{s}_m_s" for s in SERVOS), "failed_checks", *(f"target_a_{s}" for s in SERVOS), "passed",
-            "slower", "runs", "wall_s")  # fmt: skip
+            *(f"sim_speed_{s}_m_s" for s in SERVOS), "failed_checks", "push_n", *(f"verdict_{s}" for s in SERVOS),
+            "passed", "slower", "runs", "wall_s")  # fmt: skip
 
 
 def csv_row(name: str, trial: Trial) -> list:
@@ -326,6 +343,6 @@ def csv_row(name: str, trial: Trial) -> list:
     g = trial.gait
     blank = lambda v: "" if v is None else v  # noqa: E731
     return [name, trial.sensing, g.length, g.single, g.double, blank(g.com_height), blank(g.clearance), g.speed,
-            *(blank(trial.sim_speed.get(s)) for s in SERVOS), ";".join(trial.failed_checks),
+            *(blank(trial.sim_speed.get(s)) for s in SERVOS), ";".join(trial.failed_checks), blank(push_force(trial)),
             *(verdict_text(trial.verdicts.get(s)) for s in SERVOS), int(trial.passed), int(trial.slower),
             trial.runs, trial.wall_s]  # fmt: skip
