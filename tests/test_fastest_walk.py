@@ -132,13 +132,19 @@ def test_a_gait_the_walk_loader_refuses_is_a_trial_without_simulation():
     )
 
 
-def test_bad_input_is_refused_by_name():
+def test_bad_input_is_refused_by_name(tmp_path):
     with pytest.raises(InvalidInput, match="must be finite and > 0"):
         fw.gait_grid([0.06], [0.0], [0.1])
     with pytest.raises(InvalidInput, match="servo 'm9'"):
         fw.target_a(None, "real", "m9")
     with pytest.raises(InvalidInput, match="sensing 'lidar'"):
         fw.target_a(None, "real", "m1", "lidar")
+    with pytest.raises(InvalidInput, match=r"no_such_walk\.toml"):
+        fw.gait_of(ROOT / "tasks" / "no_such_walk.toml")
+    steps = tmp_path / "steps.toml"
+    steps.write_text('kind = "walk"\nschema = 1\nname = "s"\n[[footsteps]]\nside = "left"\nx = 0.02\ny = 0.071\n')
+    with pytest.raises(InvalidInput, match=r"steps.toml: a gait needs a \[walk\] command, not \[\[footsteps\]\]"):
+        fw.search(steps, fw.default_grid(), "encoders")
     with pytest.raises(InvalidInput, match="push force -1 N"):
         fw.target_a(None, "real", "m1", force=-1)
     with pytest.raises(InvalidInput, match="directions"):

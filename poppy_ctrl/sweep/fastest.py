@@ -19,11 +19,13 @@ support, optionally the CoM height and the swing clearance, in place of the base
 planned steady-state speed ``length / (single + double)``, fastest first: each is generated and checked, then
 run under ``m1``, then ``m6`` (a servo model only when the one before passed; a verdict stops at its first
 failed push), and a gait whose unpushed run is no faster than the best walk found so far gets no pushes
-(``Trial.slower``). It stops at the first gait planned no faster than the best walk found: it assumes that
-no gait walks faster than planned under both servo models (:func:`faster_than_planned` lists the trials that
-did, so the assumption is checked on every trial run). The simulations are deterministic, so a trial's
-outcome is a function of the gait alone. MuJoCo runs in ``poppy_ctrl.sim``; this module only orders the trials
-(no Dask).
+(``Trial.slower``). The search pushes with :data:`SEARCH_PUSH` (6 N: target A's 5 N with a margin; a walk
+that takes 5 N with none can fall once its plan changes by 1e-10 rad). It stops at the first gait planned no
+faster than the best walk found: it assumes that no gait walks faster than planned under both servo models
+(:func:`faster_than_planned` lists the trials that did, so the assumption is checked on every trial run).
+The simulations are deterministic, but the process's cached walk generator warm-starts from the walks made
+before (~1e-10 rad), so a search's outcome is a function of its grid and order (:func:`try_gait`'s
+``generator``). MuJoCo runs in ``poppy_ctrl.sim``; this module only orders the trials (no Dask).
 """
 
 from __future__ import annotations
@@ -38,9 +40,9 @@ from poppy_ctrl.exceptions import InvalidInput, PoppyCtrlError
 
 SERVOS = ("m1", "m6")  # the servo models target A names (poppy_ctrl.sim.servo.SERVO_MODELS)
 # [N] the search's pushes: target A's 5 N and a 20 % margin. A walk that takes 5 N with no margin is one 1e-10 rad
-# change of its plan away from falling: the first winner at 5 N (this module's walk_fast_real candidate, m6,
-# encoders) survived 5.0 N backward and fell at 5.5 N in memory, and fell at 5 N once its plan went through the
-# walk CSV (`poppy-ctrl walk` then `simulate`).
+# change of its plan away from falling: the first winner at 5 N (5 cm per 0.35 + 0.1 s, m6, encoders) survived
+# 5.0 N backward and fell at 5.5 N in memory, and fell at 5 N once its plan went through the walk CSV
+# (`poppy-ctrl walk` then `simulate`).
 SEARCH_PUSH = 6.0
 SENSINGS = ("encoders", "imu")  # what the estimator reads besides the encoders
 
@@ -117,6 +119,18 @@ class Trial:
         return None if None in v else min(v)
 
 
+def _walk_data(path: Path) -> dict:
+    """The parsed walk file ``path``, checked by the walk loader (a TaskFileError names the file and the key),
+    with a [walk] command."""
+    from poppy_ctrl.scenarios.walk import load_walk_scenario
+
+    load_walk_scenario(path)
+    data = tomllib.loads(path.read_text(encoding="utf-8"))
+    if "walk" not in data:
+        raise InvalidInput(f"{path}: a gait needs a [walk] command, not [[footsteps]]")
+    return data
+
+
 def gait_walk(base: str | Path, gait: Gait, generator=None):
     """(model, :class:`~poppy_ctrl.walking.checked.CheckedWalk`) of the walk file ``base`` with ``gait`` in
     place (the walk loader validates the values; a refused value raises its TaskFileError)."""
@@ -126,10 +140,7 @@ def gait_walk(base: str | Path, gait: Gait, generator=None):
     from poppy_ctrl.walking.checked import checked_walk
 
     base = Path(base)
-    data = tomllib.loads(base.read_text(encoding="utf-8"))
-    if "walk" not in data:
-        raise InvalidInput(f"{base}: a gait search needs a [walk] command, not [[footsteps]]")
-    sc = walk_scenario_from_dict(with_walk_values(data, gait.values()), base)
+    sc = walk_scenario_from_dict(with_walk_values(_walk_data(base), gait.values()), base)
     gen = generator or cached_generator(sc.spec.model, sc.stepper)
     return sc.spec.model, checked_walk(sc.spec, sc.stepper, generator=gen)
 
@@ -228,6 +239,7 @@ def search(base: str | Path, gaits, sensing: str, stop_early: bool = True, log=N
     """The trials of ``gaits`` with ``sensing``, planned-fastest first, until the best walk found is at least
     as fast (simulated) as the next gait's plan (module docstring), pushed with ``force`` [N] (default
     :data:`SEARCH_PUSH`); ``log(trial)`` is called after each. The winner: :func:`best`."""
+    _walk_data(Path(base))  # a bad base file is an error of the search, not a refused gait
     trials: list[Trial] = []
     top = None
     for gait in sorted(gaits, key=lambda g: -round(g.speed, 9)):  # stable: the grid's tie order kept
@@ -288,9 +300,7 @@ def gait_of(path: str | Path) -> Gait:
     from poppy_ctrl.scenarios.walk import load_walk_scenario
 
     path = Path(path)
-    data = tomllib.loads(path.read_text(encoding="utf-8"))
-    if "walk" not in data:
-        raise InvalidInput(f"{path}: a gait needs a [walk] command, not [[footsteps]]")
+    data = _walk_data(path)
     spec = load_walk_scenario(path).spec
     motion = data.get("motion", {})
     return Gait(float(data["walk"].get("length", 0.0)), float(spec.timing.single), float(spec.timing.double),
