@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from poppy_ctrl.exceptions import InvalidInput, UnknownName
 from poppy_ctrl.ik import make_solver
 from poppy_ctrl.ik.ccd import PAPER_MAX_ITER, PAPER_TOL, CCDSolver, joint_lines
-from poppy_ctrl.ik.jacobian import PAPER_GAMMA, TUNED_GAMMA, JacobianSolver
+from poppy_ctrl.ik.jacobian import PAPER_GAMMA, TUNED_GAMMA, JacobianSolver, min_norm_lstsq
 from poppy_ctrl.kinematics.frames import paper_to_pelvis
 from poppy_ctrl.kinematics.robot import RobotModel
 
@@ -312,3 +312,20 @@ def test_table4_smoke_outputs_are_consistent(tmp_path, left_leg):
             assert len(pts) == int(r["iterations"]) + 1, "figure path = start + one point per iteration"
             last = np.array([float(pts[-1][k]) for k in ("X_cm", "Y_cm", "Z_cm")])
             assert abs(np.linalg.norm(last - np.array(T1_CM)) - float(r["error_cm"])) < 1e-6
+
+
+def test_the_lean_least_squares_is_numpys_lstsq_bit_for_bit(left_leg, rng):
+    """min_norm_lstsq (the Jacobian method's step) returns np.linalg.lstsq(J, e, rcond=None)[0] exactly, on
+    full-rank and rank-deficient Jacobians (the straight leg is singular), other shapes, and raises its error."""
+    cases = [(left_leg.jacobian(q), rng.normal(size=3) * 0.1) for q in left_leg.random_q(rng, 50)]
+    cases.append((left_leg.jacobian(left_leg.neutral()), np.array([0.05, -0.04, 0.08])))  # singular
+    J = rng.normal(size=(3, 5))
+    J[:, 1] = J[:, 0]
+    J[2] = 0.0
+    cases += [(J, rng.normal(size=3)), (np.zeros((3, 5)), np.ones(3)), (1e-300 * rng.normal(size=(3, 5)), np.ones(3))]
+    cases += [(rng.normal(size=(m, n)), rng.normal(size=m)) for m, n in ((3, 3), (3, 7), (6, 5), (2, 4))]
+    for J, e in cases:
+        ours, numpy_s = min_norm_lstsq(J, e), np.linalg.lstsq(J, e, rcond=None)[0]
+        assert ours.shape == numpy_s.shape and ours.tobytes() == numpy_s.tobytes(), (J, e)
+    with pytest.raises(np.linalg.LinAlgError, match="SVD did not converge"):
+        min_norm_lstsq(np.full((3, 5), np.nan), np.ones(3))

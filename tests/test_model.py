@@ -170,6 +170,45 @@ def test_jacobian_matches_finite_differences(left_leg, rng):
             np.testing.assert_allclose(J[3:, k], w, atol=1e-5)
 
 
+# A tree whose second branch's joint comes after the first branch's in Pinocchio's velocity order: the chain
+# base -> l3 has velocity columns [0, 3], not consecutive (Chain selects them by index, not by a slice).
+BRANCHED_URDF = """<robot name="branched">
+<link name="base"/><link name="l1"/><link name="l2"/><link name="l2b"/><link name="l3"/>
+<joint name="a" type="revolute"><parent link="base"/><child link="l1"/><axis xyz="0 0 1"/>
+<limit lower="-2" upper="2" effort="1" velocity="1"/></joint>
+<joint name="b" type="revolute"><parent link="l1"/><child link="l2"/><origin xyz="0.1 0 0"/><axis xyz="0 1 0"/>
+<limit lower="-2" upper="2" effort="1" velocity="1"/></joint>
+<joint name="b2" type="revolute"><parent link="l2"/><child link="l2b"/><origin xyz="0.1 0 0"/><axis xyz="0 1 0"/>
+<limit lower="-2" upper="2" effort="1" velocity="1"/></joint>
+<joint name="c" type="prismatic"><parent link="l1"/><child link="l3"/><origin xyz="0 0.1 0.05"/><axis xyz="1 0 1"/>
+<limit lower="0" upper="0.2" effort="1" velocity="1"/></joint>
+</robot>"""
+
+
+def _pinocchio_jacobian6(chain, q):
+    """The tip Jacobian in base axes written out from Pinocchio's calls: the reference for Chain's."""
+    pin.computeJointJacobians(chain.model, chain.data, chain.full_q(q))
+    pin.updateFramePlacements(chain.model, chain.data)
+    J = pin.getFrameJacobian(chain.model, chain.data, chain.tip_id, pin.LOCAL_WORLD_ALIGNED)[:, chain.v_idx]
+    R = chain.data.oMf[chain.base_id].rotation
+    return np.vstack((R.T @ J[:3], R.T @ J[3:]))
+
+
+def test_jacobians_are_pinocchio_s_in_base_axes_bit_for_bit(robot, tmp_path, rng):
+    """Chain.jacobian6 and Chain.jacobian (its first three rows, computed alone) are exactly the Pinocchio
+    reference, on chains whose velocity columns are consecutive (the legs) and not (a branched tree)."""
+    path = tmp_path / "branched.urdf"
+    path.write_text(BRANCHED_URDF)
+    branched = RobotModel.from_urdf(path).chain("base", "l3")
+    assert branched.v_idx.tolist() == [0, 3]
+    for chain in (robot.chain("pelvis", "l_ankle"), robot.chain("r_hip", "r_sole"), branched):
+        for q in chain.random_q(rng, 40):
+            ref = _pinocchio_jacobian6(chain, q)
+            J6, J3 = chain.jacobian6(q), chain.jacobian(q)
+            assert J6.shape == (6, chain.n) and J3.shape == (3, chain.n)
+            assert J6.tobytes() == ref.tobytes() and J3.tobytes() == ref[:3].tobytes(), (chain.tip, q)
+
+
 def test_bad_names_and_descriptions(robot, tmp_path):
     with pytest.raises(FrameNotFound, match='"nope" is not one of'):
         robot.chain("pelvis", "nope")

@@ -160,7 +160,8 @@ class CCDSolver(IKSolver):
         t = tuple(target.tolist())
         q = q0.tolist()
         tip = rec.tips[-1]
-        err = float(np.linalg.norm(tip - target))
+        d = tip - target
+        err = math.sqrt(d.dot(d))  # what np.linalg.norm computes for a vector, without its checks
         best_err, best_it = err, 0
         status = "max_iter"
         for it in range(1, self.max_iter + 1):
@@ -170,8 +171,9 @@ class CCDSolver(IKSolver):
             self._sweep(q, tip, t)
             qa = np.array(q)
             tip = self.chain.fk(qa)
-            rec.add(qa, tip)
-            err = float(np.linalg.norm(tip - target))
+            rec.add_owned(qa, tip)  # both arrays are new each sweep and never written again
+            d = tip - target
+            err = math.sqrt(d.dot(d))
             if err < best_err:
                 best_err, best_it = err, it
             if self.stall_tol is not None and max(abs(x - y) for x, y in zip(q, prev)) <= self.stall_tol:

@@ -15,6 +15,8 @@ J^T (J J^T + damping^2 I)^-1), which converges in a handful of iterations where 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from poppy_ctrl.exceptions import InvalidInput, UnknownName
@@ -25,6 +27,28 @@ from poppy_ctrl.kinematics.robot import Chain
 PAPER_GAMMA = 0.005  # step factor reproducing the paper's 560 iterations (module docstring)
 TUNED_GAMMA = 1.0  # Newton-like full step
 INVERSES = ("pinv", "transpose")
+
+try:  # the LAPACK least-squares kernel (gelsd) behind np.linalg.lstsq, called without its argument handling
+    from numpy.linalg import _umath_linalg
+except ImportError:  # pragma: no cover - a NumPy without it: np.linalg.lstsq itself
+    _umath_linalg = None
+
+
+def _raise_lstsq_error(err, flag):
+    raise np.linalg.LinAlgError("SVD did not converge in Linear Least Squares")
+
+
+def min_norm_lstsq(J: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """``np.linalg.lstsq(J, e, rcond=None)[0]`` for a float (m, n) ``J`` and (m,) ``e``, bit for bit: the same
+    LAPACK call (gelsd, cut-off max(m, n) * eps * the largest singular value) and the same error on an SVD that
+    does not converge, without the wrapper's checks and conversions (half the call on a 3 x 5 Jacobian, the
+    baselines' largest cost per iteration). tests/test_baselines.py pins it against np.linalg.lstsq."""
+    if _umath_linalg is None:  # pragma: no cover
+        return np.linalg.lstsq(J, e, rcond=None)[0]
+    rcond = np.finfo(np.float64).eps * max(J.shape)
+    with np.errstate(call=_raise_lstsq_error, invalid="call", over="ignore", divide="ignore", under="ignore"):
+        x = _umath_linalg.lstsq(J, e[:, None], rcond, signature="ddd->ddid")[0]
+    return x[:, 0]
 
 
 class JacobianSolver(IKSolver):
@@ -83,30 +107,31 @@ class JacobianSolver(IKSolver):
             return J.T @ np.linalg.solve(J @ J.T + self._damp2, error)
         # Minimum-norm least squares = pinv(J) @ error, with Matlab's pinv cut-off for tiny singular values
         # (max(m, n) * eps * largest); faster than forming pinv(J).
-        return np.linalg.lstsq(J, error, rcond=None)[0]
+        return min_norm_lstsq(J, error)
 
     def _solve(self, target: np.ndarray, q0: np.ndarray, rec: PathRecorder) -> tuple[str, int, dict]:
         lower, upper = self.chain.lower, self.chain.upper
         q = q0.copy()
         error = rec.tips[-1] - target
-        err = float(np.linalg.norm(error))
+        err = math.sqrt(error.dot(error))  # what np.linalg.norm computes for a vector, without its checks
         best_err, best_it = err, 0
         status = "max_iter"
+        stall_tol = self.stall_tol
         for it in range(1, self.max_iter + 1):
             if err <= self.tol:
                 break
-            q_new = np.clip(q - self.gamma * self.step(q, error), lower, upper)
+            q_new = (q - self.gamma * self.step(q, error)).clip(lower, upper)
             tip = self.chain.fk(q_new)
-            rec.add(q_new, tip)
+            rec.add_owned(q_new, tip)  # both arrays are new each iteration and never written again
             error = tip - target
-            err = float(np.linalg.norm(error))
+            err = math.sqrt(error.dot(error))
             if err < best_err:
                 best_err, best_it = err, it
-            moved = float(np.max(np.abs(q_new - q)))
-            q = q_new
-            if self.stall_tol is not None and moved <= self.stall_tol:
+            if stall_tol is not None and float(np.max(np.abs(q_new - q))) <= stall_tol:
+                q = q_new
                 status = "stalled"
                 break
+            q = q_new
         if err <= self.tol:
             status = "converged"
         return status, 0, {"best_error_m": best_err, "best_iteration": best_it}

@@ -282,6 +282,11 @@ class Chain:
         self.joint_names = [self.model.names[j] for j in joint_ids]
         self.q_idx = np.array([self.model.joints[j].idx_q for j in joint_ids])
         self.v_idx = np.array([self.model.joints[j].idx_v for j in joint_ids])
+        # The chain's velocity columns as a slice when they are consecutive (a serial chain's usually are): a
+        # slice and a copy select the same values into the same C-ordered array as the index, at a fifth of the cost
+        v0 = int(self.v_idx[0])
+        consecutive = np.array_equal(self.v_idx, np.arange(v0, v0 + len(joint_ids)))
+        self._v_cols = slice(v0, v0 + len(joint_ids)) if consecutive else self.v_idx
         self.lower = self.model.lowerPositionLimit[self.q_idx].copy()
         self.upper = self.model.upperPositionLimit[self.q_idx].copy()
         if not (np.all(np.isfinite(self.lower)) and np.all(np.isfinite(self.upper))):
@@ -375,16 +380,27 @@ class Chain:
 
         The linear part is the velocity of the tip frame's origin.
         """
-        full = self.full_q(q)
-        pin.computeJointJacobians(self.model, self.data, full)
-        pin.updateFramePlacements(self.model, self.data)
-        J = pin.getFrameJacobian(self.model, self.data, self.tip_id, pin.LOCAL_WORLD_ALIGNED)[:, self.v_idx]
-        R = self.data.oMf[self.base_id].rotation
-        return np.vstack((R.T @ J[:3], R.T @ J[3:]))
+        J, Rt = self._world_jacobian(q)
+        out = np.empty((6, self.n))
+        np.matmul(Rt, J[:3], out=out[:3])
+        np.matmul(Rt, J[3:], out=out[3:])
+        return out
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
-        """d(tip position in base)/dq, shape (3, n)."""
-        return self.jacobian6(q)[:3]
+        """d(tip position in base)/dq, shape (3, n): the first three rows of :meth:`jacobian6`, bit for bit,
+        without computing the other three."""
+        J, Rt = self._world_jacobian(q, rows=3)
+        return Rt @ J
+
+    def _world_jacobian(self, q: np.ndarray, rows: int = 6) -> tuple[np.ndarray, np.ndarray]:
+        """The tip Jacobian's first ``rows`` rows in world axes, chain columns only, as a C-ordered (rows, n)
+        array, and the base frame's rotation transposed (world -> base axes), after updating every frame."""
+        pin.computeJointJacobians(self.model, self.data, self.full_q(q))
+        pin.updateFramePlacements(self.model, self.data)
+        J = pin.getFrameJacobian(self.model, self.data, self.tip_id, pin.LOCAL_WORLD_ALIGNED)
+        cols = self._v_cols
+        J = J[:rows, cols].copy() if type(cols) is slice else J[:rows][:, cols]
+        return J, self.data.oMf[self.base_id].rotation.T
 
     def joint_axes(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per chain joint, in the base frame: origin positions (n, 3), unit axes (n, 3), is_revolute (n,)."""
