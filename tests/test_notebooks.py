@@ -5,8 +5,10 @@ through a kernel-spec manager that needs no installed Jupyter kernel spec. The w
 repository root and ``POPPY_NOTEBOOK_OUT`` points the notebooks' outputs at a temporary folder.
 
 ``make test`` runs them with ``POPPY_NOTEBOOK_QUICK=1``: a notebook that reads it runs the same cells on less work
-(02: 8 targets and a 2,000-iteration budget for the baselines, ~15 s instead of ~60 s on the shared 2-core
-machine); their full-size runs are marked ``minutes`` (``make test-all``).
+(01: the baselines' budget 2,000 iterations instead of the paper's 10,000 and 250,000 workspace samples instead of
+1,000,000, 6.5 s of CPU instead of 11.4 s run as a script; 02: 8 targets and a 2,000-iteration budget for the
+baselines, ~15 s instead of ~60 s on the shared 2-core machine); their full-size runs are marked ``minutes``
+(``make test-all``).
 """
 
 from __future__ import annotations
@@ -72,7 +74,7 @@ def test_notebook_runs_full_size(path, tmp_path, monkeypatch):
 
 
 def test_the_quick_run_is_read_by_the_notebook_it_shortens():
-    assert NOTEBOOK_DIR / "02_qp_ik.ipynb" in QUICK_NOTEBOOKS
+    assert {NOTEBOOK_DIR / "01_model_and_paper.ipynb", NOTEBOOK_DIR / "02_qp_ik.ipynb"} <= set(QUICK_NOTEBOOKS)
 
 
 def _run(path: Path, tmp_path: Path, monkeypatch, *, quick: bool) -> None:
