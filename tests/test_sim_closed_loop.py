@@ -33,14 +33,10 @@ MOTOR = {"hip_x": "MX-28AT", "hip_z": "MX-28AT", "hip_y": "MX-64AT", "knee_y": "
 
 
 def _walk(tmp_path_factory, name: str) -> Path:
+    """The shipped walk ``name`` written by ``poppy-ctrl walk`` in this process (an input of these tests: a
+    subprocess would add only its start-up)."""
     out = tmp_path_factory.mktemp("walk") / f"{name}.csv"
-    r = subprocess.run(
-        [POPPY, "walk", str(ROOT / "tasks" / f"{name}.toml"), "--out", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert r.returncode == 0, r.stderr
+    assert main(["walk", str(ROOT / "tasks" / f"{name}.toml"), "--out", str(out)]) == 0, name
     return out
 
 

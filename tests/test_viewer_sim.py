@@ -248,6 +248,9 @@ def _swap_sides(rows, cols):
         r["phase"] = {"left": "right", "right": "left"}.get(r["phase"], r["phase"])
 
 
+SUBPROCESS_CASE = "plan_is_a_sim"  # the bad-overlay case that runs as a subprocess (the others in-process)
+
+
 @pytest.mark.parametrize(
     ("case", "message"),
     [
@@ -262,7 +265,8 @@ def _swap_sides(rows, cols):
         ("plan_missing", "does not exist"),
     ],
 )
-def test_cli_bad_overlay_input_exits_2_with_one_line(runs, tmp_path, case, message):
+def test_cli_bad_overlay_input_exits_2_with_one_line(runs, tmp_path, case, message, cli):
+    """In this process (the ``cli`` fixture), but for one case run as the installed program (a subprocess)."""
     sim, walk = runs["sim"], runs["walk"]
     cases = {
         "plan_is_a_sim": lambda: [sim, "--plan", runs["sim_up"]],
@@ -281,7 +285,10 @@ def test_cli_bad_overlay_input_exits_2_with_one_line(runs, tmp_path, case, messa
     }
     args = cases[case]()
     out = tmp_path / "x.html"
-    r = sim_runs.cli("view", *args, "--html", out)
+    if case == SUBPROCESS_CASE:
+        r = sim_runs.cli("view", *args, "--html", out)
+    else:
+        r = cli(["view", *args, "--html", out], cwd=sim_runs.ROOT)
     assert r.returncode == 2, (r.returncode, r.stderr)
     assert message in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and not out.exists()

@@ -358,16 +358,14 @@ def test_a_spec_is_recognised_as_the_walk_command_it_walks():
 FAST_COMMAND = ("0:0.1,0,0", 4.0)  # paper: 8 cm steps (the engine's clip at 0.089 m/s) load a knee past 0.7 of stall
 
 
-def test_a_command_refusal_names_the_segments_parameter_and_its_limit(tmp_path):
-    import subprocess
-    import sys
-
+def test_a_command_refusal_names_the_segments_parameter_and_its_limit(tmp_path, cli):
+    """In this process (the ``cli`` fixture: exit code and stderr as the program gives them); the refusal as the
+    installed program is tests/test_cli_walk.py's."""
     from poppy_ctrl.walking.engine import parse_commands
 
     text, duration = FAST_COMMAND
     out = tmp_path / "walk.csv"
-    p = subprocess.run([sys.executable, "-m", "poppy_ctrl", "walk", "--command", text, "--duration", str(duration),
-                        "--out", str(out)], capture_output=True, text=True, timeout=600)  # fmt: skip
+    p = cli(["walk", "--command", text, "--duration", str(duration), "--out", str(out)])
     err = p.stderr.strip()
     assert p.returncode == 2 and len(err.splitlines()) == 1 and not out.exists(), err
     assert "--command segment 1 (from 0 s) vx 0.100 m/s: the fastest vx of it that passes is " in err, err
@@ -382,11 +380,11 @@ def _blocks(text: str, lang: str) -> list[str]:
     return re.findall(rf"^```{lang}\n(.*?)^```$", text, flags=re.M | re.S)
 
 
-def test_the_tasks_readme_examples_walk_and_its_commands_run_as_written(tmp_path):
-    """tasks/README.md's example files (each walked, saved as NAME.toml) and its commands, exactly as written."""
+def test_the_tasks_readme_examples_walk_and_its_commands_run_as_written(tmp_path, cli):
+    """tasks/README.md's example files (each walked, saved as NAME.toml) and its commands, exactly as written, in
+    this process (the ``cli`` fixture, in the folder of the files: what ``python -m poppy_ctrl`` runs, without
+    a process start-up per command; the installed program's own contract is tests/test_cli_contract.py's)."""
     import shlex
-    import subprocess
-    import sys
     import tomllib
     from pathlib import Path
 
@@ -404,8 +402,7 @@ def test_the_tasks_readme_examples_walk_and_its_commands_run_as_written(tmp_path
     for line in commands:
         argv = shlex.split(line)
         assert argv[0] == "poppy-ctrl", line
-        p = subprocess.run([sys.executable, "-m", "poppy_ctrl", *argv[1:]], capture_output=True, text=True,
-                           cwd=tmp_path, timeout=600)  # fmt: skip
+        p = cli(argv[1:], cwd=tmp_path)
         assert p.returncode == 0, (line, p.stderr)
     for name in ("walk.csv", "walk.json", "sim.csv", "overlay.html"):
         assert (tmp_path / name).is_file(), name
