@@ -36,6 +36,13 @@ def _cli(*args, timeout=CLI_TIMEOUT):
     )
 
 
+def _make(*args) -> None:
+    """``poppy-ctrl ARGS`` in this process, for a test's input file (a subprocess would add only its start-up)."""
+    from poppy_ctrl.cli import main
+
+    assert main([str(a) for a in args]) == 0, args
+
+
 @pytest.fixture(scope="module")
 def walk_csv(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("walk") / "walk.csv"
@@ -46,8 +53,7 @@ def walk_csv(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def swing_csv(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("swing") / "swing.csv"
-    rc = _cli("swing", "--out", out, "--units", "deg")
-    assert rc.returncode == 0, rc.stderr
+    _make("swing", "--out", out, "--units", "deg")
     return out
 
 
@@ -124,7 +130,7 @@ def test_ik_csv_is_one_frame_per_target(tmp_path):
     targets = tmp_path / "t.csv"
     targets.write_text("x,y,z\n0.02,0.07,-0.33\n-0.03,0.09,-0.3\n")
     out = tmp_path / "ik.csv"
-    assert _cli("ik", "--targets", targets, "--out", out).returncode == 0
+    _make("ik", "--targets", targets, "--out", out)
     traj = read_trajectory(out)
     assert traj.kind == "ik" and len(traj.t) == 2 and traj.targets.shape == (2, 3)
     scene = build_scene(traj)
@@ -266,7 +272,7 @@ def test_cli_bad_options_exit_2_without_output(walk_csv, tmp_path, args, message
 
 def test_cli_real_model_swing(tmp_path):
     swing = tmp_path / "swing.csv"
-    assert _cli("swing", "--model", "real", "--out", swing).returncode == 0
+    _make("swing", "--model", "real", "--out", swing)
     r = _cli("view", swing, "--model", "real", "--html", tmp_path / "s.html")
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "s.html").is_file()
