@@ -5,8 +5,6 @@ naming the limit; ``--model`` re-derives the stance; the summary's signed displa
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +20,6 @@ from poppy_ctrl.walking.generator import WalkGenerator
 from poppy_ctrl.walking.pelvis_yaw import ClosureSolver, TurningClosure
 
 ROOT = Path(__file__).resolve().parents[1]
-POPPY = str(Path(sys.executable).with_name("poppy-ctrl"))
 TURN_TOL = 1e-6  # [deg] the total turn is (steps - 1) * turn_deg
 CLOSE_TOL = 1e-9  # [m] the last stand's feet at the command's width
 FIT_TOL = 0.2e-3  # [m] a fitted turning double support closes with its spare reach within this of 0.5 mm
@@ -128,10 +125,9 @@ def test_model_override_rederives_the_stance():
     assert all(abs(abs(s.pose.y) - P.GEOMETRIES["real"].sole_lateral) < 1e-12 for s in real.steps)
 
 
-def test_walk_model_override_on_the_command_line(tmp_path):
+def test_walk_model_override_on_the_command_line(tmp_path, cli):
     out = tmp_path / "w.csv"
-    r = subprocess.run([POPPY, "walk", str(ROOT / "tasks" / "walk_in_place_real.toml"), "--out", str(out),
-                        "--model", "paper"], capture_output=True, text=True, timeout=600, cwd=ROOT)  # fmt: skip
+    r = cli(["walk", str(ROOT / "tasks" / "walk_in_place_real.toml"), "--out", str(out), "--model", "paper"], cwd=ROOT)
     assert r.returncode == 0, r.stderr
     assert "(paper, qp)" in r.stdout and "x +0.000 m, y +0.000 m, turn +0.0 deg" in r.stdout
     assert out.exists()

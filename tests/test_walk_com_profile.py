@@ -4,8 +4,6 @@ that uses it (checked independently, its CoM height read back from the written C
 from __future__ import annotations
 
 import csv
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -127,16 +125,9 @@ def test_com_plan_zmp_uses_the_varying_height():
     np.testing.assert_allclose(c_const.states, c_float.states, atol=1e-12)
 
 
-POPPY = str(Path(sys.executable).with_name("poppy-ctrl"))
-
-
-def _run(*args) -> subprocess.CompletedProcess:
-    return subprocess.run([POPPY, *args], capture_output=True, text=True, cwd=ROOT, timeout=600)
-
-
-def test_rising_walk_passes_the_checks_and_its_csv_com_follows_the_profile(tmp_path):
+def test_rising_walk_passes_the_checks_and_its_csv_com_follows_the_profile(tmp_path, cli):
     out = tmp_path / "walk.csv"
-    r = _run("walk", str(RISING), "--out", str(out))
+    r = cli(["walk", str(RISING), "--out", str(out)], cwd=ROOT)  # in-process: the walk CSV is this test's input
     assert r.returncode == 0, r.stderr
     sc = load_walk_scenario(RISING)
     spec = sc.spec
