@@ -99,6 +99,12 @@ def test_search_runs_fastest_first_and_stops_once_nothing_slower_can_beat_the_be
         len(calls) - 1 - trials.index(first)
     )
     assert fw.faster_than_planned(trials) == []
+    assert (
+        fw.summary_line("imu", first)
+        == "- imu, the fastest walk taking every 6 N push: 6 cm / 0.35 + 0.1 s, 10.7 cm/s "
+        "simulated (13.3 planned)"
+    )
+    assert fw.summary_line("imu", None).endswith(": none")
     assert fw.faster_than_planned([_passed(first.gait, "imu", 1.01 * first.gait.speed)])
 
 

@@ -260,6 +260,13 @@ def best(trials) -> Trial | None:
     return max((t for t in trials if t.passed), key=lambda t: t.speed, default=None)
 
 
+def summary_line(sensing: str, top: Trial | None) -> str:
+    """A Markdown bullet naming the search's winner ``top`` (:func:`best`) with ``sensing``."""
+    what = "none" if top is None else (f"{top.gait.label()}, {100 * top.speed:.1f} cm/s simulated "
+                                       f"({100 * top.gait.speed:.1f} planned)")  # fmt: skip
+    return f"- {sensing}, the fastest walk taking every {SEARCH_PUSH:g} N push: {what}"
+
+
 def faster_than_planned(trials) -> list[Trial]:
     """The trials that walked faster than planned under both servo models (the search assumes none does)."""
     return [t for t in trials if t.speed is not None and t.speed > t.gait.speed]
