@@ -141,6 +141,8 @@ def test_a_gait_the_walk_loader_refuses_is_a_trial_without_simulation():
 def test_bad_input_is_refused_by_name(tmp_path):
     with pytest.raises(InvalidInput, match="must be finite and > 0"):
         fw.gait_grid([0.06], [0.0], [0.1])
+    with pytest.raises(InvalidInput, match="a gait grid takes numbers"):
+        fw.gait_grid([0.06], ["fast"], [0.1])
     with pytest.raises(InvalidInput, match="servo 'm9'"):
         fw.target_a(None, "real", "m9")
     with pytest.raises(InvalidInput, match="sensing 'lidar'"):

@@ -30,6 +30,7 @@ before (~1e-10 rad), so a search's outcome is a function of its grid and order (
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 import tomllib
@@ -83,8 +84,14 @@ class Gait:
 
 def gait_grid(lengths, singles, doubles, com_heights=(None,), clearances=(None,)) -> list[Gait]:
     """Every combination, fastest (planned steady-state speed) first; ties: the longer single support first."""
-    gaits = [Gait(float(a), float(s), float(d), None if h is None else float(h), None if c is None else float(c))
-             for a in lengths for s in singles for d in doubles for h in com_heights for c in clearances]  # fmt: skip
+    try:
+        opt = lambda v: None if v is None else float(v)  # noqa: E731
+        combos = itertools.product(lengths, singles, doubles, com_heights, clearances)
+        gaits = [Gait(float(a), float(s), float(d), opt(h), opt(c)) for a, s, d, h, c in combos]
+    except (TypeError, ValueError) as e:
+        raise InvalidInput(
+            f"a gait grid takes numbers (m, s; None for the file's CoM height or clearance): {e}"
+        ) from None
     for g in gaits:
         if not all(math.isfinite(v) and v > 0 for v in (g.length, g.single, g.double)):
             raise InvalidInput(f"gait {g}: length, single and double must be finite and > 0")
@@ -94,8 +101,9 @@ def gait_grid(lengths, singles, doubles, com_heights=(None,), clearances=(None,)
 @dataclass(frozen=True)
 class Trial:
     """One gait tried with one sensing: the gate's failed checks (empty: it passed them), the target-A
-    verdict per servo model tried (:class:`poppy_ctrl.sim.robustness.Verdict`), the simulated steady-state
-    speed [m/s] of the unpushed run per servo model (None if it fell), ``slower``: no push was run, the
+    verdict (at the trial's push force) per servo model tried (:class:`poppy_ctrl.sim.robustness.Verdict`),
+    the simulated steady-state speed [m/s] of the unpushed run per servo model (None if it fell), ``slower``:
+    no push was run, the
     unpushed run being no faster than the best walk found before it; the simulations run and their wall
     time [s]."""
 
