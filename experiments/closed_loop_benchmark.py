@@ -5,6 +5,7 @@
     .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb --walk walk_forward_real --servo m6
     .venv/bin/python experiments/closed_loop_benchmark.py --out outputs/clb_imu --no-min-p --imu  # with the IMU
     .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb_a --no-min-p --imu --p-register ankle_y=128
+    .venv/bin/python experiments/closed_loop_benchmark.py --out outputs/fastest --fastest  # ~11 min
 
 For each shipped walk (tasks/walk_*.toml, generated and checked as ``poppy-ctrl walk`` does) and servo model
 (BAM's m1 and m6, ``poppy_ctrl.sim.servo``):
@@ -23,6 +24,11 @@ Writes ``stance.csv``, ``min_p.csv``, ``verdicts.csv``, ``heat.csv``, ``speed.cs
 ``closed_loop_benchmark.md`` (the tables, the command line, CPU, package versions and load). ``--p-register
 KIND=P`` replaces the recommended P register of one joint kind (``poppy_ctrl.sim.benchmark.with_p_registers``) in
 every "recommended" row.
+
+``--fastest`` runs only the fastest-robust-walk search instead (``poppy_ctrl.sweep.fastest``): the real forward
+walk's gaits, fastest planned first, for the fastest simulated walk that takes every push at 6 N under both servo
+models, encoders only and with the IMU; then the shipped ``tasks/walk_fast_real.toml``'s target A (every 5 N
+push, both servo models, both sensings). Writes ``fastest.csv`` and ``fastest.md``.
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ import argparse
 import os
 import statistics
 import sys
+import time
 from pathlib import Path
 
 from poppy_ctrl.environment import environment as machine_environment
@@ -52,6 +59,7 @@ ROOT = Path(__file__).resolve().parents[1]
 STAND = MotorGains(p=32, i=4, torque_limit=0.7)  # poppy-humanoid's stand_position: pid (4, 2, 0), 70 %
 SMOKE_WALKS = ("walk_in_place_real",)
 SMOKE_BRACKET = (32, 64)
+FAST_WALK = "walk_fast_real"  # the shipped fastest robust walk (the --fastest search's winner)
 
 
 def generate(names) -> dict:
@@ -76,7 +84,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--imu", action="store_true", help="the estimator also reads a pelvis IMU (verdicts, heat, speed)")
     ap.add_argument("--p-register", action="append", default=[], metavar="KIND=P",
                     help="replace the recommended P register of a joint kind (ankle_y=128); repeatable")  # fmt: skip
+    ap.add_argument("--fastest", action="store_true", help=f"only the fastest-robust-walk search and {FAST_WALK}")
     args = ap.parse_args(argv)
+    if args.fastest:
+        if args.p_register:
+            ap.error("--fastest measures target A at the recommended gains: no --p-register with it")
+        return fastest(Path(args.out), argv)
     overrides = {}
     for item in args.p_register:
         kind, _, p = item.partition("=")
@@ -138,6 +151,54 @@ def main(argv: list[str] | None = None) -> int:
     with atomic_write(out / "closed_loop_benchmark.md") as f:
         f.write(text)
     print(text)
+    return 0
+
+
+def fastest(out: Path, argv) -> int:
+    """The fastest-robust-walk table (module docstring): the search's trials, then the shipped walk's."""
+    from poppy_ctrl.sweep import fastest as fw
+
+    out.mkdir(parents=True, exist_ok=True)
+    rows, lines, trials = [], [], []
+    t0 = time.perf_counter()
+
+    def add(name, trial):
+        trials.append((name, trial))
+        rows.append(fw.csv_row(name, trial))
+        lines.append(fw.table_row(name, trial))
+        print(lines[-1], flush=True)
+
+    for sensing in fw.SENSINGS:
+        fw.search(ROOT / "tasks" / fw.BASE, fw.default_grid(), sensing, log=lambda t: add("search", t))
+    from poppy_ctrl.walking.generator import WalkGenerator
+
+    shipped = ROOT / "tasks" / f"{FAST_WALK}.toml"
+    for sensing in fw.SENSINGS:  # a new generator: the walk `poppy-ctrl walk` writes, bit for bit
+        add(FAST_WALK, fw.try_gait(shipped, fw.gait_of(shipped), sensing, stop_early=False,
+                                   generator=WalkGenerator("real")))  # fmt: skip
+    write_csv(out / "fastest.csv", fw.CSV_HEAD, rows)
+    cmd = "experiments/closed_loop_benchmark.py " + " ".join(argv or sys.argv[1:])
+    text = [
+        "# The fastest robust forward walk (target A: closed loop, estimated state, P 48, m1 and m6, four 5 N pushes)",
+        "",
+        f"Command: `{cmd}` ({time.perf_counter() - t0:.0f} s)",
+        "",
+        fw.describe_search(),
+        "",
+    ]
+    for sensing in fw.SENSINGS:
+        top = fw.best([t for r, t in trials if r == "search" and t.sensing == sensing])
+        text.append(fw.summary_line(sensing, top))
+    odd = fw.faster_than_planned([t for _, t in trials])
+    text += [f"- trials faster than planned under both servo models (the search assumes none): {len(odd)}", "",
+             fw.TABLE_HEAD, fw.TABLE_RULE, *lines, ""]  # fmt: skip
+    text += ["| item | value |", "|---|---|"]
+    text += [f"| {k} | {v} |" for k, v in machine_environment(["mujoco", "numpy", "pin"])]
+    load = os.getloadavg()
+    text.append(f"| load average at the end (1/5/15 min) | {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} |")
+    with atomic_write(out / "fastest.md") as f:
+        f.write("\n".join(text) + "\n")
+    print("\n".join(text))
     return 0
 
 
