@@ -9,13 +9,6 @@ that time, and (b) the goals on the robot's motors at the start of the update, e
 must be what the player requested for that motor at some earlier update (or the start pose). Both within
 GOAL_TOL.
 
-Play speed. The swings (0.6-1.6 s) play in real time (``play_speed`` 1.0, what a user runs). The walks (5-7 s
-each, 24 s of the 33 s in all) play at WALK_PLAY_SPEED with pypot's own ``play_speed`` option: the same player,
-the same 50 Hz updates, each looking the file up at ``play_speed`` x its elapsed time, so every update is
-compared with the file at that time. The player's last update comes up to one period (plus the machine's delay)
-before the end, i.e. play_speed periods of the file: the walks hold their last pose for 60 ms (3 frames), so at
-2x an update up to 10 ms late still ends on the last frame (at 4x, 1 of 49 plays did not, on a loaded machine).
-
 The dummy robot counts as a simulator, so poppy-humanoid flips r_knee_y, abs_x and bust_x (its V-REP fix:
 ``direct`` negated, ``offset`` negated). pypot applies the same (flipped) orientation when a goal is written and
 when it is read, so goals read back in user degrees equal the file's on every motor, flipped or not: this test
@@ -46,9 +39,7 @@ REPO = Path(__file__).resolve().parents[1]
 GOAL_TOL = 0.01  # [deg] pypot's goals vs the file's interpolated values
 REACH_TOL = 0.01  # [deg] the dummy's present position at the start pose before playing
 MIN_UPDATES = 5  # player updates inside the move that must be compared (50 Hz nominal; the machine may be busy)
-PLAY_ATTEMPTS = 3  # plays of a Move that compared fewer than MIN_UPDATES updates (a starved machine) before failing
 WAIT_S = 20.0  # [s] bound on every wait (a move plus pypot's start-up)
-WALK_PLAY_SPEED = 2.0  # pypot's play_speed for the walks' Moves (the swings play at 1.0, real time)
 FLIPPED = ("r_knee_y", "abs_x", "bust_x")  # poppy-humanoid's vrep_hack, applied to simulated robots
 
 
@@ -136,7 +127,7 @@ def _file_interpolation(data: dict):
     return t, {j: np.array([data["positions"][k][j][0] for k in keys]) for j in joints}
 
 
-def _recording_player(robot, move, joints, speed: float = 1.0):
+def _recording_player(robot, move, joints):
     from pypot.primitive.move import MovePlayer
 
     class RecordingPlayer(MovePlayer):
@@ -163,12 +154,12 @@ def _recording_player(robot, move, joints, speed: float = 1.0):
             self.log.append((self.frozen, requested, on_robot))
             self.frozen = None
 
-    return RecordingPlayer(robot, move, play_speed=float(speed))
+    return RecordingPlayer(robot, move)
 
 
-def play(robot, path: Path, start: dict[str, float] | None = None, put: bool = True, speed: float = 1.0):
+def play(robot, path: Path, start: dict[str, float] | None = None, put: bool = True):
     """Load ``path`` with pypot, put the robot at ``start`` (default: the start file's pose; ``put=False``: leave
-    it where it is), play it to the end at pypot's ``play_speed`` ``speed`` (1.0: real time).
+    it where it is), play it to the end.
 
     Returns (player, file data, start info)."""
     from pypot.primitive.move import Move
@@ -180,7 +171,7 @@ def play(robot, path: Path, start: dict[str, float] | None = None, put: bool = T
     joints = list(data["positions"]["0.0"])
     if put:
         _put_at(robot, info["start_pose_deg"] if start is None else start)
-    player = _recording_player(robot, move, joints, speed)
+    player = _recording_player(robot, move, joints)
     player.start()
     _finish(robot, player, path.name)
     return player, data, info
@@ -193,49 +184,28 @@ def _finish(robot, primitive, what: str) -> None:
     _wait(lambda: primitive not in robot._primitive_manager.primitives, f"{what} to leave the primitive manager")
 
 
-def _play_and_check(robot, name: str, path: Path, speed: float) -> tuple[int, float]:
-    """Plays ``path`` at ``speed`` and checks every update (module docstring) and the end; returns (updates inside
-    the move, largest |pypot goal - file| [deg])."""
-    player, data, info = play(robot, path, speed=speed)
-    assert player.play_speed == speed, f"{name}: pypot's player did not take play_speed {speed}"
-    assert player.catch_up == [], f"{name}: from its documented start pose MovePlayer must not catch up"
-    t_keys, columns = _file_interpolation(data)
-    # MovePlayer plays len(keys) / framerate / play_speed s; an update after that only stops it (and requests
-    # nothing); at elapsed time t it plays the file at t * play_speed
-    inside = [(t, req, rob) for t, req, rob in player.log if t < len(t_keys) / data["framerate"] / speed]
-    worst = 0.0
-    history = [dict(info["start_pose_deg"])]
-    for t, requested, on_robot in inside:
-        expected = {j: float(np.interp(t * speed, t_keys, col)) for j, col in columns.items()}
-        dev = max(abs(requested[j] - expected[j]) for j in columns)
-        worst = max(worst, dev)
-        assert dev <= GOAL_TOL, f"{name}: pypot's goal at t = {t:.3f} s is {dev:.4f} deg from the file"
-        for j in columns:  # per motor: the manager may forward one update's goals over two of its cycles
-            forwarded = min(abs(on_robot[j] - h[j]) for h in history)
-            assert forwarded <= GOAL_TOL, f"{name}: {j}'s goal at t = {t:.3f} s is none the player requested"
-        history.append(requested)
-    last = {j: float(getattr(robot, j).goal_position) for j in columns}
-    final = {j: col[-1] for j, col in columns.items()}
-    assert max(abs(last[j] - final[j]) for j in columns) <= GOAL_TOL, f"{name}: the move ends at its last frame"
-    return len(inside), worst
-
-
 def test_dummy_robot_plays_every_move_with_the_files_goals(robot, moves):
     worst = 0.0
-    played = set()
     for name, path in moves.items():
-        speed = WALK_PLAY_SPEED if name.startswith("walk") else 1.0
-        played.add(speed)
-        # A starved machine can leave pypot's 50 Hz thread fewer than MIN_UPDATES updates in a 0.56 s swing (seen
-        # once in 50 repeats at load ~10): such a play is checked like any other, then played again, up to
-        # PLAY_ATTEMPTS times; the last must have compared MIN_UPDATES updates.
-        for _ in range(PLAY_ATTEMPTS):
-            n_inside, dev = _play_and_check(robot, name, path, speed)
+        player, data, info = play(robot, path)
+        assert player.catch_up == [], f"{name}: from its documented start pose MovePlayer must not catch up"
+        t_keys, columns = _file_interpolation(data)
+        # MovePlayer plays len(keys) / framerate s; an update after that only stops it (and requests nothing)
+        inside = [(t, req, rob) for t, req, rob in player.log if t < len(t_keys) / data["framerate"]]
+        assert len(inside) >= MIN_UPDATES, f"{name}: only {len(inside)} player updates inside the move"
+        history = [dict(info["start_pose_deg"])]
+        for t, requested, on_robot in inside:
+            expected = {j: float(np.interp(t, t_keys, col)) for j, col in columns.items()}
+            dev = max(abs(requested[j] - expected[j]) for j in columns)
             worst = max(worst, dev)
-            if n_inside >= MIN_UPDATES:
-                break
-        assert n_inside >= MIN_UPDATES, f"{name}: only {n_inside} player updates inside the move"
-    assert played == {1.0, WALK_PLAY_SPEED}, "both real time and the walks' faster play must be exercised"
+            assert dev <= GOAL_TOL, f"{name}: pypot's goal at t = {t:.3f} s is {dev:.4f} deg from the file"
+            for j in columns:  # per motor: the manager may forward one update's goals over two of its cycles
+                forwarded = min(abs(on_robot[j] - h[j]) for h in history)
+                assert forwarded <= GOAL_TOL, f"{name}: {j}'s goal at t = {t:.3f} s is none the player requested"
+            history.append(requested)
+        last = {j: float(getattr(robot, j).goal_position) for j in columns}
+        final = {j: col[-1] for j, col in columns.items()}
+        assert max(abs(last[j] - final[j]) for j in columns) <= GOAL_TOL, f"{name}: the move ends at its last frame"
     print(f"largest |pypot goal - file| over every Move: {worst:.2e} deg")
 
 
