@@ -26,6 +26,7 @@ from poppy_ctrl.walking.stabilizer import StabilizerGains
 ROOT = Path(__file__).resolve().parents[1]
 POPPY = str(Path(sys.executable).with_name("poppy-ctrl"))
 P_GAIN = "128"  # the open loop holds most walks at this firmware P (README, Physics)
+SLOW_SINGLE = 0.6  # [s] single support of the forward walk the open loop drops at P_GAIN
 BOUND_TOL = 1e-9  # [rad]
 # Robotis datasheets at 12 V: no-load speeds, restated by this test.
 NO_LOAD_SPEED = {"MX-28AT": 55 * 2 * math.pi / 60, "MX-64AT": 63 * 2 * math.pi / 60}
@@ -46,6 +47,19 @@ def forward_real(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
+def forward_real_slow(tmp_path_factory):
+    """The real forward walk with its former 0.6 s single supports (the file has 0.5 s since its redesign for
+    target A, docs/physics.md; at 0.5 s the open loop at P 128 no longer drops it)."""
+    folder = tmp_path_factory.mktemp("slow")
+    text = (ROOT / "tasks" / "walk_forward_real.toml").read_text()
+    assert text.count("single = 0.5\n") == 1
+    (folder / "walk_forward_real.toml").write_text(text.replace("single = 0.5\n", f"single = {SLOW_SINGLE}\n"))
+    out = folder / "walk_forward_real.csv"
+    assert main(["walk", str(folder / "walk_forward_real.toml"), "--out", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
 def in_place_paper(tmp_path_factory):
     return _walk(tmp_path_factory, "walk_in_place_paper")
 
@@ -59,11 +73,13 @@ def _simulate(capsys, tmp_path, walk, *extra, tag="sim"):
 
 
 @pytest.mark.slow
-def test_closed_loop_keeps_up_the_walk_the_open_loop_drops(capsys, tmp_path, forward_real):
-    """The real forward walk at P 128: open loop it falls after a few steps (README), closed loop it walks."""
+def test_closed_loop_keeps_up_the_walk_the_open_loop_drops(capsys, tmp_path, forward_real_slow):
+    """The real forward walk (0.6 s single supports) at P 128: open loop it falls after a few steps (README),
+    closed loop it walks."""
     common = ("--model", "real", "--p-gain", P_GAIN)
-    open_ = _simulate(capsys, tmp_path, forward_real, *common, tag="open")
-    closed = _simulate(capsys, tmp_path, forward_real, *common, "--loop", "closed", "--state", "exact", tag="closed")
+    open_ = _simulate(capsys, tmp_path, forward_real_slow, *common, tag="open")
+    exact = ("--loop", "closed", "--state", "exact")
+    closed = _simulate(capsys, tmp_path, forward_real_slow, *common, *exact, tag="closed")
     assert open_["fell"] and open_["loop"] == "open"
     assert not closed["fell"] and closed["loop"] == "closed" and closed["closed_loop"]["dcm"] > 0
     assert closed["com_deviation"]["xy"]["max_m"] < open_["com_deviation"]["xy"]["max_m"]

@@ -1,16 +1,18 @@
-"""Step adjustment in the closed loop (poppy_ctrl.walking.stabilizer), end to end in MuJoCo: a shipped walk at
+"""Step adjustment in the closed loop (poppy_ctrl.walking.stabilizer), end to end in MuJoCo: the shipped real
+forward walk with single supports of 0.6 s (the file now has 0.5 s, which takes this push without stepping) at
 the recommended gains (P 48, BAM's m1 servos), estimated state with the pelvis IMU, pushed forward with target
 A's 5 N for 0.1 s at mid single support. Without stepping it falls (the knees at stall as the robot catches up
 with the plan); with the touchdowns moved by the DCM error and the plan re-anchored to them, it stays up."""
 
 from __future__ import annotations
 
+import tomllib
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
-from poppy_ctrl.scenarios.walk import load_walk_scenario
+from poppy_ctrl.scenarios.walk import walk_scenario_from_dict
 from poppy_ctrl.sim.model import default_model
 from poppy_ctrl.sim.replay import Push, replay
 from poppy_ctrl.sim.robustness import PUSH_DURATION, TARGET_PUSH, push_vector, single_support_middles
@@ -23,13 +25,17 @@ from poppy_ctrl.walking.stabilizer import StabilizerGains
 ROOT = Path(__file__).resolve().parents[1]
 WALK = "walk_forward_real"
 DIRECTION = "forward"
+SINGLE = 0.6  # [s] the walk before its redesign for target A (docs/physics.md)
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
 def pushed():
-    sc = load_walk_scenario(ROOT / "tasks" / f"{WALK}.toml")
+    path = ROOT / "tasks" / f"{WALK}.toml"
+    data = tomllib.loads(path.read_text())
+    data["timing"]["single"] = SINGLE
+    sc = walk_scenario_from_dict(data, path)
     cw = checked_walk(sc.spec)
     walk = planned_walk(cw.trajectory, cw.walk.robot)
     model = sc.spec.model
