@@ -157,3 +157,34 @@ def test_bad_input_is_refused_by_name(tmp_path):
         fw.target_a(None, "real", "m1", force=-1)
     with pytest.raises(InvalidInput, match="directions"):
         fw.target_a(None, "real", "m1", directions=("up",))
+
+
+@pytest.mark.parametrize("stop_early, push_if, expect_pushes, expect_runs", [
+    (False, None, {"forward": True, "backward": False, "outward": True, "inward": True}, 5),
+    (True, None, {"forward": True, "backward": False}, 3),  # no push after the first that fells it
+    (True, lambda r: False, None, 1),  # the unpushed run fails push_if: no push, no verdict
+])  # fmt: skip
+def test_verdict_runs_stops_at_the_first_fall_and_skips_pushes_on_push_if(
+    monkeypatch, stop_early, push_if, expect_pushes, expect_runs
+):
+    """The mechanism target_a's search uses (robustness.verdict_runs), on a fake replay where only the backward
+    push fells the robot."""
+    from types import SimpleNamespace
+
+    from poppy_ctrl.sim import robustness as rb
+
+    calls = []
+
+    def fake_replay(sm, walk, pushes=(), **loop):
+        calls.append(pushes)
+        falls = bool(pushes) and pushes[0].fx < 0  # backward: -x
+        return SimpleNamespace(fall_time=1.0 if falls else None)
+
+    monkeypatch.setattr(rb, "replay", fake_replay)
+    monkeypatch.setattr(rb, "single_support_middles", lambda walk: [(None, 1.0), (None, 2.0)])
+    monkeypatch.setattr(rb, "push_vector", lambda d, phase, force: ({"backward": -force}.get(d, force), 0.0))
+    v, r, runs = rb.verdict_runs(None, None, stop_early=stop_early, push_if=push_if)
+    assert runs == expect_runs == len(calls) and r.fall_time is None
+    assert (None if v is None else v.pushes) == expect_pushes
+    if v is not None:
+        assert v.up and all(p[0].t == 2.0 - rb.PUSH_DURATION / 2 for p in calls[1:]), "the second single support"

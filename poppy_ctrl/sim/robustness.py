@@ -164,22 +164,47 @@ def verdict(
 ) -> Verdict:
     """The walk unpushed, then (if it stays up) pushed with ``force`` in each of ``directions`` at the middle of
     single support number ``support`` (see :func:`largest_push`)."""
+    return verdict_runs(sm, walk, closed_loop=closed_loop, model=model, state=state, imu=imu, force=force,
+                        directions=directions, support=support)[0]  # fmt: skip
+
+
+def verdict_runs(
+    sm: SimModel,
+    walk: PlannedWalk,
+    *,
+    closed_loop: StabilizerGains | None = None,
+    model: str = "paper",
+    state: str = "estimated",
+    imu=None,
+    force: float = TARGET_PUSH,
+    directions=DIRECTIONS,
+    support: int = 1,
+    stop_early: bool = False,
+    push_if=None,
+):
+    """:func:`verdict`, with (verdict, the unpushed replay's SimResult, simulations run). ``stop_early``: no push
+    after the first that fells the robot (the verdict then lists the directions tried); ``push_if(unpushed)``:
+    when it returns False for a run that stayed up, no push is run and the verdict is None."""
     from poppy_ctrl.sim.report import fall_cause
 
     if not (math.isfinite(force) and force > 0):
         raise InvalidInput(f"push force {force} N must be > 0")
-    r = replay(sm, walk, closed_loop=closed_loop, model=model, state=state, imu=imu)
+    loop = {"closed_loop": closed_loop, "model": model, "state": state, "imu": imu}
+    r = replay(sm, walk, **loop)
     if r.fall_time is not None:
-        return Verdict(False, r.fall_time, fall_cause(r), force, {})
+        return Verdict(False, r.fall_time, fall_cause(r), force, {}), r, 1
+    if push_if is not None and not push_if(r):
+        return None, r, 1
     middles = single_support_middles(walk)
     if not middles:
-        return Verdict(True, None, None, force, {})
+        return Verdict(True, None, None, force, {}), r, 1
     phase, t_mid = middles[min(support, len(middles) - 1)]
     t0 = max(0.0, t_mid - PUSH_DURATION / 2)
-    out = {}
+    out, runs = {}, 1
     for d in directions:
         p = Push(t0, *push_vector(d, phase, force), PUSH_DURATION)
-        out[d] = (
-            replay(sm, walk, pushes=[p], closed_loop=closed_loop, model=model, state=state, imu=imu).fall_time is None
-        )
-    return Verdict(True, None, None, force, out)
+        out[d] = replay(sm, walk, pushes=[p], **loop).fall_time is None
+        runs += 1
+        if stop_early and not out[d]:
+            break
+    return Verdict(True, None, None, force, out), r, runs

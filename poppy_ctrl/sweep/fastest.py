@@ -4,9 +4,9 @@ Target A (issue 15): the walk passes every check of the generator's gate (:func:
 .checked_walk`), and in MuJoCo, closed loop on the estimated state at the recommended gains (P 48 on every
 joint, :func:`poppy_ctrl.walking.gains.recommended_gains`) under both servo models (``m1``, ``m6``), it stays
 up unpushed and survives a 5 N, 0.1 s push on the pelvis at mid single support (the second) forward,
-backward, outward and inward. It is :func:`poppy_ctrl.sim.robustness.verdict`, run here direction by
-direction so that a search stops at the first failure (``stop_early``); with ``stop_early=False``
-:func:`target_a` gives the same verdict as that function (``tests/test_fastest_walk.py``).
+backward, outward and inward: :func:`poppy_ctrl.sim.robustness.verdict_runs`, whose ``stop_early`` lets a
+search stop at the first failure; with ``stop_early=False`` :func:`target_a` gives the same verdict as
+:func:`poppy_ctrl.sim.robustness.verdict` (``tests/test_fastest_walk.py``).
 
 ``sensing``: the estimator reads the joint encoders only (``"encoders"``) or also the pelvis IMU (``"imu"``,
 :class:`poppy_ctrl.sim.sensors.ImuSpec`, seed 0 as in the benchmark).
@@ -169,8 +169,6 @@ def target_a(walk, model: str, servo: str, sensing: str = "encoders", stop_early
     no push is run and the verdict is None; ``force`` [N]: the pushes' (default target A's 5 N)."""
     from poppy_ctrl.sim import robustness as rb
     from poppy_ctrl.sim.model import default_model
-    from poppy_ctrl.sim.replay import Push, replay
-    from poppy_ctrl.sim.report import fall_cause
     from poppy_ctrl.walking.gains import recommended_gains
     from poppy_ctrl.walking.stabilizer import StabilizerGains
 
@@ -190,25 +188,9 @@ def target_a(walk, model: str, servo: str, sensing: str = "encoders", stop_early
 
         imu = ImuSpec()
     sm = default_model(model, servo_model=servo, gains=recommended_gains(model))
-    loop = {"closed_loop": StabilizerGains(), "model": model, "state": "estimated", "imu": imu}
-    r = replay(sm, walk, **loop)
-    if r.fall_time is not None:
-        return rb.Verdict(False, r.fall_time, fall_cause(r), force, {}), r, 1
-    if floor is not None and sim_speed(r) <= floor:
-        return None, r, 1
-    middles = rb.single_support_middles(walk)
-    if not middles:
-        return rb.Verdict(True, None, None, force, {}), r, 1
-    phase, t_mid = middles[min(1, len(middles) - 1)]  # the second single support, as verdict()'s default
-    t0 = max(0.0, t_mid - rb.PUSH_DURATION / 2)
-    pushes, runs = {}, 1
-    for d in directions:
-        push = Push(t0, *rb.push_vector(d, phase, force), rb.PUSH_DURATION)
-        pushes[d] = replay(sm, walk, pushes=[push], **loop).fall_time is None
-        runs += 1
-        if stop_early and not pushes[d]:
-            break
-    return rb.Verdict(True, None, None, force, pushes), r, runs
+    push_if = None if floor is None else (lambda r: sim_speed(r) > floor)
+    return rb.verdict_runs(sm, walk, closed_loop=StabilizerGains(), model=model, state="estimated", imu=imu,
+                           force=force, directions=directions, stop_early=stop_early, push_if=push_if)  # fmt: skip
 
 
 def try_gait(base: str | Path, gait: Gait, sensing: str, servos=SERVOS, stop_early: bool = True,
