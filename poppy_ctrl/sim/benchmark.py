@@ -105,7 +105,8 @@ def timed_replay(walk: PlannedWalk, model: str, servo: str, gains, closed_loop, 
 def with_p_registers(gains: dict, p_registers: dict) -> dict:
     """``gains`` (joint -> MotorGains) with the P register of every joint of each kind in ``p_registers`` (kind: the
     joint name without its side prefix, e.g. ``ankle_y``, or ``abs_x``; value: an integer 0-254) replaced."""
-    kinds = sorted({j.split("_", 1)[1] if j[:2] in ("l_", "r_") else j for j in gains})
+    kind_of = {j: j[2:] if j[:2] in ("l_", "r_") else j for j in gains}
+    kinds = sorted(set(kind_of.values()))
     out = dict(gains)
     for kind, p in p_registers.items():
         if kind not in kinds:
@@ -113,6 +114,6 @@ def with_p_registers(gains: dict, p_registers: dict) -> dict:
         if isinstance(p, bool) or not isinstance(p, int) or not (0 <= p <= P_MAX):
             raise InvalidInput(f"P register {p!r} for {kind} must be an integer in [0, {P_MAX}]")
         for j in gains:
-            if j == kind or (j[2:] == kind and j[:2] in ("l_", "r_")):
+            if kind_of[j] == kind:
                 out[j] = dataclasses.replace(gains[j], p=p)
     return out
