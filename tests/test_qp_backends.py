@@ -247,3 +247,21 @@ def test_daqp_scaled_check_accepts_rounding_on_big_rows_only(monkeypatch, scaled
             backend.solve(p)
     else:
         assert backend.solve(p).primal_violation == pytest.approx(miss / ROW_SCALE, rel=1e-3)
+
+
+def test_com_plan_equality_check_refuses_a_minimiser_that_misses_its_end_state(monkeypatch):
+    """The CoM plan's equality-constrained shortcut (walking.com_plan._solve_screened) checks its minimiser
+    against the end-state rows, relative to each row: a multiplier solve gone wrong (here: returning zeros)
+    leaves the end state missed, and the plan is refused with a SolverFailed naming the equality constraints."""
+    from types import SimpleNamespace
+
+    from poppy_ctrl.walking import com_plan
+
+    A = np.array([[ROW_SCALE / 2, ROW_SCALE / 2]])
+    st = SimpleNamespace(L=np.eye(2), A_t=A, A=A, b=np.array([1.0]), G=np.zeros((1, 2)))
+    h = np.ones(1)
+    x, _ = com_plan._solve_screened(st, np.zeros(2), h, None)  # the true minimiser meets the row
+    assert abs(A @ x - 1.0).max() <= ROUNDING_MISS
+    monkeypatch.setattr(com_plan.np.linalg, "solve", lambda M, v: np.zeros_like(v))
+    with pytest.raises(SolverFailed, match="equality constraints are violated"):
+        com_plan._solve_screened(st, np.zeros(2), h, None)

@@ -116,20 +116,22 @@ class QPProblem:
         """Largest constraint violation of a finite ``x``, each row's divided by ``max(1, |row| . |x| + |rhs|)``
         (dimensionless; 0 when feasible): the violation against the row's own rounding scale, for problems
         whose rows are sums of many large terms (a CoM plan's end state is a sum over every jerk)."""
-        ax = np.abs(x)
         worst = 0.0
         for bound, sign in ((self.lb, -1.0), (self.ub, 1.0)):
             if bound is not None:
                 fin = np.isfinite(bound)
                 if fin.any():
-                    r = sign * (x[fin] - bound[fin]) / np.maximum(1.0, ax[fin] + np.abs(bound[fin]))
+                    r = sign * (x[fin] - bound[fin]) / np.maximum(1.0, np.abs(x[fin]) + np.abs(bound[fin]))
                     worst = max(worst, float(r.max()))
         if self.G is not None and self.G.shape[0]:
             fin = np.isfinite(self.h)
             if fin.any():
-                G, h = self.G[fin], self.h[fin]
-                worst = max(worst, float(((G @ x - h) / np.maximum(1.0, np.abs(G) @ ax + np.abs(h))).max()))
+                worst = max(worst, float(scaled_residual(self.G[fin], x, self.h[fin]).max()))
         if self.A is not None and self.A.shape[0]:
-            scale = np.maximum(1.0, np.abs(self.A) @ ax + np.abs(self.b))
-            worst = max(worst, float((np.abs(self.A @ x - self.b) / scale).max()))
+            worst = max(worst, float(np.abs(scaled_residual(self.A, x, self.b)).max()))
         return worst
+
+
+def scaled_residual(M: np.ndarray, x: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """``(M x - rhs)`` row by row, each divided by ``max(1, |row| . |x| + |rhs|)`` (dimensionless)."""
+    return (M @ x - rhs) / np.maximum(1.0, np.abs(M) @ np.abs(x) + np.abs(rhs))

@@ -31,6 +31,7 @@ from scipy.linalg import cholesky, solve_triangular
 from poppy_ctrl.exceptions import InvalidInput, SolverFailed, TrajectoryInfeasible
 from poppy_ctrl.qp import QPProblem, make_backend
 from poppy_ctrl.qp.backends import FEASIBILITY_TOL
+from poppy_ctrl.qp.problem import scaled_residual
 from poppy_ctrl.walking.footsteps import Phase
 
 GRAVITY = 9.81  # [m/s^2]
@@ -370,7 +371,7 @@ def _solve_screened(st: _Structure, q: np.ndarray, h: np.ndarray, working: np.nd
         x = solve_triangular(L, -qt - At.T @ mu, lower=True, trans="T", check_finite=False)
         slack = st.G @ x - h
         if not (slack > SCREEN_TOL).any():
-            eq = float((np.abs(st.A @ x - st.b) / np.maximum(1.0, np.abs(st.A) @ np.abs(x) + np.abs(st.b))).max())
+            eq = float(np.abs(scaled_residual(st.A, x, st.b)).max())
             if not eq <= FEASIBILITY_TOL:
                 raise SolverFailed(
                     f"the CoM plan's equality constraints are violated by {eq:.3g} (relative to each row)", "equality"
