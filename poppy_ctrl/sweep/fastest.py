@@ -127,16 +127,16 @@ class Trial:
         return None if None in v else min(v)
 
 
-def _walk_data(path: Path) -> dict:
-    """The parsed walk file ``path``, checked by the walk loader (a TaskFileError names the file and the key),
-    with a [walk] command."""
+def _walk_data(path: Path):
+    """(the walk scenario, the parsed file) of the walk file ``path``, checked by the walk loader (a TaskFileError
+    names the file and the key), with a [walk] command."""
     from poppy_ctrl.scenarios.walk import load_walk_scenario
 
-    load_walk_scenario(path)
+    sc = load_walk_scenario(path)
     data = tomllib.loads(path.read_text(encoding="utf-8"))
     if "walk" not in data:
         raise InvalidInput(f"{path}: a gait needs a [walk] command, not [[footsteps]]")
-    return data
+    return sc, data
 
 
 def gait_walk(base: str | Path, gait: Gait, generator=None):
@@ -148,7 +148,7 @@ def gait_walk(base: str | Path, gait: Gait, generator=None):
     from poppy_ctrl.walking.checked import checked_walk
 
     base = Path(base)
-    sc = walk_scenario_from_dict(with_walk_values(_walk_data(base), gait.values()), base)
+    sc = walk_scenario_from_dict(with_walk_values(_walk_data(base)[1], gait.values()), base)
     gen = generator or cached_generator(sc.spec.model, sc.stepper)
     return sc.spec.model, checked_walk(sc.spec, sc.stepper, generator=gen)
 
@@ -294,11 +294,8 @@ def describe_search() -> str:
 
 def gait_of(path: str | Path) -> Gait:
     """The gait of the walk file ``path`` (its [walk] length, [timing] and [motion] keys, loader defaults)."""
-    from poppy_ctrl.scenarios.walk import load_walk_scenario
-
-    path = Path(path)
-    data = _walk_data(path)
-    spec = load_walk_scenario(path).spec
+    sc, data = _walk_data(Path(path))
+    spec = sc.spec
     motion = data.get("motion", {})
     return Gait(float(data["walk"].get("length", 0.0)), float(spec.timing.single), float(spec.timing.double),
                 motion.get("com_height"), motion.get("clearance"))  # fmt: skip
