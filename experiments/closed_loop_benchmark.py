@@ -84,11 +84,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--imu", action="store_true", help="the estimator also reads a pelvis IMU (verdicts, heat, speed)")
     ap.add_argument("--p-register", action="append", default=[], metavar="KIND=P",
                     help="replace the recommended P register of a joint kind (ankle_y=128); repeatable")  # fmt: skip
+    ap.add_argument("--step-lateral", type=float, default=None, metavar="K",
+                    help="lateral step adjustment gain [m/m] (StabilizerGains.step_lateral; off)")  # fmt: skip
     ap.add_argument("--fastest", action="store_true", help=f"only the fastest-robust-walk search and {FAST_WALK}")
     args = ap.parse_args(argv)
     if args.fastest:
-        if args.p_register:
-            ap.error("--fastest measures target A at the recommended gains: no --p-register with it")
+        if args.p_register or args.step_lateral is not None:
+            ap.error("--fastest measures target A at the recommended gains: no --p-register or --step-lateral with it")
         return fastest(Path(args.out), argv)
     overrides = {}
     for item in args.p_register:
@@ -110,7 +112,10 @@ def main(argv: list[str] | None = None) -> int:
     servos = args.servo or (("m1",) if args.smoke else SERVO_MODELS)
     directions = DIRECTIONS[:1] if args.smoke else DIRECTIONS
     lo, hi = SMOKE_BRACKET if args.smoke else (8, 254)
-    closed = StabilizerGains()
+    try:
+        closed = StabilizerGains() if args.step_lateral is None else StabilizerGains(step_lateral=args.step_lateral)
+    except InvalidInput as e:
+        ap.error(f"--step-lateral: {e}")
     imu = None
     if args.imu:
         from poppy_ctrl.sim.sensors import ImuSpec
@@ -147,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
                                      *[f"push_{d}" for d in DIRECTIONS], "passed"), verdicts)  # fmt: skip
     write_csv(out / "heat.csv", ("walk", "servo", "joint", "rms_tau_over_stall"), heats)
     write_csv(out / "speed.csv", ("walk", "servo", "loop", "simulated_s", "loop_wall_s", "total_wall_s"), speed)
-    text = report(names, servos, stance, min_p, verdicts, heats, speed, argv, (lo, hi), args.imu, overrides)
+    text = report(names, servos, stance, min_p, verdicts, heats, speed, argv, (lo, hi), args.imu, overrides, closed)
     with atomic_write(out / "closed_loop_benchmark.md") as f:
         f.write(text)
     print(text)
@@ -207,11 +212,11 @@ def _yes(v) -> str:
 
 
 def report(names, servos, stance, min_p, verdicts, heats, speed, argv, bracket, imu: bool = False,
-           overrides=None) -> str:  # fmt: skip
+           overrides=None, closed=None) -> str:  # fmt: skip
     cmd = "experiments/closed_loop_benchmark.py " + " ".join(argv or sys.argv[1:])
     state = "estimated state, encoders and pelvis IMU" if imu else "estimated state, encoders only"
     lines = [f"# Walks on the robot's servos in MuJoCo (closed loop on the {state})", "", f"Command: `{cmd}`"]
-    lines += ["", f"Closed-loop gains: {StabilizerGains()}.", ""]
+    lines += ["", f"Closed-loop gains: {closed or StabilizerGains()}.", ""]
     if overrides:
         lines += ["Recommended gains with these P registers replaced: "
                   + ", ".join(f"{k} P {v}" for k, v in overrides.items()) + ".", ""]  # fmt: skip

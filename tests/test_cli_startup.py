@@ -127,6 +127,7 @@ RESTATED = [
     ("poppy_ctrl.cli.view", "UNITS", "poppy_ctrl.viewer.trajectory", "UNITS"),
     ("poppy_ctrl.cli.simulate", "MODELS", "poppy_ctrl.sim.model", "MODELS"),
     ("poppy_ctrl.cli.simulate", "DCM_GAIN_MAX", "poppy_ctrl.walking.stabilizer", "DCM_GAIN_MAX"),
+    ("poppy_ctrl.cli.simulate", "STEP_LATERAL_MAX", "poppy_ctrl.walking.stabilizer", "STEP_LATERAL_MAX"),
 ]
 
 

@@ -25,6 +25,7 @@ SOLE_TOL = 5e-5  # [m] the soles must stay put to this (second order)
 STEP = 0.002  # [m] a small touchdown shift for the first-order check of the step map
 STEP_TOL = 1e-9  # [m] the touchdown shift commanded at the end of a single support
 BOUND_TOL = 1e-12  # [rad]
+LATERAL_ROLL_MAX = math.radians(2.0)  # [rad] the swing sole's roll per cm of lateral shift (no ankle roll): at most
 # Robotis datasheets at 12 V: no-load speeds (MX-28AT 55 rpm, MX-64AT 63 rpm), restated by this test.
 NO_LOAD_SPEED = {"MX-28AT": 55 * 2 * math.pi / 60, "MX-64AT": 63 * 2 * math.pi / 60}
 MOTOR = {"hip_x": "MX-28AT", "hip_z": "MX-28AT", "hip_y": "MX-64AT", "knee_y": "MX-28AT", "ankle_y": "MX-28AT"}
@@ -172,6 +173,88 @@ def test_a_sagittal_dcm_error_moves_the_touchdown_beyond_the_deadband(plan, erro
         assert np.abs(goal - goal_ref).max() > 10 * BOUND_TOL
 
 
+@pytest.mark.parametrize("which", ["left", "right"])
+def test_the_lateral_step_map_moves_the_swing_sole_sideways(plan, which):
+    """Joints + S_k^lat d in single support, the base re-placed so the stance sole keeps its world pose: the swing
+    sole moves by d to the left of the heading (first order), the CoM stays, and the sole rolls (Poppy has no
+    ankle roll: a flat sole cannot move sideways) by at most LATERAL_ROLL_MAX per cm."""
+    _, robot, phase, q, _ = plan
+    st = _stabilizer(plan, StabilizerGains(dcm=0.0, servo_feedforward=False, step_lateral=1.0))
+    ks = [i for i, p in enumerate(phase) if p == which]
+    k = ks[len(ks) // 2]
+    m, d = robot.model, robot.model.createData()
+    stance, swing = (m.getFrameId("l_sole"), m.getFrameId("r_sole"))[:: 1 if which == "left" else -1]
+    q0 = q[k].copy()
+    q1 = q0.copy()
+    q1[7:] += st.step_maps_lateral[k] * STEP
+    pin.framesForwardKinematics(m, d, q0)
+    target, s0, c0 = d.oMf[stance].copy(), d.oMf[swing].copy(), pin.centerOfMass(m, d, q0)
+    pin.framesForwardKinematics(m, d, q1)
+    q1[:7] = pin.SE3ToXYZQUAT(target * d.oMf[stance].inverse() * pin.XYZQUATToSE3(q1[:7]))
+    pin.framesForwardKinematics(m, d, q1)
+    moved = d.oMf[swing].translation - s0.translation
+    want = STEP * np.array([*st.lateral[k], 0.0])
+    assert np.linalg.norm(moved - want) < SHIFT_TOL * STEP, moved
+    assert np.linalg.norm(pin.centerOfMass(m, d, q1) - c0) < SHIFT_TOL * STEP, "the CoM must stay"
+    roll = float(np.linalg.norm(pin.log3(s0.rotation.T @ d.oMf[swing].rotation)))
+    assert 0 < roll <= LATERAL_ROLL_MAX * STEP / 0.01, roll
+
+
+def _lateral_run(plan, gains, error_out: float):
+    """The loop through the first single support with a lateral DCM error held there: ``error_out`` [m] toward the
+    swing sole's outside. Returns (the stabiliser, the last goal, the swing sole's sign: +1 left)."""
+    _, _, phase, _q, com = plan
+    st = _stabilizer(plan, gains)
+    vel = _plan_velocity(com)
+    ss = [i for i, p in enumerate(phase) if p != "double"]
+    last = next(i for i in ss if phase[i + 1] == "double")
+    out = 1.0 if st._moving[ss[0]] == 0 else -1.0
+    for k in range(last + 1):
+        c = com[k].copy()
+        if phase[k] != "double":
+            c[:2] += out * error_out * st.lateral[k]
+        goal = st.goal(k, c, vel[k])
+    return st, goal, out
+
+
+@pytest.mark.parametrize("error_out", [0.025, 0.045, -0.025, 0.015])
+def test_a_lateral_dcm_error_moves_the_touchdown_sideways_beyond_the_deadband(plan, error_out):
+    """A lateral DCM error held through the first single support moves the swing sole's touchdown sideways by that
+    error (outward: a robot pushed toward its swing side steps wider), clipped by max_step_lateral; below the
+    deadband nothing moves and the goals are those of the loop without lateral stepping."""
+    gains = StabilizerGains(dcm=0.2, dcm_integral=0.0, servo_feedforward=False, step_lateral=1.0, min_sole_gap=0.0)
+    st, goal, out = _lateral_run(plan, gains, error_out)
+    _, goal_ref, _ = _lateral_run(plan, replace(gains, step_lateral=0.0), error_out)
+    m = gains.max_step_lateral
+    want = 0.0 if abs(error_out) <= gains.step_lateral_deadband else out * float(np.clip(error_out, -m, m))
+    assert st.step_shift_lateral == pytest.approx(want, abs=STEP_TOL)
+    if want == 0.0:
+        np.testing.assert_allclose(goal, goal_ref, atol=BOUND_TOL)
+    else:
+        assert np.abs(goal - goal_ref).max() > 10 * BOUND_TOL
+
+
+INWARD_ROOM = 0.01  # [m] the planned gap minus min_sole_gap in the inward-limit test
+
+
+def test_an_inward_lateral_step_stops_at_the_min_sole_gap(plan):
+    """An error toward the stance sole asks the swing sole to step inward: it stops INWARD_ROOM inside the planned
+    touchdown, where the soles' centres are min_sole_gap apart sideways."""
+    _, _, phase, _q, _com = plan
+    st0 = _stabilizer(plan, StabilizerGains(step_lateral=1.0, servo_feedforward=False))
+    k0 = next(i for i, p in enumerate(phase) if p != "double")
+    k = max(i for i in range(k0, int(st0._touchdown[k0])) if st0._progress[i] <= st0.gains.step_freeze)  # last update
+    f = int(st0._moving[k])
+    td = int(st0._touchdown[k])
+    gap = abs(float(st0.lateral[k] @ (st0.plan_soles[td, f] - st0.plan_soles[td, 1 - f])))
+    gains = StabilizerGains(dcm=0.2, dcm_integral=0.0, servo_feedforward=False, step_lateral=1.0,
+                            min_sole_gap=gap - INWARD_ROOM)  # fmt: skip
+    st, _, out = _lateral_run(plan, gains, -0.025)
+    assert st.step_shift_lateral == pytest.approx(-out * INWARD_ROOM, abs=STEP_TOL)
+    st, _, out = _lateral_run(plan, replace(gains, min_sole_gap=gap + 0.01), -0.025)
+    assert st.step_shift_lateral == pytest.approx(0.0, abs=STEP_TOL)  # already narrower than allowed: no inward step
+
+
 LAG = -0.025  # [m] a steady sagittal lag behind the plan, beyond the deadband
 PUSH_ERROR = 0.05  # [m] a sagittal DCM error that appears in single support only (a push), on top of the lag
 LAG_LEARNT_TOL = 0.25  # relative: the lag learnt over the walk's first double supports (0.3 s time constant)
@@ -256,6 +339,14 @@ def test_feedforward_is_added_and_the_joint_order_is_the_callers(plan):
         {"step_freeze": 1.5},
         {"step_lag_time": -0.1},
         {"step_lag_time": 11.0},
+        {"step_lateral": -0.5},
+        {"step_lateral": 5.5},
+        {"max_step_lateral": -0.01},
+        {"max_step_lateral": 0.07},
+        {"step_lateral_deadband": math.nan},
+        {"step_lateral_deadband": 0.2},
+        {"min_sole_gap": -0.01},
+        {"min_sole_gap": 0.31},
     ],
 )
 def test_bad_gains_are_refused(kwargs):

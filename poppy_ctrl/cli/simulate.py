@@ -8,7 +8,8 @@ sole positions) plus each sole's contact force and a fallen flag. The report (JS
 the robot fell, sole slip per support phase, joint tracking error, actuator saturation time per joint and the
 CoM/ZMP deviation from the plan. With --loop closed the goals are corrected every tick from the CoM state
 (DCM feedback, --dcm-gain; the swing sole's touchdown moved by the sagittal DCM error, --no-step to leave it
-out) and compensate the servos' compliance (--no-servo-feedforward to leave it out);
+out; --step-lateral K also sideways, off by default) and compensate the servos' compliance
+(--no-servo-feedforward to leave it out);
 the state is estimated from the joint encoders (and a pelvis IMU with --imu) by default, or MuJoCo's exact
 one with --state exact. Servos: --servo m1|m6 (Rhoban BAM's MX-64 models), the firmware's P/I/D registers and
 torque limit. Needs the `sim` extra (mujoco).
@@ -33,6 +34,7 @@ STATES = ("estimated", "exact")
 IMU_SEED_MAX = 2**32 - 1
 DCM_GAIN_MAX = 5.0  # restated from poppy_ctrl.walking.stabilizer (checked there too)
 DEFAULT_DCM_GAIN = 0.2
+STEP_LATERAL_MAX = 5.0  # restated from poppy_ctrl.walking.stabilizer (checked there too)
 MAX_HOLD = 60.0  # [s] longest hold of the last goal after the walk
 MAX_PUSH_TIME = 3600.0  # [s] latest push start and longest push
 MAX_PUSH_FORCE = 1000.0  # [N] largest push force component (the robot weighs about 35 N)
@@ -130,6 +132,14 @@ def add_parser(sub) -> None:
         action="store_true",
         help="closed loop: do not move the touchdowns by the DCM error (no step adjustment; the loop before it)",
     )
+    p.add_argument(
+        "--step-lateral",
+        type=float,
+        default=None,
+        metavar="K",
+        help=f"closed loop: also move the touchdowns sideways by K x the lateral DCM error, 0 to {STEP_LATERAL_MAX:g} "
+        "(default 0, off: on the shipped walks it trades pushes, docs/physics.md)",
+    )
     p.add_argument("--save-model", metavar="MODEL.xml", help="also write the generated MuJoCo model (MJCF)")
     p.add_argument("--report", metavar="REPORT.json", help="also write the report as JSON")
     p.set_defaults(func=run)
@@ -191,10 +201,16 @@ def run(args: argparse.Namespace) -> int:
     args.units = resolve_meta(meta, "units", args.units, "rad", args.walk, "--units")
     pushes = [parse_push(s) for s in args.push]
     if args.loop == "open" and (
-        args.dcm_gain is not None or args.no_servo_feedforward or args.no_step or args.state is not None or args.imu
+        args.dcm_gain is not None
+        or args.no_servo_feedforward
+        or args.no_step
+        or args.step_lateral is not None
+        or args.state is not None
+        or args.imu
     ):
         raise InvalidInput(
-            "--dcm-gain, --no-servo-feedforward, --no-step, --state and --imu apply to --loop closed only"
+            "--dcm-gain, --no-servo-feedforward, --no-step, --step-lateral, --state and --imu apply to --loop closed "
+            "only"
         )
     state = args.state or "estimated"
     if args.imu and state != "estimated":
@@ -209,6 +225,11 @@ def run(args: argparse.Namespace) -> int:
         gains = StabilizerGains(dcm=k, servo_feedforward=not args.no_servo_feedforward)
         if args.no_step:
             gains = dataclasses.replace(gains, step=0.0)
+        if args.step_lateral is not None:
+            kl = args.step_lateral
+            if not (math.isfinite(kl) and 0 <= kl <= STEP_LATERAL_MAX):
+                raise InvalidInput(f"--step-lateral {kl} is outside [0, {STEP_LATERAL_MAX:g}] m/m")
+            gains = dataclasses.replace(gains, step_lateral=kl)
 
     from poppy_ctrl.io import staged_outputs
     from poppy_ctrl.robot_io.interface import MotorGains
@@ -271,6 +292,7 @@ def run_goals(args: argparse.Namespace) -> int:
         ("--dcm-gain", args.dcm_gain is not None),
         ("--no-servo-feedforward", args.no_servo_feedforward),
         ("--no-step", args.no_step),
+        ("--step-lateral", args.step_lateral is not None),
         ("--state", args.state is not None),
         ("--imu", args.imu),
     )

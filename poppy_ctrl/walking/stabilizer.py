@@ -28,6 +28,14 @@ The plan (a walk from :mod:`poppy_ctrl.walking.generator`) gives, per 20 ms tick
    sole's shift is made by a joint motion precomputed per tick on the plan (``S_k``: the moving sole along the
    heading, the other fixed, the pelvis upright, the CoM moved by that share), so the robot does not have to
    catch up with a plan it was pushed away from.
+   **Lateral** (``step_lateral`` > 0; off by default): the same with the lateral DCM error (to the left of the
+   heading) beyond ``step_lateral_deadband``, the touchdown moved sideways by ``step_lateral`` times it, at most
+   ``max_step_lateral`` outward and inward at most that and never closer to the stance sole than
+   ``min_sole_gap`` (sideways, between the planned soles at touchdown); the soles are then re-anchored sideways
+   too. Poppy has no ankle roll: with both soles flat the legs and the pelvis form a linkage whose stance width
+   does not change to first order, so the lateral map (``S_k`` column 1) frees the moving sole's roll (weighted)
+   and the sole lands rolled, about 1.4 deg per cm of shift (measured on the real forward walk). On the shipped
+   walks it trades pushes rather than saving them (docs/physics.md).
 3. **Servo compensation (feedforward).** A Dynamixel's P-only position loop gives the torque
    ``tau = kp (goal - q) - d q_dot`` (:mod:`poppy_ctrl.sim.servo`): a low P gain sags under load (Poppy's
    knees and ankles in single support) and lags in motion. With the plan's joint torques ``tau_k`` (inverse
@@ -74,6 +82,9 @@ def encoder_only_dcm_scale(p_register: float) -> float:
 DCM_GAIN_MAX = 5.0  # [m/m] beyond this the loop is unstable on every shipped walk (0.5 already falls)
 DCM_INTEGRAL_MAX = 20.0  # [1/s]
 STEP_LAG_TIME_MAX = 10.0  # [s]
+STEP_LATERAL_MAX = 5.0  # [m/m]
+MAX_STEP_LATERAL_MAX = 0.06  # [m] beyond this the hip roll cannot carry the swing sole sideways in one swing
+MIN_SOLE_GAP_MAX = 0.3  # [m] wider than any walk's stance
 
 
 @dataclass(frozen=True)
@@ -90,11 +101,18 @@ class StabilizerGains:
     step_freeze: float = 0.85  # fraction of the single support after which the touchdown shift is kept
     step_lag_time: float = 0.0  # [s] low-pass of the double supports' sagittal DCM error (the tracking lag) the
     # deadband is measured from (0: an absolute deadband); off by default: on the shipped walks it trades pushes
+    step_lateral: float = 0.0  # [m/m] lateral touchdown shift per lateral DCM error (0: sagittal stepping only)
+    max_step_lateral: float = 0.03  # [m] clip of the lateral touchdown shift (outward; inward also min_sole_gap)
+    step_lateral_deadband: float = 0.02  # [m] a lateral DCM error below this moves no touchdown sideways
+    min_sole_gap: float = 0.08  # [m] the soles' centres never planned closer sideways than this (sole width 50-52
+    # mm, plus room for the feet's yaw): an inward lateral shift stops there
 
     def __post_init__(self):
         for name, hi in (("dcm", DCM_GAIN_MAX), ("max_com_shift", 0.1), ("dcm_integral", DCM_INTEGRAL_MAX),
                          ("step", 5.0), ("max_step", 0.1), ("step_deadband", 0.1), ("step_freeze", 1.0),
-                         ("step_lag_time", STEP_LAG_TIME_MAX)):  # fmt: skip
+                         ("step_lag_time", STEP_LAG_TIME_MAX), ("step_lateral", STEP_LATERAL_MAX),
+                         ("max_step_lateral", MAX_STEP_LATERAL_MAX), ("step_lateral_deadband", 0.1),
+                         ("min_sole_gap", MIN_SOLE_GAP_MAX)):  # fmt: skip
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= hi):
                 raise InvalidInput(f"stabilizer {name} = {v!r} must be a number in [0, {hi}]")
@@ -104,6 +122,7 @@ class StabilizerGains:
 _W_COM = 1.0
 _W_PELVIS = 1e-2  # [m^2/rad^2] pelvis orientation change (keeps the trunk upright: an ankle strategy)
 _W_JOINT = 1e-5  # [m^2/rad^2] joint motion regularisation
+_W_SOLE_ROLL = 1e-2  # [m^2/rad^2] the moving sole's roll in the lateral step map (no ankle roll: it has to roll)
 
 
 def joint_bounds(robot: RobotModel, joint_names: list[str], model: str) -> tuple[np.ndarray, np.ndarray]:
@@ -188,8 +207,14 @@ class WalkStabilizer:
         x, y, z, w = q_plan[:, 3], q_plan[:, 4], q_plan[:, 5], q_plan[:, 6]
         yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
         self.heading = np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
+        self.lateral = np.stack([-self.heading[:, 1], self.heading[:, 0]], axis=1)  # the heading turned left
         self._step_schedule(list(phase), com_plan)
-        self.step_maps = self._step_maps(robot, q_plan) if self.gains.step > 0 else np.zeros_like(self.maps[:, :, 0])
+        self._stepping = self.gains.step > 0 or self.gains.step_lateral > 0
+        if self._stepping:
+            maps = self._step_maps(robot, q_plan, lateral=self.gains.step_lateral > 0)
+            self.step_maps, self.step_maps_lateral = maps[:, :, 0], maps[:, :, 1]
+        else:
+            self.step_maps = self.step_maps_lateral = np.zeros_like(self.maps[:, :, 0])
         self.reset()
 
     def _step_schedule(self, phase: list[str], com_plan: np.ndarray) -> None:
@@ -203,6 +228,7 @@ class WalkStabilizer:
         self._progress = np.zeros(n)
         self._com_plan = com_plan
         self._lam = np.zeros(n)
+        self._touchdown = np.zeros(n, dtype=int)  # single support: the tick its swing sole lands (the next phase's)
         seg, start, last_swing = 0, 0, -1
         for k in range(n + 1):
             if k == n or (k > 0 and phase[k] != phase[k - 1]):
@@ -212,18 +238,20 @@ class WalkStabilizer:
                     for i in range(start, stop):
                         self._ss[i] = True
                         self._progress[i] = (i - start + 1) / (stop - start)
+                        self._touchdown[i] = min(stop, n - 1)
                 self._moving[start:stop] = last_swing
                 self._seg[start:stop] = seg
                 seg, start = seg + 1, k
 
-    def _step_maps(self, robot: RobotModel, q_plan: np.ndarray) -> np.ndarray:
-        """S_k (M, n): joint displacement per unit sagittal (planned heading) shift of tick k's moving sole, the
-        other sole fixed, the pelvis orientation kept (weighted), the CoM moved by lambda_k times the shift (its
-        planned share of the way from the other sole to the moving one in double support, 0 in single support)."""
+    def _step_maps(self, robot: RobotModel, q_plan: np.ndarray, lateral: bool = False) -> np.ndarray:
+        """S_k (M, n, 2): joint displacement per unit sagittal (planned heading; column 0) and lateral (the heading
+        turned left; column 1, zero unless ``lateral``) shift of tick k's moving sole, the other sole fixed, the
+        pelvis orientation kept (weighted), the CoM moved by lambda_k times the shift (its planned share of the way
+        from the other sole to the moving one in double support, 0 in single support)."""
         m, d = robot.model, robot.model.createData()
         feet = [m.getFrameId(f) for f in FEET]
         pelvis = m.getFrameId("pelvis")
-        out = np.zeros((len(q_plan), len(self._v_idx)))
+        out = np.zeros((len(q_plan), len(self._v_idx), 2))
         W = np.zeros(m.nv)
         W[self._v_idx] = _W_JOINT
         self.plan_soles = np.zeros((len(q_plan), 2, 2))
@@ -239,21 +267,42 @@ class WalkStabilizer:
                 pf, po = d.oMf[feet[f]].translation[:2], d.oMf[feet[o]].translation[:2]
                 v = pf - po
                 self._lam[k] = float(np.clip((self._com_plan[k, :2] - po) @ v / max(float(v @ v), 1e-6), 0.0, 1.0))
-            h = np.array([*self.heading[k], 0.0])
             Jc = pin.jacobianCenterOfMass(m, d, q, False)
             A = np.vstack([pin.getFrameJacobian(m, d, feet[f], pin.LOCAL_WORLD_ALIGNED),
                            pin.getFrameJacobian(m, d, feet[o], pin.LOCAL_WORLD_ALIGNED)])  # fmt: skip
-            b = np.concatenate([h, np.zeros(9)])
             Jp = pin.getFrameJacobian(m, d, pelvis, pin.LOCAL_WORLD_ALIGNED)[3:]
             _, s, vt = np.linalg.svd(A)
             rank = int((s > 1e-9 * s[0]).sum())
             N = vt[rank:].T
-            dv0 = np.linalg.lstsq(A, b, rcond=None)[0]
             Q = _W_COM * Jc.T @ Jc + _W_PELVIS * Jp.T @ Jp + np.diag(W)
+            h = np.array([*self.heading[k], 0.0])
+            b = np.concatenate([h, np.zeros(9)])
+            dv0 = np.linalg.lstsq(A, b, rcond=None)[0]
             r = _W_COM * Jc.T @ (self._lam[k] * h)
             z = np.linalg.solve(N.T @ Q @ N, N.T @ (r - Q @ dv0))
-            out[k] = (dv0 + N @ z)[self._v_idx]
+            out[k, :, 0] = (dv0 + N @ z)[self._v_idx]
+            if lateral:
+                out[k, :, 1] = self._lateral_map(A, Q, Jc, W, k)
         return out
+
+    def _lateral_map(self, A: np.ndarray, Q: np.ndarray, Jc: np.ndarray, W: np.ndarray, k: int) -> np.ndarray:
+        """Column 1 of S_k: the moving sole shifted sideways (the heading turned left). Poppy has no ankle roll, so
+        a flat sole cannot move sideways to first order (that map is singular): the moving sole's roll about the
+        heading is freed from the constraints and weighted (``_W_SOLE_ROLL``), its pitch and yaw kept. ``A``: the
+        moving and the other sole's Jacobians (12, nv), ``Q`` the cost's weight matrix of the sagittal map."""
+        h = np.array([*self.heading[k], 0.0])
+        lat = np.array([*self.lateral[k], 0.0])
+        roll = h @ A[3:6]
+        keep = np.vstack([A[:3], lat @ A[3:6], A[5:6], A[6:]])  # position, pitch, yaw (world z), the other sole
+        b = np.concatenate([lat, np.zeros(8)])
+        _, s, vt = np.linalg.svd(keep)
+        rank = int((s > 1e-9 * s[0]).sum())
+        N = vt[rank:].T
+        dv0 = np.linalg.lstsq(keep, b, rcond=None)[0]
+        Ql = Q + _W_SOLE_ROLL * np.outer(roll, roll)
+        r = _W_COM * Jc.T @ (self._lam[k] * lat)
+        z = np.linalg.solve(N.T @ Ql @ N, N.T @ (r - Ql @ dv0))
+        return (dv0 + N @ z)[self._v_idx]
 
     def _com_shift_maps(self, robot: RobotModel, q_plan: np.ndarray) -> np.ndarray:
         """M_k (M, n, 2): joint displacement per unit horizontal CoM shift at each planned configuration."""
@@ -291,6 +340,10 @@ class WalkStabilizer:
         self._start_rel = 0.0
         self._seg_prev = -1
         self.step_lag = 0.0  # [m] the low-passed sagittal DCM error of the double supports (step_lag_time)
+        self.sole_offset_lateral = np.zeros(2)  # [m] each sole's touchdown shift to the left of the heading
+        self.step_shift_lateral = 0.0  # [m] the moving sole's lateral shift relative to the other one, this tick
+        self._target_lateral = 0.0
+        self._start_rel_lateral = 0.0
 
     def __len__(self) -> int:
         return len(self.q_goal_plan)
@@ -314,10 +367,10 @@ class WalkStabilizer:
             if soles.ndim != 2 or soles.shape[0] != 2 or soles.shape[1] < 2 or not np.isfinite(soles).all():
                 raise InvalidInput(f"soles must be finite with shape (2, 2) or (2, 3) [m], got {soles.shape}")
         err = com[:2] + com_vel[:2] / self.omega - self.dcm_plan[k]
-        rel = 0.0
-        if g.step > 0:
-            rel, ref_shift = self._step_update(k, err, soles)
-            err = err - self.heading[k] * ref_shift
+        rel = rel_lat = 0.0
+        if self._stepping:
+            rel, ref_shift, rel_lat, ref_lat = self._step_update(k, err, soles)
+            err = err - self.heading[k] * ref_shift - self.lateral[k] * ref_lat
         dc = -g.dcm * dcm_scale * err
         if g.dcm_integral > 0:
             h = self.heading[k]
@@ -332,45 +385,82 @@ class WalkStabilizer:
         if norm > g.max_com_shift:
             dc *= g.max_com_shift / norm
         self.last_com_shift = dc
-        goal = np.clip(self.q_goal_plan[k] + self.maps[k] @ dc + self.step_maps[k] * rel, self.lower, self.upper)
+        goal = self.q_goal_plan[k] + self.maps[k] @ dc + self.step_maps[k] * rel
+        if rel_lat != 0.0:
+            goal = goal + self.step_maps_lateral[k] * rel_lat
+        goal = np.clip(goal, self.lower, self.upper)
         if self.prev_goal is not None:
             goal = np.clip(goal, self.prev_goal - self.step_max, self.prev_goal + self.step_max)
             goal = np.clip(goal, self.lower, self.upper)
         self.prev_goal = goal
         return goal.copy()
 
-    def _step_update(self, k: int, err: np.ndarray, soles) -> tuple[float, float]:
+    def _step_update(self, k: int, err: np.ndarray, soles) -> tuple[float, float, float, float]:
         """Step adjustment: (the moving sole's shift relative to the other [m], the DCM reference's shift along
-        the heading [m]) at tick k, from the DCM error ``err`` against the unshifted plan."""
+        the heading [m], the same two to the left of the heading [m]) at tick k, from the DCM error ``err``
+        against the unshifted plan. The lateral pair stays 0 unless ``step_lateral`` > 0."""
         g, f = self.gains, int(self._moving[k])
         if f < 0:
             self._learn_lag(k, err, 0.0)
-            return 0.0, 0.0
+            return 0.0, 0.0, 0.0, 0.0
         o = 1 - f
+        lateral = g.step_lateral > 0
         seg = int(self._seg[k])
         if seg != self._seg_prev:
             if self._seg_prev >= 0 and not self._ss[k]:  # touchdown: the swing sole lands where it was sent
                 if soles is None:
                     self.sole_offset[f] = self.sole_offset[o] + self.step_shift
+                    if lateral:
+                        self.sole_offset_lateral[f] = self.sole_offset_lateral[o] + self.step_shift_lateral
                 else:  # where the estimator anchored it
-                    self.sole_offset[f] = float(self.heading[k] @ (np.asarray(soles)[f, :2] - self.plan_soles[k, f]))
+                    d = np.asarray(soles)[f, :2] - self.plan_soles[k, f]
+                    self.sole_offset[f] = float(self.heading[k] @ d)
+                    if lateral:
+                        self.sole_offset_lateral[f] = float(self.lateral[k] @ d)
             if self._ss[k]:  # lift-off: the swing sole starts from where it stood
                 self._start_rel = float(self.sole_offset[f] - self.sole_offset[o])
                 self._target = 0.0
+                self._start_rel_lateral = float(self.sole_offset_lateral[f] - self.sole_offset_lateral[o])
+                self._target_lateral = 0.0
             self._seg_prev = seg
         if self._ss[k]:
             e = float(self.heading[k] @ err) - self.sole_offset[o]
-            if self._progress[k] <= g.step_freeze:
+            s = self._progress[k]
+            if s <= g.step_freeze:
                 e = e if abs(e - self.step_lag) > g.step_deadband else 0.0
                 self._target = float(np.clip(g.step * e, -g.max_step, g.max_step))
-            s = self._progress[k]
+                if lateral:
+                    self._target_lateral = self._lateral_target(k, f, err)
             b = s * s * (3 - 2 * s)
             self.step_shift = (1 - b) * self._start_rel + b * self._target
-            return self.step_shift, float(self.sole_offset[o])
+            self.step_shift_lateral = (1 - b) * self._start_rel_lateral + b * self._target_lateral
+            return (
+                self.step_shift,
+                float(self.sole_offset[o]),
+                self.step_shift_lateral,
+                float(self.sole_offset_lateral[o]),
+            )
         self.step_shift = float(self.sole_offset[f] - self.sole_offset[o])
+        self.step_shift_lateral = float(self.sole_offset_lateral[f] - self.sole_offset_lateral[o])
         ref = float(self.sole_offset[o] + self._lam[k] * self.step_shift)
+        ref_lat = float(self.sole_offset_lateral[o] + self._lam[k] * self.step_shift_lateral)
         self._learn_lag(k, err, ref)
-        return self.step_shift, ref
+        return self.step_shift, ref, self.step_shift_lateral, ref_lat
+
+    def _lateral_target(self, k: int, f: int, err: np.ndarray) -> float:
+        """The swing sole ``f``'s lateral touchdown shift [m] (to the left of the heading, relative to the stance
+        sole's) at single-support tick k: ``step_lateral`` times the lateral DCM error beyond the deadband, at
+        most ``max_step_lateral`` outward, and inward at most that and no closer to the stance sole than
+        ``min_sole_gap`` (measured sideways between the planned soles at the touchdown)."""
+        g, o = self.gains, 1 - f
+        e = float(self.lateral[k] @ err) - self.sole_offset_lateral[o]
+        if abs(e) <= g.step_lateral_deadband:
+            return 0.0
+        out = 1.0 if f == 0 else -1.0  # l_sole: outward is to the left
+        td = int(self._touchdown[k])
+        gap = out * float(self.lateral[k] @ (self.plan_soles[td, f] - self.plan_soles[td, o]))
+        inward = min(g.max_step_lateral, max(0.0, gap - g.min_sole_gap))
+        return out * float(np.clip(out * g.step_lateral * e, -inward, g.max_step_lateral))
 
     def _learn_lag(self, k: int, err: np.ndarray, ref: float) -> None:
         """Low-pass the sagittal DCM error against the reference shifted by ``ref`` [m] into ``step_lag`` (double
