@@ -105,6 +105,9 @@ def test_walk_values_replace_the_base_keys(tmp_path):
         (('directions = ["forward"]', 'directions = ["up"]'), "pushes.directions"),
         (("[pushes]", "[pushes]\nmode = 'max'"), "pushes.mode"),
         (("[simulate]", "[simulate]\nservo = 'bam'"), "simulate.servo"),  # unknown key
+        (("[simulate]", "[simulate]\nimu = 1"), "simulate.imu"),  # not a boolean
+        (("[simulate]", "[simulate]\nimu = true\nstate = 'exact'"), "simulate.imu"),  # the exact state reads no IMU
+        (('loop = "closed"', 'loop = "open"\nimu = true'), "simulate.imu"),  # nor does the open loop
         (('name = "tiny"', 'name = "tiny"\nsamples = 3'), "uniform"),  # samples without a uniform parameter
     ],
 )

@@ -3,6 +3,7 @@ as a row, and the per-process caches (the model and the generator built once, re
 
 from __future__ import annotations
 
+import dataclasses
 import textwrap
 
 import pytest
@@ -63,6 +64,26 @@ def test_a_walkable_point_and_the_caches(sweep):
     assert {k: v for k, v in again.items() if not k.endswith("_s")} == {
         k: v for k, v in row.items() if not k.endswith("_s")
     }
+
+
+def test_imu_true_gives_every_replay_the_pelvis_imu(sweep, monkeypatch):
+    import poppy_ctrl.sim.replay as R
+    from poppy_ctrl.sim.sensors import ImuSpec
+
+    real, seen = R.replay, []
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs.get("imu"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(R, "replay", spy)
+    t = task(sweep, 0)
+    row = T.run_point(dataclasses.replace(t, simulate={**t.simulate, "imu": True}))
+    assert row["status"] == "ok", row["reason"]
+    assert len(seen) == row["sims"] == 3 and all(isinstance(s, ImuSpec) for s in seen)
+    seen.clear()
+    T.run_point(task(sweep, 0))  # the file's default: encoders only
+    assert seen and all(s is None for s in seen)
 
 
 def test_an_infeasible_point_is_a_row_with_its_reason(sweep):

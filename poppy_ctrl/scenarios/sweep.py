@@ -31,7 +31,9 @@ Schema 1 (units in the comments; unknown keys are errors; the full description i
     p_gain = 32                        # servo firmware P register, an integer 1 .. 254
     dcm_gain = 0.2                     # closed loop: CoM shift per DCM error [m/m], 0 .. 5
     servo_feedforward = true           # closed loop: compensate the servos' compliance
-    state = "estimated"                # closed loop: "estimated" (IMU + encoders, seeded per point) | "exact"
+    state = "estimated"                # closed loop: "estimated" (the estimator on the simulated sensors, seeded
+                                       # per point) | "exact" (MuJoCo's state)
+    imu = false                        # estimated state: the estimator also reads a pelvis IMU (simulate --imu)
     servo = "m1"                       # servo model: "m1" | "m6" (poppy-ctrl simulate --servo)
     timestep = 0.002                   # [s] physics, 0.001 .. 0.002
     hold = 0.5                         # [s] the last goal held after the walk, 0 .. 60
@@ -363,7 +365,7 @@ def load_sweep(path: str | Path) -> Sweep:
         _fail(path, "samples", f"= {samples} needs a uniform parameter to draw")
 
     s = _table(path, "simulate", data.get("simulate", {}), set(SIMULATE) | {"loop", "servo_feedforward", "state",
-                                                                             "servo"})  # fmt: skip
+                                                                             "servo", "imu"})  # fmt: skip
     simulate = {k: _number(path, f"simulate.{k}", s.get(k, d), lo, hi) for k, (d, lo, hi) in SIMULATE.items()}
     simulate["loop"] = s.get("loop", "closed")
     if simulate["loop"] not in LOOPS:
@@ -372,6 +374,10 @@ def load_sweep(path: str | Path) -> Sweep:
     if not isinstance(ff, bool):
         _fail(path, "simulate.servo_feedforward", f"= {ff!r} must be true or false")
     simulate["servo_feedforward"] = ff
+    imu = s.get("imu", False)
+    if not isinstance(imu, bool):
+        _fail(path, "simulate.imu", f"= {imu!r} must be true or false")
+    simulate["imu"] = imu
     for key, choices in (("state", STATES), ("servo", SERVO_MODELS)):
         simulate[key] = s.get(key, choices[0])
         if simulate[key] not in choices:
@@ -379,6 +385,9 @@ def load_sweep(path: str | Path) -> Sweep:
     if simulate["loop"] == "open" and ("dcm_gain" in s or "servo_feedforward" in s or "state" in s
                                        or "simulate.dcm_gain" in names):  # fmt: skip
         _fail(path, "simulate.loop", '= "open": dcm_gain, servo_feedforward and state apply to the closed loop only')
+    if imu and (simulate["loop"] != "closed" or simulate["state"] != "estimated"):
+        _fail(path, "simulate.imu", '= true applies to loop = "closed" with state = "estimated" only (the open loop '
+              "and the exact state read no sensor)")
     if simulate["p_gain"] != round(simulate["p_gain"]):
         _fail(path, "simulate.p_gain", f"= {simulate['p_gain']!r} must be an integer (the firmware's register)")
     for p in params:

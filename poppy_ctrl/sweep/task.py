@@ -153,11 +153,16 @@ def _run(task: PointTask, row: dict) -> None:
     if settings["loop"] == "closed":
         gains = StabilizerGains(dcm=float(settings["dcm_gain"]), servo_feedforward=bool(settings["servo_feedforward"]))
     hold = float(settings["hold"])
+    imu = None
+    if settings.get("imu", False):
+        from poppy_ctrl.sim.sensors import ImuSpec
+
+        imu = ImuSpec()
     sims, sim_s = 0, 0.0
 
     def simulate(pushes=()):
         nonlocal sims, sim_s
-        loop = {} if gains is None else {"state": settings["state"], "seed": task.seed}
+        loop = {} if gains is None else {"state": settings["state"], "seed": task.seed, "imu": imu}
         r = replay(sm, walk, pushes=pushes, hold=hold, closed_loop=gains, model=model, **loop)
         sims, sim_s = sims + 1, sim_s + r.wall_time
         return r
@@ -191,7 +196,7 @@ def _run(task: PointTask, row: dict) -> None:
                 t1 = time.perf_counter()
                 res = largest_push(sm, walk, d, support=support, closed_loop=gains, model=model,
                                    push_max=float(p["push_max"]), resolution=float(p["resolution"]),
-                                   state=settings["state"])  # fmt: skip
+                                   state=settings["state"], imu=imu)  # fmt: skip
                 sims, sim_s = sims + res.runs, sim_s + (time.perf_counter() - t1)
                 margins[d] = float(res.survived)
             row[f"push_{d}_n"] = margins[d]
