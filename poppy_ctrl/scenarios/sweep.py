@@ -386,8 +386,8 @@ def load_sweep(path: str | Path) -> Sweep:
                                        or "simulate.dcm_gain" in names):  # fmt: skip
         _fail(path, "simulate.loop", '= "open": dcm_gain, servo_feedforward and state apply to the closed loop only')
     if imu and (simulate["loop"] != "closed" or simulate["state"] != "estimated"):
-        _fail(path, "simulate.imu", '= true applies to loop = "closed" with state = "estimated" only (the open loop '
-              "and the exact state read no sensor)")
+        no_sensor = "the open loop and the exact state read no sensor"
+        _fail(path, "simulate.imu", f'= true applies to loop = "closed" with state = "estimated" only ({no_sensor})')
     if simulate["p_gain"] != round(simulate["p_gain"]):
         _fail(path, "simulate.p_gain", f"= {simulate['p_gain']!r} must be an integer (the firmware's register)")
     for p in params:
