@@ -11,7 +11,7 @@ For each shipped walk (tasks/walk_*.toml, generated and checked as ``poppy-ctrl 
 (BAM's m1 and m6, ``poppy_ctrl.sim.servo``):
 
 1. the linearised growth rate of the walk's first (double-support) stance (``poppy_ctrl.sim.stability``) at
-   P 32 and at the recommended gains;
+   P 32, at P 32 / I 4 (poppy-humanoid's stand registers, target B) and at the recommended gains;
 2. the minimum firmware P (every joint, I = D = 0) that keeps the walk up (upward scan, then bisection), open
    loop and closed loop on the estimated state (encoders only);
 3. the verdict at poppy-humanoid's stand settings (P 32, I 4, 70 % torque) and at the recommended gains
@@ -57,6 +57,7 @@ from poppy_ctrl.walking.stabilizer import StabilizerGains
 
 ROOT = Path(__file__).resolve().parents[1]
 STAND = MotorGains(p=32, i=4, torque_limit=0.7)  # poppy-humanoid's stand_position: pid (4, 2, 0), 70 %
+STANCE_GAINS = (("P 32", MotorGains(p=32)), ("P 32 / I 4", STAND))  # the stance table's columns, then recommended
 SMOKE_WALKS = ("walk_in_place_real",)
 SMOKE_BRACKET = (32, 64)
 FAST_WALK = "walk_fast_real"  # the shipped fastest robust walk (the --fastest search's winner)
@@ -121,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, (model, walk) in walks.items():
         rec = with_p_registers(recommended_gains(model), overrides)
         for servo in servos:
-            for label, gains in (("P 32", MotorGains(p=32)), ("recommended", rec)):
+            for label, gains in (*STANCE_GAINS, ("recommended", rec)):
                 st = stance_growth_rate(default_model(model, servo_model=servo, gains=gains), walk)
                 stance.append([name, servo, label, st.growth_rate, int(st.stable)])
             if not args.no_min_p:
@@ -138,14 +139,16 @@ def main(argv: list[str] | None = None) -> int:
                 r, total, sm = timed_replay(walk, model, servo, rec, cl, imu=imu)
                 speed.append([name, servo, loop, float(r.t[-1]), r.wall_time, total])
                 if loop == "closed":
-                    h = heat(r, {j: sm.servos[j].stall_torque for j in sm.joint_names})
-                    heats += [[name, servo, j, v] for j, v in h.items()]
+                    stall = {j: sm.servos[j].stall_torque for j in sm.joint_names}
+                    h, old = heat(r, stall), heat(r, stall, quantity="tick_duty", window="run")
+                    heats += [[name, servo, j, v, old[j], int(r.fall_time is None)] for j, v in h.items()]
             print(f"done {name} {servo}", flush=True)
     write_csv(out / "stance.csv", ("walk", "servo", "gains", "growth_rate_per_s", "stable"), stance)
     write_csv(out / "min_p.csv", ("walk", "servo", "loop", "min_p", "runs"), min_p)
     write_csv(out / "verdicts.csv", ("walk", "servo", "gains", "up", "fall_time_s", "fall_cause",
                                      *[f"push_{d}" for d in DIRECTIONS], "passed"), verdicts)  # fmt: skip
-    write_csv(out / "heat.csv", ("walk", "servo", "joint", "rms_tau_over_stall"), heats)
+    write_csv(out / "heat.csv", ("walk", "servo", "joint", "rms_winding_over_stall", "rms_tick_duty_over_stall",
+                                 "stayed_up"), heats)  # fmt: skip
     write_csv(out / "speed.csv", ("walk", "servo", "loop", "simulated_s", "loop_wall_s", "total_wall_s"), speed)
     text = report(names, servos, stance, min_p, verdicts, heats, speed, argv, (lo, hi), args.imu, overrides)
     with atomic_write(out / "closed_loop_benchmark.md") as f:
@@ -206,6 +209,33 @@ def _yes(v) -> str:
     return "" if v == "" else ("yes" if v else "no")
 
 
+def heat_table(heats, servos) -> list[str]:
+    """The heat table's lines: per joint, the worst walk's RMS winding current / stall current (closed loop,
+    unpushed, over the walk, every physics step), also over the walks that stay up, and the figure as it was
+    computed before (duty torque sampled once per tick, the hold included)."""
+    lines = ["", "## Heat at the recommended gains: RMS winding current / stall current, worst walk (Robotis: "
+             "sustained load <= 1/5 of stall)", "",
+             "Closed loop, unpushed, over the walk (the hold after it left out), every physics step: kt I = the "
+             "duty torque minus the back-EMF (`poppy_ctrl.sim.benchmark.heat`). Before: the duty torque sampled "
+             "once per tick, the hold included.", ""]  # fmt: skip
+    lines += ["| joint | " + " | ".join(f"{s} | {s} walks up | {s} before" for s in servos) + " |"]
+    lines += ["|---|" + "---|---|---|" * len(servos)]
+    for j in sorted({r[2] for r in heats}):
+        cells = []
+        for s in servos:
+            rows = [r for r in heats if r[1] == s and r[2] == j]
+            up = [r[3] for r in rows if r[5]]
+            cells += [f"{max(r[3] for r in rows):.2f}", f"{max(up):.2f}" if up else "-",
+                      f"{max(r[4] for r in rows):.2f}"]  # fmt: skip
+        lines.append(f"| {j} | " + " | ".join(cells) + " |")
+    for s in servos:
+        knees = [r for r in heats if r[1] == s and "knee" in r[2]]
+        if knees:
+            w = max(knees, key=lambda r: r[3])
+            lines.append(f"\n{s}: worst knee {w[3]:.2f} ({w[0]}, {w[2]}).")
+    return lines
+
+
 def report(names, servos, stance, min_p, verdicts, heats, speed, argv, bracket, imu: bool = False,
            overrides=None) -> str:  # fmt: skip
     cmd = "experiments/closed_loop_benchmark.py " + " ".join(argv or sys.argv[1:])
@@ -216,10 +246,15 @@ def report(names, servos, stance, min_p, verdicts, heats, speed, argv, bracket, 
         lines += ["Recommended gains with these P registers replaced: "
                   + ", ".join(f"{k} P {v}" for k, v in overrides.items()) + ".", ""]  # fmt: skip
     lines += ["## Stance stability: linearised growth rate of the first stance [1/s] (> 0: a mode grows)", ""]
-    lines += ["| walk | " + " | ".join(f"{s} P 32 | {s} recommended" for s in servos) + " |"]
-    lines += ["|---|" + "---|---|" * len(servos)]
+    labels = [g for g, _ in STANCE_GAINS] + ["recommended"]
+    lines += ["The P 32 / I 4 column is poppy-humanoid's stand settings (the 70 % torque limit is not in a "
+              "linearisation; the I register's integral is).", ""]  # fmt: skip
+    lines += ["| walk | " + " | ".join(f"{s} {g}" for s in servos for g in labels) + " |"]
+    lines += ["|---|" + "---|" * len(labels) * len(servos)]
     for n in names:
-        cells = [f"{r[3]:+.2f}" for s in servos for r in stance if r[0] == n and r[1] == s]
+        cells = [
+            f"{r[3]:+.2f}" for s in servos for g in labels for r in stance if r[0] == n and r[1] == s and r[2] == g
+        ]
         lines.append(f"| {n} | " + " | ".join(cells) + " |")
     if min_p:
         lines += ["", f"## Minimum P register that keeps the walk up (upward scan, then bisection, in [{bracket[0]}, "
@@ -243,12 +278,7 @@ def report(names, servos, stance, min_p, verdicts, heats, speed, argv, bracket, 
             rows = [r for r in verdicts if r[1] == s and r[2] == g]
             lines.append(f"\n{s}, {g}: {sum(r[3] for r in rows)} of {len(rows)} walks stay up, "
                          f"{sum(r[10] for r in rows)} of {len(rows)} also take every push.")  # fmt: skip
-    lines += ["", "## Heat at the recommended gains: RMS torque / stall, worst walk (Robotis: <= 0.2 sustained)", ""]
-    joints = sorted({r[2] for r in heats})
-    lines += ["| joint | " + " | ".join(servos) + " |", "|---|" + "---|" * len(servos)]
-    for j in joints:
-        cells = [f"{max(r[3] for r in heats if r[1] == s and r[2] == j):.2f}" for s in servos]
-        lines.append(f"| {j} | " + " | ".join(cells) + " |")
+    lines += heat_table(heats, servos)
     lines += ["", "## Real-time factor at the recommended gains (simulated s / wall s, median over walks)", ""]
     lines += ["| servo | loop | RTF loop | RTF with set-up |", "|---|---|---|---|"]
     for s in servos:

@@ -31,7 +31,7 @@ def test_closed_loop_benchmark_smoke(tmp_path):
     bench = _bench()
     assert bench.main(["--out", str(tmp_path), "--smoke"]) == 0
     stance = _rows(tmp_path / "stance.csv")
-    assert {r["gains"] for r in stance} == {"P 32", "recommended"}
+    assert {r["gains"] for r in stance} == {"P 32", "P 32 / I 4", "recommended"}
     minp = {r["loop"]: r for r in _rows(tmp_path / "min_p.csv")}
     assert set(minp) == {"open", "closed"} and minp["closed"]["min_p"] != "", minp
     lo, hi = bench.SMOKE_BRACKET
@@ -40,7 +40,8 @@ def test_closed_loop_benchmark_smoke(tmp_path):
     assert set(verdicts) == {"P 32 / I 4 / 70 %", "recommended"}
     assert verdicts["recommended"]["up"] == "1", verdicts  # walk_in_place_real stays up at the recommended gains
     heat = _rows(tmp_path / "heat.csv")
-    assert heat and all(0 < float(r["rms_tau_over_stall"]) < 1 for r in heat)
+    assert heat and all(0 < float(r["rms_winding_over_stall"]) < 1 for r in heat)
+    assert all(0 < float(r["rms_tick_duty_over_stall"]) < 1 for r in heat)
     for r in _rows(tmp_path / "speed.csv"):
         assert float(r["loop_wall_s"]) > 0 and float(r["total_wall_s"]) >= float(r["loop_wall_s"])
     text = (tmp_path / "closed_loop_benchmark.md").read_text()

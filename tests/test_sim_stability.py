@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import mujoco
+import numpy as np
 import pytest
 
 from poppy_ctrl.robot_io.interface import MotorGains
+from poppy_ctrl.sim.bench import pendulum
 from poppy_ctrl.sim.model import default_model
 from poppy_ctrl.sim.scenarios import synthesize
-from poppy_ctrl.sim.stability import GROWTH_TOL, stance_growth_rate
+from poppy_ctrl.sim.servo import register_gains, servos
+from poppy_ctrl.sim.stability import GROWTH_TOL, stance_growth_rate, with_integral
 
 UNSTABLE_MIN = 0.5  # [1/s] the paper stand's mode at P 32 under m1 grows at least this fast (measured 1.07)
 RATIO = 0.78  # knee : ankle of the mode (the 1 : 0.79)
@@ -32,3 +36,38 @@ def test_p32_stance_has_the_unstable_ankle_knee_mode():
 def test_stiffer_servos_make_the_stance_stable(p, servo):
     st = _stability(p, servo)
     assert st.growth_rate <= GROWTH_TOL and st.stable, st
+
+
+INTEGRAL_RATE_TOL = 0.02  # [1/s] discrete one-step map (1 ms) against the continuous characteristic roots
+INTEGRAL_RATE_REL_TOL = 0.03  # relative, the same (the implicit 1 ms step damps the fast roots ~2 %)
+
+
+@pytest.mark.parametrize("i_register", [4, 64])
+def test_the_firmware_integral_state_gives_the_pid_loops_characteristic_roots(i_register):
+    # One MX-28 swinging a horizontal arm (gravity's torque has no slope there): J s^3 + c s^2 + kp s + ki = 0.
+    servo = servos("m1")[0]
+    mass, length, dt = 0.5, 0.15, 0.001
+    m = pendulum(servo, mass, length, dt)
+    gains = MotorGains(p=32, i=i_register)
+    kp, ki, _ = register_gains(servo, gains.p, gains.i, gains.d)
+    m.dof_damping[0], m.dof_armature[0] = servo.damping, servo.armature
+    m.actuator_gaintype[0] = mujoco.mjtGain.mjGAIN_FIXED
+    m.actuator_biastype[0] = mujoco.mjtBias.mjBIAS_AFFINE
+    m.actuator_gainprm[0, 0], m.actuator_biasprm[0, :3] = kp, [0.0, -kp, 0.0]
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    A, B = np.zeros((2, 2)), np.zeros((2, 1))
+    mujoco.mjd_transitionFD(m, d, 1e-6, True, A, B, None, None)
+    aug = with_integral(A, B, [0], np.array([kp]), np.array([ki]), dt)
+    rate = float(np.max(np.log(np.abs(np.linalg.eigvals(aug)))) / dt)
+    inertia = mass * length**2 + servo.armature
+    expected = float(np.max(np.roots([inertia, servo.damping, kp, ki]).real))
+    assert rate == pytest.approx(expected, rel=INTEGRAL_RATE_REL_TOL, abs=INTEGRAL_RATE_TOL)
+    assert with_integral(A, B, [0], np.array([kp]), np.array([0.0]), dt) is A, "no I register: no integral state"
+
+
+def test_the_stand_settings_i_register_is_in_the_stance_growth_rate():
+    sm = default_model("paper", gains=MotorGains(p=32, i=4, torque_limit=0.7))
+    with_i = stance_growth_rate(sm, synthesize(sm, "stand", 1.0)).growth_rate
+    assert with_i != pytest.approx(_stability(32).growth_rate, abs=INTEGRAL_RATE_TOL), "the I register is ignored"
+    assert with_i > GROWTH_TOL, "still unstable at the stand settings under m1"

@@ -5,8 +5,9 @@
   it and the scan's previous P (staying up is not monotone in P over the whole range: the closed loop on
   the estimated state loses walks again at high P, so a bisection over [8, 254] would answer the wrong
   question).
-- :func:`heat`: RMS torque / stall torque per joint over a run (before any fall); Robotis advise <= 1/5
-  sustained; the issue's target is a worst knee <= 0.30.
+- :func:`heat`: RMS winding torque ``kt I`` / stall torque per joint over the walk (before any fall), every
+  physics step: the RMS current over the stall current. Robotis advise a sustained load <= 1/5 of stall; the
+  issue's target is a worst knee <= 0.30.
 - :func:`timed_replay`: a replay with its wall time including the closed loop's set-up (servo
   compensation, CoM-shift maps, estimator), for the real-time factors.
 - :func:`with_p_registers`: per-joint gains with the P register of some joint kinds replaced (e.g. stiffer
@@ -84,13 +85,33 @@ def min_p_gain(
     return MinP(None, hi, runs)
 
 
-def heat(r: SimResult, stall: dict[str, float]) -> dict[str, float]:
-    """Joint -> RMS torque / stall torque over the ticks before the fall (all ticks if it stayed up)."""
-    if r.torque is None:
-        raise InvalidInput("the run has no torque record")
-    n = len(r.t) if r.fall_time is None else max(1, int(np.searchsorted(r.t, r.fall_time)))
-    tau = r.torque[:n]
-    return {j: float(math.sqrt(np.mean(tau[:, i] ** 2)) / stall[j]) for i, j in enumerate(r.joint_names)}
+HEAT_QUANTITIES = ("winding", "tick_duty")
+HEAT_WINDOWS = ("walk", "run")
+
+
+def heat(r: SimResult, stall: dict[str, float], quantity: str = "winding", window: str = "walk") -> dict[str, float]:
+    """Joint -> RMS torque / stall torque over the run's ticks before any fall.
+
+    ``quantity`` "winding" (default): the winding torque ``kt I`` of every physics step
+    (``SimResult.winding_torque_sq``), so the figure is the RMS current over the stall current, the thermal
+    load (copper loss ``R I^2``); "tick_duty": the duty torque (the firmware's output, back-EMF included) sampled
+    once per 20 ms tick, at the tick's last physics step, what this figure was before (it counts the back-EMF
+    of a fast swing as load and misses the torque peak after each goal update). ``window`` "walk" (default):
+    the walk's ticks only; "run": the hold after the walk too."""
+    if quantity not in HEAT_QUANTITIES:
+        raise InvalidInput(f'heat quantity "{quantity}" is not one of {list(HEAT_QUANTITIES)}')
+    if window not in HEAT_WINDOWS:
+        raise InvalidInput(f'heat window "{window}" is not one of {list(HEAT_WINDOWS)}')
+    sq = r.winding_torque_sq if quantity == "winding" else r.torque
+    if sq is None:
+        raise InvalidInput(f"the run has no {quantity} torque record")
+    end = float(r.walk.t[-1] - r.walk.t[0]) if window == "walk" else math.inf
+    if r.fall_time is not None:
+        end = min(end, r.fall_time)
+    # tick k's physics covers [t_k, t_k+1); the last tick has none
+    n = max(1, min(len(r.t) - 1, int(np.searchsorted(r.t, end - 1e-9, side="right"))))
+    ms = sq[:n] if quantity == "winding" else sq[:n] ** 2
+    return {j: float(math.sqrt(np.mean(ms[:, i])) / stall[j]) for i, j in enumerate(r.joint_names)}
 
 
 def timed_replay(walk: PlannedWalk, model: str, servo: str, gains, closed_loop, state: str = "estimated", imu=None):

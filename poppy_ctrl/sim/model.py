@@ -91,6 +91,11 @@ class SimModel:
         g = self.gains[joint]
         return register_gains(self.servos[joint], g.p, g.i, g.d, self.voltage)[0]
 
+    def ki(self, joint: str) -> float:
+        """The I register's integral gain [N m/(rad s)] of ``joint``."""
+        g = self.gains[joint]
+        return register_gains(self.servos[joint], g.p, g.i, g.d, self.voltage)[1]
+
     def kd(self, joint: str) -> float:
         """The D register's damping [N m s/rad] of ``joint``."""
         g = self.gains[joint]

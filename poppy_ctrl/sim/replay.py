@@ -104,6 +104,9 @@ class SimResult:
     fall_saturated: list[str] = field(default_factory=list)  # joints saturated within 0.5 s before the fall
     saturated: np.ndarray | None = None  # (M, n) bool: the joint's torque reached its limit during the tick
     torque: np.ndarray | None = None  # (M, n) [N m] the servos' torque at each tick
+    # (M, n) [N^2 m^2] per tick, the mean over its physics steps of the squared winding torque kt I (the duty
+    # torque minus the back-EMF, Servo.winding_torque): what heats the motor (R I^2); 0 on the last tick
+    winding_torque_sq: np.ndarray | None = None
     servo_model: str = "m1"
     motor_gains: dict = field(default_factory=dict)  # joint -> MotorGains
 
@@ -251,6 +254,14 @@ def replay(
     q = np.zeros((n_ticks, nj))
     goal = np.zeros((n_ticks, nj))
     torque = np.zeros((n_ticks, nj))
+    winding_sq = np.zeros((n_ticks, nj))
+    step_force = np.zeros((substeps, nj))  # one tick's physics steps: duty torque and joint speed
+    step_speed = np.zeros((substeps, nj))
+    back_emf = np.array([sm.servos[j].back_emf for j in sm.joint_names])
+    joint_dofs = np.array([sm.dof_index(j) for j in sm.joint_names])
+    if np.array_equal(joint_dofs, np.arange(joint_dofs[0], joint_dofs[0] + nj)):
+        joint_dofs = slice(int(joint_dofs[0]), int(joint_dofs[0]) + nj)  # a view of d.qvel, no copy per step
+    qvel_view = d.qvel[joint_dofs] if isinstance(joint_dofs, slice) else None  # MjData's buffers never move
     com = np.zeros((n_ticks, 3))
     cop = np.full((n_ticks, 2), np.nan)
     soles = np.zeros((n_ticks, 2, 3))
@@ -330,6 +341,10 @@ def replay(
             mujoco.mj_step(m, d)
             sat_steps += fw.saturated(sat)
             sat_tick[k] |= sat
+            step_force[step] = d.actuator_force
+            step_speed[step] = d.qvel[joint_dofs] if qvel_view is None else qvel_view
+        # the winding torque kt I = duty torque - back-EMF (Servo.winding_torque), mean square over the tick
+        winding_sq[k] = np.mean((step_force - back_emf * step_speed) ** 2, axis=0)
         if pushed:
             xfrc[:] = 0.0
     goal[-1] = goal[-2] if n_ticks > 1 else plan_q[-1]
@@ -370,6 +385,7 @@ def replay(
         fall_saturated=fall_saturated,
         saturated=sat_tick,
         torque=torque,
+        winding_torque_sq=winding_sq,
         servo_model=sm.servo_model,
         motor_gains=dict(sm.gains),
     )

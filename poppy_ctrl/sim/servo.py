@@ -92,9 +92,20 @@ class Servo:
         return p_gain * ERROR_GAIN * voltage * self.kt / self.resistance
 
     @property
+    def back_emf(self) -> float:
+        """Back-EMF damping at the joint [N m s/rad]: ``kt^2 / R``."""
+        return self.kt**2 / self.resistance
+
+    @property
     def damping(self) -> float:
         """Joint damping [N m s/rad]: back-EMF ``kt^2 / R`` plus viscous friction."""
-        return self.kt**2 / self.resistance + self.friction.viscous
+        return self.back_emf + self.friction.viscous
+
+    def winding_torque(self, duty_torque, speed):
+        """``kt I`` [N m] at the joint, the torque of the winding current I: the duty term ``kt / R V duty``
+        (the firmware's output, what the actuator applies) minus the back-EMF ``kt^2 / R omega`` at joint
+        speed ``speed`` [rad/s]. Copper loss is ``R I^2``; at stall (duty 1, omega 0) it is the stall torque."""
+        return duty_torque - self.back_emf * speed
 
 
 def register_gains(servo: Servo, p: int, i: int, d: int, voltage: float = SUPPLY_VOLTAGE) -> tuple[float, float, float]:

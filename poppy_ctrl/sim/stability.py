@@ -1,11 +1,14 @@
 """The linearised stability of a stance: does the robot, holding one pose on its servos, drift away from it?
 
 About the walk's first pose (both soles on the floor), held by the servos of a :class:`SimModel` (their
-firmware P and D registers and servo model), with gravity pre-compensated (each goal = the pose plus the
-torque the pose needs divided by kp, so the pose is an equilibrium) and the Coulomb friction, the backlash
-and the encoder steps left out (they are not smooth): MuJoCo's finite-difference transition matrix
-(``mjd_transitionFD``) of one physics step, its eigenvalues ``lambda``, and the growth rate
+firmware P, I and D registers and servo model), with gravity pre-compensated (each goal = the pose plus the
+torque the pose needs divided by kp, so the pose is an equilibrium) and the Coulomb friction, the backlash,
+the encoder steps and the torque limit left out (they are not smooth): MuJoCo's finite-difference transition
+matrix (``mjd_transitionFD``) of one physics step, its eigenvalues ``lambda``, and the growth rate
 ``max log|lambda| / dt`` [1/s]. > 0: a mode grows (the stance falls without feedback); <= 0: stable.
+With an I register the firmware's integral of the position error is part of the state (one per joint, the
+firmware's update order: the integral first, then the torque ``ki * integral``). The goals are held: the
+closed loop's 20 ms feedback (the stabiliser) is not in this linearisation.
 The dominant mode's joint shape (largest component 1) says which joints move together.
 
 The stance is the pose after ``SETTLE`` s on the soles (the contacts carry the weight then).
@@ -38,6 +41,20 @@ class StanceStability:
     pelvis_roll: float
 
 
+def with_integral(A: np.ndarray, B: np.ndarray, dofs, kp, ki, dt: float) -> np.ndarray:
+    """The one-step transition ``A`` (nx, nx) of the P-D servos extended by the firmware's integral states z
+    (one per actuator, ``ki`` [N m/(rad s)] > 0 anywhere; else ``A`` unchanged): ``z' = z - dt q_j``, then the
+    torque ``ki z'`` enters as the ctrl offset ``ki z' / kp`` through ``B`` (nx, nu) = d x' / d ctrl (a goal
+    fixed, so the error's change is minus the joint's, ``q_j`` the joints' position tangents ``dofs``)."""
+    if not np.any(ki > 0):
+        return A
+    nx, nu = B.shape
+    C = np.zeros((nu, nx))
+    C[np.arange(nu), np.asarray(dofs)] = 1.0
+    BK = B * (ki / kp)[None, :]
+    return np.block([[A - dt * BK @ C, BK], [-dt * C, np.eye(nu)]])
+
+
 def stance_growth_rate(sm: SimModel, walk: PlannedWalk, settle: float = SETTLE) -> StanceStability:
     """The linearised growth rate of ``walk``'s first pose on ``sm``'s servos (see the module docstring)."""
     spec_model = sm.spec.compile()  # a fresh copy: the linearisation changes actuators and friction
@@ -61,6 +78,7 @@ def stance_growth_rate(sm: SimModel, walk: PlannedWalk, settle: float = SETTLE) 
     # Smooth servo: force = kp (ctrl - q) - kd q_dot, unlimited; no Coulomb friction, no noslip.
     kp = np.array([sm.kp(j) for j in sm.joint_names])
     kd = np.array([sm.kd(j) for j in sm.joint_names])
+    ki = np.array([sm.ki(j) for j in sm.joint_names])
     m.actuator_gaintype[:] = mujoco.mjtGain.mjGAIN_FIXED
     m.actuator_biastype[:] = mujoco.mjtBias.mjBIAS_AFFINE
     m.actuator_gainprm[:, 0] = kp
@@ -75,8 +93,11 @@ def stance_growth_rate(sm: SimModel, walk: PlannedWalk, settle: float = SETTLE) 
     d.ctrl[:] = d.qpos[qadr] + tau / kp
     mujoco.mj_forward(m, d)
     nv = m.nv
-    A = np.zeros((2 * nv + m.na, 2 * nv + m.na))
-    mujoco.mjd_transitionFD(m, d, FD_EPS, True, A, None, None, None)
+    nx = 2 * nv + m.na
+    A = np.zeros((nx, nx))
+    B = np.zeros((nx, m.nu))
+    mujoco.mjd_transitionFD(m, d, FD_EPS, True, A, B, None, None)
+    A = with_integral(A, B, dofs, kp, ki, m.opt.timestep)
     lam, vec = np.linalg.eig(A)
     rates = np.log(np.maximum(np.abs(lam), 1e-300)) / m.opt.timestep
     i = int(np.argmax(rates))
