@@ -472,7 +472,14 @@ def servo_feedforward(sm: SimModel, walk: PlannedWalk, model: str = "paper") -> 
     """Per walk row (N, n) [rad], ``sm.joint_names`` order: the goal offset ``(tau + d q_dot) / kp`` that makes
     each P-only servo produce the plan's joint torque ``tau`` (inverse dynamics with the contact forces, from the
     walk checker on the walk's samples) at the plan's velocity ``q_dot`` (d: the servo's damping, kp: its
-    position gain at its firmware P register, plus its D register's damping)."""
+    position gain at its firmware P register, plus its D register's damping).
+
+    With an I register (ki > 0) the firmware's integral z of the position error carries part of that torque,
+    ``kp e + ki z``: the offset is ``(u - ki z) / kp`` with ``u = tau + d q_dot`` and ``z' = e`` (the joint
+    following the plan, the error is the offset), so the static part hands over to the integral with time
+    constant ``kp / ki`` (about 2 s at P 32 / I 4) instead of being added on top of it (which, held, drove the
+    joints ``tau / kp`` past the plan: the P 32 / I 4 stance fell forward at 3 s in closed loop). z starts
+    empty at the walk's first row."""
     robot = walk_robot(model)
     names = list(robot.model.names[2:])
     q = np.hstack([walk.base, walk.q[:, [walk.joint_names.index(j) for j in names]]])
@@ -483,4 +490,24 @@ def servo_feedforward(sm: SimModel, walk: PlannedWalk, model: str = "paper") -> 
     qd = np.gradient(walk.q[:, [walk.joint_names.index(j) for j in sm.joint_names]], walk.t, axis=0)
     kp = np.array([sm.kp(j) for j in sm.joint_names])
     damping = np.array([sm.servos[j].damping + sm.kd(j) for j in sm.joint_names])
-    return (tau[:, cols] + damping * qd) / kp
+    u = tau[:, cols] + damping * qd
+    ki = np.array([sm.ki(j) for j in sm.joint_names])
+    if not np.any(ki > 0):
+        return u / kp
+    return integral_handover(u, walk.t, kp, ki)
+
+
+def integral_handover(u: np.ndarray, t: np.ndarray, kp: np.ndarray, ki: np.ndarray) -> np.ndarray:
+    """Goal offsets (N, n) [rad] that make PI servos (gains ``kp`` [N m/rad], ``ki`` [N m/(rad s)], (n,)) give
+    the torques ``u`` (N, n) [N m] at times ``t`` (N,) [s]: ``e = (u - ki z) / kp``, ``z' = e``, z(t0) = 0,
+    each row's u held to the next (exact for the held u: z relaxes to ``u / ki`` with time constant kp / ki)."""
+    e = np.zeros_like(u)
+    z = np.zeros(u.shape[1])
+    on = ki > 0
+    rate = np.where(on, ki / kp, 0.0)
+    for r in range(len(t)):
+        e[r] = (u[r] - ki * z) / kp
+        if r + 1 < len(t):
+            decay = np.exp(-rate * (t[r + 1] - t[r]))
+            z = np.where(on, u[r] / np.where(on, ki, 1.0) + (z - u[r] / np.where(on, ki, 1.0)) * decay, 0.0)
+    return e
