@@ -18,12 +18,15 @@ from poppy_ctrl.sim.servo import BACKLASH, ENCODER_RESOLUTION, register_gains, s
 # Position error goal - q [deg] at t = 0, 0.02, 0.05, 0.1, 0.2, 0.5 s after a 10 deg upward goal step, the arm
 # (0.5 kg at 0.15 m, 0.74 N m) held horizontal on P 32 first; 1 ms physics. Pinned from this model on
 # 2026-12-19: a change to a servo model or to the firmware law moves one of them by more than the tolerance.
+# m6 re-pinned 2026-12-20: its friction budget's motor torque is now the winding torque kt I (the back-EMF
+# taken out, as BAM's actuator torque has it); before: (-12.068, -11.757, -10.739, -8.515, -4.603, -3.408) and
+# (-11.16, -10.175, -6.929, -2.686, -1.751, -1.354).
 STEP_TIMES = (0.0, 0.02, 0.05, 0.1, 0.2, 0.5)  # [s]
 PINNED = {
     ("m1", "MX-28AT"): (-13.551, -12.49, -8.559, -2.905, -2.97, -3.539),
     ("m1", "MX-64AT"): (-11.89, -10.144, -4.859, -0.027, -1.892, -1.935),
-    ("m6", "MX-28AT"): (-12.068, -11.757, -10.739, -8.515, -4.603, -3.408),
-    ("m6", "MX-64AT"): (-11.16, -10.175, -6.929, -2.686, -1.751, -1.354),
+    ("m6", "MX-28AT"): (-12.017, -11.665, -10.286, -6.691, -2.824, -2.519),
+    ("m6", "MX-64AT"): (-11.148, -10.036, -5.849, -0.75, -0.744, -1.019),
 }
 STEP_TOL = 0.05  # [deg] pinned response tolerance
 MODEL_DIFF_MIN = 0.5  # [deg] m1 and m6 differ by at least this somewhere (so the pin tells them apart)
@@ -129,7 +132,10 @@ def test_m6_friction_loss_is_bams_budget():
         dof = sm.dof_index(j)
         own = [d.efc_force[r] for r in range(d.nefc) if d.efc_type[r] == 1 and d.efc_id[r] == dof]
         ext = d.qfrc_constraint[dof] - d.qfrc_bias[dof] - sum(own)
-        want = _bam_friction(sm.servos[j].friction, d.qfrc_actuator[dof], ext, d.qvel[dof])
+        # BAM's motor torque is kt I = kt / R V - kt^2 / R omega (MXActuator.compute_torque): here the duty
+        # torque (the actuator force) minus the back-EMF, which the model has as joint damping
+        motor = d.qfrc_actuator[dof] - sm.servos[j].back_emf * d.qvel[dof]
+        want = _bam_friction(sm.servos[j].friction, motor, ext, d.qvel[dof])
         assert m.dof_frictionloss[dof] == pytest.approx(max(want, 1e-9), rel=1e-9, abs=1e-12), j
     assert isinstance(fw, Firmware)
 

@@ -95,9 +95,9 @@ def heat(r: SimResult, stall: dict[str, float], quantity: str = "winding", windo
     ``quantity`` "winding" (default): the winding torque ``kt I`` of every physics step
     (``SimResult.winding_torque_sq``), so the figure is the RMS current over the stall current, the thermal
     load (copper loss ``R I^2``); "tick_duty": the duty torque (the firmware's output, back-EMF included) sampled
-    once per 20 ms tick, at the tick's last physics step, what this figure was before (it counts the back-EMF
-    of a fast swing as load and misses the torque peak after each goal update). ``window`` "walk" (default):
-    the walk's ticks only; "run": the hold after the walk too."""
+    once per 20 ms tick, at the last physics step before each goal update, what this figure was before (it
+    counts the back-EMF of a fast swing as load and misses the torque peak after each goal update).
+    ``window`` "walk" (default): the walk's ticks only; "run": the hold after the walk too."""
     if quantity not in HEAT_QUANTITIES:
         raise InvalidInput(f'heat quantity "{quantity}" is not one of {list(HEAT_QUANTITIES)}')
     if window not in HEAT_WINDOWS:

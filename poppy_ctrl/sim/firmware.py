@@ -117,6 +117,7 @@ class Firmware:
             ]
             self._loss = [0.0] * n
             self._efc_rows = None
+            self._back_emf = np.array([s.back_emf for s in servos])
         self.goal = np.zeros(n)
         self.integral = np.zeros(n)
         self._e = np.zeros(n)
@@ -196,9 +197,15 @@ class Firmware:
     def _update_friction(self) -> None:
         """BAM's friction budget (m6: Stribeck, load-dependent, directional, quadratic) from the last step's
         motor torque, the external torque on each joint (bias and constraint forces, the joint's own friction
-        loss taken out) and the joint speed. Scalar Python: for ~10 joints it is faster than numpy calls."""
+        loss taken out) and the joint speed. Scalar Python: for ~10 joints it is faster than numpy calls.
+
+        The motor torque is the winding torque ``kt I``: the actuator's duty torque minus the back-EMF, which
+        here is the joint's damping, not part of the actuator force (BAM's actuator applies ``kt I`` itself and
+        feeds that to its friction budget; with the duty torque, a joint moving with its motor saw the back-EMF
+        as gearbox load: a swinging m6 knee at 2 rad/s carried ~0.4 of stall of friction)."""
         d, v = self.d, self._v
-        motor = d.qfrc_actuator[v].tolist()
+        qd = d.qvel[v]
+        motor = (d.qfrc_actuator[v] - self._back_emf * qd).tolist()
         external = (d.qfrc_constraint[v] - d.qfrc_bias[v]).tolist()
         if d.nefc:
             if not self._efc_checked:
@@ -211,7 +218,7 @@ class Firmware:
             else:
                 own = d.efc_force[self._efc_rows].tolist()
             external = [a - b for a, b in zip(external, own, strict=True)]
-        dq = d.qvel[v].tolist()
+        dq = qd.tolist()
         loss = self._loss
         exp = math.exp
         for i, (base, fs, le, lm, les, lms, qm, qe, inv_dth, alpha) in enumerate(self._fp):
