@@ -16,6 +16,9 @@ from poppy_ctrl.qp.backends import ProxSuiteBackend
 BACKENDS = available_backends()
 
 
+PROXSUITE_REPEAT_TOL = 1e-12  # [x units] ProxSuite's answers to one problem in two workspaces agree to this
+
+
 def random_problem(rng, n=5, m_in=0, m_eq=0, box=0.2) -> QPProblem:
     M = rng.normal(size=(n, n))
     P = M @ M.T + 1e-2 * np.eye(n)
@@ -190,13 +193,43 @@ def test_daqp_box_only_path_agrees_with_the_general_layout():
         (np.zeros(5), 7, "unknown exitflag 7"),
     ],
 )
-def test_daqp_box_only_path_refuses_bad_vendor_outputs(monkeypatch, x, flag, match):
+@pytest.mark.parametrize("method", ["solve", "solve_x"])
+def test_daqp_box_only_path_refuses_bad_vendor_outputs(monkeypatch, x, flag, match, method):
     from poppy_ctrl.qp.backends import DaqpBackend
 
     backend = DaqpBackend()
     monkeypatch.setattr(backend._daqp, "solve", lambda *a, **k: (x, 0.0, flag, {"iterations": 1}))
     with pytest.raises(SolverFailed, match=match):
-        backend.solve(random_problem(np.random.default_rng(42)))
+        getattr(backend, method)(random_problem(np.random.default_rng(42)))
+
+
+@pytest.mark.parametrize("method", ["solve", "solve_x"])
+def test_daqp_vendor_exception_is_solver_failed(monkeypatch, method):
+    from poppy_ctrl.qp.backends import DaqpBackend
+
+    def boom(*a, **k):
+        raise ValueError("Buffer has wrong number of dimensions")
+
+    backend = DaqpBackend()
+    monkeypatch.setattr(backend._daqp, "solve", boom)
+    with pytest.raises(SolverFailed, match="daqp_direct failed: Buffer has wrong number of dimensions"):
+        getattr(backend, method)(random_problem(np.random.default_rng(44)))
+
+
+@pytest.mark.parametrize("name", ["daqp_direct", "proxsuite", "quadprog"])
+@pytest.mark.parametrize("m_in", [0, 2])
+def test_solve_x_is_the_solutions_x(name, m_in):
+    """The hot loops' solve_x gives solve(...).x (box-only and with inequality rows): bit for bit from DAQP and
+    quadprog; ProxSuite's last bits vary with its inputs' memory alignment (seen between two identical runs)."""
+    rng = np.random.default_rng(45)
+    a, b = make_backend(name), make_backend(name)
+    for _ in range(20):
+        p = random_problem(rng, m_in=m_in)
+        x, ref = a.solve_x(p), b.solve(p).x
+        if name == "proxsuite":
+            assert np.allclose(x, ref, rtol=0.0, atol=PROXSUITE_REPEAT_TOL)
+        else:
+            assert np.array_equal(x, ref)
 
 
 def test_daqp_box_only_path_without_an_iteration_count():

@@ -86,3 +86,39 @@ def test_builder_box_equals_limit_box(leg, dt):
             lb, ub = limit_box(st, b.limits, dt)
             assert np.array_equal(p.lb, lb) and np.array_equal(p.ub, ub), (limits, dt)
             assert np.array_equal(p.P, np.eye(leg.n) + 1e-3 * np.eye(leg.n))
+
+
+def test_builder_decides_the_box_per_state_and_period(leg):
+    """fill decides once per state and period whether the position limits alone act: alternating two states and
+    two periods on one builder still gives limit_box's numbers each time, and redamp keeps fill's g and box."""
+    other = RobotModel.default("legs").chain("pelvis", "r_ankle")
+    states = [ChainState(leg), ChainState(other)]
+    b = IKProblemBuilder(leg.n)
+    rng = np.random.default_rng(56)
+    for k in range(12):
+        st, dt = states[k % 2], (None, 0.01)[(k // 2) % 2]
+        st.update(st.chain.random_q(rng))
+        H, g = np.eye(leg.n) * (k + 1), rng.normal(size=leg.n)
+        p = b.fill(st, H, g, 1e-3, dt)
+        lb, ub = limit_box(st, b.limits, dt)
+        assert np.array_equal(p.lb, lb) and np.array_equal(p.ub, ub), (k, dt)
+        r = b.redamp(H, 0.5)
+        assert r is p and np.array_equal(r.P, H + 0.5 * np.eye(leg.n)) and np.array_equal(r.q, g)
+        assert np.array_equal(r.lb, lb) and np.array_equal(r.ub, ub)
+
+
+def test_posture_jacobian_follows_the_state(leg):
+    from poppy_ctrl.exceptions import InvalidInput
+    from poppy_ctrl.ik.tasks import FloatingState
+
+    task = PostureTask(np.zeros(leg.n))
+    chain_state = ChainState(leg)
+    floating = FloatingState(RobotModel.default("legs", floating=True))
+    for _ in range(2):  # alternating: each state gets its own Jacobian
+        _, J = task.compute(chain_state)
+        assert np.array_equal(J, np.eye(leg.n))
+        with pytest.raises(InvalidInput, match="PostureTask target has 5 joints"):
+            task.compute(floating)
+    wide = PostureTask(np.zeros(len(floating.joint_names)))
+    _, J = wide.compute(floating)
+    assert J.shape == (10, floating.nv) and np.array_equal(J[:, floating.joint_v_idx], np.eye(10))

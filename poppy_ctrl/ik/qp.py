@@ -83,14 +83,17 @@ class IKProblemBuilder:
 
     def __init__(self, nv: int, limits: list[Limit] | None = None):
         self.nv = nv
-        self.limits = default_limits() if limits is None else list(limits)
+        self.limits = tuple(default_limits() if limits is None else limits)
         # The box's bounds are the two rows of one (2, nv) buffer: the position limits alone write both with one
         # subtraction from the limits stacked [lower; upper] (the numbers of limit_box).
         self._box = np.zeros((2, nv))
         self.problem = QPProblem(np.eye(nv), np.zeros(nv), lb=self._box[0], ub=self._box[1])
         self._diag = np.einsum("ii->i", self.problem.P)  # a writeable view of P's diagonal
-        self._bounds_of: KinematicState | None = None  # the state whose [lower; upper] _bounds2 stacks
-        self._bounds2 = self._box
+        # fill decides once per state and period (``limits`` is a tuple: fixed with the builder) whether the
+        # position limits alone act; _bounds2 is then the state's [lower; upper] stacked, else None.
+        self._mode_of: KinematicState | None = None
+        self._mode_dt: float | None = None
+        self._bounds2: np.ndarray | None = None
         self._stack_dims: list | None = None  # the stacked tasks' sizes of the buffers below
         self._stack: tuple = ()
         self._slices: list[slice] = []
@@ -104,14 +107,16 @@ class IKProblemBuilder:
         per task, optional) multiply the tasks' weights. ``unit``: the caller knows the one task's weights
         are all 1 (the cost is then ``r . r``, the same number without the product by the weights).
         """
+        # np.dot, not @: on these small arrays matmul's call costs more than its product; the same numbers
+        # (checked bit for bit on 20,000 leg configurations, plain and stacked; e . J is J.T @ e's, J.T . e not).
+        dot = np.dot
         if len(tasks) == 1 and scales is None:  # the plain position IK: skip the accumulation
             e, J = tasks[0].compute(state)
             if unit:  # J.T * 1 is J.T: the same products (checked bit for bit on 20,000 leg configurations)
-                Jt = J.T
-                return Jt @ J, Jt @ e, float(e @ e), [e]
+                return dot(J.T, J), dot(e, J), float(dot(e, e)), [e]
             w = tasks[0].weight
             Jw = J.T * w
-            return Jw @ J, Jw @ e, float(e @ (w * e)), [e]
+            return dot(Jw, J), dot(Jw, e), float(dot(e, w * e)), [e]
         if not tasks:
             return np.zeros((self.nv, self.nv)), np.zeros(self.nv), 0.0, []
         # One stacked product instead of one per task: fewer (small, overhead-bound) numpy calls. The stack
@@ -119,8 +124,11 @@ class IKProblemBuilder:
         dims = [t.dim for t in tasks]
         if dims != self._stack_dims:
             m = sum(dims)
-            # Jw is F-ordered, as J.T * w makes it (the layout decides the matrix products' rounding).
-            self._stack = np.empty(m), np.empty((m, self.nv)), np.empty(m), np.empty((m, self.nv)).T
+            # Jw is F-ordered, as J.T * w makes it (the layout decides the matrix products' rounding); it is
+            # written through its C-ordered transpose, by the weights as a column (one contiguous product).
+            w, Jw = np.empty(m), np.empty((m, self.nv)).T
+            self._stack = np.empty(m), np.empty((m, self.nv)), w, Jw
+            self._w_col, self._Jw_t = w[:, None], Jw.T
             ends = np.cumsum(dims).tolist()
             self._slices = [slice(a, b) for a, b in zip([0, *ends[:-1]], ends)]
             self._stack_dims = dims
@@ -135,8 +143,8 @@ class IKProblemBuilder:
                 w[sl] = task.weight
             else:
                 np.multiply(task.weight, scales[k], out=w[sl])
-        np.multiply(J.T, w, out=Jw)
-        return Jw @ J, Jw @ e, float(e @ (w * e)), residuals
+        np.multiply(J, self._w_col, out=self._Jw_t)  # Jw = J.T * w
+        return dot(Jw, J), dot(Jw, e), float(dot(e, w * e)), residuals
 
     def fill(self, state: KinematicState, H: np.ndarray, g: np.ndarray, damping: float, dt: float | None) -> QPProblem:
         """Write ``H + damping I``, ``g`` and the limit box at the state's configuration into the problem."""
@@ -145,8 +153,28 @@ class IKProblemBuilder:
         P[...] = H
         self._diag += damping  # H + damping I (off the diagonal, H + 0 = H: the same numbers)
         p.q[:] = g
-        limits = self.limits
-        if (
+        if self._mode_of is not state or self._mode_dt is not dt:  # a new state or period: decide once
+            self._bounds2 = np.vstack((state.joint_lower, state.joint_upper)) if self._box_alone(state, dt) else None
+            self._mode_of, self._mode_dt = state, dt
+        if self._bounds2 is not None:
+            np.subtract(self._bounds2, state.joint_q(), out=self._box)
+        else:
+            limit_box(state, self.limits, dt, p.lb, p.ub)
+        return p
+
+    def redamp(self, H: np.ndarray, damping: float) -> QPProblem:
+        """The problem last filled with ``H + damping I`` instead (its ``g`` and box kept: the same point and
+        tasks, another damping, as after a rejected Levenberg-Marquardt step)."""
+        self.problem.P[...] = H
+        self._diag += damping
+        return self.problem
+
+    def _box_alone(self, state: KinematicState, dt: float | None) -> bool:
+        """Whether the position limits alone act (a velocity limit only with a period) on a state whose
+        tangent space is its joints, with the problem's box still the builder's buffer: the box is then
+        ``[lower; upper] - q``, one subtraction (the numbers of :func:`limit_box`)."""
+        limits, p = self.limits, self.problem
+        return (
             state.joints_are_tangent
             and (dt is None or len(limits) == 1)
             and 1 <= len(limits) <= 2
@@ -154,14 +182,7 @@ class IKProblemBuilder:
             and (len(limits) == 1 or type(limits[1]) is VelocityLimit)
             and p.lb.base is self._box
             and p.ub.base is self._box
-        ):  # the position limits alone act (a velocity limit only with a period)
-            if self._bounds_of is not state:
-                self._bounds2 = np.vstack((state.joint_lower, state.joint_upper))
-                self._bounds_of = state
-            np.subtract(self._bounds2, state.joint_q(), out=self._box)
-        else:
-            limit_box(state, limits, dt, p.lb, p.ub)
-        return p
+        )
 
 
 def build_ik(
@@ -316,7 +337,8 @@ class QPSolver(IKSolver):
         """
         if self.compiled is not None:
             return self._local_compiled(q, rec, budget, deadline, best)
-        st, tasks, builder, backend = self.state, self.tasks, self.builder, self.backend
+        st, tasks, builder = self.state, self.tasks, self.builder
+        solve_x, dot, maximum, minimum = self.backend.solve_x, np.dot, np.maximum, np.minimum
         lower, upper = self.chain.lower, self.chain.upper
         target = self.position_task.target
         tol2 = self.tol * self.tol
@@ -327,9 +349,12 @@ class QPSolver(IKSolver):
         unit = not self.extra_tasks and self.position_task.weight is self._unit_weight
         st.update(q)
         H, g, cost, res = builder.linearise(st, tasks, scales, unit)
+        # Marquardt-style: the LM damping is relative to the largest curvature of the task model.
+        h_max = max(*H.diagonal().tolist(), 1e-12)
         p_err2 = cost if unit else float(res[0] @ res[0])  # the position task is first: residual tip - target
         mu_rel, nu = self.lm_damping, 2.0
         failures = local = 0
+        moved = True  # whether the problem must be filled at the point (else only re-damped)
         while True:
             if p_err2 <= tol2:
                 return "converged", p_err2
@@ -337,12 +362,15 @@ class QPSolver(IKSolver):
                 return "budget", p_err2
             if local >= local_max:
                 return "stalled", p_err2
-            # Marquardt-style: the LM damping is relative to the largest curvature of the task model.
-            problem = builder.fill(st, H, g, damping + mu_rel * max(*H.diagonal().tolist(), 1e-12), dt)
+            if moved:  # a new point (or new task weights): the whole QP
+                problem = builder.fill(st, H, g, damping + mu_rel * h_max, dt)
+                moved = False
+            else:  # after a rejected step or a failed solve: the same point, only the damping changes
+                problem = builder.redamp(H, damping + mu_rel * h_max)
             budget[0] -= 1
             local += 1
             try:
-                dq = backend.solve(problem).x
+                dq = solve_x(problem)
             except SolverFailed:
                 if mu_rel > MU_STALL:
                     # Heavily damped after rejected steps: the steps are ~0 and some backends (quadprog)
@@ -355,19 +383,22 @@ class QPSolver(IKSolver):
                 continue
             failures = 0
             q_new = q + dq
-            np.maximum(q_new, lower, out=q_new)  # removes the backend's <= 1e-9 box noise
-            np.minimum(q_new, upper, out=q_new)
-            step = q_new - q
-            predicted = -float((g + g + H @ step) @ step)  # decrease of the linear model's cost
+            maximum(q_new, lower, out=q_new)  # removes the backend's <= 1e-9 box noise
+            minimum(q_new, upper, out=q_new)
             st.update(q_new)
             H_new, g_new, cost_new, res = builder.linearise(st, tasks, scales, unit)
             actual = cost - cost_new
+            if actual > 0.0:
+                step = q_new - q
+                predicted = -float(dot(g + g + dot(H, step), step))  # decrease of the linear model's cost
             if actual > 0.0 and predicted > 0.0:
+                moved = True
                 rho = actual / predicted
                 mu_rel = max(mu_rel * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), MU_MIN)  # Nielsen's update
                 nu = 2.0
                 small = actual <= 1e-9 * cost
                 q, H, g, cost = q_new, H_new, g_new, cost_new
+                h_max = max(*H.diagonal().tolist(), 1e-12)
                 p_err2 = cost if unit else float(res[0] @ res[0])
                 tip = res[0] + target
                 rec.add_owned(q, tip)  # q_new and tip are new arrays, never written again
@@ -378,11 +409,14 @@ class QPSolver(IKSolver):
                         scales = np.ones(len(tasks))
                         scales[1:] = 0.0  # the secondary tasks have chosen: finish the position alone
                         H, g, cost, res = builder.linearise(st, tasks, scales)
+                        h_max = max(*H.diagonal().tolist(), 1e-12)
                         local = 0
+                        moved = True
                         continue
                     return "stalled", p_err2
             else:
-                st.update(q)  # back to the accepted configuration (the box is built from it)
+                # The state stays at the rejected q_new: the next QP is redamp's (the point's g and box kept in
+                # the problem), and the next trial step updates the state again.
                 mu_rel *= nu
                 nu *= 2.0
                 if mu_rel > MU_MAX:

@@ -73,6 +73,13 @@ class QPBackend(ABC):
     def solve(self, problem: QPProblem, x0: np.ndarray | None = None) -> QPSolution:
         """Solve ``problem`` (``x0``: optional warm start, shape (n,)); raise SolverFailed on failure."""
 
+    def solve_x(self, problem: QPProblem) -> np.ndarray:
+        """The minimiser alone (shape (n,)), with the checks of :meth:`solve` (status, shape, constraint
+        violation <= ``feasibility_tol``; SolverFailed otherwise): the entry point of hot loops, which need no
+        :class:`QPSolution` (backends may skip its timing and bookkeeping). Like ``QPSolution.x``, possibly a
+        buffer re-used by the next solve."""
+        return self.solve(problem).x
+
     def _checked(self, problem: QPProblem, x, vendor_status: str, iterations: int, elapsed: float) -> QPSolution:
         if x is None:
             raise SolverFailed(f"QP backend {self.name} returned no solution (status {vendor_status})", vendor_status)
@@ -251,32 +258,32 @@ class DaqpBackend(QPBackend):
             self._A = np.zeros((m_in + m_eq, n))
             self._dims = dims
 
-    def _solve_box(self, problem: QPProblem) -> QPSolution:
-        """A box-only QP (every IK iteration): the problem's own arrays passed to DAQP (it does not write
-        its inputs), no constraint matrix, and the box check written for the box (the checks of
-        :meth:`QPBackend._checked`, fewer small NumPy calls: this adapter's overhead was half the call)."""
+    def _call_box(self, problem: QPProblem) -> tuple:
+        """DAQP on a box-only QP: the problem's own arrays (DAQP does not write its inputs), no constraint
+        matrix. Returns DAQP's (x, fval, exitflag, info); a vendor exception becomes SolverFailed."""
         n = problem.P.shape[0]
         if self._box_n != n:
             self._box_sense = np.zeros(n, dtype=np.intc)
             self._box_A = np.zeros((0, n))
             self._box_n = n
-        lb, ub = problem.lb, problem.ub
-        t0 = time.perf_counter()
         try:
-            x, _, flag, info = self._daqp.solve(problem.P, problem.q, self._box_A, ub, lb, self._box_sense,
-                                                **self.settings)  # fmt: skip
+            return self._daqp.solve(problem.P, problem.q, self._box_A, problem.ub, problem.lb, self._box_sense,
+                                    **self.settings)  # fmt: skip
         except Exception as e:
             msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise SolverFailed(f"QP backend {self.name} failed: {msg}", type(e).__name__) from e
-        elapsed = time.perf_counter() - t0
+
+    def _checked_box(self, problem: QPProblem, x, flag: int, info: dict, elapsed: float) -> QPSolution:
+        """The checks of :meth:`QPBackend._checked` written for the box (fewer small NumPy calls: this
+        adapter's overhead was half the call): the exit flag, the shape, the box within ``feasibility_tol``."""
         if flag != 1 and flag != 2:  # DAQP_SOLVED; every other flag, known or not, is a failure
             status = daqp_status(flag)
             raise SolverFailed(f"QP backend {self.name} did not solve the QP: {status} (DAQP exitflag {flag})", status)
-        if type(x) is not np.ndarray or x.shape != (n,):
+        if type(x) is not np.ndarray or x.shape != (problem.n,):
             return self._checked(problem, x, daqp_status(flag), int(info.get("iterations", -1)), elapsed)
         # Plain floats: on a handful of variables several times cheaper than NumPy reductions; NaN fails.
         violation, tol = 0.0, self.feasibility_tol
-        for lo, v, up in zip(lb.tolist(), x.tolist(), ub.tolist()):
+        for lo, v, up in zip(problem.lb.tolist(), x.tolist(), problem.ub.tolist()):
             if not (lo - tol <= v <= up + tol):
                 return self._checked(problem, x, daqp_status(flag), int(info.get("iterations", -1)), elapsed)
             if lo - v > violation:
@@ -284,6 +291,29 @@ class DaqpBackend(QPBackend):
             elif v - up > violation:
                 violation = v - up
         return QPSolution(x, "solved", DAQP_EXITFLAGS[flag], int(info.get("iterations", -1)), elapsed, violation)
+
+    def _solve_box(self, problem: QPProblem) -> QPSolution:
+        """A box-only QP (every IK iteration), checked by :meth:`_checked_box`."""
+        t0 = time.perf_counter()
+        x, _, flag, info = self._call_box(problem)
+        return self._checked_box(problem, x, flag, info, time.perf_counter() - t0)
+
+    def solve_x(self, problem: QPProblem) -> np.ndarray:
+        """:meth:`QPBackend.solve_x`; a box-only QP (every IK iteration) without the timing and the
+        :class:`QPSolution` of :meth:`_solve_box`: a solved flag and an in-box ``x`` are returned at once,
+        anything else goes through :meth:`_checked_box` (its error, or its full check of an odd ``x``)."""
+        lb, ub = problem.lb, problem.ub
+        if problem.G is not None or problem.A is not None or lb is None or ub is None:
+            return self.solve(problem).x
+        x, _, flag, info = self._call_box(problem)
+        if (flag == 1 or flag == 2) and type(x) is np.ndarray and x.shape == lb.shape:
+            tol = self.feasibility_tol
+            for lo, v, up in zip(lb.tolist(), x.tolist(), ub.tolist()):
+                if not (lo - tol <= v <= up + tol):  # NaN fails too
+                    break
+            else:
+                return x
+        return self._checked_box(problem, x, flag, info, 0.0).x
 
     def solve(self, problem: QPProblem, x0: np.ndarray | None = None) -> QPSolution:
         if problem.G is None and problem.A is None and problem.lb is not None and problem.ub is not None:

@@ -38,18 +38,22 @@ class PostureTask(Task):
         return state.joint_q() - self.target
 
     def compute(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
-        # error() and jacobian() with one size check (an IK iteration calls this every time).
-        self._check(state)
-        return state.joint_q() - self.target, self._jacobian(state)
+        # error() and jacobian() with one size check per state (an IK iteration calls this every time).
+        cache = self._jac_cache
+        if cache is None or cache[0] is not state:
+            self._check(state)
+            cache = self._jacobian(state)
+        return state.joint_q() - self.target, cache[1]
 
     def jacobian(self, state: KinematicState) -> np.ndarray:
         self._check(state)
-        return self._jacobian(state)
+        return self._jacobian(state)[1]
 
-    def _jacobian(self, state: KinematicState) -> np.ndarray:
-        key = (id(state.model), state.nv)
-        if self._jac_cache is None or self._jac_cache[0] != key:
+    def _jacobian(self, state: KinematicState) -> tuple:
+        """(state, the Jacobian (dim, nv): ones at the joints' tangent indices), kept for the last state (its
+        tangent layout never changes)."""
+        if self._jac_cache is None or self._jac_cache[0] is not state:
             J = np.zeros((self.dim, state.nv))
             J[np.arange(self.dim), state.joint_v_idx] = 1.0
-            self._jac_cache = (key, J)
-        return self._jac_cache[1]
+            self._jac_cache = (state, J)
+        return self._jac_cache
