@@ -282,3 +282,25 @@ def test_a_non_finite_compiled_result_takes_the_general_path(robot):
     r = s.step(q, targets_of(robot, stance(robot, -0.35, 0.7, -0.35)))
     assert s.ticks_by_path == {"compiled": 0, "compiled+qp": 0, "general": 1}
     assert np.isfinite(r.q).all() and r.status == "solved"
+
+
+def test_joints_outside_by_round_off_are_clipped_and_list_targets_accepted(robot):
+    """A configuration outside its limits by less than the slack starts from inside (clipped, not refused), and
+    targets given as nested lists are taken by the compiled tick as the arrays are (it reads the checked copies)."""
+    from poppy_ctrl.control.api import check_floating_q
+
+    s = QPStepper(DT, robot)
+    m = robot.model
+    q = stance(robot, -0.3, 0.6, -0.3)
+    lower, upper = m.lowerPositionLimit[7:], m.upperPositionLimit[7:]
+    q[7] = lower[0] - 0.5 * LIMIT_TOL
+    q[8] = upper[1] + 0.5 * LIMIT_TOL
+    checked = check_floating_q(q, m.nq, slice(7, 17), lower, upper)
+    assert checked[7] == lower[0] and checked[8] == upper[1] and q[7] < lower[0], "clipped into a copy"
+    assert np.array_equal(checked[9:], q[9:])
+    inside = checked.copy()
+    assert check_floating_q(inside, m.nq, slice(7, 17), lower, upper) is not inside  # always a copy
+    tg = targets_of(robot, checked)
+    as_lists = StepTargets(tg.left_sole.tolist(), tg.right_sole.tolist(), tg.com.tolist(), tg.pelvis_rotation.tolist())
+    a, b = s.step(q, tg), QPStepper(DT, robot).step(q, as_lists)
+    assert np.array_equal(a.q, b.q) and s.ticks_by_path["general"] == 0

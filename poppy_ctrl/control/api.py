@@ -8,6 +8,8 @@ z up, ground at z = 0.
 
 from __future__ import annotations
 
+import math
+import operator
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
@@ -93,12 +95,18 @@ def check_floating_q(q, nq: int, joint_idx, lower: np.ndarray, upper: np.ndarray
             raise InvalidInput(f"q = {q!r} is not numeric; expected shape ({nq},)") from None
         if q.shape != (nq,):
             raise InvalidInput(f"q has shape {q.shape}, expected ({nq},): [x y z qx qy qz qw, joints]")
-    if not np.isfinite(q).all():
-        raise InvalidInput(f"q = {q.tolist()} contains NaN or inf")
-    x, y, z, w = q[3:7].tolist()
+    # Plain floats: on 17 numbers several times cheaper than NumPy's reductions (this runs every control tick).
+    values = q.tolist()
+    if not all(map(math.isfinite, values)):
+        raise InvalidInput(f"q = {values} contains NaN or inf")
+    x, y, z, w = values[3:7]
     norm = (x * x + y * y + z * z + w * w) ** 0.5
     if abs(norm - 1.0) > QUATERNION_TOL:
-        raise InvalidInput(f"pelvis quaternion {q[3:7].tolist()} has norm {norm}; it must be a unit quaternion")
+        raise InvalidInput(f"pelvis quaternion {values[3:7]} has norm {norm}; it must be a unit quaternion")
+    if isinstance(joint_idx, slice):  # the common case: every joint within its limits, nothing to clip
+        joints = values[joint_idx]
+        if all(map(operator.le, lower.tolist(), joints)) and all(map(operator.le, joints, upper.tolist())):
+            return q
     joints = q[joint_idx]
     excess = float(np.maximum(lower - joints, joints - upper).max())
     if excess > LIMIT_TOL:

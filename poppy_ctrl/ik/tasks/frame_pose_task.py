@@ -17,7 +17,7 @@ def check_pose(name: str, value) -> np.ndarray:
     r0, r1, r2, last = T.tolist()  # plain floats: this runs for every sole target of every control tick
     if last != [0.0, 0.0, 0.0, 1.0]:
         raise InvalidInput(f"{name} last row {last} must be [0, 0, 0, 1]")
-    if not all(math.isfinite(v) for v in (r0[3], r1[3], r2[3])):
+    if not all(map(math.isfinite, (r0[3], r1[3], r2[3]))):
         raise InvalidInput(f"{name} translation {[r0[3], r1[3], r2[3]]} contains NaN or inf")
     if not is_rotation((r0[:3], r1[:3], r2[:3])):
         raise InvalidInput(f"{name} rotation {T[:3, :3].tolist()} is not a rotation matrix (orthonormal, det +1)")
@@ -49,7 +49,8 @@ class FramePoseTask(FrameTaskMixin, Task):
 
     def set_target(self, target) -> None:
         T = check_pose(f"FramePoseTask({self.frame}) target", target)
-        self.target_rotation = T[:3, :3]  # views of check_pose's copy
+        self.target = T  # (4, 4), check_pose's copy
+        self.target_rotation = T[:3, :3]  # views of it
         self.target_position = T[:3, 3]
 
     def compute(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:

@@ -8,12 +8,16 @@ file implementing ``error`` and ``jacobian``; the solvers do not change.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 
 import numpy as np
 
 from poppy_ctrl.exceptions import InvalidInput
 from poppy_ctrl.ik.tasks.state import KinematicState
+
+SHORT_VECTOR = 64  # vectors up to this size are checked as plain floats
+ROTATION_TOL = 1e-6  # largest deviation from orthonormality (and from det = 1) a rotation may have
 
 
 def check_weight(name: str, value, dim: int) -> np.ndarray:
@@ -46,8 +50,12 @@ def float_array(name: str, value, shape: tuple[int, ...], what: str) -> np.ndarr
 
 def check_vector(name: str, value, dim: int) -> np.ndarray:
     """A finite vector of shape (dim,) (a copy), or :class:`InvalidInput` naming the bad value."""
-    arr = float_array(name, value, (dim,), f"a vector of {dim} numbers")
-    if not np.isfinite(arr).all():
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (dim,):
+        arr = value.copy()  # the common case, kept cheap: controllers set targets every tick
+    else:
+        arr = float_array(name, value, (dim,), f"a vector of {dim} numbers")
+    # Plain floats for the short vectors of targets (several times cheaper than np.isfinite(...).all()).
+    if not (all(map(math.isfinite, arr.tolist())) if dim <= SHORT_VECTOR else np.isfinite(arr).all()):
         raise InvalidInput(f"{name} = {arr.tolist()} contains NaN or inf")
     return arr
 
@@ -64,7 +72,7 @@ def is_rotation(rows) -> bool:
         b0 * c0 + b1 * c1 + b2 * c2,
         a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0) - 1.0,
     )
-    return all(abs(e) <= 1e-6 for e in errors)
+    return all(abs(e) <= ROTATION_TOL for e in errors)  # NaN compares False: fails
 
 
 def check_rotation(name: str, value) -> np.ndarray:
