@@ -115,6 +115,8 @@ class QPStepper(LowerBodyStepper):
         idx = st.joint_q_idx  # a slice when contiguous (the free-flyer first): views, no gather
         contiguous = bool(np.all(np.diff(idx) == 1))
         self._q_idx = slice(int(idx[0]), int(idx[-1]) + 1) if contiguous else idx
+        vdx = st.joint_v_idx
+        self._v_idx = slice(int(vdx[0]), int(vdx[-1]) + 1) if bool(np.all(np.diff(vdx) == 1)) else vdx
         if compiled is not None and not isinstance(compiled, bool):
             raise InvalidInput(f"compiled = {compiled!r} must be None (automatic), True or False")
         self.compiled = False
@@ -267,7 +269,6 @@ class QPStepper(LowerBodyStepper):
 
     def _finish(self, q: np.ndarray, q_next: np.ndarray, dq: np.ndarray, status: str, t0: float) -> StepResult:
         """Joints clipped into the limits, the velocity-limit check, the result."""
-        st = self.state
         joints = q_next[self._q_idx]
         if isinstance(self._q_idx, slice):  # a view: clipped in place (removes the backend's box noise)
             np.minimum(np.maximum(joints, self.lower, out=joints), self.upper, out=joints)
@@ -282,7 +283,10 @@ class QPStepper(LowerBodyStepper):
                 status="velocity_violation",
             )
         v = dq / self.dt
-        v[st.joint_v_idx] = step / self.dt
+        if isinstance(self._v_idx, slice):  # the joints' velocities written through a view
+            np.divide(step, self.dt, out=v[self._v_idx])
+        else:
+            v[self._v_idx] = step / self.dt
         return StepResult(q=q_next, v=v, time_s=time.perf_counter() - t0, status=status)
 
 

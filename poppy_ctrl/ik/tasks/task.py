@@ -63,16 +63,16 @@ def check_vector(name: str, value, dim: int) -> np.ndarray:
 def is_rotation(rows) -> bool:
     """Whether 3 rows of 3 plain floats form a rotation (orthonormal, det +1, within 1e-6; NaN fails)."""
     (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = rows  # plain floats: much cheaper than numpy here
-    errors = (
-        a0 * a0 + a1 * a1 + a2 * a2 - 1.0,
-        b0 * b0 + b1 * b1 + b2 * b2 - 1.0,
-        c0 * c0 + c1 * c1 + c2 * c2 - 1.0,
-        a0 * b0 + a1 * b1 + a2 * b2,
-        a0 * c0 + a1 * c1 + a2 * c2,
-        b0 * c0 + b1 * c1 + b2 * c2,
-        a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0) - 1.0,
+    t = ROTATION_TOL
+    return (  # written out, no generator (three checks every control tick); NaN compares False: fails
+        abs(a0 * a0 + a1 * a1 + a2 * a2 - 1.0) <= t
+        and abs(b0 * b0 + b1 * b1 + b2 * b2 - 1.0) <= t
+        and abs(c0 * c0 + c1 * c1 + c2 * c2 - 1.0) <= t
+        and abs(a0 * b0 + a1 * b1 + a2 * b2) <= t
+        and abs(a0 * c0 + a1 * c1 + a2 * c2) <= t
+        and abs(b0 * c0 + b1 * c1 + b2 * c2) <= t
+        and abs(a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0) - 1.0) <= t
     )
-    return all(abs(e) <= ROTATION_TOL for e in errors)  # NaN compares False: fails
 
 
 def check_rotation(name: str, value) -> np.ndarray:
