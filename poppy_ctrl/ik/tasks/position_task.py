@@ -26,7 +26,8 @@ class PositionTask(FrameTaskMixin, Task):
         self.target = check_vector(f"PositionTask({self.frame}) target", target, 3)
 
     def compute(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
-        p, J = state.position_and_jacobian(self.frame_index(state))
+        fid = self._fid if self._fid_model is state.model else self.frame_index(state)  # frame_index, inlined
+        p, J = state.position_and_jacobian(fid)
         return p - self.target, J
 
     def error(self, state: KinematicState) -> np.ndarray:

@@ -157,6 +157,13 @@ class ChainState(KinematicState):
         self._full[self._q_idx] = q
         return self._full
 
+    def update(self, q: np.ndarray) -> None:
+        """:meth:`KinematicState.update` written out for the chain (an IK iteration calls it every time)."""
+        self.q = q
+        self._full[self._q_idx] = q
+        pin.computeJointJacobians(self.model, self.data, self._full)
+        self._com_valid = False
+
     def joint_q(self) -> np.ndarray:
         return self.q
 
