@@ -36,8 +36,8 @@ alone, and with a posture task, which the compiled path cannot take), with ProxS
 ``--iter-n`` serial solves, interleaved over ``--reps`` rounds, wall and CPU time.
 
 Writes ``solves.csv`` (one row per solve), then ``summary.csv`` (one row per method x set, derived from
-solves.csv), ``ratios.csv``, ``batch.csv``, ``iterations.csv``, ``steps.csv`` (stepper tick times), then
-``ik_benchmark.md`` (tables from the CSVs, CPU and package versions).
+solves.csv), ``ratios.csv``, ``batch.csv``, ``iterations.csv``, ``steps.csv`` (stepper tick times; for ours the
+path that took each tick), then ``ik_benchmark.md`` (tables from the CSVs, CPU and package versions).
 """
 
 from __future__ import annotations
@@ -549,12 +549,16 @@ def stepper_ticks(smoke: bool) -> tuple[list[list], list[str]]:
     ticks, reps = (20, 2) if smoke else (50, 20)
     for name, s in steppers:
         s.step(q0, tg)  # warm-up
+        paths = getattr(s, "ticks_by_path", None)  # ours: which path took each tick
         for rep in range(reps):
             q = q0.copy()
             for k in range(ticks):
+                before = dict(paths) if paths is not None else None
                 t0 = time.perf_counter()
                 q = s.step(q, tg).q
-                rows.append([name, rep, k, (time.perf_counter() - t0) * 1e6])
+                us = (time.perf_counter() - t0) * 1e6
+                path = "" if paths is None else next((p for p in paths if paths[p] != before[p]), "")
+                rows.append([name, rep, k, us, path])
     return rows, notes
 
 
@@ -666,6 +670,9 @@ def write_markdown(out: Path, tables: dict[str, list[dict]], env, notes: list[st
     for name in dict.fromkeys(s["stepper"] for s in steps):
         us = np.array([float(s["step_us"]) for s in steps if s["stepper"] == name])
         lines.append(f"| {name} | {len(us)} | {np.median(us):.1f} | {np.percentile(us, 95):.1f} |")
+        for path in sorted({s["path"] for s in steps if s["stepper"] == name} - {""}):  # ours, by path
+            us = np.array([float(s["step_us"]) for s in steps if s["stepper"] == name and s["path"] == path])
+            lines.append(f"| {name}: {path} ticks | {len(us)} | {np.median(us):.1f} | {np.percentile(us, 95):.1f} |")
     if notes:
         lines += ["", *[f"- {n}" for n in notes]]
     lines += ["", "## Environment", "", "| item | value |", "|---|---|"]
@@ -758,7 +765,7 @@ def main(argv: list[str] | None = None) -> int:
     iter_n = args.iter_n if args.iter_n is not None else (10 if args.smoke else 300)
     write_csv(out / "iterations.csv", ITERATION_COLUMNS, iteration_rows(chain, iter_n, args.seed, args.tol, reps))
     step_rows, step_notes = stepper_ticks(args.smoke)
-    write_csv(out / "steps.csv", ("stepper", "rep", "tick", "step_us"), step_rows)
+    write_csv(out / "steps.csv", ("stepper", "rep", "tick", "step_us", "path"), step_rows)
     tables = {name: _read_csv(out / f"{name}.csv") for name in ("summary", "steps", "ratios", "batch", "iterations")}
     write_markdown(out, tables, environment(), notes + step_notes, args)
     print(f"ik_benchmark: {len(rows)} solves in {time.perf_counter() - t_start:.0f} s -> {out}/ik_benchmark.md")

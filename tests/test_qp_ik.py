@@ -424,5 +424,11 @@ def test_ik_benchmark_smoke(tmp_path):
     md = (tmp_path / "ik_benchmark.md").read_text()
     assert "| qp[proxsuite] | reachable | 6 of 6 |" in md and "| ccd | reachable | 2 of 6 |" in md
     assert "median step [us]" in md and "| qp |" in md and "CPU" in md
+    with (tmp_path / "steps.csv").open(newline="") as f:
+        steps = list(csv.DictReader(f))
+    ours = [s["path"] for s in steps if s["stepper"] == "qp"]
+    assert ours and set(ours) <= {"compiled", "compiled+qp", "general"}, set(ours)  # each tick's path, ours only
+    assert all(s["path"] == "" for s in steps if s["stepper"] != "qp")
+    assert "| qp: compiled ticks |" in md
     assert "| qp | placo | 6 |" in md and "| qp solve_batch (compiled) | 300 | 1 | 100.000% | 0 |" in md
     assert "| qp[daqp_direct] + posture task (general path) | 10 | 1 |" in md
