@@ -1,9 +1,10 @@
 """Lateral step adjustment (StabilizerGains.step_lateral, poppy_ctrl.walking.stabilizer), end to end in MuJoCo:
 the shipped rising-CoM walk at the recommended gains (P 48, BAM's m6 servos), estimated state with the pelvis IMU,
 pushed inward (toward the swing foot) with target A's 5 N for 0.1 s at mid single support. With the lateral
-stepping the swing sole lands wider, by at least WIDER_MIN, than in the same run without it (measured: 3.1 cm with
-the default 3 cm clip). It does not keep this walk up (docs/physics.md: the sole lands rolled, Poppy has no ankle
-roll), so the test pins what the feature does, not a verdict."""
+stepping the swing sole lands wider, by at least WIDER_MIN, than in the same run without it (measured: 1.4 cm with
+the default 3 cm clip; 3.1 cm before the m6 friction budget took the back-EMF out). It does not keep the walk up
+(without it this push is taken, with it the robot falls at 5.2 s; docs/physics.md: the sole lands rolled, Poppy
+has no ankle roll), so the test pins what the feature does, not a verdict."""
 
 from __future__ import annotations
 
