@@ -113,6 +113,9 @@ class IKProblemBuilder:
         if len(tasks) == 1 and scales is None:  # the plain position IK: skip the accumulation
             e, J = tasks[0].compute(state)
             if unit:  # J.T * 1 is J.T: the same products (checked bit for bit on 20,000 leg configurations)
+                # One C-ordered copy of J (a chain's columns of the robot's Jacobian are a strided view): np.dot
+                # would otherwise copy it twice itself; the same bits (checked on 20,000 configurations).
+                J = J.copy()
                 return dot(J.T, J), dot(e, J), float(dot(e, e)), [e]
             w = tasks[0].weight
             Jw = J.T * w
