@@ -104,6 +104,9 @@ class SimResult:
     fall_saturated: list[str] = field(default_factory=list)  # joints saturated within 0.5 s before the fall
     saturated: np.ndarray | None = None  # (M, n) bool: the joint's torque reached its limit during the tick
     torque: np.ndarray | None = None  # (M, n) [N m] the servos' torque at each tick
+    # (M, n) [N^2 m^2] per tick, the mean over its physics steps of the squared winding torque kt I (the duty
+    # torque minus the back-EMF, Servo.winding_torque): what heats the motor (R I^2); 0 on the last tick
+    winding_torque_sq: np.ndarray | None = None
     servo_model: str = "m1"
     motor_gains: dict = field(default_factory=dict)  # joint -> MotorGains
 
@@ -251,6 +254,14 @@ def replay(
     q = np.zeros((n_ticks, nj))
     goal = np.zeros((n_ticks, nj))
     torque = np.zeros((n_ticks, nj))
+    winding_sq = np.zeros((n_ticks, nj))
+    step_force = np.zeros((substeps, nj))  # one tick's physics steps: duty torque and joint speed
+    step_speed = np.zeros((substeps, nj))
+    back_emf = np.array([sm.servos[j].back_emf for j in sm.joint_names])
+    joint_dofs = np.array([sm.dof_index(j) for j in sm.joint_names])
+    if np.array_equal(joint_dofs, np.arange(joint_dofs[0], joint_dofs[0] + nj)):
+        joint_dofs = slice(int(joint_dofs[0]), int(joint_dofs[0]) + nj)  # a view of d.qvel, no copy per step
+    qvel_view = d.qvel[joint_dofs] if isinstance(joint_dofs, slice) else None  # MjData's buffers never move
     com = np.zeros((n_ticks, 3))
     cop = np.full((n_ticks, 2), np.nan)
     soles = np.zeros((n_ticks, 2, 3))
@@ -330,6 +341,10 @@ def replay(
             mujoco.mj_step(m, d)
             sat_steps += fw.saturated(sat)
             sat_tick[k] |= sat
+            step_force[step] = d.actuator_force
+            step_speed[step] = d.qvel[joint_dofs] if qvel_view is None else qvel_view
+        # the winding torque kt I = duty torque - back-EMF (Servo.winding_torque), mean square over the tick
+        winding_sq[k] = np.mean((step_force - back_emf * step_speed) ** 2, axis=0)
         if pushed:
             xfrc[:] = 0.0
     goal[-1] = goal[-2] if n_ticks > 1 else plan_q[-1]
@@ -370,6 +385,7 @@ def replay(
         fall_saturated=fall_saturated,
         saturated=sat_tick,
         torque=torque,
+        winding_torque_sq=winding_sq,
         servo_model=sm.servo_model,
         motor_gains=dict(sm.gains),
     )
@@ -456,7 +472,14 @@ def servo_feedforward(sm: SimModel, walk: PlannedWalk, model: str = "paper") -> 
     """Per walk row (N, n) [rad], ``sm.joint_names`` order: the goal offset ``(tau + d q_dot) / kp`` that makes
     each P-only servo produce the plan's joint torque ``tau`` (inverse dynamics with the contact forces, from the
     walk checker on the walk's samples) at the plan's velocity ``q_dot`` (d: the servo's damping, kp: its
-    position gain at its firmware P register, plus its D register's damping)."""
+    position gain at its firmware P register, plus its D register's damping).
+
+    With an I register (ki > 0) the firmware's integral z of the position error carries part of that torque,
+    ``kp e + ki z``: the offset is ``(u - ki z) / kp`` with ``u = tau + d q_dot`` and ``z' = e`` (the joint
+    following the plan, the error is the offset), so the static part hands over to the integral with time
+    constant ``kp / ki`` (about 2 s at P 32 / I 4) instead of being added on top of it (which, held, drove the
+    joints ``tau / kp`` past the plan: the P 32 / I 4 stance fell forward at 3 s in closed loop). z starts
+    empty at the walk's first row."""
     robot = walk_robot(model)
     names = list(robot.model.names[2:])
     q = np.hstack([walk.base, walk.q[:, [walk.joint_names.index(j) for j in names]]])
@@ -467,4 +490,24 @@ def servo_feedforward(sm: SimModel, walk: PlannedWalk, model: str = "paper") -> 
     qd = np.gradient(walk.q[:, [walk.joint_names.index(j) for j in sm.joint_names]], walk.t, axis=0)
     kp = np.array([sm.kp(j) for j in sm.joint_names])
     damping = np.array([sm.servos[j].damping + sm.kd(j) for j in sm.joint_names])
-    return (tau[:, cols] + damping * qd) / kp
+    u = tau[:, cols] + damping * qd
+    ki = np.array([sm.ki(j) for j in sm.joint_names])
+    if not np.any(ki > 0):
+        return u / kp
+    return integral_handover(u, walk.t, kp, ki)
+
+
+def integral_handover(u: np.ndarray, t: np.ndarray, kp: np.ndarray, ki: np.ndarray) -> np.ndarray:
+    """Goal offsets (N, n) [rad] that make PI servos (gains ``kp`` [N m/rad], ``ki`` [N m/(rad s)], (n,)) give
+    the torques ``u`` (N, n) [N m] at times ``t`` (N,) [s]: ``e = (u - ki z) / kp``, ``z' = e``, z(t0) = 0,
+    each row's u held to the next (exact for the held u: z relaxes to ``u / ki`` with time constant kp / ki)."""
+    e = np.zeros_like(u)
+    z = np.zeros(u.shape[1])
+    on = ki > 0
+    rate = np.where(on, ki / kp, 0.0)
+    for r in range(len(t)):
+        e[r] = (u[r] - ki * z) / kp
+        if r + 1 < len(t):
+            decay = np.exp(-rate * (t[r + 1] - t[r]))
+            z = np.where(on, u[r] / np.where(on, ki, 1.0) + (z - u[r] / np.where(on, ki, 1.0)) * decay, 0.0)
+    return e
