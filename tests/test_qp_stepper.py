@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from poppy_ctrl.control.api import LowerBodyStepper, StepTargets, StepWeights
 from poppy_ctrl.control.qp_stepper import QPStepper
-from poppy_ctrl.exceptions import FrameNotFound, InvalidInput, ModelLoadError, UnknownName
+from poppy_ctrl.exceptions import FrameNotFound, InvalidInput, ModelLoadError, SolverFailed, UnknownName
 from poppy_ctrl.kinematics.robot import RobotModel
 from poppy_ctrl.qp import available_backends
 
@@ -304,3 +304,31 @@ def test_joints_outside_by_round_off_are_clipped_and_list_targets_accepted(robot
     as_lists = StepTargets(tg.left_sole.tolist(), tg.right_sole.tolist(), tg.com.tolist(), tg.pelvis_rotation.tolist())
     a, b = s.step(q, tg), QPStepper(DT, robot).step(q, as_lists)
     assert np.array_equal(a.q, b.q) and s.ticks_by_path["general"] == 0
+
+
+def test_a_step_beyond_the_velocity_limits_is_refused(robot):
+    """Fault injected: the compiled step moves a joint 1 mrad beyond v_max dt (inside its position limits); the
+    stepper's own check refuses it with SolverFailed(status="velocity_violation") instead of sending it."""
+    s = QPStepper(DT, robot)
+    weight = float(StepWeights().posture)
+    ev, pv = s._ticks[weight]
+    q = stance(robot, -0.3, 0.6, -0.3)
+    knee = 7 + 3  # the left knee's q index
+    over = s._step_max[3] + 1e-3
+
+    class TooFast:
+        inputs = ev.inputs
+
+        def __call__(self):
+            out = ev()
+            out[0][:] = q
+            out[0][knee] += over  # q_next
+            out[1][:] = 0.0
+            out[1][6 + 3] = over  # dq
+            out[2][0] = 1.0  # "inside the box"
+            return out
+
+    s._ticks[weight] = (TooFast(), pv)
+    with pytest.raises(SolverFailed, match="exceeds the velocity limits") as info:
+        s.step(q, targets_of(robot, q))
+    assert info.value.status == "velocity_violation"
