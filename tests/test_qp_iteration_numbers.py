@@ -122,3 +122,17 @@ def test_posture_jacobian_follows_the_state(leg):
     wide = PostureTask(np.zeros(len(floating.joint_names)))
     _, J = wide.compute(floating)
     assert J.shape == (10, floating.nv) and np.array_equal(J[:, floating.joint_v_idx], np.eye(10))
+
+
+def test_builder_box_follows_replaced_bounds(leg):
+    """A problem whose bounds were replaced by other arrays gets limit_box's numbers in those arrays (the one
+    subtraction only writes the builder's own buffer)."""
+    st = ChainState(leg)
+    b = IKProblemBuilder(leg.n)
+    st.update(leg.neutral())
+    b.fill(st, np.eye(leg.n), np.zeros(leg.n), 1e-3, None)  # decides: the position limits alone act
+    b.problem.lb, b.problem.ub = np.zeros(leg.n), np.zeros(leg.n)
+    q = leg.random_q(np.random.default_rng(57))
+    st.update(q)
+    p = b.fill(st, np.eye(leg.n), np.zeros(leg.n), 1e-3, None)
+    assert np.array_equal(p.lb, leg.lower - q) and np.array_equal(p.ub, leg.upper - q)

@@ -159,8 +159,9 @@ class IKProblemBuilder:
         if self._mode_of is not state or self._mode_dt is not dt:  # a new state or period: decide once
             self._bounds2 = np.vstack((state.joint_lower, state.joint_upper)) if self._box_alone(state, dt) else None
             self._mode_of, self._mode_dt = state, dt
-        if self._bounds2 is not None:
-            np.subtract(self._bounds2, state.joint_q(), out=self._box)
+        box = self._box
+        if self._bounds2 is not None and p.lb.base is box and p.ub.base is box:  # (the problem's own bounds)
+            np.subtract(self._bounds2, state.joint_q(), out=box)
         else:
             limit_box(state, self.limits, dt, p.lb, p.ub)
         return p
@@ -174,17 +175,15 @@ class IKProblemBuilder:
 
     def _box_alone(self, state: KinematicState, dt: float | None) -> bool:
         """Whether the position limits alone act (a velocity limit only with a period) on a state whose
-        tangent space is its joints, with the problem's box still the builder's buffer: the box is then
-        ``[lower; upper] - q``, one subtraction (the numbers of :func:`limit_box`)."""
-        limits, p = self.limits, self.problem
+        tangent space is its joints: the box is then ``[lower; upper] - q``, one subtraction into the builder's
+        buffer (the numbers of :func:`limit_box`) while the problem's bounds are that buffer's rows."""
+        limits = self.limits
         return (
             state.joints_are_tangent
             and (dt is None or len(limits) == 1)
             and 1 <= len(limits) <= 2
             and type(limits[0]) is ConfigurationLimit
             and (len(limits) == 1 or type(limits[1]) is VelocityLimit)
-            and p.lb.base is self._box
-            and p.ub.base is self._box
         )
 
 
