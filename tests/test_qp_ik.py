@@ -427,7 +427,8 @@ def test_ik_benchmark_smoke(tmp_path):
     with (tmp_path / "steps.csv").open(newline="") as f:
         steps = list(csv.DictReader(f))
     ours = [s["path"] for s in steps if s["stepper"] == "qp"]
-    assert ours and set(ours) <= {"compiled", "compiled+qp", "general"}, set(ours)  # each tick's path, ours only
+    paths = {"compiled", "compiled+box", "compiled+qp", "general"}  # each tick's path, ours only
+    assert ours and set(ours) <= paths, set(ours)
     assert all(s["path"] == "" for s in steps if s["stepper"] != "qp")
     assert "| qp: compiled ticks |" in md
     assert "| qp | placo | 6 |" in md and "| qp solve_batch (compiled) | 300 | 1 | 100.000% | 0 |" in md

@@ -186,17 +186,45 @@ def _tick_cases(robot):
 
 
 def test_compiled_tick_equals_the_general_path(robot):
-    """The default (compiled) tick and the general path give the same step, on free and on binding boxes."""
+    """The default (compiled) tick and the general path give the same step, on free boxes and on binding ones
+    (there the compiled active-set passes' step, whose KKT conditions the graph checks, against DAQP's QP)."""
     fast, general = QPStepper(DT, robot), QPStepper(DT, robot, compiled=False)
     assert fast.compiled and not general.compiled
+    binding = 0
     for k, q, targets in _tick_cases(robot):
         a, b = fast.step(q, targets), general.step(q, targets)
         assert np.abs(a.q - b.q).max() <= STEP_MATCH_TOL, f"case {k}: {np.abs(a.q - b.q).max()}"
         assert np.abs(a.v - b.v).max() <= STEP_MATCH_TOL / DT, f"case {k}"
         assert a.status == b.status == "solved"
+        binding += bool(np.any(np.abs(np.abs(b.q[7:] - q[7:]) - fast._step_max) <= LIMIT_TOL))
     paths = fast.ticks_by_path
-    assert paths["compiled"] > 0 and paths["compiled+qp"] > 0, f"both compiled paths must be exercised: {paths}"
-    assert paths["general"] == 0 and general.ticks_by_path["general"] == 12
+    assert binding >= 3, f"the velocity limits must bind in some cases (they did in {binding})"
+    assert paths["compiled+box"] >= binding and paths["compiled"] + paths["compiled+box"] == 12, paths
+    assert general.ticks_by_path["general"] == 12
+
+
+def test_a_box_qp_tick_equals_the_general_path(robot):
+    """Fault injected: the compiled box step's KKT check fails (``ok`` 0, as when its active-set passes do not
+    reach the minimiser), so a binding tick takes the backend's QP on the compiled H, g (the compiled+qp path): the
+    same steps as the general path."""
+    fast, general = QPStepper(DT, robot), QPStepper(DT, robot, compiled=False)
+    box = fast._box_ev
+
+    class NotFound:
+        inputs = box.inputs
+
+        def __call__(self):
+            out = box()
+            out[2][0] = 0.0
+            return out
+
+    fast._box_ev = NotFound()
+    for k, q, targets in _tick_cases(robot):
+        a, b = fast.step(q, targets), general.step(q, targets)
+        assert np.abs(a.q - b.q).max() <= STEP_MATCH_TOL, f"case {k}: {np.abs(a.q - b.q).max()}"
+        assert np.abs(a.v - b.v).max() <= STEP_MATCH_TOL / DT, f"case {k}"
+    paths = fast.ticks_by_path
+    assert paths["compiled+qp"] >= 3 and paths["compiled+box"] == 0 and paths["general"] == 0, paths
 
 
 def test_compiled_ticks_keep_the_limits_over_a_squat(robot):
@@ -214,7 +242,7 @@ def test_compiled_ticks_keep_the_limits_over_a_squat(robot):
         assert np.all(np.abs(joints - q[7:]) <= vmax * DT + LIMIT_TOL), f"tick {k}: a joint moved beyond v_max dt"
         assert np.all(np.abs(r.v[6:]) <= vmax + LIMIT_TOL / DT), f"tick {k}"
         q = r.q
-    assert s.ticks_by_path["compiled+qp"] > 0 and s.ticks_by_path["general"] == 0, s.ticks_by_path
+    assert s.ticks_by_path["compiled+box"] > 0 and s.ticks_by_path["general"] == 0, s.ticks_by_path
 
 
 def test_an_orientation_error_near_pi_takes_the_general_path(robot):
@@ -225,7 +253,7 @@ def test_an_orientation_error_near_pi_takes_the_general_path(robot):
     flipped = tg.pelvis_rotation @ pin.rpy.rpyToMatrix(0.0, 0.0, np.pi)
     tg = StepTargets(tg.left_sole, tg.right_sole, tg.com, flipped)
     a, b = fast.step(q, tg), general.step(q, tg)
-    assert fast.ticks_by_path == {"compiled": 0, "compiled+qp": 0, "general": 1}
+    assert fast.ticks_by_path == {"compiled": 0, "compiled+box": 0, "compiled+qp": 0, "general": 1}
     assert np.abs(a.q - b.q).max() <= STEP_MATCH_TOL
 
 
@@ -280,7 +308,7 @@ def test_a_non_finite_compiled_result_takes_the_general_path(robot):
     s._ticks[weight] = (Broken(), pv)
     q = stance(robot, -0.3, 0.6, -0.3)
     r = s.step(q, targets_of(robot, stance(robot, -0.35, 0.7, -0.35)))
-    assert s.ticks_by_path == {"compiled": 0, "compiled+qp": 0, "general": 1}
+    assert s.ticks_by_path == {"compiled": 0, "compiled+box": 0, "compiled+qp": 0, "general": 1}
     assert np.isfinite(r.q).all() and r.status == "solved"
 
 
@@ -332,3 +360,34 @@ def test_a_step_beyond_the_velocity_limits_is_refused(robot):
     with pytest.raises(SolverFailed, match="exceeds the velocity limits") as info:
         s.step(q, targets_of(robot, q))
     assert info.value.status == "velocity_violation"
+
+
+def test_the_box_steps_kkt_check_refuses_an_unfinished_active_set(robot):
+    """The squat's first tick binds the velocity limits; one active-set pass fixes two joints at bounds whose
+    multipliers have the wrong sign: the box step's KKT check must refuse it (``ok`` 0: the caller's QP takes the
+    tick); three passes release them and give DAQP's minimiser (``ok`` 1)."""
+    import poppy_ctrl.codegen.whole_body as wb
+    from poppy_ctrl.qp import QPProblem, make_backend
+
+    s = QPStepper(DT, robot)
+    weight = float(StepWeights().posture)
+    ev, pv = s._ticks[weight]
+    q = stance(robot, -0.3, 0.6, -0.3)
+    deep = targets_of(robot, stance(robot, -0.5, 0.9, -0.4))
+    tg = StepTargets(deep.left_sole, deep.right_sole, deep.com + np.array([0.0, 0.0, -0.03]), deep.pelvis_rotation)
+    s.step(q, tg)  # packs this tick's parameters into ev.inputs
+    _, dq, inside, H, g, regular = (o.copy() for o in ev())
+    assert inside[0] == 0.0 and regular[0] == 1.0, "the unconstrained step must leave the box here"
+    lo, hi = pv["lo"].copy(), pv["hi"].copy()
+    out = {}
+    for passes in (1, 3):
+        f = wb.build_box_step_function(robot.model, passes)  # CasADi's VM: no compilation
+        out[passes] = [np.asarray(o.full()).ravel() for o in f(q, H, g, dq, lo, hi)]
+    assert out[1][2][0] == 0.0, "one pass ends with wrongly active bounds: the KKT check must refuse it"
+    _, x3, ok3 = out[3]
+    assert ok3[0] == 1.0
+    qj, nv = q[7:], robot.model.nv
+    lb, ub = np.full(nv, -np.inf), np.full(nv, np.inf)
+    lb[6:], ub[6:] = np.minimum(lo - qj, 0.0), np.maximum(hi - qj, 0.0)
+    x = make_backend("daqp_direct").solve(QPProblem(H, g, lb=lb, ub=ub)).x
+    assert np.abs(x3 - x).max() <= STEP_MATCH_TOL, np.abs(x3 - x).max()

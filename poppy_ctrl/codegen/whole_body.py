@@ -25,6 +25,10 @@ tracker uses), and evaluated by one call:
 * ``q_next``: ``q`` integrated by ``dq`` (root: ``M exp6(v, w)``, the quaternion renormalised), the joints
   clipped to the box.
 
+Where the control tick's ``dq`` leaves the box, the stepper calls a second function,
+:func:`build_box_step_function`: a few active-set passes on the box QP (:func:`_box_active_set`), whose result,
+when it meets the KKT conditions, is that QP's minimiser (else the stepper's QP backend solves it).
+
 Kinematics: each joint's placement is its parent's times ``model.jointPlacements[j]`` times its motion;
 Jacobians are the geometric ones (a revolute joint's world axis ``a`` moves a point ``p`` at
 ``a x (p - o)``; the root's twist ``(v, w)`` at ``R v + (R w) x (p - p_root)``); the CoM is the mass-weighted
@@ -292,6 +296,43 @@ def build_tick_function(model, sole_fids, pelvis_fid, sqrt_posture: np.ndarray, 
     return ca.Function("poppy_tracker_step", [q, p], outputs, ["q", "p"], ["q_next", "dq", "inside", "H", "g"])
 
 
+def _box_active_set(H, g, dq, lb, ub, passes: int):
+    """``passes`` primal active-set passes on the box QP ``min 1/2 x^T H x + g^T x``, ``lb <= x[6:] <= ub`` (the
+    free-flyer's six coordinates unbounded), from the unconstrained minimiser ``dq``: each pass releases the active
+    bounds whose multiplier has the wrong sign, adds the joints its iterate puts outside the box (fixed at the
+    bound they cross) and solves for the free coordinates (one Cholesky of ``H`` with the active rows and columns
+    replaced by the identity). Returns
+    ``(x, ok)``: ``ok`` is 1 when ``x`` satisfies the KKT conditions (every free joint inside the box, every active
+    bound's multiplier of the right sign), which make it the QP's unique minimiser; else the caller solves it."""
+    nv = H.shape[0]
+    nj = nv - 6
+    x = dq
+    a_lo, a_hi = ca.DM.zeros(nj), ca.DM.zeros(nj)
+    for k in range(passes):
+        xj = x[6:]
+        if k:  # an active bound whose multiplier has the wrong sign is released
+            gj = (H @ x + g)[6:]
+            a_lo, a_hi = a_lo * (gj >= 0), a_hi * (gj <= 0)
+        a_lo = ca.fmax(a_lo, xj < lb)  # a joint beyond a bound is fixed at it
+        a_hi = ca.fmax(a_hi, xj > ub)
+        act = ca.vertcat(ca.DM.zeros(6), a_lo + a_hi)
+        free = 1 - act
+        fixed = ca.vertcat(ca.DM.zeros(6), a_lo * lb + a_hi * ub)  # the active joints' values
+        M = H * (free @ free.T) + ca.diag(act)  # symmetric positive definite: H's free block, identity elsewhere
+        x = codegen.cholesky_solve(M, free * (-g - H @ fixed) + fixed)
+    grad = H @ x + g  # the multipliers of the active bounds
+    xj, gj = x[6:], grad[6:]
+    ok = 1
+    for i in range(nj):
+        inside = ca.logic_and(xj[i] >= lb[i], xj[i] <= ub[i])  # NaN: false
+        sign = ca.if_else(a_lo[i], gj[i] >= 0, ca.if_else(a_hi[i], gj[i] <= 0, 1))
+        ok = ca.logic_and(ok, ca.logic_and(inside, sign))
+    return x, ok
+
+
+BOX_PASSES = 3  # active-set passes of the control tick's box step (then the caller's QP backend)
+
+
 def build_step_function(model, sole_fids, pelvis_fid, sqrt_posture: np.ndarray, damping: float) -> ca.Function:
     """The control tick's function ``(q, p) -> (q_next, dq, inside, H, g, regular)``: the iteration of
     :func:`build_tick_function` and ``regular``, 1 when no orientation error is near pi (then ``H``, ``g`` are
@@ -303,6 +344,25 @@ def build_step_function(model, sole_fids, pelvis_fid, sqrt_posture: np.ndarray, 
     outputs = [ca.densify(x) for x in (*outputs, regular)]
     names = ["q_next", "dq", "inside", "H", "g", "regular"]
     return ca.Function("poppy_lower_body_step", [q, p], outputs, ["q", "p"], names)
+
+
+def build_box_step_function(model, passes: int = BOX_PASSES) -> ca.Function:
+    """The control tick's box step ``(q, H, g, dq, lo, hi) -> (q_next, x, ok)`` for a tick whose Gauss-Newton step
+    ``dq`` leaves the box ``lo <= q_j + x_j <= hi`` (a separate function: SX evaluates both sides of a
+    conditional, and most ticks do not need it): :func:`_box_active_set`'s ``passes`` passes on the box QP of the
+    normal equations ``H`` (nv, nv, column by column), ``g``; ``ok`` 1 when ``x`` meets its KKT conditions (it is
+    then the QP's unique minimiser), ``q_next`` its integration (the joints clipped to the box)."""
+    nq, nv = model.nq, model.nv
+    if nq != nv + 1:
+        raise ModelLoadError("expected a free-flyer root and revolute joints (nq = nv + 1)")
+    nj = nv - 6
+    q, H, g, dq = ca.SX.sym("q", nq), ca.SX.sym("H", nv, nv), ca.SX.sym("g", nv), ca.SX.sym("dq", nv)
+    lo, hi = ca.SX.sym("lo", nj), ca.SX.sym("hi", nj)
+    qj = q[7:]
+    x, ok = _box_active_set(H, g, dq, ca.fmin(lo - qj, 0.0), ca.fmax(hi - qj, 0.0), passes)
+    outputs = [ca.densify(v) for v in (_integrate(model, q, x, lo, hi), x, ok)]
+    return ca.Function("poppy_box_step", [q, H, g, dq, lo, hi], outputs, ["q", "H", "g", "dq", "lo", "hi"],
+                       ["q_next", "x", "ok"])  # fmt: skip
 
 
 def model_fingerprint(model, frame_ids) -> str:
@@ -337,6 +397,13 @@ def tracker_step(model, sole_fids, pelvis_fid, sqrt_posture: np.ndarray, damping
     return codegen.compiled(
         "poppy_tracker_step", key, lambda: build_tick_function(model, sole_fids, pelvis_fid, sqrt_posture, damping)
     )
+
+
+def box_step(model) -> ca.Function:
+    """:func:`build_box_step_function`'s function, compiled when possible (:func:`poppy_ctrl.codegen.compiled`)."""
+    key = "|".join([hashlib.sha256(Path(__file__).read_bytes()).hexdigest(), model_fingerprint(model, []),
+                    repr(BOX_PASSES)])  # fmt: skip
+    return codegen.compiled("poppy_box_step", key, lambda: build_box_step_function(model))
 
 
 def lower_body_step(model, sole_fids, pelvis_fid, sqrt_posture: np.ndarray, damping: float) -> ca.Function:

@@ -16,7 +16,9 @@ By default (``compiled=None``) a tick is one call of generated C (:func:`poppy_c
 the walk tracker's Gauss-Newton iteration: the same normal equations from the same model, the kinematics,
 Jacobians, ``log3``/``Jlog3``, Cholesky and integration in one graph). When its step keeps the joints inside the
 tick's box (position limits intersected with ``|dq| <= v_max dt``) that step is the box QP's unique solution
-(the QP is strictly convex); when it leaves the box, the backend solves the box QP on the compiled ``H``, ``g``;
+(the QP is strictly convex); when it leaves the box, three active-set passes (a second generated function,
+:func:`poppy_ctrl.codegen.whole_body.box_step`) look for the box QP's minimiser and take it when its KKT conditions
+hold; when they do not, the backend solves the box QP on the compiled ``H``, ``g``;
 when an orientation error is near pi (where ``log3`` needs Pinocchio's special case) or a result is not finite,
 the tick is taken by the general path, which builds the QP from the task objects (``compiled=False``: always).
 The posture weight is baked into the graph: one compiled function per weight, at most
@@ -62,8 +64,9 @@ class QPStepper(LowerBodyStepper):
 
     Attributes:
         compiled: whether ticks run the compiled tick (with the general path as its fallback).
-        ticks_by_path: ticks taken so far by each path: ``"compiled"`` (the compiled step), ``"compiled+qp"``
-            (the backend on the compiled ``H``, ``g``), ``"general"``.
+        ticks_by_path: ticks taken so far by each path: ``"compiled"`` (the compiled step), ``"compiled+box"``
+            (the compiled active-set passes on a step that left the box), ``"compiled+qp"`` (the backend on the
+            compiled ``H``, ``g``), ``"general"``.
     """
 
     name = "qp"
@@ -123,8 +126,9 @@ class QPStepper(LowerBodyStepper):
         nv = self.robot.model.nv
         # The box QP of a compiled step that leaves the box (the joints' bounds written per tick into views).
         self._box_qp = QPProblem(np.eye(nv), np.zeros(nv), lb=np.full(nv, -np.inf), ub=np.full(nv, np.inf))
-        self.ticks_by_path = {"compiled": 0, "compiled+qp": 0, "general": 0}
+        self.ticks_by_path = {"compiled": 0, "compiled+box": 0, "compiled+qp": 0, "general": 0}
         self._ticks: dict[float, tuple] = {}  # posture weight -> (evaluator, parameter views) of its compiled tick
+        self._box_ev = None  # the evaluator of the compiled box step (whole_body.box_step)
         if compiled is not False:
             model = self.robot.model
             why = None
@@ -186,6 +190,8 @@ class QPStepper(LowerBodyStepper):
         fids = [self.robot.frame_id(f) for f in (*FEET, PELVIS)]
         sqrt_posture = np.full(nj, np.sqrt(posture_weight))
         ev = codegen.Evaluator(whole_body.lower_body_step(model, fids[:2], fids[2], sqrt_posture, self.damping))
+        if self._box_ev is None:  # the box step, shared by every posture weight
+            self._box_ev = codegen.Evaluator(whole_body.box_step(model))
         p = ev.inputs[1]
         slices = whole_body.Layout(nj).slices()
         pv = {k: p[sl] for k, sl in slices.items()}  # views of the packed parameters
@@ -232,6 +238,20 @@ class QPStepper(LowerBodyStepper):
             return q_next.copy(), dq.copy(), "solved"
         if regular[0] != 1.0 or not (np.isfinite(H).all() and np.isfinite(g).all()):
             return None
+        # The step leaves the box: the compiled active-set passes first (their KKT check says when they found the
+        # QP's minimiser), then the backend.
+        box = self._box_ev
+        bq, bH, bg, bdq, blo, bhi = box.inputs
+        bq[:] = q
+        bH[...] = H
+        bg[:] = g
+        bdq[:] = dq
+        blo[:] = lo
+        bhi[:] = hi
+        q_box, x, ok = box()
+        if ok[0] == 1.0:
+            self.ticks_by_path["compiled+box"] += 1
+            return q_box.copy(), x.copy(), "solved"
         # The step leaves the box: the backend solves the box QP on the compiled H, g, in a problem built once.
         p = self._box_qp
         p.P[...] = H
