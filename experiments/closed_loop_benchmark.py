@@ -17,7 +17,8 @@ For each shipped walk (tasks/walk_*.toml, generated and checked as ``poppy-ctrl 
 3. the verdict at poppy-humanoid's stand settings (P 32, I 4, 70 % torque) and at the recommended gains
    (``poppy_ctrl.walking.gains``): closed loop, estimated state, unpushed and with a 5 N, 0.1 s pelvis push
    at mid single support forward, backward, outward and inward (target A at the recommended gains);
-4. RMS torque / stall per joint at the recommended gains (worst over the walks; target: knees <= 0.30);
+4. heat at the recommended gains: RMS winding current / stall current per joint over the walk, every physics
+   step (``poppy_ctrl.sim.benchmark.heat``; worst over the walks; target: knees <= 0.30);
 5. real-time factors at the recommended gains: open loop, closed loop with the estimator, set-up included.
 
 Writes ``stance.csv``, ``min_p.csv``, ``verdicts.csv``, ``heat.csv``, ``speed.csv`` and

@@ -2,16 +2,34 @@
 
 from __future__ import annotations
 
+import dataclasses
+from pathlib import Path
+
 import mujoco
 import numpy as np
 import pytest
 
+from poppy_ctrl.exceptions import InvalidInput
 from poppy_ctrl.robot_io.interface import MotorGains
+from poppy_ctrl.scenarios.walk import load_walk_scenario
 from poppy_ctrl.sim.bench import pendulum
 from poppy_ctrl.sim.model import default_model
 from poppy_ctrl.sim.scenarios import synthesize
 from poppy_ctrl.sim.servo import register_gains, servos
-from poppy_ctrl.sim.stability import GROWTH_TOL, stance_growth_rate, with_integral
+from poppy_ctrl.sim.stability import (
+    GROWTH_TOL,
+    held_stance_growth,
+    pitch_error_growth,
+    smooth_servos,
+    stance_growth_rate,
+    with_integral,
+)
+from poppy_ctrl.sim.walk_csv import planned_walk
+from poppy_ctrl.walking.checked import checked_walk
+from poppy_ctrl.walking.gains import recommended_gains
+from poppy_ctrl.walking.stabilizer import StabilizerGains
+
+ROOT = Path(__file__).resolve().parents[1]
 
 UNSTABLE_MIN = 0.5  # [1/s] the paper stand's mode at P 32 under m1 grows at least this fast (measured 1.07)
 RATIO = 0.78  # knee : ankle of the mode (the issue's 1 : 0.79)
@@ -71,3 +89,59 @@ def test_the_stand_settings_i_register_is_in_the_stance_growth_rate():
     with_i = stance_growth_rate(sm, synthesize(sm, "stand", 1.0)).growth_rate
     assert with_i != pytest.approx(_stability(32).growth_rate, abs=INTEGRAL_RATE_TOL), "the I register is ignored"
     assert with_i > GROWTH_TOL, "still unstable at the stand settings under m1"
+
+
+GROWTH_FIT_TOL = 0.05  # [1/s] the windowed RMS fit against a known exponential envelope
+HELD = 8.0  # [s] the held stance of the closed-loop tests
+
+
+@pytest.mark.parametrize("rate", [0.2, -0.3])
+def test_pitch_error_growth_recovers_an_oscillations_envelope(rate):
+    t = np.arange(0.0, 20.0, 0.02)
+    err = 1e-3 * np.exp(rate * t) * np.sin(2 * np.pi * 0.5 * t)
+    fitted, rms = pitch_error_growth(t, err)
+    assert fitted == pytest.approx(rate, abs=GROWTH_FIT_TOL)
+    assert len(rms) == 9  # 2 s windows over 20 s sampled to 19.98 s
+
+
+def test_pitch_error_growth_leaves_out_large_errors_and_the_fall():
+    t = np.arange(0.0, 20.0, 0.02)
+    err = 1e-3 * np.exp(0.2 * t) * np.sin(2 * np.pi * 0.5 * t)
+    assert pitch_error_growth(t, err, fall_time=6.0)[0] is None, "only two windows before the fall"
+    assert pitch_error_growth(t, err * 1e3)[0] is None, "every window beyond the small-signal bound"
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [((np.zeros(5), np.zeros(4)), "same length"), ((np.arange(5.0), np.zeros(5), None, 0.0), "window 0.0")],
+)
+def test_pitch_error_growth_refuses_bad_input(args, needle):
+    with pytest.raises(InvalidInput, match=needle):
+        pitch_error_growth(*args)
+
+
+@pytest.fixture(scope="module")
+def held_walk():
+    """walk_in_place_real cut to one step, its first double support lasting HELD + 0.5 s."""
+    sc = load_walk_scenario(ROOT / "tasks" / "walk_in_place_real.toml")
+    timing = dataclasses.replace(sc.spec.timing, start=HELD + 0.5)
+    cw = checked_walk(dataclasses.replace(sc.spec, steps=sc.spec.steps[:1], timing=timing))
+    return planned_walk(cw.trajectory, cw.walk.robot)
+
+
+def test_held_stance_refuses_a_hold_longer_than_the_first_double_support(held_walk):
+    sm = default_model("real")
+    with pytest.raises(InvalidInput, match=r"timing\.start >= 20"):
+        held_stance_growth(sm, held_walk, 20.0, StabilizerGains(), "real")
+
+
+def test_the_closed_loop_holds_the_p48_stance_and_not_the_stand_registers_one(held_walk):
+    # smooth servos (the linearisation's), m1, exact state; goals held, P 32 grows at +0.78 /s (linearised)
+    stiff = smooth_servos(default_model("real", gains=recommended_gains("real")))
+    p48 = held_stance_growth(stiff, held_walk, HELD, StabilizerGains(), "real", "exact")
+    assert p48.fall_time is None and p48.growth_rate is not None and p48.growth_rate < 0, p48
+    p32 = held_stance_growth(smooth_servos(default_model("real")), held_walk, HELD, StabilizerGains(), "real", "exact")
+    assert p32.fall_time is None and p32.growth_rate > GROWTH_TOL, "P 32: the loop slows the mode, does not stop it"
+    stand = smooth_servos(default_model("real", gains=MotorGains(p=32, i=4)))
+    pi = held_stance_growth(stand, held_walk, HELD, StabilizerGains(), "real", "exact")
+    assert pi.fall_time is not None, "P 32 / I 4: the stance is lost even with the closed loop"

@@ -12,15 +12,22 @@ closed loop's 20 ms feedback (the stabiliser) is not in this linearisation.
 The dominant mode's joint shape (largest component 1) says which joints move together.
 
 The stance is the pose after ``SETTLE`` s on the soles (the contacts carry the weight then).
+
+:func:`held_stance_growth` measures what the linearisation leaves out, the closed loop's own 20 ms feedback:
+the first stance held in simulation with the loop running, the growth of the pelvis pitch error fitted.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+import math
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
 
+from poppy_ctrl import arguments as arg
+from poppy_ctrl.exceptions import InvalidInput
 from poppy_ctrl.sim.model import ROOT_JOINT, SimModel
 from poppy_ctrl.sim.walk_csv import PlannedWalk
 
@@ -113,3 +120,101 @@ def stance_growth_rate(sm: SimModel, walk: PlannedWalk, settle: float = SETTLE) 
         pelvis_pitch=float(v[root_v + 4] / scale),
         pelvis_roll=float(v[root_v + 3] / scale),
     )
+
+
+# ---------------------------------------------------------------- the held stance, closed loop in
+HOLD_WINDOW = 2.0  # [s] the pelvis pitch error's RMS is taken over windows this long
+HOLD_FIT_MAX = math.radians(10.0)  # [rad] a window with a larger RMS is no longer small-signal: left out
+HOLD_FIT_MIN = 1e-5  # [rad] nor below this (numerical floor)
+HOLD_MIN_WINDOWS = 3  # fewer fitted windows: no growth rate
+
+
+@dataclass(frozen=True)
+class HeldStance:
+    """A stance held in simulation with the closed loop running: ``growth_rate`` [1/s] fitted to the log of
+    the pelvis pitch error's RMS per ``HOLD_WINDOW`` (None if fewer than ``HOLD_MIN_WINDOWS`` windows are small
+    and before the fall), ``fall_time`` [s] or None, ``pitch_rms`` (K,) [rad] per window."""
+
+    growth_rate: float | None
+    fall_time: float | None
+    pitch_rms: np.ndarray
+
+
+def pitch_error_growth(
+    t: np.ndarray, error: np.ndarray, fall_time: float | None = None, window: float = HOLD_WINDOW
+) -> tuple[float | None, np.ndarray]:
+    """(growth rate [1/s] or None, RMS per window (K,) [rad]) of a pitch error ``error`` (M,) [rad] sampled at
+    ``t`` (M,) [s]: a least-squares line through log(RMS) of the windows after the first (its transient), each
+    window's RMS within [HOLD_FIT_MIN, HOLD_FIT_MAX] and the window over before ``fall_time``."""
+    t, error = np.asarray(t, dtype=float), np.asarray(error, dtype=float)
+    if t.ndim != 1 or t.shape != error.shape or len(t) < 2:
+        raise InvalidInput(f"t and error must be 1-D of the same length >= 2, got {t.shape} and {error.shape}")
+    if not (math.isfinite(window) and window > 0):
+        raise InvalidInput(f"window {window} s must be > 0")
+    edges = np.arange(t[0], t[-1] + 1e-9, window)
+    starts, rms = [], []
+    for a in edges:
+        sel = (t >= a) & (t < a + window)
+        if a + window <= t[-1] + 1e-9 and sel.any():
+            starts.append(a)
+            rms.append(float(np.sqrt(np.mean(error[sel] ** 2))))
+    starts, rms = np.array(starts), np.array(rms)
+    use = (starts >= t[0] + window) & (rms <= HOLD_FIT_MAX) & (rms >= HOLD_FIT_MIN)
+    if fall_time is not None:
+        use &= starts + window <= fall_time
+    if use.sum() < HOLD_MIN_WINDOWS:
+        return None, rms
+    return float(np.polyfit(starts[use], np.log(rms[use]), 1)[0]), rms
+
+
+def smooth_servos(sm: SimModel) -> SimModel:
+    """``sm`` with its servos made smooth, as the linearisation has them (no gearbox friction, no backlash, no
+    encoder steps; kp, damping and the torque limit kept). Changes ``sm`` in place and returns it."""
+    zero = {f: 0.0 for f in ("base", "stribeck", "load_motor", "load_external", "load_motor_stribeck",
+                             "load_external_stribeck", "quad_motor", "quad_external")}  # fmt: skip
+    sm.servos = {j: replace(s, friction=replace(s.friction, **zero)) for j, s in sm.servos.items()}
+    sm.backlash = False
+    sm.quantise = False
+    return sm
+
+
+def held_stance_growth(
+    sm: SimModel,
+    walk: PlannedWalk,
+    hold: float,
+    closed_loop,
+    model: str,
+    state: str = "estimated",
+    imu=None,
+) -> HeldStance:
+    """The first ``hold`` s of ``walk`` (its first double support must last that long: make the walk with a
+    long ``timing.start``) replayed on ``sm`` with the closed loop ``closed_loop`` (StabilizerGains, or None
+    for goals held), and the growth of the pelvis pitch error against the plan (:func:`pitch_error_growth`).
+    The closed loop's own feedback is in it, which :func:`stance_growth_rate` leaves out; with
+    :func:`smooth_servos` the servos are the linearisation's."""
+    from poppy_ctrl.sim.replay import replay
+
+    arg.positive("hold", hold, "s")
+    t = walk.t - walk.t[0]
+    first_single = next((t[k] for k, p in enumerate(walk.phase) if p != "double"), t[-1])
+    if first_single < hold:
+        raise InvalidInput(
+            f"the walk's first double support lasts {first_single:.2f} s, shorter than hold {hold:g} s: "
+            f"make it with timing.start >= {hold:g} s"
+        )
+    n = int(np.searchsorted(t, hold, side="right"))
+    rows = {}
+    for f in dataclasses.fields(walk):
+        v = getattr(walk, f.name)
+        rows[f.name] = v[:n] if (isinstance(v, np.ndarray | list) and len(v) == len(t)) else v
+    held = PlannedWalk(**rows)
+    r = replay(sm, held, hold=0.0, closed_loop=closed_loop, model=model, state=state, imu=imu)
+    err = _pitch(r.base) - _pitch(r.plan_base)
+    rate, rms = pitch_error_growth(r.t, err, r.fall_time)
+    return HeldStance(growth_rate=rate, fall_time=r.fall_time, pitch_rms=rms)
+
+
+def _pitch(base: np.ndarray) -> np.ndarray:
+    """Pelvis pitch [rad] of poses (M, 7) [x, y, z, qx, qy, qz, qw]."""
+    x, y, z, w = base[:, 3], base[:, 4], base[:, 5], base[:, 6]
+    return np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
