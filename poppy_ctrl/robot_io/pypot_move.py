@@ -53,7 +53,9 @@ LEAD_IN_SPEED_FRACTION = 0.5  # a lead-in's peak speed is at most this fraction 
 LEAD_IN_MIN_S = 1.0  # [s] shortest lead-in (a whole-body posture change under load)
 GOTO_SPEED_DPS = 30.0  # [deg/s] the pace of the suggested goto_position to the start pose
 ANGLE_TOL_DEG = 1e-6  # [deg] a frame this close outside a bound is set onto the bound (solver round-off)
-END_HOLD_FRAMES = 2  # the last frame is repeated this many times, at zero speed
+END_HOLD_FRAMES = 10  # the last frame is repeated this many times, at zero speed: 0.2 s at 50 Hz, so an update
+# of MovePlayer's thread delayed up to that long (a loaded computer) still sends the last frame (2 frames missed
+# it by up to 19 deg on a loaded 2-core machine)
 LIMIT_DIGITS = 7  # decimals of a degree kept from a model's limits
 TIME_TOL_S = 1e-9  # [s] times must lie on the frame grid within this
 
