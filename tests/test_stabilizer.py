@@ -129,24 +129,32 @@ def test_the_com_shift_map_moves_the_com_with_the_soles_held(plan, which):
 def test_the_step_map_moves_the_swing_sole_along_the_heading(plan, which):
     """Joints + S_k d in single support, the base re-placed so the stance sole keeps its world pose: the swing
     sole moves by d along the planned heading (first order), the CoM stays (its share is 0 in single support)."""
-    _, robot, phase, q, _ = plan
     st = _stabilizer(plan, StabilizerGains(dcm=0.0, servo_feedforward=False))
+    k, moved, com_moved, _ = _swing_sole_moved_by(plan, which, st.step_maps)
+    want = STEP * np.array([*st.heading[k], 0.0])
+    assert np.linalg.norm(moved - want) < SHIFT_TOL * STEP, moved
+    assert np.linalg.norm(com_moved) < SHIFT_TOL * STEP, "the CoM must stay"
+
+
+def _swing_sole_moved_by(plan, which: str, maps):
+    """Joints + maps[k] * STEP at the middle tick k of the ``which`` single support, the base re-placed so the stance
+    sole keeps its world pose. Returns (k, the swing sole's translation [m], the CoM's [m], its rotation [rad])."""
+    _, robot, phase, q, _ = plan
     ks = [i for i, p in enumerate(phase) if p == which]
     k = ks[len(ks) // 2]
     m, d = robot.model, robot.model.createData()
     stance, swing = (m.getFrameId("l_sole"), m.getFrameId("r_sole"))[:: 1 if which == "left" else -1]
     q0 = q[k].copy()
     q1 = q0.copy()
-    q1[7:] += st.step_maps[k] * STEP
+    q1[7:] += maps[k] * STEP
     pin.framesForwardKinematics(m, d, q0)
-    target, s0, c0 = d.oMf[stance].copy(), d.oMf[swing].translation.copy(), pin.centerOfMass(m, d, q0)
+    target, s0, c0 = d.oMf[stance].copy(), d.oMf[swing].copy(), pin.centerOfMass(m, d, q0)
     pin.framesForwardKinematics(m, d, q1)
     q1[:7] = pin.SE3ToXYZQUAT(target * d.oMf[stance].inverse() * pin.XYZQUATToSE3(q1[:7]))
     pin.framesForwardKinematics(m, d, q1)
-    moved = d.oMf[swing].translation - s0
-    want = STEP * np.array([*st.heading[k], 0.0])
-    assert np.linalg.norm(moved - want) < SHIFT_TOL * STEP, moved
-    assert np.linalg.norm(pin.centerOfMass(m, d, q1) - c0) < SHIFT_TOL * STEP, "the CoM must stay"
+    moved = d.oMf[swing].translation - s0.translation
+    rotated = float(np.linalg.norm(pin.log3(s0.rotation.T @ d.oMf[swing].rotation)))
+    return k, moved, pin.centerOfMass(m, d, q1) - c0, rotated
 
 
 @pytest.mark.parametrize("error", [-0.025, 0.025, -0.015])
@@ -178,25 +186,11 @@ def test_the_lateral_step_map_moves_the_swing_sole_sideways(plan, which):
     """Joints + S_k^lat d in single support, the base re-placed so the stance sole keeps its world pose: the swing
     sole moves by d to the left of the heading (first order), the CoM stays, and the sole rolls (Poppy has no
     ankle roll: a flat sole cannot move sideways) by at most LATERAL_ROLL_MAX per cm."""
-    _, robot, phase, q, _ = plan
     st = _stabilizer(plan, StabilizerGains(dcm=0.0, servo_feedforward=False, step_lateral=1.0))
-    ks = [i for i, p in enumerate(phase) if p == which]
-    k = ks[len(ks) // 2]
-    m, d = robot.model, robot.model.createData()
-    stance, swing = (m.getFrameId("l_sole"), m.getFrameId("r_sole"))[:: 1 if which == "left" else -1]
-    q0 = q[k].copy()
-    q1 = q0.copy()
-    q1[7:] += st.step_maps_lateral[k] * STEP
-    pin.framesForwardKinematics(m, d, q0)
-    target, s0, c0 = d.oMf[stance].copy(), d.oMf[swing].copy(), pin.centerOfMass(m, d, q0)
-    pin.framesForwardKinematics(m, d, q1)
-    q1[:7] = pin.SE3ToXYZQUAT(target * d.oMf[stance].inverse() * pin.XYZQUATToSE3(q1[:7]))
-    pin.framesForwardKinematics(m, d, q1)
-    moved = d.oMf[swing].translation - s0.translation
+    k, moved, com_moved, roll = _swing_sole_moved_by(plan, which, st.step_maps_lateral)
     want = STEP * np.array([*st.lateral[k], 0.0])
     assert np.linalg.norm(moved - want) < SHIFT_TOL * STEP, moved
-    assert np.linalg.norm(pin.centerOfMass(m, d, q1) - c0) < SHIFT_TOL * STEP, "the CoM must stay"
-    roll = float(np.linalg.norm(pin.log3(s0.rotation.T @ d.oMf[swing].rotation)))
+    assert np.linalg.norm(com_moved) < SHIFT_TOL * STEP, "the CoM must stay"
     assert 0 < roll <= LATERAL_ROLL_MAX * STEP / 0.01, roll
 
 
