@@ -108,16 +108,16 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [w for w in args.walk or () if w not in shipped]
     if unknown:
         ap.error(f"--walk {unknown[0]} is not a shipped walk; choose from {shipped}")
+    try:
+        closed = StabilizerGains() if args.step_lateral is None else StabilizerGains(step_lateral=args.step_lateral)
+    except InvalidInput as e:
+        ap.error(f"--step-lateral: {e}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     names = args.walk or (SMOKE_WALKS if args.smoke else shipped)
     servos = args.servo or (("m1",) if args.smoke else SERVO_MODELS)
     directions = DIRECTIONS[:1] if args.smoke else DIRECTIONS
     lo, hi = SMOKE_BRACKET if args.smoke else (8, 254)
-    try:
-        closed = StabilizerGains() if args.step_lateral is None else StabilizerGains(step_lateral=args.step_lateral)
-    except InvalidInput as e:
-        ap.error(f"--step-lateral: {e}")
     imu = None
     if args.imu:
         from poppy_ctrl.sim.sensors import ImuSpec

@@ -74,3 +74,16 @@ def test_the_benchmark_refuses_a_bad_p_register_and_writes_nothing(tmp_path, ite
         _bench().main(["--out", str(out), "--p-register", item])
     assert e.value.code == 2 and "--p-register" in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [(["--step-lateral", "6"], "--step-lateral"), (["--step-lateral", "nan"], "--step-lateral"),
+     (["--fastest", "--step-lateral", "1"], "no --p-register or --step-lateral")],
+)  # fmt: skip
+def test_the_benchmark_refuses_a_bad_step_lateral_and_writes_nothing(tmp_path, args, needle, capsys):
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as e:
+        _bench().main(["--out", str(out), *args])
+    assert e.value.code == 2 and needle in capsys.readouterr().err
+    assert not out.exists()
