@@ -125,6 +125,22 @@ _W_JOINT = 1e-5  # [m^2/rad^2] joint motion regularisation
 _W_SOLE_ROLL = 1e-2  # [m^2/rad^2] the moving sole's roll in the lateral step map (no ankle roll: it has to roll)
 
 
+def _null_space(A: np.ndarray) -> np.ndarray:
+    """An orthonormal basis (nv, nv - rank) of the null space of the constraint Jacobian ``A`` (m, nv)."""
+    _, s, vt = np.linalg.svd(A)
+    rank = int((s > 1e-9 * s[0]).sum())
+    return vt[rank:].T
+
+
+def _constrained_displacement(A: np.ndarray, b: np.ndarray, Q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The displacement dv (nv,) with ``A dv = b`` (least squares) minimising ``1/2 dv^T Q dv - r^T dv``: the
+    least-squares solution plus the null-space move ``N z`` that minimises the cost."""
+    N = _null_space(A)
+    dv0 = np.linalg.lstsq(A, b, rcond=None)[0]
+    z = np.linalg.solve(N.T @ Q @ N, N.T @ (r - Q @ dv0))
+    return dv0 + N @ z
+
+
 def joint_bounds(robot: RobotModel, joint_names: list[str], model: str) -> tuple[np.ndarray, np.ndarray]:
     """(lower, upper) [rad] per joint: the model's limits, intersected with the real robot's range (pypot's
     angle limits) for the ``real`` model."""
@@ -271,21 +287,16 @@ class WalkStabilizer:
             A = np.vstack([pin.getFrameJacobian(m, d, feet[f], pin.LOCAL_WORLD_ALIGNED),
                            pin.getFrameJacobian(m, d, feet[o], pin.LOCAL_WORLD_ALIGNED)])  # fmt: skip
             Jp = pin.getFrameJacobian(m, d, pelvis, pin.LOCAL_WORLD_ALIGNED)[3:]
-            _, s, vt = np.linalg.svd(A)
-            rank = int((s > 1e-9 * s[0]).sum())
-            N = vt[rank:].T
             Q = _W_COM * Jc.T @ Jc + _W_PELVIS * Jp.T @ Jp + np.diag(W)
             h = np.array([*self.heading[k], 0.0])
             b = np.concatenate([h, np.zeros(9)])
-            dv0 = np.linalg.lstsq(A, b, rcond=None)[0]
             r = _W_COM * Jc.T @ (self._lam[k] * h)
-            z = np.linalg.solve(N.T @ Q @ N, N.T @ (r - Q @ dv0))
-            out[k, :, 0] = (dv0 + N @ z)[self._v_idx]
+            out[k, :, 0] = _constrained_displacement(A, b, Q, r)[self._v_idx]
             if lateral:
-                out[k, :, 1] = self._lateral_map(A, Q, Jc, W, k)
+                out[k, :, 1] = self._lateral_map(A, Q, Jc, k)
         return out
 
-    def _lateral_map(self, A: np.ndarray, Q: np.ndarray, Jc: np.ndarray, W: np.ndarray, k: int) -> np.ndarray:
+    def _lateral_map(self, A: np.ndarray, Q: np.ndarray, Jc: np.ndarray, k: int) -> np.ndarray:
         """Column 1 of S_k: the moving sole shifted sideways (the heading turned left). Poppy has no ankle roll, so
         a flat sole cannot move sideways to first order (that map is singular): the moving sole's roll about the
         heading is freed from the constraints and weighted (``_W_SOLE_ROLL``), its pitch and yaw kept. ``A``: the
@@ -295,14 +306,9 @@ class WalkStabilizer:
         roll = h @ A[3:6]
         keep = np.vstack([A[:3], lat @ A[3:6], A[5:6], A[6:]])  # position, pitch, yaw (world z), the other sole
         b = np.concatenate([lat, np.zeros(8)])
-        _, s, vt = np.linalg.svd(keep)
-        rank = int((s > 1e-9 * s[0]).sum())
-        N = vt[rank:].T
-        dv0 = np.linalg.lstsq(keep, b, rcond=None)[0]
         Ql = Q + _W_SOLE_ROLL * np.outer(roll, roll)
         r = _W_COM * Jc.T @ (self._lam[k] * lat)
-        z = np.linalg.solve(N.T @ Ql @ N, N.T @ (r - Ql @ dv0))
-        return (dv0 + N @ z)[self._v_idx]
+        return _constrained_displacement(keep, b, Ql, r)[self._v_idx]
 
     def _com_shift_maps(self, robot: RobotModel, q_plan: np.ndarray) -> np.ndarray:
         """M_k (M, n, 2): joint displacement per unit horizontal CoM shift at each planned configuration."""
@@ -319,10 +325,7 @@ class WalkStabilizer:
             Jc = pin.jacobianCenterOfMass(m, d, q, False)  # 3 rows: the CoM height is held
             A = np.vstack([pin.getFrameJacobian(m, d, f, pin.LOCAL_WORLD_ALIGNED) for f in feet])
             Jp = pin.getFrameJacobian(m, d, pelvis, pin.LOCAL_WORLD_ALIGNED)[3:]
-            # Null space of the sole constraints: dv = N z.
-            _, s, vt = np.linalg.svd(A)
-            rank = int((s > 1e-9 * s[0]).sum())
-            N = vt[rank:].T
+            N = _null_space(A)  # of the sole constraints: dv = N z
             H = N.T @ (_W_COM * Jc.T @ Jc + _W_PELVIS * Jp.T @ Jp + np.diag(W)) @ N
             B = N.T @ (_W_COM * Jc[:2].T)
             dv = N @ np.linalg.solve(H, B)  # (nv, 2)
