@@ -19,7 +19,6 @@ the first stance held in simulation with the loop running, the growth of the pel
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, replace
 
@@ -202,12 +201,7 @@ def held_stance_growth(
             f"the walk's first double support lasts {first_single:.2f} s, shorter than hold {hold:g} s: "
             f"make it with timing.start >= {hold:g} s"
         )
-    n = int(np.searchsorted(t, hold, side="right"))
-    rows = {}
-    for f in dataclasses.fields(walk):
-        v = getattr(walk, f.name)
-        rows[f.name] = v[:n] if (isinstance(v, np.ndarray | list) and len(v) == len(t)) else v
-    held = PlannedWalk(**rows)
+    held = walk.head(int(np.searchsorted(t, hold, side="right")))
     r = replay(sm, held, hold=0.0, closed_loop=closed_loop, model=model, state=state, imu=imu)
     err = _pitch(r.base) - _pitch(r.plan_base)
     rate, rms = pitch_error_growth(r.t, err, r.fall_time)

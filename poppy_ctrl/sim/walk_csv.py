@@ -35,6 +35,11 @@ class PlannedWalk:
     def duration(self) -> float:
         return float(self.t[-1] - self.t[0])
 
+    def head(self, n: int) -> PlannedWalk:
+        """The walk's first ``n`` rows (every per-row field cut, the joint names kept)."""
+        return PlannedWalk(self.t[:n], self.phase[:n], self.base[:n], self.joint_names, self.q[:n], self.com[:n],
+                           self.zmp[:n], self.soles[:n])  # fmt: skip
+
 
 def walk_robot(model: str = "paper") -> RobotModel:
     """The model walks are made for: the lumped floating-base robot of ``model``."""
