@@ -505,9 +505,10 @@ def integral_handover(u: np.ndarray, t: np.ndarray, kp: np.ndarray, ki: np.ndarr
     z = np.zeros(u.shape[1])
     on = ki > 0
     rate = np.where(on, ki / kp, 0.0)
+    z_held = u / np.where(on, ki, 1.0)  # (N, n) where each row's held u drives z
+    decay = np.exp(-rate * np.diff(t)[:, None])  # (N - 1, n)
     for r in range(len(t)):
         e[r] = (u[r] - ki * z) / kp
         if r + 1 < len(t):
-            decay = np.exp(-rate * (t[r + 1] - t[r]))
-            z = np.where(on, u[r] / np.where(on, ki, 1.0) + (z - u[r] / np.where(on, ki, 1.0)) * decay, 0.0)
+            z = np.where(on, z_held[r] + (z - z_held[r]) * decay[r], 0.0)
     return e
