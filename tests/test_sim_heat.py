@@ -79,3 +79,10 @@ def test_bad_heat_options_are_refused_by_name(run, kwargs, needle):
     _, r, stall = run
     with pytest.raises(InvalidInput, match=needle):
         heat(r, stall, **kwargs)
+
+
+@pytest.mark.parametrize(("quantity", "field"), [("winding", "winding_torque_sq"), ("tick_duty", "torque")])
+def test_a_run_without_the_quantitys_record_is_refused(run, quantity, field):
+    _, r, stall = run
+    with pytest.raises(InvalidInput, match=f"no {quantity} torque record"):
+        heat(dataclasses.replace(r, **{field: None}), stall, quantity=quantity)

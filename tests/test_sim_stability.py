@@ -135,6 +135,12 @@ def test_held_stance_refuses_a_hold_longer_than_the_first_double_support(held_wa
         held_stance_growth(sm, held_walk, 20.0, StabilizerGains(), "real")
 
 
+@pytest.mark.parametrize("hold", [0.0, -1.0, float("nan")])
+def test_held_stance_refuses_a_hold_that_is_not_positive(held_walk, hold):
+    with pytest.raises(InvalidInput, match="hold"):
+        held_stance_growth(default_model("real"), held_walk, hold, StabilizerGains(), "real")
+
+
 def test_the_closed_loop_holds_the_p48_stance_and_not_the_stand_registers_one(held_walk):
     # smooth servos (the linearisation's), m1, exact state; goals held, P 32 grows at +0.78 /s (linearised)
     stiff = smooth_servos(default_model("real", gains=recommended_gains("real")))

@@ -336,6 +336,14 @@ def test_the_step_function_refuses_a_model_it_cannot_build(monkeypatch):
         tick_function.build_tick_function(floating.model, [0, 0], 0, np.ones(3), 1e-6)
 
 
+def test_the_box_step_refuses_a_model_without_a_free_flyer_root():
+    from poppy_ctrl.codegen import whole_body
+
+    fixed = RobotModel.default("lumped", floating=False)
+    with pytest.raises(ModelLoadError, match=r"expected a free-flyer root and revolute joints \(nq = nv \+ 1\)"):
+        whole_body.build_box_step_function(fixed.model)
+
+
 def test_a_build_of_another_name_is_refused(tmp_path, monkeypatch):
     monkeypatch.setenv("POPPY_CTRL_CACHE", str(tmp_path))
     monkeypatch.setenv("POPPY_CTRL_CODEGEN", "1")
