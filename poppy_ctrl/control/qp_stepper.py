@@ -252,7 +252,7 @@ class QPStepper(LowerBodyStepper):
         if ok[0] == 1.0:
             self.ticks_by_path["compiled+box"] += 1
             return q_box.copy(), x.copy(), "solved"
-        # The step leaves the box: the backend solves the box QP on the compiled H, g, in a problem built once.
+        # The passes did not find it: the backend solves the box QP on the compiled H, g, in a problem built once.
         p = self._box_qp
         p.P[...] = H
         p.q[...] = g
