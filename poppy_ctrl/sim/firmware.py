@@ -5,12 +5,16 @@ clipped at ``torque_limit x stall torque`` by the actuator's force range) whose 
 before each ``mj_step`` from the firmware law (:mod:`poppy_ctrl.sim.servo`):
 
     e   = goal - Q(q)                      Q: the 12-bit encoder, 0.088 deg steps
-    u   = kp * dz(e) + ki * integral(e) - kd * q_dot
+    u   = kp * dz(e + I / kp) - kd * q_dot  I = clip(ki * integral(e), +-torque_limit * stall)
     tau = clip(u, +-torque_limit * stall)  (MuJoCo's actuator force range)
 
 ``dz`` is a dead band of the backlash width (0.33 deg; half each side): the gear play lets the output
 move that far with no torque from the motor, and under a steady load the joint sits half the play behind
-the goal. This is a kinematic simplification of backlash (the rotor is not a separate body). The I term is
+the goal. This is a kinematic simplification of backlash (the rotor is not a separate body). The play acts on
+the motor's torque, P and I terms together (the gears do not tell them apart): the output is free while that
+torque reverses, wherever the error is. (The dead band used to take the P term alone, the I
+torque bypassed the play; then a controller that cancels the integral, :mod:`poppy_ctrl.walking.servo_integral`,
+moved the free band away from the goal.) At I = 0 the two are the same. The I term is
 clamped to the torque limit (anti-windup; the firmware's own clamp is not documented). The D term uses the
 joint speed. The back-EMF and viscous friction are the joints' (implicit) damping; the gearbox friction is
 MuJoCo's joint friction loss, constant for ``m1`` and, for ``m6``, set every step from the motor torque, the
@@ -89,6 +93,7 @@ class Firmware:
         self._quantise = bool(quantise)
         self._has_i = bool(np.any(self.ki > 0))
         self._has_d = bool(np.any(self.kd > 0))
+        self._set_inv_kp()
         self.dt = float(m.opt.timestep)
         m.actuator_forcerange[:, 0] = -self.tmax
         m.actuator_forcerange[:, 1] = self.tmax
@@ -143,8 +148,15 @@ class Firmware:
         self.tmax[:] = [s.stall_torque * g.torque_limit for s, g in zip(servos, gains, strict=True)]
         self._has_i = bool(np.any(self.ki > 0))
         self._has_d = bool(np.any(self.kd > 0))
+        self._set_inv_kp()
         self.m.actuator_forcerange[:, 0] = -self.tmax
         self.m.actuator_forcerange[:, 1] = self.tmax
+
+    def _set_inv_kp(self) -> None:
+        """1 / kp where kp > 0 (else 0) and the mask of joints at P 0, for the I torque's share of the error."""
+        on = self.kp > 0
+        self._inv_kp = np.where(on, 1.0 / np.where(on, self.kp, 1.0), 0.0)
+        self._p_less = (~on).astype(float)
 
     def reset(self, goal) -> None:
         """A new run: goals ``goal`` (n,) [rad], the integrator emptied, the joints' friction losses back at
@@ -176,14 +188,19 @@ class Firmware:
             np.subtract(self.goal, tmp, out=e)
         else:
             np.subtract(self.goal, q, out=e)
+        if self._has_i:
+            # the motor's torque kp e + ki z goes through the gear play: the dead band acts on it (as the error
+            # it equals, e + ki z / kp), not on the P term alone
+            self.integral += e * self.dt
+            i_torque = np.clip(self.ki * self.integral, -self.tmax, self.tmax)
+            e = e + i_torque * self._inv_kp
         # dead band of the gear play: e - clip(e, -b/2, b/2)
         np.minimum(e, self.half_play, out=tmp)
         np.maximum(tmp, -self.half_play, out=tmp)
         np.subtract(e, tmp, out=u)
         np.multiply(u, self.kp, out=u)
         if self._has_i:
-            self.integral += e * self.dt
-            np.add(u, np.clip(self.ki * self.integral, -self.tmax, self.tmax), out=u)
+            u += self._p_less * i_torque  # a joint at P 0: its I torque alone
         if self._has_d:
             u -= self.kd * d.qvel[self._v]
         self._ctrl[:] = u
