@@ -58,7 +58,8 @@ from poppy_ctrl.walking.stabilizer import StabilizerGains
 
 ROOT = Path(__file__).resolve().parents[1]
 STAND = MotorGains(p=32, i=4, torque_limit=0.7)  # poppy-humanoid's stand_position: pid (4, 2, 0), 70 %
-STANCE_GAINS = (("P 32", MotorGains(p=32)), ("P 32 / I 4", STAND))  # the stance table's columns, then recommended
+# the stance table's columns (label, registers, the controller's I cancellation in the linearisation), then recommended
+STANCE_GAINS = (("P 32", MotorGains(p=32), False), ("P 32 / I 4", STAND, False), ("P 32 / I 4 cancelled", STAND, True))
 SMOKE_WALKS = ("walk_in_place_real",)
 SMOKE_BRACKET = (32, 64)
 FAST_WALK = "walk_fast_real"  # the shipped fastest robust walk (the --fastest search's winner)
@@ -88,11 +89,16 @@ def main(argv: list[str] | None = None) -> int:
                     help="replace the recommended P register of a joint kind (ankle_y=128); repeatable")  # fmt: skip
     ap.add_argument("--step-lateral", type=float, default=None, metavar="K",
                     help="lateral step adjustment gain [m/m] (StabilizerGains.step_lateral; off)")  # fmt: skip
+    ap.add_argument("--integral-cancel", choices=("on", "off"), default="on",
+                    help="the closed loop cancels the I registers (StabilizerGains.cancel_integral; on)")  # fmt: skip
     ap.add_argument("--fastest", action="store_true", help=f"only the fastest-robust-walk search and {FAST_WALK}")
     args = ap.parse_args(argv)
     if args.fastest:
-        if args.p_register or args.step_lateral is not None:
-            ap.error("--fastest measures target A at the recommended gains: no --p-register or --step-lateral with it")
+        if args.p_register or args.step_lateral is not None or args.integral_cancel != "on":
+            ap.error(
+                "--fastest measures target A at the recommended gains: no --p-register, --step-lateral or "
+                "--integral-cancel with it"
+            )
         return fastest(Path(args.out), argv)
     overrides = {}
     for item in args.p_register:
@@ -108,8 +114,13 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [w for w in args.walk or () if w not in shipped]
     if unknown:
         ap.error(f"--walk {unknown[0]} is not a shipped walk; choose from {shipped}")
+    cancel_kw = {"cancel_integral": args.integral_cancel == "on"}
     try:
-        closed = StabilizerGains() if args.step_lateral is None else StabilizerGains(step_lateral=args.step_lateral)
+        closed = (
+            StabilizerGains(**cancel_kw)
+            if args.step_lateral is None
+            else StabilizerGains(step_lateral=args.step_lateral, **cancel_kw)
+        )
     except InvalidInput as e:
         ap.error(f"--step-lateral: {e}")
     out = Path(args.out)
@@ -128,8 +139,9 @@ def main(argv: list[str] | None = None) -> int:
     for name, (model, walk) in walks.items():
         rec = with_p_registers(recommended_gains(model), overrides)
         for servo in servos:
-            for label, gains in (*STANCE_GAINS, ("recommended", rec)):
-                st = stance_growth_rate(default_model(model, servo_model=servo, gains=gains), walk)
+            for label, gains, cancel in (*STANCE_GAINS, ("recommended", rec, False)):
+                sm = default_model(model, servo_model=servo, gains=gains)
+                st = stance_growth_rate(sm, walk, cancel_integral=cancel)
                 stance.append([name, servo, label, st.growth_rate, int(st.stable)])
             if not args.no_min_p:
                 for loop, cl in (("open", None), ("closed", closed)):
@@ -252,9 +264,11 @@ def report(names, servos, stance, min_p, verdicts, heats, speed, argv, bracket, 
         lines += ["Recommended gains with these P registers replaced: "
                   + ", ".join(f"{k} P {v}" for k, v in overrides.items()) + ".", ""]  # fmt: skip
     lines += ["## Stance stability: linearised growth rate of the first stance [1/s] (> 0: a mode grows)", ""]
-    labels = [g for g, _ in STANCE_GAINS] + ["recommended"]
+    labels = [g for g, _, _ in STANCE_GAINS] + ["recommended"]
     lines += ["The P 32 / I 4 column is poppy-humanoid's stand settings (the 70 % torque limit is not in a "
-              "linearisation; the I register's integral is).", ""]  # fmt: skip
+              "linearisation; the I register's integral is). \"cancelled\": with the controller's cancellation of "
+              "the I register (`poppy_ctrl.walking.servo_integral`: 20 ms ticks, encoders one tick late); the "
+              "other goals held (the DCM feedback is not in it).", ""]  # fmt: skip
     lines += ["| walk | " + " | ".join(f"{s} {g}" for s in servos for g in labels) + " |"]
     lines += ["|---|" + "---|" * len(labels) * len(servos)]
     for n in names:

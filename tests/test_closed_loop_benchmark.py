@@ -31,7 +31,7 @@ def test_closed_loop_benchmark_smoke(tmp_path):
     bench = _bench()
     assert bench.main(["--out", str(tmp_path), "--smoke"]) == 0
     stance = _rows(tmp_path / "stance.csv")
-    assert {r["gains"] for r in stance} == {"P 32", "P 32 / I 4", "recommended"}
+    assert {r["gains"] for r in stance} == {"P 32", "P 32 / I 4", "P 32 / I 4 cancelled", "recommended"}
     minp = {r["loop"]: r for r in _rows(tmp_path / "min_p.csv")}
     assert set(minp) == {"open", "closed"} and minp["closed"]["min_p"] != "", minp
     lo, hi = bench.SMOKE_BRACKET
@@ -79,7 +79,9 @@ def test_the_benchmark_refuses_a_bad_p_register_and_writes_nothing(tmp_path, ite
 @pytest.mark.parametrize(
     ("args", "needle"),
     [(["--step-lateral", "6"], "--step-lateral"), (["--step-lateral", "nan"], "--step-lateral"),
-     (["--fastest", "--step-lateral", "1"], "no --p-register or --step-lateral")],
+     (["--fastest", "--step-lateral", "1"], "no --p-register, --step-lateral"),
+     (["--integral-cancel", "yes"], "--integral-cancel"),
+     (["--fastest", "--integral-cancel", "off"], "--integral-cancel with it")],
 )  # fmt: skip
 def test_the_benchmark_refuses_a_bad_step_lateral_and_writes_nothing(tmp_path, args, needle, capsys):
     out = tmp_path / "out"

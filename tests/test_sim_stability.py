@@ -93,6 +93,7 @@ def test_the_stand_settings_i_register_is_in_the_stance_growth_rate():
 
 GROWTH_FIT_TOL = 0.05  # [1/s] the windowed RMS fit against a known exponential envelope
 HELD = 8.0  # [s] the held stance of the closed-loop tests
+CANCELLED_HELD_TOL = 0.03  # [1/s] the held stance with the I register cancelled against P 32 alone's
 
 
 @pytest.mark.parametrize("rate", [0.2, -0.3])
@@ -149,5 +150,9 @@ def test_the_closed_loop_holds_the_p48_stance_and_not_the_stand_registers_one(he
     p32 = held_stance_growth(smooth_servos(default_model("real")), held_walk, HELD, StabilizerGains(), "real", "exact")
     assert p32.fall_time is None and p32.growth_rate > GROWTH_TOL, "P 32: the loop slows the mode, does not stop it"
     stand = smooth_servos(default_model("real", gains=MotorGains(p=32, i=4)))
-    pi = held_stance_growth(stand, held_walk, HELD, StabilizerGains(), "real", "exact")
+    pi = held_stance_growth(stand, held_walk, HELD, StabilizerGains(cancel_integral=False), "real", "exact")
     assert pi.fall_time is not None, "P 32 / I 4: the stance is lost even with the closed loop"
+    # the controller's cancellation of the I register (shipped, on by default) gives the P 32 loop back
+    cancelled = held_stance_growth(stand, held_walk, HELD, StabilizerGains(), "real", "exact")
+    assert cancelled.fall_time is None, cancelled
+    assert cancelled.growth_rate == pytest.approx(p32.growth_rate, abs=CANCELLED_HELD_TOL), (cancelled, p32)

@@ -36,6 +36,7 @@ from poppy_ctrl.sim.sensors import ImuSpec, SimSensors
 from poppy_ctrl.sim.walk_csv import PlannedWalk, walk_robot
 from poppy_ctrl.walking import WalkTrajectory, check_walk
 from poppy_ctrl.walking.estimator import StateEstimator
+from poppy_ctrl.walking.servo_integral import IntegralCanceller, IntegralCancelling
 from poppy_ctrl.walking.stabilizer import ExactFeedback, SensorFeedback, StabilizerGains, WalkStabilizer
 
 GOAL_PERIOD = 0.02  # [s] pypot's control loop (50 Hz)
@@ -45,6 +46,7 @@ FALL_HEIGHT_DROP = 0.10  # [m] pelvis this far below its planned height = fallen
 FALL_TILT = math.radians(30.0)  # [rad] pelvis z axis this far from the planned one = fallen
 MIN_CONTACT_FORCE = 1e-6  # [N] below this total normal force there is no CoP
 STATES = ("estimated", "exact")  # the closed loop's state source
+ENCODER_DELAY = 1  # [ticks] the encoder reading's age (SimSensors' default; pypot's about one tick)
 FALL_SATURATION_WINDOW = 0.5  # [s] a joint saturated this long before the fall is named in its cause
 
 
@@ -213,12 +215,14 @@ def replay(
     phase_idx = np.clip(np.searchsorted(t_file, t + 1e-9, side="right") - 1, 0, len(t_file) - 1)
     phase = [walk.phase[i] for i in phase_idx]
     plan_z_axis = _z_axis_xyzw(plan_quat)
-    stabilizer = feedback = None
+    stabilizer = feedback = exact_canceller = None
     if closed_loop is not None:
         controller = closed_loop_controller(sm, walk, closed_loop, model, state, goal_period, hold)
         stabilizer = controller.stabilizer
         if state == "estimated":
             feedback = controller
+        elif isinstance(controller, IntegralCancelling):  # the exact state's loop, its goals through the encoders
+            exact_canceller = controller.canceller
 
     d = mujoco.MjData(m)
     root_q = sm.qpos_index(ROOT_JOINT)
@@ -236,7 +240,7 @@ def replay(
         mujoco.mj_step(m, d)
 
     sensors = None
-    if feedback is not None or sensor_log is not None:
+    if feedback is not None or sensor_log is not None or exact_canceller is not None:
         sensors = SimSensors(d, qadr, root_q, sm.dof_index(ROOT_JOINT), imu=imu, seed=seed)
     est_com = np.full((n_ticks, 3), np.nan) if feedback is not None else None
     floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, FLOOR)
@@ -325,6 +329,8 @@ def replay(
         elif stabilizer is not None:
             mujoco.mj_subtreeVel(m, d)
             goal[k] = stabilizer.goal(k, com[k], d.subtree_linvel[root_body], soles=soles[k])
+            if exact_canceller is not None:
+                goal[k] = exact_canceller.goal(goal[k], reading.position)
         else:
             goal[k] = plan_q[k]
         fw.set_goal(goal[k])
@@ -427,9 +433,26 @@ def closed_loop_controller(
         gains,
     )
     if state == "exact":
-        return ExactFeedback(stabilizer)
-    estimator = StateEstimator(walk_robot(model), list(sm.joint_names), stabilizer.q_plan0, dt=goal_period)
-    return SensorFeedback(stabilizer, estimator, phase, p_register=legs_p_register(sm))
+        loop = ExactFeedback(stabilizer)
+    else:
+        estimator = StateEstimator(walk_robot(model), list(sm.joint_names), stabilizer.q_plan0, dt=goal_period)
+        loop = SensorFeedback(stabilizer, estimator, phase, p_register=legs_p_register(sm))
+    canceller = integral_canceller(sm, stabilizer, goal_period) if gains.cancel_integral else None
+    return loop if canceller is None else IntegralCancelling(loop, canceller)
+
+
+def integral_canceller(sm: SimModel, stabilizer: WalkStabilizer, goal_period: float) -> IntegralCanceller | None:
+    """The cancellation of ``sm``'s I registers (:mod:`poppy_ctrl.walking.servo_integral`) for the closed loop
+    ``stabilizer`` on ticks of ``goal_period`` with the encoders one tick late; None where no joint has an I
+    register (the recommended gains): the loop is then exactly the P servos' one."""
+    kp = np.array([sm.kp(j) for j in sm.joint_names])
+    ki = np.array([sm.ki(j) for j in sm.joint_names])
+    if not np.any(ki > 0):
+        return None
+    tmax = np.array([sm.servos[j].stall_torque * sm.gains[j].torque_limit for j in sm.joint_names])
+    return IntegralCanceller(
+        ki / kp, goal_period, stabilizer.lower, stabilizer.upper, delay=ENCODER_DELAY, clamp=tmax / kp
+    )
 
 
 def legs_p_register(sm: SimModel) -> float:
@@ -460,7 +483,8 @@ def _stabilizer(sm, walk, model, period, t, t_file, plan_base, plan_quat, plan_c
     q_joints = _interp(t, t_file, walk.q[:, [walk.joint_names.index(j) for j in names]])
     quat = plan_quat / np.linalg.norm(plan_quat, axis=1, keepdims=True)
     q_plan = np.hstack([plan_base, quat, q_joints])
-    ff = _interp(t, t_file, servo_feedforward(sm, walk, model)) if gains.servo_feedforward else None
+    integral = not (gains.cancel_integral and any(sm.ki(j) > 0 for j in sm.joint_names))  # the I register acts
+    ff = _interp(t, t_file, servo_feedforward(sm, walk, model, integral)) if gains.servo_feedforward else None
     st = WalkStabilizer(
         robot, list(sm.joint_names), phase, q_plan, plan_com, period, model=model, gains=gains, feedforward=ff
     )
@@ -468,7 +492,7 @@ def _stabilizer(sm, walk, model, period, t, t_file, plan_base, plan_quat, plan_c
     return st
 
 
-def servo_feedforward(sm: SimModel, walk: PlannedWalk, model: str = "paper") -> np.ndarray:
+def servo_feedforward(sm: SimModel, walk: PlannedWalk, model: str = "paper", integral: bool = True) -> np.ndarray:
     """Per walk row (N, n) [rad], ``sm.joint_names`` order: the goal offset ``(tau + d q_dot) / kp`` that makes
     each P-only servo produce the plan's joint torque ``tau`` (inverse dynamics with the contact forces, from the
     walk checker on the walk's samples) at the plan's velocity ``q_dot`` (d: the servo's damping, kp: its
@@ -479,7 +503,8 @@ def servo_feedforward(sm: SimModel, walk: PlannedWalk, model: str = "paper") -> 
     following the plan, the error is the offset), so the static part hands over to the integral with time
     constant ``kp / ki`` (about 2 s at P 32 / I 4) instead of being added on top of it (which, held, drove the
     joints ``tau / kp`` past the plan: the P 32 / I 4 stance fell forward at 3 s in closed loop). z starts
-    empty at the walk's first row."""
+    empty at the walk's first row. ``integral`` False: the controller cancels the I register
+    (:mod:`poppy_ctrl.walking.servo_integral`), so the servos act as P servos: ``u / kp``."""
     robot = walk_robot(model)
     names = list(robot.model.names[2:])
     q = np.hstack([walk.base, walk.q[:, [walk.joint_names.index(j) for j in names]]])
@@ -492,7 +517,7 @@ def servo_feedforward(sm: SimModel, walk: PlannedWalk, model: str = "paper") -> 
     damping = np.array([sm.servos[j].damping + sm.kd(j) for j in sm.joint_names])
     u = tau[:, cols] + damping * qd
     ki = np.array([sm.ki(j) for j in sm.joint_names])
-    if not np.any(ki > 0):
+    if not integral or not np.any(ki > 0):
         return u / kp
     return integral_handover(u, walk.t, kp, ki)
 

@@ -61,8 +61,81 @@ def with_integral(A: np.ndarray, B: np.ndarray, dofs, kp, ki, dt: float) -> np.n
     return np.block([[A - dt * BK @ C, BK], [-dt * C, np.eye(nu)]])
 
 
-def stance_growth_rate(sm: SimModel, walk: PlannedWalk, settle: float = SETTLE) -> StanceStability:
-    """The linearised growth rate of ``walk``'s first pose on ``sm``'s servos (see the module docstring)."""
+def integral_input(B: np.ndarray, kp, ki, dt: float) -> np.ndarray:
+    """d (x', z') / d goal of :func:`with_integral`'s extended step for a goal change (the firmware's error and
+    so its integral see it too): ``[B + dt B K; dt I]`` with ``K = diag(ki / kp)``; ``B`` unchanged without an I
+    register."""
+    if not np.any(ki > 0):
+        return B
+    nu = B.shape[1]
+    BK = B * (ki / kp)[None, :]
+    return np.vstack([B + dt * BK, dt * np.eye(nu)])
+
+
+def cancelled_tick_map(A: np.ndarray, Bg: np.ndarray, dofs, canceller, substeps: int) -> np.ndarray:
+    """The one-tick transition of the stance with the controller cancelling the I register: the physics step
+    ``A`` (nX, nX) with the integral states and its goal input ``Bg`` (nX, nu) (:func:`with_integral`,
+    :func:`integral_input`) run ``substeps`` times on a held goal; the goal set each tick by ``canceller`` (an
+    :class:`~poppy_ctrl.walking.servo_integral.IntegralCanceller`, its code probed: it is linear away from its
+    clips) from the encoder reading ``delay`` ticks old. State: [X, the joints' positions at the ``delay`` last
+    ticks (newest first), the canceller's state]. The goals about the stance are deviations (0 at rest)."""
+    nX, nu = Bg.shape
+    d = canceller.delay
+    ns = (d + 2) * nu
+    Phi = np.linalg.matrix_power(A, substeps)
+    Gam = np.zeros_like(Bg)
+    P = np.eye(nX)
+    for _ in range(substeps):
+        Gam += P @ Bg
+        P = A @ P
+    Gs, Ss = np.zeros((nu, ns)), np.zeros((ns, ns))
+    Gy, Sy = np.zeros((nu, nu)), np.zeros((ns, nu))
+    zero = np.zeros(nu)
+    for i in range(ns + nu):
+        s0, y = np.zeros(ns), np.zeros(nu)
+        if i < ns:
+            s0[i] = 1.0
+        else:
+            y[i - ns] = 1.0
+        canceller.set_state(s0)
+        g = canceller.goal(zero, y)
+        if i < ns:
+            Gs[:, i], Ss[:, i] = g, canceller.state()
+        else:
+            Gy[:, i - ns], Sy[:, i - ns] = g, canceller.state()
+    C = np.zeros((nu, nX))
+    C[np.arange(nu), np.asarray(dofs)] = 1.0
+    n = nX + d * nu + ns
+    M = np.zeros((n, n))
+    cs = slice(nX + d * nu, n)
+    Y = np.zeros((nu, n))  # the reading: the oldest buffered position (d > 0) or the joints now
+    if d:
+        Y[:, nX + (d - 1) * nu : nX + d * nu] = np.eye(nu)
+    else:
+        Y[:, :nX] = C
+    G = np.zeros((nu, n))  # the goal sent this tick
+    G[:, cs] = Gs
+    G += Gy @ Y
+    M[:nX, :nX] = Phi
+    M[:nX] += Gam @ G
+    if d:
+        M[nX : nX + nu, :nX] = C
+        for j in range(1, d):
+            M[nX + j * nu : nX + (j + 1) * nu, nX + (j - 1) * nu : nX + j * nu] = np.eye(nu)
+    M[cs, cs] = Ss
+    M[cs] += Sy @ Y
+    return M
+
+
+def stance_growth_rate(
+    sm: SimModel, walk: PlannedWalk, settle: float = SETTLE, cancel_integral: bool = False
+) -> StanceStability:
+    """The linearised growth rate of ``walk``'s first pose on ``sm``'s servos (see the module docstring).
+    ``cancel_integral``: with an I register, the controller's cancellation of it
+    (:mod:`poppy_ctrl.walking.servo_integral`, as the closed loop runs it: 20 ms ticks, the encoders one tick
+    late) is in the linearisation (:func:`cancelled_tick_map`); the other goals are still held."""
+    if not isinstance(cancel_integral, bool):
+        raise InvalidInput(f"cancel_integral {cancel_integral!r} must be True or False")
     spec_model = sm.spec.compile()  # a fresh copy: the linearisation changes actuators and friction
     m = spec_model
     d = mujoco.MjData(m)
@@ -103,9 +176,20 @@ def stance_growth_rate(sm: SimModel, walk: PlannedWalk, settle: float = SETTLE) 
     A = np.zeros((nx, nx))
     B = np.zeros((nx, m.nu))
     mujoco.mjd_transitionFD(m, d, FD_EPS, True, A, B, None, None)
-    A = with_integral(A, B, dofs, kp, ki, m.opt.timestep)
-    lam, vec = np.linalg.eig(A)
-    rates = np.log(np.maximum(np.abs(lam), 1e-300)) / m.opt.timestep
+    dt = m.opt.timestep
+    Ai = with_integral(A, B, dofs, kp, ki, dt)
+    period = dt
+    if cancel_integral and np.any(ki > 0):
+        from poppy_ctrl.sim.replay import ENCODER_DELAY, GOAL_PERIOD
+        from poppy_ctrl.walking.servo_integral import IntegralCanceller
+
+        substeps = round(GOAL_PERIOD / dt)
+        inf = np.full(len(kp), np.inf)
+        canceller = IntegralCanceller(ki / kp, GOAL_PERIOD, -inf, inf, delay=ENCODER_DELAY)
+        Ai = cancelled_tick_map(Ai, integral_input(B, kp, ki, dt), dofs, canceller, substeps)
+        period = substeps * dt
+    lam, vec = np.linalg.eig(Ai)
+    rates = np.log(np.maximum(np.abs(lam), 1e-300)) / period
     i = int(np.argmax(rates))
     growth = float(rates[i])
     v = np.real(vec[:nv, i] * np.exp(-1j * np.angle(vec[dofs[np.argmax(np.abs(vec[dofs, i]))], i])))

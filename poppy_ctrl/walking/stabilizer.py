@@ -106,6 +106,8 @@ class StabilizerGains:
     step_lateral_deadband: float = 0.02  # [m] a lateral DCM error below this moves no touchdown sideways
     min_sole_gap: float = 0.08  # [m] the soles' centres never planned closer sideways than this (sole width 50-52
     # mm, plus room for the feet's yaw): an inward lateral shift stops there
+    cancel_integral: bool = True  # subtract the servos' I register's integral, estimated, from the goals
+    # (poppy_ctrl.walking.servo_integral; the servo feedforward is then the P servo's); nothing at I = 0
 
     def __post_init__(self):
         for name, hi in (("dcm", DCM_GAIN_MAX), ("max_com_shift", 0.1), ("dcm_integral", DCM_INTEGRAL_MAX),
@@ -116,6 +118,8 @@ class StabilizerGains:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= hi):
                 raise InvalidInput(f"stabilizer {name} = {v!r} must be a number in [0, {hi}]")
+        if not isinstance(self.cancel_integral, bool):
+            raise InvalidInput(f"stabilizer cancel_integral = {self.cancel_integral!r} must be True or False")
 
 
 # Weights of the CoM-shift map (dimensionless trade-offs of the least-squares problem).
