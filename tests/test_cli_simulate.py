@@ -71,6 +71,7 @@ def test_happy_path_writes_csv_report_and_model(capsys, tmp_path, walks):
     assert report["state"] is None and report["fall_cause"] is None
     # At P 32 under m1 the stand's ankle-knee mode grows (the Coulomb friction holds it in the run itself).
     assert report["stance"]["growth_rate"] > STAND_P32_GROWTH_MIN and not report["stance"]["stable"]
+    assert "stance_integral_cancelled" not in report, "open loop, I = 0: nothing cancelled"
 
 
 def test_servo_registers_state_and_fall_cause_are_recorded(capsys, tmp_path, walks):
@@ -83,6 +84,8 @@ def test_servo_registers_state_and_fall_cause_are_recorded(capsys, tmp_path, wal
     assert report["servo_model"] == "m6" and report["gains"] == {"p": 40, "i": 4, "d": 0, "torque_limit": 0.7}
     assert report["state"] == "estimated" and report["imu"] is True
     assert report["estimator"]["com_xy_error"]["max_m"] < 0.01, report["estimator"]
+    assert report["closed_loop"]["cancel_integral"] is True
+    assert report["stance_integral_cancelled"]["stable"], "the I register cancelled: the stance with it is reported"
     with out.open() as f:
         row = next(csv.DictReader(line for line in f if not line.startswith("#")))  # after the metadata line
     assert (row["servo_model"], row["p_gain"], row["i_gain"], row["torque_limit"], row["state"]) == (

@@ -149,6 +149,7 @@ def _run(*argv):
     [
         (["--dcm-gain", "0.2"], "--loop closed only"),
         (["--no-servo-feedforward"], "--loop closed only"),
+        (["--no-integral-cancel"], "--loop closed only"),
         (["--no-step"], "--loop closed only"),
         (["--step-lateral", "1"], "--loop closed only"),
         (["--loop", "closed", "--step-lateral", "6"], "--step-lateral 6.0 is outside [0, 5]"),
@@ -174,13 +175,14 @@ def test_cli_closed_loop_without_feedforward_or_stepping_is_reported(tmp_path, i
     r2 = _run(
         str(in_place_paper), "--out", str(tmp_path / "s2.csv"), "--loop", "closed", "--no-servo-feedforward",
         "--no-step", "--dcm-gain", "0.2", "--report", str(tmp_path / "r2.json"), "--p-gain", P_GAIN,
-        "--step-lateral", "0.5",
+        "--step-lateral", "0.5", "--no-integral-cancel",
     )  # fmt: skip
     assert r.returncode == 0 and r2.returncode == 0, r.stderr + r2.stderr
     assert "closed loop" in r.stdout
     a, b = json.loads(rep.read_text()), json.loads((tmp_path / "r2.json").read_text())
     assert a["closed_loop"]["servo_feedforward"] is True and b["closed_loop"]["servo_feedforward"] is False
     assert b["closed_loop"]["dcm"] == 0.2
+    assert a["closed_loop"]["cancel_integral"] is True and b["closed_loop"]["cancel_integral"] is False
     assert a["closed_loop"]["step"] == StabilizerGains().step > 0 and b["closed_loop"]["step"] == 0.0  # --no-step
     assert a["closed_loop"]["step_lateral"] == 0.0 and b["closed_loop"]["step_lateral"] == 0.5  # off by default
     assert b["closed_loop"]["dcm_applied_encoders_only"] == pytest.approx(0.2 * 48 / int(P_GAIN))  # no IMU

@@ -9,7 +9,8 @@ the robot fell, sole slip per support phase, joint tracking error, actuator satu
 CoM/ZMP deviation from the plan. With --loop closed the goals are corrected every tick from the CoM state
 (DCM feedback, --dcm-gain; the swing sole's touchdown moved by the sagittal DCM error, --no-step to leave it
 out; --step-lateral K also sideways, off by default) and compensate the servos' compliance
-(--no-servo-feedforward to leave it out);
+(--no-servo-feedforward to leave it out) and cancel the servos' I register from the goals (--no-integral-cancel
+to leave the firmware's integral acting; nothing to cancel at I = 0);
 the state is estimated from the joint encoders (and a pelvis IMU with --imu) by default, or MuJoCo's exact
 one with --state exact. Servos: --servo m1|m6 (Rhoban BAM's MX-64 models), the firmware's P/I/D registers and
 torque limit. Needs the `sim` extra (mujoco).
@@ -128,6 +129,11 @@ def add_parser(sub) -> None:
         help="closed loop: do not add the servo compensation (tau + d qd) / kp to the goals",
     )
     p.add_argument(
+        "--no-integral-cancel",
+        action="store_true",
+        help="closed loop: do not cancel the servos' I register (the goal minus the firmware's integral, estimated)",
+    )
+    p.add_argument(
         "--no-step",
         action="store_true",
         help="closed loop: do not move the touchdowns by the DCM error (no step adjustment; the loop before it)",
@@ -203,14 +209,15 @@ def run(args: argparse.Namespace) -> int:
     if args.loop == "open" and (
         args.dcm_gain is not None
         or args.no_servo_feedforward
+        or args.no_integral_cancel
         or args.no_step
         or args.step_lateral is not None
         or args.state is not None
         or args.imu
     ):
         raise InvalidInput(
-            "--dcm-gain, --no-servo-feedforward, --no-step, --step-lateral, --state and --imu apply to --loop closed "
-            "only"
+            "--dcm-gain, --no-servo-feedforward, --no-integral-cancel, --no-step, --step-lateral, --state and --imu "
+            "apply to --loop closed only"
         )
     state = args.state or "estimated"
     if args.imu and state != "estimated":
@@ -222,7 +229,9 @@ def run(args: argparse.Namespace) -> int:
         k = DEFAULT_DCM_GAIN if args.dcm_gain is None else args.dcm_gain
         if not (math.isfinite(k) and 0 <= k <= DCM_GAIN_MAX):
             raise InvalidInput(f"--dcm-gain {k} is outside [0, {DCM_GAIN_MAX:g}] m/m")
-        gains = StabilizerGains(dcm=k, servo_feedforward=not args.no_servo_feedforward)
+        gains = StabilizerGains(
+            dcm=k, servo_feedforward=not args.no_servo_feedforward, cancel_integral=not args.no_integral_cancel
+        )
         if args.no_step:
             gains = dataclasses.replace(gains, step=0.0)
         if args.step_lateral is not None:
@@ -291,6 +300,7 @@ def run_goals(args: argparse.Namespace) -> int:
         ("--loop closed", args.loop != "open"),
         ("--dcm-gain", args.dcm_gain is not None),
         ("--no-servo-feedforward", args.no_servo_feedforward),
+        ("--no-integral-cancel", args.no_integral_cancel),
         ("--no-step", args.no_step),
         ("--step-lateral", args.step_lateral is not None),
         ("--state", args.state is not None),

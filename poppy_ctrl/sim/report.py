@@ -129,7 +129,8 @@ def fall_cause(r: SimResult) -> str | None:
 def build_report(r: SimResult, source: str = "", model: str = "", sm=None, stance: bool = False) -> dict:
     """The run's report (see the module docstring). ``sm``: the SimModel it ran on (servo model, gains);
     ``stance``: also the linearised growth rate of the walk's first (double-support) stance
-    (:func:`poppy_ctrl.sim.stability.stance_growth_rate`)."""
+    (:func:`poppy_ctrl.sim.stability.stance_growth_rate`), and where the closed loop cancels an I register
+    also with that cancellation in it (``stance_integral_cancelled``)."""
     n = len(r.t) if r.fall_time is None else int(np.searchsorted(r.t, r.fall_time))
     n = max(n, 1)
     slip = []
@@ -197,6 +198,10 @@ def build_report(r: SimResult, source: str = "", model: str = "", sm=None, stanc
 
         st = stance_growth_rate(sm, r.walk)
         out["stance"] = dataclasses.asdict(st)
+        if r.gains is not None and r.gains.cancel_integral and any(sm.ki(j) > 0 for j in sm.joint_names):
+            # the run's loop cancels the I register: the stance with that cancellation (the other goals held)
+            cancelled = stance_growth_rate(sm, r.walk, cancel_integral=True)
+            out["stance_integral_cancelled"] = dataclasses.asdict(cancelled)
     return out
 
 
