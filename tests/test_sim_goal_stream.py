@@ -151,6 +151,8 @@ def test_cli_takes_the_walks_servo_options(capsys, tmp_path):
     assert code == 2 and "--imu apply to a walk" in err, err
     code, _, err = run_cli(capsys, "--goals", str(goals), "--out", str(out), "--no-step")
     assert code == 2 and "--no-step apply to a walk" in err, err
+    code, _, err = run_cli(capsys, "--goals", str(goals), "--out", str(out), "--no-integral-cancel")
+    assert code == 2 and "--no-integral-cancel apply to a walk" in err, err
 
 
 def _good(tmp_path):
