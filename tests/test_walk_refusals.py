@@ -24,6 +24,7 @@ from poppy_ctrl.exceptions import WalkInfeasible
 from poppy_ctrl.scenarios.walk import load_walk_scenario
 from poppy_ctrl.walking import checked
 from poppy_ctrl.walking.checked import BISECTION_TOL, try_walk, walk_or_refuse
+from poppy_ctrl.walking.footsteps import Timing
 from poppy_ctrl.walking.generator import WalkGenerator
 
 # A planned ZMP on the polygon's edge (zmp_margin 0): the multibody ZMP comes 3.7 mm inside, between a tenth of
@@ -94,7 +95,10 @@ def test_the_gate_refuses_a_walk_that_fails_only_its_torque_ratio(generators):
 # gate's own entry point (checked.check_generated). The generator tracks flat, planted soles with a QP that keeps
 # every joint inside its limits, so these checks pass on every walk it makes by construction; each perturbation
 # below moves one quantity just past its threshold and leaves every other check passing.
-GATE_WALK = ("tasks/walk_in_place_paper.toml", {})  # 4 steps in place, 0.6 s single support
+# 4 steps in place at the timing and knees the perturbations were sized for (0.6 s single support, 20 deg knees;
+# the shipped file's 0.4 s swing makes the hip bump past its limit also a joint-speed failure)
+GATE_TIMING = Timing(single=0.6, double=0.3, start=0.8, end=0.8)
+GATE_WALK = ("tasks/walk_in_place_paper.toml", {"timing": GATE_TIMING, "knee": math.radians(20.0)})
 GROUND_SINK = 3e-4  # [m] the whole walk lowered: 3x check_walk's ground tolerance (0.1 mm)
 HOVER = 1.5e-3  # [m] the whole walk raised: every touchdown 1.5x check_walk's touchdown height (1 mm) above
 SLIP_YAW = math.radians(0.15)  # [rad] the robot yawed about the stance sole during one single support (allowed 0.1)
