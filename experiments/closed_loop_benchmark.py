@@ -5,7 +5,7 @@
     .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb --walk walk_forward_real --servo m6
     .venv/bin/python experiments/closed_loop_benchmark.py --out outputs/clb_imu --no-min-p --imu  # with the IMU
     .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb_a --no-min-p --imu --p-register ankle_y=128
-    .venv/bin/python experiments/closed_loop_benchmark.py --out outputs/fastest --fastest  # ~11 min
+    .venv/bin/python experiments/closed_loop_benchmark.py --out outputs/fastest --fastest  # ~18 min
 
 For each shipped walk (tasks/walk_*.toml, generated and checked as ``poppy-ctrl walk`` does) and servo model
 (BAM's m1 and m6, ``poppy_ctrl.sim.servo``):
@@ -28,8 +28,9 @@ every "recommended" row.
 
 ``--fastest`` runs only the fastest-robust-walk search instead (``poppy_ctrl.sweep.fastest``): the real forward
 walk's gaits, fastest planned first, for the fastest simulated walk that takes every push at 6 N under both servo
-models, encoders only and with the IMU; then the shipped ``tasks/walk_fast_real.toml``'s target A (every 5 N
-push, both servo models, both sensings). Writes ``fastest.csv`` and ``fastest.md``.
+models with its knees within the heat target, encoders only and with the IMU; then the shipped
+``tasks/walk_fast_real.toml``'s target A (every 5 N push, both servo models, both sensings). Writes ``fastest.csv``
+and ``fastest.md``.
 """
 
 from __future__ import annotations
@@ -178,7 +179,8 @@ def fastest(out: Path, argv) -> int:
         print(lines[-1], flush=True)
 
     for sensing in fw.SENSINGS:
-        fw.search(ROOT / "tasks" / fw.BASE, fw.default_grid(), sensing, log=lambda t: add("search", t))
+        fw.search(ROOT / "tasks" / fw.BASE, fw.default_grid(), sensing, log=lambda t: add("search", t),
+                  max_heat=fw.HEAT_MAX)  # fmt: skip
     from poppy_ctrl.walking.generator import WalkGenerator
 
     shipped = ROOT / "tasks" / f"{FAST_WALK}.toml"

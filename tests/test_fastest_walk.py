@@ -20,6 +20,7 @@ FAST = ROOT / "tasks" / "walk_fast_real.toml"
 BASE = ROOT / "tasks" / fw.BASE
 SPEED_MIN = 0.08  # [m/s] the issue's aim: the shipped walk's simulated steady speed (m1) at least this
 SPEED_TOL = 1e-9  # [m/s] a gait's planned speed, recomputed
+HEAT_LIMIT = 0.3  # a knee heat limit handed to the search
 
 
 def test_shipped_fast_walk_is_the_gait_in_its_file_and_passes_the_gate():
@@ -82,15 +83,16 @@ def test_search_runs_fastest_first_and_stops_once_nothing_slower_can_beat_the_be
     assert speeds == sorted(speeds, reverse=True) and len(grid) == 6
     calls = []
 
-    def try_gait(base, gait, sensing, servos=fw.SERVOS, stop_early=True, floor=None, force=None):
+    def try_gait(base, gait, sensing, servos=fw.SERVOS, stop_early=True, floor=None, force=None, max_heat=None):
         assert force == fw.SEARCH_PUSH > 5.0, "the search pushes harder than target A's 5 N"
+        assert max_heat == HEAT_LIMIT, "the search's heat limit reaches every trial"
         calls.append((gait, floor))
         if gait.length > 0.06:
             return fw.Trial(gait, sensing, ("zmp",))
         return _passed(gait, sensing, 0.8 * gait.speed)
 
     monkeypatch.setattr(fw, "try_gait", try_gait)
-    trials = fw.search(BASE, list(reversed(grid)), "imu")
+    trials = fw.search(BASE, list(reversed(grid)), "imu", max_heat=HEAT_LIMIT)
     assert [t.gait for t in trials] == [c[0] for c in calls] == grid[: len(calls)]
     first = next(t for t in trials if t.passed)
     assert first.gait == fw.Gait(0.06, 0.35, 0.1), "the fastest gait that passes"
@@ -121,11 +123,50 @@ def test_a_trial_passes_only_with_both_servo_models_passing():
     assert fw.verdict_text(pushed) == "no: backward"
     assert fw.verdict_text(Verdict(False, 3.25, "tilt", 5.0, {})) == "falls at 3.25 s"
     assert fw.verdict_text(None) == "-"
-    assert fw.table_row("x", good).endswith("| 13.3 | 10.0 / 10.0 | 5 | yes | yes | yes |")
-    slow = fw.Trial(g, "encoders", (), {}, {"m1": 0.05}, 1, slower=True)
+    assert fw.table_row("x", good).endswith("| 13.3 | 10.0 / 10.0 | - / - | 5 | yes | yes | yes |")
+    slow = fw.Trial(g, "encoders", (), {}, {"m1": 0.05}, 1, slower=True, heat={"m1": 0.2})
     assert not slow.passed and slow.speed is None
-    assert fw.table_row("x", slow).endswith("| 5.0 / - | - | slower, not pushed | - | no |")
+    assert fw.table_row("x", slow).endswith("| 5.0 / - | 0.20 / - | - | slower, not pushed | - | no |")
     assert len(fw.csv_row("x", slow)) == len(fw.CSV_HEAD)
+
+
+def test_a_trial_hotter_than_its_limit_does_not_pass():
+    g = fw.Gait(0.06, 0.35, 0.1)
+    cool = {"m1": HEAT_LIMIT - 0.01, "m6": HEAT_LIMIT}
+    good = _passed(g, "encoders", 0.1)
+    ok = fw.Trial(g, "encoders", (), good.verdicts, good.sim_speed, heat=cool, max_heat=HEAT_LIMIT)
+    assert ok.passed and not ok.hot, "a knee at the limit passes"
+    hot = fw.Trial(g, "encoders", (), good.verdicts, good.sim_speed, heat={**cool, "m6": HEAT_LIMIT + 0.01},
+                   max_heat=HEAT_LIMIT)  # fmt: skip
+    assert hot.hot and not hot.passed
+    assert fw.Trial(g, "encoders", (), good.verdicts, good.sim_speed, heat=hot.heat).passed, "no limit, no heat test"
+    unpushed = fw.Trial(g, "encoders", (), {"m1": good.verdicts["m1"]}, good.sim_speed, heat=hot.heat,
+                        max_heat=HEAT_LIMIT)  # fmt: skip
+    assert fw.table_row("x", unpushed).endswith("| 0.29 / 0.31 | 5 | yes | too hot, not pushed | no |")
+    assert fw.best([hot]) is None and fw.best([hot, ok]) is ok
+
+
+def test_a_gait_sets_the_stance_by_one_key_and_it_replaces_the_base_files():
+    """The base walk sets its knee (motion.knee_deg); a gait with a CoM height or a knee drops it, the loader
+    refusing both together; a gait setting both is refused, and the grid leaves those combinations out."""
+    import math
+
+    from poppy_ctrl.scenarios.walk import load_walk_scenario
+
+    assert "knee_deg" in BASE.read_text(), "the base file sets its knee: the case this test is about"
+    base_knee = load_walk_scenario(BASE).spec.knee
+    with pytest.raises(InvalidInput, match="com_height and knee_deg both set the stance"):
+        fw.Gait(0.04, 0.5, 0.3, com_height=0.522, knee_deg=20.0)
+    grid = fw.gait_grid([0.04], [0.5], [0.3], com_heights=(None, 0.522), knees=(None, 20.0))
+    assert {(g.com_height, g.knee_deg) for g in grid} == {(None, None), (0.522, None), (None, 20.0)}
+    assert fw.Gait(0.04, 0.5, 0.3, knee_deg=20.0).label() == "4 cm / 0.5 + 0.3 s, knee 20 deg"
+    _, own = fw.gait_walk(BASE, fw.Gait(0.04, 0.5, 0.3))
+    _, kneed = fw.gait_walk(BASE, fw.Gait(0.04, 0.5, 0.3, knee_deg=20.0))
+    _, lowered = fw.gait_walk(BASE, fw.Gait(0.04, 0.5, 0.3, com_height=0.522))
+    assert own.walk.spec.knee == base_knee and kneed.walk.spec.knee == pytest.approx(math.radians(20.0))
+    assert lowered.walk.spec.com_height == 0.522
+    z = [float(w.walk.com_plan[0, 2]) for w in (own, kneed, lowered)]
+    assert z[0] > z[1] > z[2] == pytest.approx(0.522), "straighter knees stand taller"
 
 
 def test_a_gait_the_walk_loader_refuses_is_a_trial_without_simulation():
