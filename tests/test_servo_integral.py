@@ -36,6 +36,7 @@ TORQUE_TOL = 1e-9  # [N m] the firmware's torque against its formula
 # bounded: +-0.003 over 20 s of sway)
 ESTIMATE_TOL = 0.008
 P_ONLY_TOL = math.radians(0.15)  # [rad] the cancelled PI servo against the P servo, same goals
+CANCELLED_RATE_TOL = 0.005  # [1/s] the cancelled stance's growth against the P servo's (measured <= 0.001)
 DIFFERENT = math.radians(1.0)  # [rad] the PI servo left alone leaves the P servo's path by more
 
 
@@ -112,6 +113,19 @@ def test_the_goals_sent_stay_inside_the_joint_limits():
         assert -0.1 <= sent[0] <= 0.1
 
 
+def test_the_state_vector_carries_the_canceller_to_the_next_tick():
+    # the linearisation probes the canceller through state() / set_state(): a copy must send the same goals
+    a = IntegralCanceller([0.5, 0.2], TICK, -np.ones(2), np.ones(2), delay=1)
+    for k in range(4):
+        a.goal(np.array([0.1, -0.1]) * k, np.array([0.02, 0.01]) * k)
+    b = IntegralCanceller([0.5, 0.2], TICK, -np.ones(2), np.ones(2), delay=1)
+    b.set_state(a.state())
+    goal, y = np.array([0.3, -0.2]), np.array([0.05, 0.04])
+    assert np.array_equal(a.goal(goal, y), b.goal(goal, y)) and np.array_equal(a.state(), b.state())
+    with pytest.raises(InvalidInput, match="state must have shape"):
+        b.set_state(np.zeros(3))
+
+
 @pytest.mark.parametrize(
     ("kwargs", "needle"),
     [({"rate": [-0.1]}, ">= 0"), ({"rate": [math.nan]}, ">= 0"), ({"dt": 0.0}, "tick dt"), ({"delay": 6}, "delay"),
@@ -142,6 +156,9 @@ def test_the_cancellation_in_the_linearisation_gives_the_p_servos_stance_back():
     assert p_only <= GROWTH_TOL and pi > 5 * GROWTH_TOL, (p_only, pi)
     assert cancelled <= GROWTH_TOL, cancelled
     assert _stand("m6", MotorGains(p=32), True) == p_only, "no I register: nothing to cancel"
+    # m1: the P 32 mode itself is left (the DCM feedback is not in the linearisation), the I register's share gone
+    m1_p, m1_cancelled = _stand("m1", MotorGains(p=32), False), _stand("m1", STAND, True)
+    assert m1_cancelled == pytest.approx(m1_p, abs=CANCELLED_RATE_TOL), (m1_cancelled, m1_p)
 
 
 @pytest.fixture(scope="module")

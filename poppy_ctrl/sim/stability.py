@@ -81,7 +81,7 @@ def cancelled_tick_map(A: np.ndarray, Bg: np.ndarray, dofs, canceller, substeps:
     ticks (newest first), the canceller's state]. The goals about the stance are deviations (0 at rest)."""
     nX, nu = Bg.shape
     d = canceller.delay
-    ns = (d + 2) * nu
+    ns = (d + 3) * nu
     Phi = np.linalg.matrix_power(A, substeps)
     Gam = np.zeros_like(Bg)
     P = np.eye(nX)

@@ -83,7 +83,7 @@ class IntegralCanceller:
         if self.z_known.shape != (self.n,) or not np.all(np.isfinite(self.z_known)):
             raise InvalidInput(f"z0 must be finite with shape ({self.n},)")
         self.y_last: np.ndarray | None = None
-        self.goals: deque = deque()  # the goals sent over the ticks since the latest sample (oldest first)
+        self.goals: deque = deque()  # the goals sent since the sample before the latest (oldest first)
         self.integral = self.z_known.copy()  # [rad s] the estimate of the firmware's integral at the last tick
 
     def goal(self, goal, position) -> np.ndarray:
@@ -118,8 +118,8 @@ class IntegralCanceller:
 
     # ------------------------------------------------------------ the linearisation's view of the state
     def state(self) -> np.ndarray:
-        """The canceller's state after a tick, as one vector: ``z_known``, the latest reading and the goals sent
-        since it (oldest first): ((delay + 2) n,)."""
+        """The canceller's state after a tick, as one vector: ``z_known``, the latest reading and the ``delay + 1``
+        goals sent since the sample before it (oldest first): ((delay + 3) n,)."""
         if self.y_last is None:
             raise InvalidInput("the canceller has no state before its first tick")
         return np.concatenate([self.z_known, self.y_last, *self.goals])
@@ -128,11 +128,11 @@ class IntegralCanceller:
         """Set the state from :meth:`state`'s vector (the linearisation probes the tick with it)."""
         s = np.asarray(s, dtype=float)
         n, d = self.n, self.delay
-        if s.shape != ((d + 2) * n,):
-            raise InvalidInput(f"canceller state must have shape ({(d + 2) * n},), got {s.shape}")
+        if s.shape != ((d + 3) * n,):
+            raise InvalidInput(f"canceller state must have shape ({(d + 3) * n},), got {s.shape}")
         self.z_known = s[:n].copy()
         self.y_last = s[n : 2 * n].copy()
-        self.goals = deque(s[(2 + i) * n : (3 + i) * n].copy() for i in range(d))
+        self.goals = deque(s[(2 + i) * n : (3 + i) * n].copy() for i in range(d + 1))
 
 
 class IntegralCancelling:
