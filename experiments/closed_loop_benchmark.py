@@ -91,13 +91,20 @@ def main(argv: list[str] | None = None) -> int:
                     help="lateral step adjustment gain [m/m] (StabilizerGains.step_lateral; off)")  # fmt: skip
     ap.add_argument("--integral-cancel", choices=("on", "off"), default="on",
                     help="the closed loop cancels the I registers (StabilizerGains.cancel_integral; on)")  # fmt: skip
+    ap.add_argument("--soft-dcm-scale", choices=("on", "off"), default="on",
+                    help="DCM gain x 48 / P while an I register is cancelled (soft_dcm_scale; on)")  # fmt: skip
     ap.add_argument("--fastest", action="store_true", help=f"only the fastest-robust-walk search and {FAST_WALK}")
     args = ap.parse_args(argv)
     if args.fastest:
-        if args.p_register or args.step_lateral is not None or args.integral_cancel != "on":
+        if (
+            args.p_register
+            or args.step_lateral is not None
+            or args.integral_cancel != "on"
+            or args.soft_dcm_scale != "on"
+        ):
             ap.error(
-                "--fastest measures target A at the recommended gains: no --p-register, --step-lateral or "
-                "--integral-cancel with it"
+                "--fastest measures target A at the recommended gains: no --p-register, --step-lateral, "
+                "--integral-cancel or --soft-dcm-scale with it"
             )
         return fastest(Path(args.out), argv)
     overrides = {}
@@ -114,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [w for w in args.walk or () if w not in shipped]
     if unknown:
         ap.error(f"--walk {unknown[0]} is not a shipped walk; choose from {shipped}")
-    cancel_kw = {"cancel_integral": args.integral_cancel == "on"}
+    cancel_kw = {"cancel_integral": args.integral_cancel == "on", "soft_dcm_scale": args.soft_dcm_scale == "on"}
     try:
         closed = (
             StabilizerGains(**cancel_kw)

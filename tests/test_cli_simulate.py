@@ -85,6 +85,7 @@ def test_servo_registers_state_and_fall_cause_are_recorded(capsys, tmp_path, wal
     assert report["state"] == "estimated" and report["imu"] is True
     assert report["estimator"]["com_xy_error"]["max_m"] < 0.01, report["estimator"]
     assert report["closed_loop"]["cancel_integral"] is True
+    assert report["closed_loop"]["dcm_applied_integral_cancelled"] == pytest.approx(0.2 * 48 / 40)  # P 40, I 4
     assert report["stance_integral_cancelled"]["stable"], "the I register cancelled: the stance with it is reported"
     with out.open() as f:
         row = next(csv.DictReader(line for line in f if not line.startswith("#")))  # after the metadata line

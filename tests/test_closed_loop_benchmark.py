@@ -81,7 +81,9 @@ def test_the_benchmark_refuses_a_bad_p_register_and_writes_nothing(tmp_path, ite
     [(["--step-lateral", "6"], "--step-lateral"), (["--step-lateral", "nan"], "--step-lateral"),
      (["--fastest", "--step-lateral", "1"], "no --p-register, --step-lateral"),
      (["--integral-cancel", "yes"], "--integral-cancel"),
-     (["--fastest", "--integral-cancel", "off"], "--integral-cancel with it")],
+     (["--fastest", "--integral-cancel", "off"], "--integral-cancel or --soft-dcm-scale with it"),
+     (["--soft-dcm-scale", "2"], "--soft-dcm-scale"),
+     (["--fastest", "--soft-dcm-scale", "off"], "--soft-dcm-scale with it")],
 )  # fmt: skip
 def test_the_benchmark_refuses_a_bad_step_lateral_and_writes_nothing(tmp_path, args, needle, capsys):
     out = tmp_path / "out"

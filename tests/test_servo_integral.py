@@ -24,7 +24,12 @@ from poppy_ctrl.sim.stability import GROWTH_TOL, stance_growth_rate
 from poppy_ctrl.sim.walk_csv import planned_walk
 from poppy_ctrl.walking.checked import checked_walk
 from poppy_ctrl.walking.gains import recommended_gains
-from poppy_ctrl.walking.servo_integral import IntegralCanceller, IntegralCancelling
+from poppy_ctrl.walking.servo_integral import (
+    SOFT_DCM_SCALE_MAX,
+    IntegralCanceller,
+    IntegralCancelling,
+    soft_servo_dcm_scale,
+)
 from poppy_ctrl.walking.stabilizer import SensorFeedback, StabilizerGains
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,7 +46,7 @@ DIFFERENT = math.radians(1.0)  # [rad] the PI servo left alone leaves the P serv
 
 
 def _servo():
-    return servos("m1")[1]  # the MX-28
+    return servos("m1")[0]  # the MX-28 (knees, ankles)
 
 
 def test_the_gear_play_acts_on_the_p_plus_i_torque():
@@ -183,3 +188,29 @@ def test_with_the_i_register_the_closed_loop_sends_the_cancelled_goals(short_wal
     assert not isinstance(
         closed_loop_controller(sm, short_walk, StabilizerGains(cancel_integral=False), "real"), IntegralCancelling
     )
+
+
+@pytest.mark.parametrize(("p", "scale"), [(32, 1.5), (48, 1.0), (64, 1.0), (16, SOFT_DCM_SCALE_MAX), (24, 2.0)])
+def test_the_soft_servo_dcm_scale(p, scale):
+    assert soft_servo_dcm_scale(p) == pytest.approx(scale)
+
+
+@pytest.mark.parametrize("p", [0, -3, 255, math.nan, True, "32"])
+def test_a_bad_p_register_for_the_soft_dcm_scale_is_refused(p):
+    with pytest.raises(InvalidInput, match="p_register"):
+        soft_servo_dcm_scale(p)
+
+
+def test_the_soft_dcm_scale_applies_while_an_i_register_is_cancelled(short_walk):
+    stand = default_model("real", gains=STAND)
+    base = StabilizerGains().dcm
+    loop = closed_loop_controller(stand, short_walk, StabilizerGains(), "real")
+    assert loop.stabilizer.gains.dcm == pytest.approx(base * 48 / 32)
+    off = closed_loop_controller(stand, short_walk, StabilizerGains(soft_dcm_scale=False), "real")
+    assert off.stabilizer.gains.dcm == base
+    acting = closed_loop_controller(stand, short_walk, StabilizerGains(cancel_integral=False), "real")
+    assert acting.stabilizer.gains.dcm == base, "the integral acting: no scale"
+    p32 = closed_loop_controller(default_model("real", gains=MotorGains(p=32)), short_walk, StabilizerGains(), "real")
+    assert p32.stabilizer.gains.dcm == base, "no I register: no scale"
+    with pytest.raises(InvalidInput, match="soft_dcm_scale"):
+        StabilizerGains(soft_dcm_scale=0)

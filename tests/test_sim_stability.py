@@ -153,6 +153,9 @@ def test_the_closed_loop_holds_the_p48_stance_and_not_the_stand_registers_one(he
     pi = held_stance_growth(stand, held_walk, HELD, StabilizerGains(cancel_integral=False), "real", "exact")
     assert pi.fall_time is not None, "P 32 / I 4: the stance is lost even with the closed loop"
     # the controller's cancellation of the I register (shipped, on by default) gives the P 32 loop back
-    cancelled = held_stance_growth(stand, held_walk, HELD, StabilizerGains(), "real", "exact")
+    cancelled = held_stance_growth(stand, held_walk, HELD, StabilizerGains(soft_dcm_scale=False), "real", "exact")
     assert cancelled.fall_time is None, cancelled
     assert cancelled.growth_rate == pytest.approx(p32.growth_rate, abs=CANCELLED_HELD_TOL), (cancelled, p32)
+    # and with the soft-servo DCM scale (on by default: 0.2 x 48 / 32) the stance is stable
+    scaled = held_stance_growth(stand, held_walk, HELD, StabilizerGains(), "real", "exact")
+    assert scaled.fall_time is None and scaled.growth_rate < 0, scaled

@@ -61,5 +61,9 @@ def test_poppy_humanoids_stand_settings_drop_the_walk_the_recommended_gains_keep
     stand = MotorGains(p=32, i=4, torque_limit=0.7)
     up = verdict(default_model(model, gains=recommended_gains(model)), w, closed_loop=StabilizerGains(),
                  model=model, directions=())  # fmt: skip
-    down = verdict(default_model(model, gains=stand), w, closed_loop=StabilizerGains(), model=model, directions=())
+    acting = StabilizerGains(cancel_integral=False)  # the firmware's integral left acting
+    down = verdict(default_model(model, gains=stand), w, closed_loop=acting, model=model, directions=())
     assert up.up and not down.up, (up, down)
+    # the shipped loop cancels the I register (and, the servos then P 32 ones, scales its DCM gain): it stays up
+    kept = verdict(default_model(model, gains=stand), w, closed_loop=StabilizerGains(), model=model, directions=())
+    assert kept.up, kept

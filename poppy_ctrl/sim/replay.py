@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import mujoco
@@ -36,7 +36,7 @@ from poppy_ctrl.sim.sensors import ImuSpec, SimSensors
 from poppy_ctrl.sim.walk_csv import PlannedWalk, walk_robot
 from poppy_ctrl.walking import WalkTrajectory, check_walk
 from poppy_ctrl.walking.estimator import StateEstimator
-from poppy_ctrl.walking.servo_integral import IntegralCanceller, IntegralCancelling
+from poppy_ctrl.walking.servo_integral import IntegralCanceller, IntegralCancelling, soft_servo_dcm_scale
 from poppy_ctrl.walking.stabilizer import ExactFeedback, SensorFeedback, StabilizerGains, WalkStabilizer
 
 GOAL_PERIOD = 0.02  # [s] pypot's control loop (50 Hz)
@@ -414,6 +414,9 @@ def closed_loop_controller(
     computed for its gains) and the joint order; nothing of MuJoCo runs in the controller."""
     if state not in STATES:
         raise InvalidInput(f'state "{state}" is not one of {list(STATES)}')
+    cancelling = gains.cancel_integral and any(sm.ki(j) > 0 for j in sm.joint_names)
+    if cancelling and gains.soft_dcm_scale:  # the servos are P servos then: soft ones get a stronger DCM gain
+        gains = replace(gains, dcm=gains.dcm * soft_servo_dcm_scale(legs_p_register(sm)))
     t_file = walk.t - walk.t[0]
     n_ticks = math.floor((t_file[-1] + hold) / goal_period + 1e-9) + 1
     t = np.arange(n_ticks) * goal_period
@@ -437,7 +440,7 @@ def closed_loop_controller(
     else:
         estimator = StateEstimator(walk_robot(model), list(sm.joint_names), stabilizer.q_plan0, dt=goal_period)
         loop = SensorFeedback(stabilizer, estimator, phase, p_register=legs_p_register(sm))
-    canceller = integral_canceller(sm, stabilizer, goal_period) if gains.cancel_integral else None
+    canceller = integral_canceller(sm, stabilizer, goal_period) if cancelling else None
     return loop if canceller is None else IntegralCancelling(loop, canceller)
 
 

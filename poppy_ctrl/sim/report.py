@@ -15,6 +15,7 @@ import numpy as np
 
 from poppy_ctrl.io import atomic_write, write_csv
 from poppy_ctrl.sim.replay import FALL_HEIGHT_DROP, FALL_TILT, SimResult, legs_p_register
+from poppy_ctrl.walking.servo_integral import soft_servo_dcm_scale
 from poppy_ctrl.walking.stabilizer import encoder_only_dcm_scale
 from poppy_ctrl.walking.trajectory import BASE_COLUMNS, COM_COLUMNS, SOLE_COLUMNS, UNITS, ZMP_COLUMNS
 
@@ -94,12 +95,17 @@ def _stats(err: np.ndarray) -> dict:
 
 
 def _closed_loop_record(r, sm) -> dict | None:
-    """The closed loop's gains, and on the encoders alone the DCM gain actually applied (scaled with P)."""
+    """The closed loop's gains, and the DCM gain actually applied: while an I register is cancelled (scaled up below
+    P 48), and on the encoders alone (scaled down above P 48)."""
     if r.gains is None:
         return None
     out = dataclasses.asdict(r.gains)
+    dcm = r.gains.dcm
+    if r.gains.cancel_integral and r.gains.soft_dcm_scale and any(sm.ki(j) > 0 for j in sm.joint_names):
+        dcm = dcm * soft_servo_dcm_scale(legs_p_register(sm))  # the I register cancelled: P servos
+        out["dcm_applied_integral_cancelled"] = dcm
     if r.state == "estimated" and not r.imu:
-        out["dcm_applied_encoders_only"] = r.gains.dcm * encoder_only_dcm_scale(legs_p_register(sm))
+        out["dcm_applied_encoders_only"] = dcm * encoder_only_dcm_scale(legs_p_register(sm))
     return out
 
 

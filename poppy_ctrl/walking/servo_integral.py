@@ -41,6 +41,20 @@ import numpy as np
 from poppy_ctrl.exceptions import InvalidInput
 
 MAX_DELAY = 5  # [ticks] the encoder delays the sensors allow
+SOFT_DCM_SCALE_MAX = 2.0  # the largest factor soft_servo_dcm_scale gives (P 24 and below)
+
+
+def soft_servo_dcm_scale(p_register: float) -> float:
+    """The factor on the proportional DCM gain while the controller cancels an I register: ``min(2, 48 / P)``
+    below P 48 (``DCM_REFERENCE_P``, the P the default gain was tuned at), else 1. With the integral cancelled
+    the servos are P servos, and soft ones carry out less of the loop's correction: at P 32 the held stance
+    (first stance held 20 s, closed loop, m1, the linearisation's smooth servos) grows at +0.12..+0.15 /s with
+    the default 0.2 on every shipped walk and falls, with 0.3 (this factor) -0.18..-0.10 /s (docs/physics.md)."""
+    from poppy_ctrl.walking.stabilizer import DCM_REFERENCE_P
+
+    if not (isinstance(p_register, (int, float)) and not isinstance(p_register, bool) and 0 < p_register <= 254):
+        raise InvalidInput(f"p_register {p_register!r} must be a number in (0, 254]")
+    return min(SOFT_DCM_SCALE_MAX, max(1.0, DCM_REFERENCE_P / float(p_register)))
 
 
 class IntegralCanceller:

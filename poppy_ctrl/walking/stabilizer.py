@@ -108,6 +108,8 @@ class StabilizerGains:
     # mm, plus room for the feet's yaw): an inward lateral shift stops there
     cancel_integral: bool = True  # subtract the servos' I register's integral, estimated, from the goals
     # (poppy_ctrl.walking.servo_integral; the servo feedforward is then the P servo's); nothing at I = 0
+    soft_dcm_scale: bool = True  # while an I register is cancelled, the proportional DCM gain x
+    # servo_integral.soft_servo_dcm_scale(P) (min(2, 48 / P) below P 48); nothing at I = 0 or P >= 48
 
     def __post_init__(self):
         for name, hi in (("dcm", DCM_GAIN_MAX), ("max_com_shift", 0.1), ("dcm_integral", DCM_INTEGRAL_MAX),
@@ -118,8 +120,9 @@ class StabilizerGains:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= hi):
                 raise InvalidInput(f"stabilizer {name} = {v!r} must be a number in [0, {hi}]")
-        if not isinstance(self.cancel_integral, bool):
-            raise InvalidInput(f"stabilizer cancel_integral = {self.cancel_integral!r} must be True or False")
+        for name in ("cancel_integral", "soft_dcm_scale"):
+            if not isinstance(getattr(self, name), bool):
+                raise InvalidInput(f"stabilizer {name} = {getattr(self, name)!r} must be True or False")
 
 
 # Weights of the CoM-shift map (dimensionless trade-offs of the least-squares problem).
