@@ -411,7 +411,10 @@ def closed_loop_controller(
     tick's :class:`~poppy_ctrl.robot_io.interface.Sensors`. ``state`` "estimated": the state estimator on the
     encoders (and IMU if the sensors have one), :class:`SensorFeedback`; "exact": the CoM state the back end
     measures (the simulator's), :class:`ExactFeedback`. ``sm`` gives the servo model (the servo feedforward is
-    computed for its gains) and the joint order; nothing of MuJoCo runs in the controller."""
+    computed for its gains) and the joint order; nothing of MuJoCo runs in the controller. With an I register and
+    ``gains.cancel_integral`` the loop's goals go through :func:`integral_canceller` (an
+    :class:`~poppy_ctrl.walking.servo_integral.IntegralCancelling` loop) and, with ``gains.soft_dcm_scale``, its
+    DCM gain is scaled by :func:`~poppy_ctrl.walking.servo_integral.soft_servo_dcm_scale` of the legs' P."""
     if state not in STATES:
         raise InvalidInput(f'state "{state}" is not one of {list(STATES)}')
     cancelling = gains.cancel_integral and any(sm.ki(j) > 0 for j in sm.joint_names)
