@@ -21,6 +21,7 @@ BASE = ROOT / "tasks" / fw.BASE
 SPEED_MIN = 0.08  # [m/s] the issue's aim: the shipped walk's simulated steady speed (m1) at least this
 SPEED_TOL = 1e-9  # [m/s] a gait's planned speed, recomputed
 HEAT_LIMIT = 0.3  # a knee heat limit handed to the search
+HARDER_PUSH = 5.5  # [N] a push the shipped walk takes forward but not outward (encoders, m1)
 
 
 def test_shipped_fast_walk_is_the_gait_in_its_file_and_passes_the_gate():
@@ -40,12 +41,13 @@ def test_shipped_fast_walk_is_the_gait_in_its_file_and_passes_the_gate():
 
 
 @pytest.mark.slow
-def test_shipped_fast_walk_stays_up_closed_loop_m1_and_target_a_is_verdict():
-    """Unpushed on the encoders alone under m1 it stays up and walks at >= SPEED_MIN; and target_a with
-    every push run agrees with poppy_ctrl.sim.robustness.verdict (two directions, one failing, to keep it short)."""
+def test_shipped_fast_walk_meets_target_a_on_the_encoders_under_m1_and_target_a_is_verdict():
+    """On the encoders alone under m1 it stays up, walks at >= SPEED_MIN and takes every 5 N push (target A's
+    m1 half; the m6 half and the IMU are the benchmark's); and target_a with every push run agrees with
+    poppy_ctrl.sim.robustness.verdict at 5.5 N (two directions, one failing, to keep it short)."""
     pytest.importorskip("mujoco")
     from poppy_ctrl.sim.model import default_model
-    from poppy_ctrl.sim.robustness import verdict
+    from poppy_ctrl.sim.robustness import TARGET_PUSH, verdict
     from poppy_ctrl.sim.walk_csv import planned_walk
     from poppy_ctrl.sweep.task import steady_speed
     from poppy_ctrl.walking.gains import recommended_gains
@@ -56,15 +58,17 @@ def test_shipped_fast_walk_stays_up_closed_loop_m1_and_target_a_is_verdict():
     # the walks generated before it in this process, by ~1e-10 rad).
     model, cw = fw.gait_walk(FAST, fw.gait_of(FAST), WalkGenerator("real"))
     walk = planned_walk(cw.trajectory, cw.walk.robot)
-    dirs = ("forward", "inward")  # on the encoders alone under m1 the forward push fells it, the inward not
-    v, r, runs = fw.target_a(walk, model, "m1", "encoders", stop_early=False, directions=dirs)
+    v, r, runs = fw.target_a(walk, model, "m1", "encoders", stop_early=False)
     assert r.fall_time is None, f"fell at {r.fall_time} s: {r.fall_cause}"
     assert steady_speed(r.t, r.phase, r.com, r.plan_com) >= SPEED_MIN
+    assert v.force == TARGET_PUSH and v.passed and runs == 5, v.pushes
+    dirs = ("forward", "outward")  # at 5.5 N on the encoders alone under m1 the outward push fells it
+    v, _, runs = fw.target_a(walk, model, "m1", "encoders", stop_early=False, directions=dirs, force=HARDER_PUSH)
     assert runs == 1 + len(dirs) and set(v.pushes) == set(dirs)
     sm = default_model(model, servo_model="m1", gains=recommended_gains(model))
-    ref = verdict(sm, walk, closed_loop=StabilizerGains(), model=model, directions=dirs)
+    ref = verdict(sm, walk, closed_loop=StabilizerGains(), model=model, directions=dirs, force=HARDER_PUSH)
     assert (v.up, v.fall_time, v.pushes) == (ref.up, ref.fall_time, ref.pushes)
-    assert v.pushes == {"forward": False, "inward": True}, "both outcomes compared"
+    assert v.pushes == {"forward": True, "outward": False}, "both outcomes compared"
 
 
 def _passed(gait, sensing, speed=None):
