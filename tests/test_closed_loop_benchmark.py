@@ -41,7 +41,10 @@ def test_closed_loop_benchmark_smoke(tmp_path):
     assert verdicts["recommended"]["up"] == "1", verdicts  # walk_in_place_real stays up at the recommended gains
     heat = _rows(tmp_path / "heat.csv")
     assert heat and all(0 < float(r["rms_winding_over_stall"]) < 1 for r in heat)
-    assert all(0 < float(r["rms_tick_duty_over_stall"]) < 1 for r in heat)
+    # the old figure samples the duty once per tick: a joint the walk never loads (the in-place walk's hip yaw)
+    # can sit inside the gear play's dead band at every sample, so 0 is a valid figure there; the knees carry load
+    assert all(0 <= float(r["rms_tick_duty_over_stall"]) < 1 for r in heat)
+    assert all(float(r["rms_tick_duty_over_stall"]) > 0 for r in heat if "knee" in r["joint"])
     for r in _rows(tmp_path / "speed.csv"):
         assert float(r["loop_wall_s"]) > 0 and float(r["total_wall_s"]) >= float(r["loop_wall_s"])
     text = (tmp_path / "closed_loop_benchmark.md").read_text()
