@@ -28,7 +28,7 @@ def test_viewer_example_writes_each_animation_and_its_data(tmp_path, no_leaks):
     assert paths.kind == "ik_paths" and len(paths.paths) == 4  # CCD, Jacobian, QP IK, Placo
     assert read_trajectory(tmp_path / "swing_left.csv").kind == "swing"
     walk = read_trajectory(tmp_path / "walk_forward.csv")
-    assert walk.kind == "walk" and walk.duration == 6.7, "the shipped forward walk: 6 steps, 6.7 s"
+    assert walk.kind == "walk" and walk.duration == 5.94, "the shipped forward walk: 6 steps of 0.35 + 0.45 s, 5.94 s"
     sim = read_trajectory(tmp_path / "walk_forward_sim.csv")
     assert sim.kind == "sim" and sim.fall_time is None, "the closed loop keeps the forward walk up at P 128"
     report = (tmp_path / "viewer_example.md").read_text()
