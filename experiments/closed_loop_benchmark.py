@@ -5,7 +5,7 @@
     .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb --walk walk_forward_real --servo m6
     .venv/bin/python experiments/closed_loop_benchmark.py --out outputs/clb_imu --no-min-p --imu  # with the IMU
     .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb_a --no-min-p --imu --p-register ankle_y=128
-    .venv/bin/python experiments/closed_loop_benchmark.py --out outputs/fastest --fastest  # ~11 min
+    .venv/bin/python experiments/closed_loop_benchmark.py --out outputs/fastest --fastest  # ~18 min
 
 For each shipped walk (tasks/walk_*.toml, generated and checked as ``poppy-ctrl walk`` does) and servo model
 (BAM's m1 and m6, ``poppy_ctrl.sim.servo``):
@@ -28,8 +28,9 @@ every "recommended" row.
 
 ``--fastest`` runs only the fastest-robust-walk search instead (``poppy_ctrl.sweep.fastest``): the real forward
 walk's gaits, fastest planned first, for the fastest simulated walk that takes every push at 6 N under both servo
-models, encoders only and with the IMU; then the shipped ``tasks/walk_fast_real.toml``'s target A (every 5 N
-push, both servo models, both sensings). Writes ``fastest.csv`` and ``fastest.md``.
+models with its knees within the heat target, encoders only and with the IMU; then the shipped
+``tasks/walk_fast_real.toml``'s target A (every 5 N push, both servo models, both sensings). Writes ``fastest.csv``
+and ``fastest.md``.
 """
 
 from __future__ import annotations
@@ -91,13 +92,20 @@ def main(argv: list[str] | None = None) -> int:
                     help="lateral step adjustment gain [m/m] (StabilizerGains.step_lateral; off)")  # fmt: skip
     ap.add_argument("--integral-cancel", choices=("on", "off"), default="on",
                     help="the closed loop cancels the I registers (StabilizerGains.cancel_integral; on)")  # fmt: skip
+    ap.add_argument("--soft-dcm-scale", choices=("on", "off"), default="on",
+                    help="DCM gain x 48 / P while an I register is cancelled (soft_dcm_scale; on)")  # fmt: skip
     ap.add_argument("--fastest", action="store_true", help=f"only the fastest-robust-walk search and {FAST_WALK}")
     args = ap.parse_args(argv)
     if args.fastest:
-        if args.p_register or args.step_lateral is not None or args.integral_cancel != "on":
+        if (
+            args.p_register
+            or args.step_lateral is not None
+            or args.integral_cancel != "on"
+            or args.soft_dcm_scale != "on"
+        ):
             ap.error(
-                "--fastest measures target A at the recommended gains: no --p-register, --step-lateral or "
-                "--integral-cancel with it"
+                "--fastest measures target A at the recommended gains: no --p-register, --step-lateral, "
+                "--integral-cancel or --soft-dcm-scale with it"
             )
         return fastest(Path(args.out), argv)
     overrides = {}
@@ -114,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [w for w in args.walk or () if w not in shipped]
     if unknown:
         ap.error(f"--walk {unknown[0]} is not a shipped walk; choose from {shipped}")
-    cancel_kw = {"cancel_integral": args.integral_cancel == "on"}
+    cancel_kw = {"cancel_integral": args.integral_cancel == "on", "soft_dcm_scale": args.soft_dcm_scale == "on"}
     try:
         closed = (
             StabilizerGains(**cancel_kw)
@@ -190,7 +198,8 @@ def fastest(out: Path, argv) -> int:
         print(lines[-1], flush=True)
 
     for sensing in fw.SENSINGS:
-        fw.search(ROOT / "tasks" / fw.BASE, fw.default_grid(), sensing, log=lambda t: add("search", t))
+        fw.search(ROOT / "tasks" / fw.BASE, fw.default_grid(), sensing, log=lambda t: add("search", t),
+                  max_heat=fw.HEAT_MAX)  # fmt: skip
     from poppy_ctrl.walking.generator import WalkGenerator
 
     shipped = ROOT / "tasks" / f"{FAST_WALK}.toml"
