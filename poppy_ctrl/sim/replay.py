@@ -33,6 +33,7 @@ from poppy_ctrl.model.params import TORSO_JOINT
 from poppy_ctrl.robot_io.interface import Sensors
 from poppy_ctrl.sim.model import FLOOR, ROOT_JOINT, SimModel
 from poppy_ctrl.sim.sensors import ImuSpec, SimSensors
+from poppy_ctrl.sim.servo import NOMINAL_FRICTION_MODEL, Servo, friction_torque, servo_for_effort
 from poppy_ctrl.sim.walk_csv import PlannedWalk, walk_robot
 from poppy_ctrl.walking import WalkTrajectory, check_walk
 from poppy_ctrl.walking.estimator import StateEstimator
@@ -460,7 +461,10 @@ def _stabilizer(sm, walk, model, period, t, t_file, plan_base, plan_quat, plan_c
     q_joints = _interp(t, t_file, walk.q[:, [walk.joint_names.index(j) for j in names]])
     quat = plan_quat / np.linalg.norm(plan_quat, axis=1, keepdims=True)
     q_plan = np.hstack([plan_base, quat, q_joints])
-    ff = _interp(t, t_file, servo_feedforward(sm, walk, model)) if gains.servo_feedforward else None
+    ff = None
+    if gains.servo_feedforward:
+        offsets = servo_feedforward(sm, walk, model, gains.friction_feedforward, gains.friction_release)
+        ff = _interp(t, t_file, offsets)
     st = WalkStabilizer(
         robot, list(sm.joint_names), phase, q_plan, plan_com, period, model=model, gains=gains, feedforward=ff
     )
@@ -468,7 +472,9 @@ def _stabilizer(sm, walk, model, period, t, t_file, plan_base, plan_quat, plan_c
     return st
 
 
-def servo_feedforward(sm: SimModel, walk: PlannedWalk, model: str = "paper") -> np.ndarray:
+def servo_feedforward(
+    sm: SimModel, walk: PlannedWalk, model: str = "paper", friction: float = 0.0, release: float = 0.0
+) -> np.ndarray:
     """Per walk row (N, n) [rad], ``sm.joint_names`` order: the goal offset ``(tau + d q_dot) / kp`` that makes
     each P-only servo produce the plan's joint torque ``tau`` (inverse dynamics with the contact forces, from the
     walk checker on the walk's samples) at the plan's velocity ``q_dot`` (d: the servo's damping, kp: its
@@ -479,7 +485,30 @@ def servo_feedforward(sm: SimModel, walk: PlannedWalk, model: str = "paper") -> 
     following the plan, the error is the offset), so the static part hands over to the integral with time
     constant ``kp / ki`` (about 2 s at P 32 / I 4) instead of being added on top of it (which, held, drove the
     joints ``tau / kp`` past the plan: the P 32 / I 4 stance fell forward at 3 s in closed loop). z starts
-    empty at the walk's first row."""
+    empty at the walk's first row.
+
+    ``friction`` / ``release`` > 0 (``StabilizerGains.friction_feedforward`` / ``friction_release``) add the
+    gearbox friction compensation :func:`poppy_ctrl.sim.servo.friction_torque` to ``u``: the friction in the
+    planned direction of motion, and the friction that holds a joint the plan keeps still taken off. It uses
+    BAM's nominal friction (``NOMINAL_FRICTION_MODEL``) of each joint's servo type whatever servo model ``sm``
+    simulates (a controller knows its servos' type, not the state of their gearboxes), so the goals are the
+    same in the simulator and on the robot."""
+    tau, u, qd = planned_servo_torques(sm, walk, model)
+    kp = np.array([sm.kp(j) for j in sm.joint_names])
+    if friction > 0 or release > 0:
+        for c, j in enumerate(sm.joint_names):
+            f = nominal_servo(sm.servos[j]).friction
+            u[:, c] += friction_torque(f, tau[:, c], u[:, c], qd[:, c], friction, release)
+    ki = np.array([sm.ki(j) for j in sm.joint_names])
+    if not np.any(ki > 0):
+        return u / kp
+    return integral_handover(u, walk.t, kp, ki)
+
+
+def planned_servo_torques(sm: SimModel, walk: PlannedWalk, model: str = "paper"):
+    """Per walk row, ``sm.joint_names`` order, (N, n) each: the plan's joint torque ``tau`` [N m] (inverse dynamics
+    with the contact forces, the walk checker's; 0 where no double-support split exists), ``u = tau + d q_dot``
+    [N m] (d: the servo's damping plus its D register's) and the plan's joint speed ``q_dot`` [rad/s]."""
     robot = walk_robot(model)
     names = list(robot.model.names[2:])
     q = np.hstack([walk.base, walk.q[:, [walk.joint_names.index(j) for j in names]]])
@@ -488,13 +517,20 @@ def servo_feedforward(sm: SimModel, walk: PlannedWalk, model: str = "paper") -> 
     tau = np.nan_to_num(rep.torque)  # NaN only where no double-support split exists: no compensation there
     cols = [list(rep.joint_names).index(j) for j in sm.joint_names]
     qd = np.gradient(walk.q[:, [walk.joint_names.index(j) for j in sm.joint_names]], walk.t, axis=0)
-    kp = np.array([sm.kp(j) for j in sm.joint_names])
     damping = np.array([sm.servos[j].damping + sm.kd(j) for j in sm.joint_names])
-    u = tau[:, cols] + damping * qd
-    ki = np.array([sm.ki(j) for j in sm.joint_names])
-    if not np.any(ki > 0):
-        return u / kp
-    return integral_handover(u, walk.t, kp, ki)
+    tau = tau[:, cols]
+    return tau, tau + damping * qd, qd
+
+
+def nominal_servo(servo: Servo) -> Servo:
+    """The servo of ``servo``'s type (its stall torque: MX-28 or MX-64) in ``NOMINAL_FRICTION_MODEL``: what the
+    friction feedforward assumes."""
+    nominal = servo_for_effort(servo.stall_torque, NOMINAL_FRICTION_MODEL)
+    if nominal is None:
+        raise InvalidInput(
+            f"no {NOMINAL_FRICTION_MODEL} servo has the stall torque {servo.stall_torque} N m of {servo.name}"
+        )
+    return nominal
 
 
 def integral_handover(u: np.ndarray, t: np.ndarray, kp: np.ndarray, ki: np.ndarray) -> np.ndarray:

@@ -24,6 +24,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+import numpy as np
+
 from poppy_ctrl.exceptions import UnknownName
 
 SUPPLY_VOLTAGE = 12.0  # [V] Poppy's supply; the stall torques below are Robotis' 12 V figures
@@ -207,3 +209,75 @@ def servo_for_effort(effort: float, model: str = "m1") -> Servo | None:
         if abs(s.stall_torque - effort) < 1e-9:
             return s
     return None
+
+
+# The servo model the friction feedforward (StabilizerGains.friction_feedforward) assumes, whatever servo model is
+# simulated: BAM's load-dependent m6 (the richer identification; m1's Coulomb figure is a fit of the same
+# MX-64 that ignores the load), so the goals a controller sends are the same in the simulator and on the robot.
+NOMINAL_FRICTION_MODEL = "m6"
+FRICTION_SIGN_SPEED = 0.1  # [rad/s] the planned speed where the smoothed sign tanh(q_dot / this) reaches 0.76
+_FRICTION_ITERATIONS = 40  # fixed-point iterations of the motor torque through the load-dependent budget
+
+
+def gearbox_friction(f: Friction, motor, external, speed):
+    """BAM's friction budget [N m] (its ``Model.compute_frictions``; what :class:`~poppy_ctrl.sim.firmware.Firmware`
+    writes as the joint's friction loss every step) for arrays of the motor torque ``kt I`` [N m], the external
+    torque on the joint [N m] and the joint speed [rad/s], broadcast together (numpy)."""
+    motor, external = np.asarray(motor, dtype=float), np.asarray(external, dtype=float)
+    s = np.exp(-((np.abs(np.asarray(speed, dtype=float)) / f.dtheta_stribeck) ** f.alpha))
+    value = (
+        f.base
+        + np.abs(external * f.load_external - motor * f.load_motor)
+        + s * (f.stribeck + np.abs(external * f.load_external_stribeck - motor * f.load_motor_stribeck))
+    )
+    ae, am = np.abs(external), np.abs(motor)
+    opposed = external * motor < 0
+    value = value + s * np.where(opposed & (ae < am), f.quad_external * ae**2, 0.0)
+    return value + s * np.where(opposed & (ae > am), f.quad_motor * am**2, 0.0)
+
+
+def friction_compensation(f: Friction, tau, u, speed, scale: float = 1.0):
+    """The motor torque [N m] (arrays, numpy) to add to ``u`` (the planned torque ``tau`` plus the damping's
+    ``d q_dot``) so that a servo with gearbox friction ``f`` follows a plan moving at ``speed`` [rad/s] under the
+    planned joint torque ``tau`` [N m] (its external load taken as ``-tau``, quasi-static): ``scale`` x sigma F,
+    sigma = tanh(speed / FRICTION_SIGN_SPEED) the smoothed sign of the planned motion, F the budget at the motor
+    torque ``u + sigma F`` the servo must give to move (load-dependent: solved by fixed-point iteration, which
+    converges since BAM's load factors sum to < 1). At rest (sigma 0) it is 0: a joint that followed the plan
+    comes to rest with the planned torque, not with the torque it took to get there."""
+    tau, u, speed = (np.asarray(a, dtype=float) for a in (tau, u, speed))
+    sigma = np.tanh(speed / FRICTION_SIGN_SPEED)
+    F = np.zeros(np.broadcast(tau, u, speed).shape)
+    for _ in range(_FRICTION_ITERATIONS):
+        F = gearbox_friction(f, u + sigma * F, -tau, speed)
+    return scale * sigma * F
+
+
+def resting_friction(f: Friction, tau, u):
+    """R [N m] (arrays): the friction that holds a resting joint under the load ``-tau`` [N m] when its motor
+    gives only ``|u| - R`` (the lower edge of the band of motor torques the gearbox holds it with; at most
+    ``|u|``), solved by fixed-point iteration through BAM's budget at zero speed."""
+    tau, u = np.asarray(tau, dtype=float), np.asarray(u, dtype=float)
+    R = np.zeros(np.broadcast(tau, u).shape)
+    for _ in range(_FRICTION_ITERATIONS):
+        R = np.minimum(gearbox_friction(f, np.sign(u) * (np.abs(u) - R), -tau, 0.0), np.abs(u))
+    return R
+
+
+def rest_weight(speed):
+    """1 - |tanh(speed / FRICTION_SIGN_SPEED)| (arrays): 1 where the plan holds the joint still, 0 in motion."""
+    return 1.0 - np.abs(np.tanh(np.asarray(speed, dtype=float) / FRICTION_SIGN_SPEED))
+
+
+def friction_torque(f: Friction, tau, u, speed, feedforward: float = 0.0, release: float = 0.0):
+    """The friction compensation [N m] (arrays) a controller adds to the servo torque ``u`` it asks for (the
+    planned joint torque ``tau`` plus the damping's ``d q_dot``, at the planned speed ``speed`` [rad/s]):
+    ``feedforward`` x :func:`friction_compensation` (the friction in the planned direction of motion) minus
+    ``release`` x the rest weight x ``sign(u)`` :func:`resting_friction` (where the plan holds the joint still,
+    the friction carries up to R of the load: with ``release`` 1 the motor gives the lower edge of the band).
+    What ``StabilizerGains.friction_feedforward`` and ``friction_release`` add (``replay.servo_feedforward``)."""
+    out = np.zeros(np.broadcast(np.asarray(tau), np.asarray(u), np.asarray(speed)).shape)
+    if feedforward > 0:
+        out = out + friction_compensation(f, tau, u, speed, feedforward)
+    if release > 0:
+        out = out - release * rest_weight(speed) * np.sign(u) * resting_friction(f, tau, u)
+    return out

@@ -41,7 +41,11 @@ The plan (a walk from :mod:`poppy_ctrl.walking.generator`) gives, per 20 ms tick
    knees and ankles in single support) and lags in motion. With the plan's joint torques ``tau_k`` (inverse
    dynamics with the contact forces, the walk checker's) and velocities, the goal
    ``q_k + (tau_k + d q_dot_k) / kp`` makes the servo produce the planned torque at the planned angle. It is
-   given per tick by the caller (``feedforward``), who knows the servos.
+   given per tick by the caller (``feedforward``), who knows the servos. Optionally (``friction_feedforward``,
+   ``friction_release``, off by default) the caller adds the gearbox friction to it: in the planned direction of
+   motion, so that the joint reaches the plan and comes to rest with the planned torque (not with the torque
+   it took to get there, which the friction would keep), and taken off where the plan holds the joint still, so
+   that the friction carries part of the load (:func:`poppy_ctrl.sim.servo.friction_torque`).
 
 Every goal is clipped to the joint limits (the model's, intersected with the real robot's range for the
 ``real`` model) and moves at most ``v_max dt`` per tick from the previous goal (the motors' no-load speeds):
@@ -85,6 +89,7 @@ STEP_LAG_TIME_MAX = 10.0  # [s]
 STEP_LATERAL_MAX = 5.0  # [m/m]
 MAX_STEP_LATERAL_MAX = 0.06  # [m] beyond this the hip roll cannot carry the swing sole sideways in one swing
 MIN_SOLE_GAP_MAX = 0.3  # [m] wider than any walk's stance
+FRICTION_FEEDFORWARD_MAX = 2.0  # [-] twice the nominal gearbox friction
 
 
 @dataclass(frozen=True)
@@ -106,16 +111,26 @@ class StabilizerGains:
     step_lateral_deadband: float = 0.02  # [m] a lateral DCM error below this moves no touchdown sideways
     min_sole_gap: float = 0.08  # [m] the soles' centres never planned closer sideways than this (sole width 50-52
     # mm, plus room for the feet's yaw): an inward lateral shift stops there
+    friction_feedforward: float = 0.0  # [-] x the nominal gearbox friction added to the servo compensation in the
+    # planned direction of motion (0: off); needs servo_feedforward
+    friction_release: float = 0.0  # [-] x the nominal friction that holds a joint at rest taken off the servo
+    # compensation where the plan holds it still (0: off; 1: the friction band's lower edge); needs servo_feedforward
 
     def __post_init__(self):
         for name, hi in (("dcm", DCM_GAIN_MAX), ("max_com_shift", 0.1), ("dcm_integral", DCM_INTEGRAL_MAX),
                          ("step", 5.0), ("max_step", 0.1), ("step_deadband", 0.1), ("step_freeze", 1.0),
                          ("step_lag_time", STEP_LAG_TIME_MAX), ("step_lateral", STEP_LATERAL_MAX),
                          ("max_step_lateral", MAX_STEP_LATERAL_MAX), ("step_lateral_deadband", 0.1),
-                         ("min_sole_gap", MIN_SOLE_GAP_MAX)):  # fmt: skip
+                         ("min_sole_gap", MIN_SOLE_GAP_MAX), ("friction_feedforward", FRICTION_FEEDFORWARD_MAX),
+                         ("friction_release", 1.0)):  # fmt: skip
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= hi):
                 raise InvalidInput(f"stabilizer {name} = {v!r} must be a number in [0, {hi}]")
+        if not self.servo_feedforward and (self.friction_feedforward > 0 or self.friction_release > 0):
+            raise InvalidInput(
+                f"stabilizer friction_feedforward = {self.friction_feedforward} and friction_release = "
+                f"{self.friction_release} are part of the servo compensation: they need servo_feedforward = True"
+            )
 
 
 # Weights of the CoM-shift map (dimensionless trade-offs of the least-squares problem).
