@@ -5,6 +5,7 @@
     .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb --walk walk_forward_real --servo m6
     .venv/bin/python experiments/closed_loop_benchmark.py --out outputs/clb_imu --no-min-p --imu  # with the IMU
     .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb_a --no-min-p --imu --p-register ankle_y=128
+    .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb_f --no-min-p --friction-release 1
     .venv/bin/python experiments/closed_loop_benchmark.py --out outputs/fastest --fastest  # ~11 min
 
 For each shipped walk (tasks/walk_*.toml, generated and checked as ``poppy-ctrl walk`` does) and servo model
@@ -24,7 +25,8 @@ For each shipped walk (tasks/walk_*.toml, generated and checked as ``poppy-ctrl 
 Writes ``stance.csv``, ``min_p.csv``, ``verdicts.csv``, ``heat.csv``, ``speed.csv`` and
 ``closed_loop_benchmark.md`` (the tables, the command line, CPU, package versions and load). ``--p-register
 KIND=P`` replaces the recommended P register of one joint kind (``poppy_ctrl.sim.benchmark.with_p_registers``) in
-every "recommended" row.
+every "recommended" row. ``--step-lateral K``, ``--friction-feedforward C`` and ``--friction-release R`` set those
+closed-loop gains (``StabilizerGains``; all off by default) in every closed-loop row.
 
 ``--fastest`` runs only the fastest-robust-walk search instead (``poppy_ctrl.sweep.fastest``): the real forward
 walk's gaits, fastest planned first, for the fastest simulated walk that takes every push at 6 N under both servo
@@ -35,6 +37,7 @@ push, both servo models, both sensings). Writes ``fastest.csv`` and ``fastest.md
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import statistics
 import sys
@@ -88,11 +91,19 @@ def main(argv: list[str] | None = None) -> int:
                     help="replace the recommended P register of a joint kind (ankle_y=128); repeatable")  # fmt: skip
     ap.add_argument("--step-lateral", type=float, default=None, metavar="K",
                     help="lateral step adjustment gain [m/m] (StabilizerGains.step_lateral; off)")  # fmt: skip
+    ap.add_argument("--friction-feedforward", type=float, default=None, metavar="C",
+                    help="x BAM's nominal gearbox friction in the planned direction of motion "
+                         "(StabilizerGains.friction_feedforward; off)")  # fmt: skip
+    ap.add_argument("--friction-release", type=float, default=None, metavar="R",
+                    help="x the nominal friction that holds a resting joint, taken off its compensation "
+                         "(StabilizerGains.friction_release; off)")  # fmt: skip
     ap.add_argument("--fastest", action="store_true", help=f"only the fastest-robust-walk search and {FAST_WALK}")
     args = ap.parse_args(argv)
     if args.fastest:
-        if args.p_register or args.step_lateral is not None:
-            ap.error("--fastest measures target A at the recommended gains: no --p-register or --step-lateral with it")
+        if args.p_register or any(v is not None for v in (args.step_lateral, args.friction_feedforward,
+                                                             args.friction_release)):  # fmt: skip
+            ap.error("--fastest measures target A at the recommended gains: no --p-register, --step-lateral, "
+                     "--friction-feedforward or --friction-release with it")  # fmt: skip
         return fastest(Path(args.out), argv)
     overrides = {}
     for item in args.p_register:
@@ -108,10 +119,14 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [w for w in args.walk or () if w not in shipped]
     if unknown:
         ap.error(f"--walk {unknown[0]} is not a shipped walk; choose from {shipped}")
-    try:
-        closed = StabilizerGains() if args.step_lateral is None else StabilizerGains(step_lateral=args.step_lateral)
-    except InvalidInput as e:
-        ap.error(f"--step-lateral: {e}")
+    closed = StabilizerGains()
+    for flag, field in (("--step-lateral", "step_lateral"), ("--friction-feedforward", "friction_feedforward"),
+                        ("--friction-release", "friction_release")):  # fmt: skip
+        if getattr(args, field) is not None:
+            try:
+                closed = dataclasses.replace(closed, **{field: getattr(args, field)})
+            except InvalidInput as e:
+                ap.error(f"{flag}: {e}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     names = args.walk or (SMOKE_WALKS if args.smoke else shipped)

@@ -9,7 +9,8 @@ the robot fell, sole slip per support phase, joint tracking error, actuator satu
 CoM/ZMP deviation from the plan. With --loop closed the goals are corrected every tick from the CoM state
 (DCM feedback, --dcm-gain; the swing sole's touchdown moved by the sagittal DCM error, --no-step to leave it
 out; --step-lateral K also sideways, off by default) and compensate the servos' compliance
-(--no-servo-feedforward to leave it out);
+(--no-servo-feedforward to leave it out; --friction-feedforward C and --friction-release R add the servos'
+gearbox friction to that compensation, off by default);
 the state is estimated from the joint encoders (and a pelvis IMU with --imu) by default, or MuJoCo's exact
 one with --state exact. Servos: --servo m1|m6 (Rhoban BAM's MX-64 models), the firmware's P/I/D registers and
 torque limit. Needs the `sim` extra (mujoco).
@@ -35,6 +36,8 @@ IMU_SEED_MAX = 2**32 - 1
 DCM_GAIN_MAX = 5.0  # restated from poppy_ctrl.walking.stabilizer (checked there too)
 DEFAULT_DCM_GAIN = 0.2
 STEP_LATERAL_MAX = 5.0  # restated from poppy_ctrl.walking.stabilizer (checked there too)
+FRICTION_FEEDFORWARD_MAX = 2.0  # restated from poppy_ctrl.walking.stabilizer (checked there too)
+FRICTION_RELEASE_MAX = 1.0
 MAX_HOLD = 60.0  # [s] longest hold of the last goal after the walk
 MAX_PUSH_TIME = 3600.0  # [s] latest push start and longest push
 MAX_PUSH_FORCE = 1000.0  # [N] largest push force component (the robot weighs about 35 N)
@@ -140,6 +143,22 @@ def add_parser(sub) -> None:
         help=f"closed loop: also move the touchdowns sideways by K x the lateral DCM error, 0 to {STEP_LATERAL_MAX:g} "
         "(default 0, off: on the shipped walks it trades pushes, docs/physics.md)",
     )
+    p.add_argument(
+        "--friction-feedforward",
+        type=float,
+        default=None,
+        metavar="C",
+        help=f"closed loop: add C x BAM's nominal gearbox friction (m6) in the planned direction of motion to the "
+        f"servo compensation, 0 to {FRICTION_FEEDFORWARD_MAX:g} (default 0, off; poppy_ctrl/sim/README.md)",
+    )
+    p.add_argument(
+        "--friction-release",
+        type=float,
+        default=None,
+        metavar="R",
+        help=f"closed loop: take R x the nominal friction that holds a joint at rest off its servo compensation where "
+        f"the plan holds it still, 0 to {FRICTION_RELEASE_MAX:g} (default 0, off; poppy_ctrl/sim/README.md)",
+    )
     p.add_argument("--save-model", metavar="MODEL.xml", help="also write the generated MuJoCo model (MJCF)")
     p.add_argument("--report", metavar="REPORT.json", help="also write the report as JSON")
     p.set_defaults(func=run)
@@ -205,12 +224,14 @@ def run(args: argparse.Namespace) -> int:
         or args.no_servo_feedforward
         or args.no_step
         or args.step_lateral is not None
+        or args.friction_feedforward is not None
+        or args.friction_release is not None
         or args.state is not None
         or args.imu
     ):
         raise InvalidInput(
-            "--dcm-gain, --no-servo-feedforward, --no-step, --step-lateral, --state and --imu apply to --loop closed "
-            "only"
+            "--dcm-gain, --no-servo-feedforward, --no-step, --step-lateral, --friction-feedforward, "
+            "--friction-release, --state and --imu apply to --loop closed only"
         )
     state = args.state or "estimated"
     if args.imu and state != "estimated":
@@ -230,6 +251,18 @@ def run(args: argparse.Namespace) -> int:
             if not (math.isfinite(kl) and 0 <= kl <= STEP_LATERAL_MAX):
                 raise InvalidInput(f"--step-lateral {kl} is outside [0, {STEP_LATERAL_MAX:g}] m/m")
             gains = dataclasses.replace(gains, step_lateral=kl)
+        for flag, field, hi in (
+            ("--friction-feedforward", "friction_feedforward", FRICTION_FEEDFORWARD_MAX),
+            ("--friction-release", "friction_release", FRICTION_RELEASE_MAX),
+        ):
+            v = getattr(args, field)
+            if v is None:
+                continue
+            if not (math.isfinite(v) and 0 <= v <= hi):
+                raise InvalidInput(f"{flag} {v} is outside [0, {hi:g}]")
+            if args.no_servo_feedforward and v > 0:
+                raise InvalidInput(f"{flag} {v:g} is part of the servo compensation: not with --no-servo-feedforward")
+            gains = dataclasses.replace(gains, **{field: v})
 
     from poppy_ctrl.io import staged_outputs
     from poppy_ctrl.robot_io.interface import MotorGains
@@ -293,6 +326,8 @@ def run_goals(args: argparse.Namespace) -> int:
         ("--no-servo-feedforward", args.no_servo_feedforward),
         ("--no-step", args.no_step),
         ("--step-lateral", args.step_lateral is not None),
+        ("--friction-feedforward", args.friction_feedforward is not None),
+        ("--friction-release", args.friction_release is not None),
         ("--state", args.state is not None),
         ("--imu", args.imu),
     )
