@@ -79,7 +79,9 @@ def test_the_benchmark_refuses_a_bad_p_register_and_writes_nothing(tmp_path, ite
 @pytest.mark.parametrize(
     ("args", "needle"),
     [(["--step-lateral", "6"], "--step-lateral"), (["--step-lateral", "nan"], "--step-lateral"),
-     (["--fastest", "--step-lateral", "1"], "no --p-register or --step-lateral")],
+     (["--fastest", "--step-lateral", "1"], "no --p-register, --step-lateral"),
+     (["--friction-feedforward", "3"], "--friction-feedforward"), (["--friction-release", "1.5"], "--friction-release"),
+     (["--friction-release", "nan"], "--friction-release"), (["--fastest", "--friction-release", "1"], "--fastest")],
 )  # fmt: skip
 def test_the_benchmark_refuses_a_bad_step_lateral_and_writes_nothing(tmp_path, args, needle, capsys):
     out = tmp_path / "out"
