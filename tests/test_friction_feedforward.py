@@ -166,7 +166,9 @@ def test_the_robot_runners_closed_loop_sends_the_compensation_with_the_nominal_f
         ],
         axis=1,
     )
-    offsets = servo_feedforward(sm, short_walk, "real", 0.5, 1.0) - servo_feedforward(sm, short_walk, "real")
+    offsets = servo_feedforward(sm, short_walk, "real", friction=0.5, release=1.0) - servo_feedforward(
+        sm, short_walk, "real"
+    )
     assert np.allclose(offsets, want) and np.abs(want).max() > 0
     t_file = short_walk.t - short_walk.t[0]
     ticks = np.arange(len(plain)) * 0.02

@@ -111,6 +111,8 @@ class StabilizerGains:
     step_lateral_deadband: float = 0.02  # [m] a lateral DCM error below this moves no touchdown sideways
     min_sole_gap: float = 0.08  # [m] the soles' centres never planned closer sideways than this (sole width 50-52
     # mm, plus room for the feet's yaw): an inward lateral shift stops there
+    cancel_integral: bool = True  # subtract the servos' I register's integral, estimated, from the goals
+    # (poppy_ctrl.walking.servo_integral; the servo feedforward is then the P servo's); nothing at I = 0
     friction_feedforward: float = 0.0  # [-] x the nominal gearbox friction added to the servo compensation in the
     # planned direction of motion (0: off); needs servo_feedforward
     friction_release: float = 0.0  # [-] x the nominal friction that holds a joint at rest taken off the servo
@@ -126,6 +128,8 @@ class StabilizerGains:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= hi):
                 raise InvalidInput(f"stabilizer {name} = {v!r} must be a number in [0, {hi}]")
+        if not isinstance(self.cancel_integral, bool):
+            raise InvalidInput(f"stabilizer cancel_integral = {self.cancel_integral!r} must be True or False")
         if not self.servo_feedforward and (self.friction_feedforward > 0 or self.friction_release > 0):
             raise InvalidInput(
                 f"stabilizer friction_feedforward = {self.friction_feedforward} and friction_release = "
