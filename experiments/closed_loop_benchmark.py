@@ -6,7 +6,7 @@
     .venv/bin/python experiments/closed_loop_benchmark.py --out outputs/clb_imu --no-min-p --imu  # with the IMU
     .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb_a --no-min-p --imu --p-register ankle_y=128
     .venv/bin/python experiments/closed_loop_benchmark.py --out /tmp/clb_f --no-min-p --friction-release 1
-    .venv/bin/python experiments/closed_loop_benchmark.py --out outputs/fastest --fastest  # ~11 min
+    .venv/bin/python experiments/closed_loop_benchmark.py --out outputs/fastest --fastest  # ~18 min
 
 For each shipped walk (tasks/walk_*.toml, generated and checked as ``poppy-ctrl walk`` does) and servo model
 (BAM's m1 and m6, ``poppy_ctrl.sim.servo``):
@@ -30,8 +30,9 @@ closed-loop gains (``StabilizerGains``; all off by default) in every closed-loop
 
 ``--fastest`` runs only the fastest-robust-walk search instead (``poppy_ctrl.sweep.fastest``): the real forward
 walk's gaits, fastest planned first, for the fastest simulated walk that takes every push at 6 N under both servo
-models, encoders only and with the IMU; then the shipped ``tasks/walk_fast_real.toml``'s target A (every 5 N
-push, both servo models, both sensings). Writes ``fastest.csv`` and ``fastest.md``.
+models with its knees within the heat target, encoders only and with the IMU; then the shipped
+``tasks/walk_fast_real.toml``'s target A (every 5 N push, both servo models, both sensings). Writes ``fastest.csv``
+and ``fastest.md``.
 """
 
 from __future__ import annotations
@@ -94,6 +95,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="lateral step adjustment gain [m/m] (StabilizerGains.step_lateral; off)")  # fmt: skip
     ap.add_argument("--integral-cancel", choices=("on", "off"), default="on",
                     help="the closed loop cancels the I registers (StabilizerGains.cancel_integral; on)")  # fmt: skip
+    ap.add_argument("--soft-dcm-scale", choices=("on", "off"), default="on",
+                    help="DCM gain x 48 / P while an I register is cancelled (soft_dcm_scale; on)")  # fmt: skip
     ap.add_argument("--friction-feedforward", type=float, default=None, metavar="C",
                     help="x BAM's nominal gearbox friction in the planned direction of motion "
                          "(StabilizerGains.friction_feedforward; off)")  # fmt: skip
@@ -104,9 +107,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.fastest:
         extra = (args.step_lateral, args.friction_feedforward, args.friction_release)
-        if args.p_register or args.integral_cancel != "on" or any(v is not None for v in extra):
+        if (args.p_register or args.integral_cancel != "on" or args.soft_dcm_scale != "on"
+                or any(v is not None for v in extra)):  # fmt: skip
             ap.error("--fastest measures target A at the recommended gains: no --p-register, --step-lateral, "
-                     "--integral-cancel, --friction-feedforward or --friction-release with it")  # fmt: skip
+                     "--friction-feedforward, --friction-release, "
+                     "--integral-cancel or --soft-dcm-scale with it")  # fmt: skip
         return fastest(Path(args.out), argv)
     overrides = {}
     for item in args.p_register:
@@ -122,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [w for w in args.walk or () if w not in shipped]
     if unknown:
         ap.error(f"--walk {unknown[0]} is not a shipped walk; choose from {shipped}")
-    closed = StabilizerGains(cancel_integral=args.integral_cancel == "on")
+    closed = StabilizerGains(cancel_integral=args.integral_cancel == "on", soft_dcm_scale=args.soft_dcm_scale == "on")
     for flag, field in (("--step-lateral", "step_lateral"), ("--friction-feedforward", "friction_feedforward"),
                         ("--friction-release", "friction_release")):  # fmt: skip
         if getattr(args, field) is not None:
@@ -197,7 +202,8 @@ def fastest(out: Path, argv) -> int:
         print(lines[-1], flush=True)
 
     for sensing in fw.SENSINGS:
-        fw.search(ROOT / "tasks" / fw.BASE, fw.default_grid(), sensing, log=lambda t: add("search", t))
+        fw.search(ROOT / "tasks" / fw.BASE, fw.default_grid(), sensing, log=lambda t: add("search", t),
+                  max_heat=fw.HEAT_MAX)  # fmt: skip
     from poppy_ctrl.walking.generator import WalkGenerator
 
     shipped = ROOT / "tasks" / f"{FAST_WALK}.toml"

@@ -24,7 +24,12 @@ from poppy_ctrl.sim.stability import GROWTH_TOL, stance_growth_rate
 from poppy_ctrl.sim.walk_csv import planned_walk
 from poppy_ctrl.walking.checked import checked_walk
 from poppy_ctrl.walking.gains import recommended_gains
-from poppy_ctrl.walking.servo_integral import IntegralCanceller, IntegralCancelling
+from poppy_ctrl.walking.servo_integral import (
+    SOFT_DCM_SCALE_MAX,
+    IntegralCanceller,
+    IntegralCancelling,
+    soft_servo_dcm_scale,
+)
 from poppy_ctrl.walking.stabilizer import SensorFeedback, StabilizerGains
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,11 +41,12 @@ TORQUE_TOL = 1e-9  # [N m] the firmware's torque against its formula
 # bounded: +-0.003 over 20 s of sway)
 ESTIMATE_TOL = 0.008
 P_ONLY_TOL = math.radians(0.15)  # [rad] the cancelled PI servo against the P servo, same goals
+CANCELLED_RATE_TOL = 0.005  # [1/s] the cancelled stance's growth against the P servo's (measured <= 0.001)
 DIFFERENT = math.radians(1.0)  # [rad] the PI servo left alone leaves the P servo's path by more
 
 
 def _servo():
-    return servos("m1")[1]  # the MX-28
+    return servos("m1")[0]  # the MX-28 (knees, ankles)
 
 
 def test_the_gear_play_acts_on_the_p_plus_i_torque():
@@ -112,6 +118,19 @@ def test_the_goals_sent_stay_inside_the_joint_limits():
         assert -0.1 <= sent[0] <= 0.1
 
 
+def test_the_state_vector_carries_the_canceller_to_the_next_tick():
+    # the linearisation probes the canceller through state() / set_state(): a copy must send the same goals
+    a = IntegralCanceller([0.5, 0.2], TICK, -np.ones(2), np.ones(2), delay=1)
+    for k in range(4):
+        a.goal(np.array([0.1, -0.1]) * k, np.array([0.02, 0.01]) * k)
+    b = IntegralCanceller([0.5, 0.2], TICK, -np.ones(2), np.ones(2), delay=1)
+    b.set_state(a.state())
+    goal, y = np.array([0.3, -0.2]), np.array([0.05, 0.04])
+    assert np.array_equal(a.goal(goal, y), b.goal(goal, y)) and np.array_equal(a.state(), b.state())
+    with pytest.raises(InvalidInput, match="state must have shape"):
+        b.set_state(np.zeros(3))
+
+
 @pytest.mark.parametrize(
     ("kwargs", "needle"),
     [({"rate": [-0.1]}, ">= 0"), ({"rate": [math.nan]}, ">= 0"), ({"dt": 0.0}, "tick dt"), ({"delay": 6}, "delay"),
@@ -142,6 +161,9 @@ def test_the_cancellation_in_the_linearisation_gives_the_p_servos_stance_back():
     assert p_only <= GROWTH_TOL and pi > 5 * GROWTH_TOL, (p_only, pi)
     assert cancelled <= GROWTH_TOL, cancelled
     assert _stand("m6", MotorGains(p=32), True) == p_only, "no I register: nothing to cancel"
+    # m1: the P 32 mode itself is left (the DCM feedback is not in the linearisation), the I register's share gone
+    m1_p, m1_cancelled = _stand("m1", MotorGains(p=32), False), _stand("m1", STAND, True)
+    assert m1_cancelled == pytest.approx(m1_p, abs=CANCELLED_RATE_TOL), (m1_cancelled, m1_p)
 
 
 @pytest.fixture(scope="module")
@@ -166,3 +188,29 @@ def test_with_the_i_register_the_closed_loop_sends_the_cancelled_goals(short_wal
     assert not isinstance(
         closed_loop_controller(sm, short_walk, StabilizerGains(cancel_integral=False), "real"), IntegralCancelling
     )
+
+
+@pytest.mark.parametrize(("p", "scale"), [(32, 1.5), (48, 1.0), (64, 1.0), (16, SOFT_DCM_SCALE_MAX), (24, 2.0)])
+def test_the_soft_servo_dcm_scale(p, scale):
+    assert soft_servo_dcm_scale(p) == pytest.approx(scale)
+
+
+@pytest.mark.parametrize("p", [0, -3, 255, math.nan, True, "32"])
+def test_a_bad_p_register_for_the_soft_dcm_scale_is_refused(p):
+    with pytest.raises(InvalidInput, match="p_register"):
+        soft_servo_dcm_scale(p)
+
+
+def test_the_soft_dcm_scale_applies_while_an_i_register_is_cancelled(short_walk):
+    stand = default_model("real", gains=STAND)
+    base = StabilizerGains().dcm
+    loop = closed_loop_controller(stand, short_walk, StabilizerGains(), "real")
+    assert loop.stabilizer.gains.dcm == pytest.approx(base * 48 / 32)
+    off = closed_loop_controller(stand, short_walk, StabilizerGains(soft_dcm_scale=False), "real")
+    assert off.stabilizer.gains.dcm == base
+    acting = closed_loop_controller(stand, short_walk, StabilizerGains(cancel_integral=False), "real")
+    assert acting.stabilizer.gains.dcm == base, "the integral acting: no scale"
+    p32 = closed_loop_controller(default_model("real", gains=MotorGains(p=32)), short_walk, StabilizerGains(), "real")
+    assert p32.stabilizer.gains.dcm == base, "no I register: no scale"
+    with pytest.raises(InvalidInput, match="soft_dcm_scale"):
+        StabilizerGains(soft_dcm_scale=0)

@@ -41,6 +41,20 @@ import numpy as np
 from poppy_ctrl.exceptions import InvalidInput
 
 MAX_DELAY = 5  # [ticks] the encoder delays the sensors allow
+SOFT_DCM_SCALE_MAX = 2.0  # the largest factor soft_servo_dcm_scale gives (P 24 and below)
+
+
+def soft_servo_dcm_scale(p_register: float) -> float:
+    """The factor on the proportional DCM gain while the controller cancels an I register: ``min(2, 48 / P)``
+    below P 48 (``DCM_REFERENCE_P``, the P the default gain was tuned at), else 1. With the integral cancelled
+    the servos are P servos, and soft ones carry out less of the loop's correction: at P 32 the held stance
+    (first stance held 20 s, closed loop, m1, the linearisation's smooth servos) grows at +0.12..+0.15 /s with
+    the default 0.2 on every shipped walk and falls, with 0.3 (this factor) -0.18..-0.10 /s (docs/physics.md)."""
+    from poppy_ctrl.walking.stabilizer import DCM_REFERENCE_P
+
+    if not (isinstance(p_register, (int, float)) and not isinstance(p_register, bool) and 0 < p_register <= 254):
+        raise InvalidInput(f"p_register {p_register!r} must be a number in (0, 254]")
+    return min(SOFT_DCM_SCALE_MAX, max(1.0, DCM_REFERENCE_P / float(p_register)))
 
 
 class IntegralCanceller:
@@ -83,7 +97,7 @@ class IntegralCanceller:
         if self.z_known.shape != (self.n,) or not np.all(np.isfinite(self.z_known)):
             raise InvalidInput(f"z0 must be finite with shape ({self.n},)")
         self.y_last: np.ndarray | None = None
-        self.goals: deque = deque()  # the goals sent over the ticks since the latest sample (oldest first)
+        self.goals: deque = deque()  # the goals sent since the sample before the latest (oldest first)
         self.integral = self.z_known.copy()  # [rad s] the estimate of the firmware's integral at the last tick
 
     def goal(self, goal, position) -> np.ndarray:
@@ -118,8 +132,8 @@ class IntegralCanceller:
 
     # ------------------------------------------------------------ the linearisation's view of the state
     def state(self) -> np.ndarray:
-        """The canceller's state after a tick, as one vector: ``z_known``, the latest reading and the goals sent
-        since it (oldest first): ((delay + 2) n,)."""
+        """The canceller's state after a tick, as one vector: ``z_known``, the latest reading and the ``delay + 1``
+        goals sent since the sample before it (oldest first): ((delay + 3) n,)."""
         if self.y_last is None:
             raise InvalidInput("the canceller has no state before its first tick")
         return np.concatenate([self.z_known, self.y_last, *self.goals])
@@ -128,11 +142,11 @@ class IntegralCanceller:
         """Set the state from :meth:`state`'s vector (the linearisation probes the tick with it)."""
         s = np.asarray(s, dtype=float)
         n, d = self.n, self.delay
-        if s.shape != ((d + 2) * n,):
-            raise InvalidInput(f"canceller state must have shape ({(d + 2) * n},), got {s.shape}")
+        if s.shape != ((d + 3) * n,):
+            raise InvalidInput(f"canceller state must have shape ({(d + 3) * n},), got {s.shape}")
         self.z_known = s[:n].copy()
         self.y_last = s[n : 2 * n].copy()
-        self.goals = deque(s[(2 + i) * n : (3 + i) * n].copy() for i in range(d))
+        self.goals = deque(s[(2 + i) * n : (3 + i) * n].copy() for i in range(d + 1))
 
 
 class IntegralCancelling:

@@ -113,6 +113,8 @@ class StabilizerGains:
     # mm, plus room for the feet's yaw): an inward lateral shift stops there
     cancel_integral: bool = True  # subtract the servos' I register's integral, estimated, from the goals
     # (poppy_ctrl.walking.servo_integral; the servo feedforward is then the P servo's); nothing at I = 0
+    soft_dcm_scale: bool = True  # while an I register is cancelled, the proportional DCM gain x
+    # servo_integral.soft_servo_dcm_scale(P) (min(2, 48 / P) below P 48); nothing at I = 0 or P >= 48
     friction_feedforward: float = 0.0  # [-] x the nominal gearbox friction added to the servo compensation in the
     # planned direction of motion (0: off); needs servo_feedforward
     friction_release: float = 0.0  # [-] x the nominal friction that holds a joint at rest taken off the servo
@@ -128,8 +130,9 @@ class StabilizerGains:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= hi):
                 raise InvalidInput(f"stabilizer {name} = {v!r} must be a number in [0, {hi}]")
-        if not isinstance(self.cancel_integral, bool):
-            raise InvalidInput(f"stabilizer cancel_integral = {self.cancel_integral!r} must be True or False")
+        for name in ("cancel_integral", "soft_dcm_scale"):
+            if not isinstance(getattr(self, name), bool):
+                raise InvalidInput(f"stabilizer {name} = {getattr(self, name)!r} must be True or False")
         if not self.servo_feedforward and (self.friction_feedforward > 0 or self.friction_release > 0):
             raise InvalidInput(
                 f"stabilizer friction_feedforward = {self.friction_feedforward} and friction_release = "
