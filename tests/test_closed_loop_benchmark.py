@@ -86,7 +86,9 @@ def test_the_benchmark_refuses_a_bad_p_register_and_writes_nothing(tmp_path, ite
      (["--integral-cancel", "yes"], "--integral-cancel"),
      (["--fastest", "--integral-cancel", "off"], "--integral-cancel or --soft-dcm-scale with it"),
      (["--soft-dcm-scale", "2"], "--soft-dcm-scale"),
-     (["--fastest", "--soft-dcm-scale", "off"], "--soft-dcm-scale with it")],
+     (["--fastest", "--soft-dcm-scale", "off"], "--soft-dcm-scale with it"),
+     (["--friction-feedforward", "3"], "--friction-feedforward"), (["--friction-release", "1.5"], "--friction-release"),
+     (["--friction-release", "nan"], "--friction-release"), (["--fastest", "--friction-release", "1"], "--fastest")],
 )  # fmt: skip
 def test_the_benchmark_refuses_a_bad_step_lateral_and_writes_nothing(tmp_path, args, needle, capsys):
     out = tmp_path / "out"
