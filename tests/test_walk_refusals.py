@@ -345,7 +345,7 @@ def test_a_turn_refusal_names_the_largest_turn_that_passes(generators):
 def test_a_spec_is_recognised_as_the_walk_command_it_walks():
     for path, (length, turn, lateral) in {
         "tasks/walk_arc_real.toml": (0.02, 5.0, 0.0),
-        "tasks/walk_backward_arc_real.toml": (-0.04, -10.0, 0.0),
+        "tasks/walk_backward_arc_real.toml": (-0.03, -7.5, 0.0),
         "tasks/walk_diagonal_real.toml": (0.03, 0.0, 0.01),
         "tasks/walk_side_paper.toml": (0.0, 0.0, 0.004),
     }.items():
