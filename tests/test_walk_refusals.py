@@ -346,7 +346,7 @@ def test_a_spec_is_recognised_as_the_walk_command_it_walks():
     for path, (length, turn, lateral) in {
         "tasks/walk_arc_real.toml": (0.04, 10.0, 0.0),
         "tasks/walk_backward_arc_real.toml": (-0.04, -10.0, 0.0),
-        "tasks/walk_diagonal_real.toml": (0.03, 0.0, 0.01),
+        "tasks/walk_diagonal_real.toml": (0.02, 0.0, 0.0075),
         "tasks/walk_side_paper.toml": (0.0, 0.0, 0.004),
     }.items():
         cmd = checked._as_command(load_walk_scenario(path).spec)
