@@ -214,3 +214,16 @@ def test_the_soft_dcm_scale_applies_while_an_i_register_is_cancelled(short_walk)
     assert p32.stabilizer.gains.dcm == base, "no I register: no scale"
     with pytest.raises(InvalidInput, match="soft_dcm_scale"):
         StabilizerGains(soft_dcm_scale=0)
+
+
+def test_a_canceller_refuses_limits_crossed_a_bad_start_integral_bad_shapes_and_a_state_before_its_first_tick():
+    with pytest.raises(InvalidInput, match="lower <= upper"):
+        IntegralCanceller(rate=[0.5], dt=TICK, lower=[1.0], upper=[-1.0])
+    c = IntegralCanceller(rate=[0.5], dt=TICK, lower=[-1.0], upper=[1.0])
+    for z0 in ([math.nan], [0.0, 0.0]):
+        with pytest.raises(InvalidInput, match="z0 must be finite"):
+            c.reset(z0)
+    with pytest.raises(InvalidInput, match="goal and position must have shape"):
+        c.goal([0.0, 0.0], [0.0])
+    with pytest.raises(InvalidInput, match="no state before its first tick"):
+        c.state()
